@@ -1,0 +1,1 @@
+"""Learning: lifted models, the iteration-domain Kalman filter, the QP input update and ILC algorithms."""

@@ -1,0 +1,1 @@
+"""What to fly: trajectories, the initial-state gate, setpoint checks and configuration."""

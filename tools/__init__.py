@@ -1,0 +1,1 @@
+"""A simulated world (mock PX4, physics, mocap publisher) and benchmarks."""
