@@ -189,7 +189,8 @@ def transfer(
     yd_dst = _signal("y_desired", y_desired, t_dst.size)
     if yd_dst.shape[1] != correction.n_axes:
         raise ValueError(
-            f"y_desired: expected {correction.n_axes} axes (as the correction), got {yd_dst.shape[1]}"
+            f"y_desired: expected {correction.n_axes} axes (as the correction), "
+            f"got {yd_dst.shape[1]}"
         )
     if k_dst.shape != correction.knots.shape:
         raise ValueError(
