@@ -1,0 +1,372 @@
+"""`gcs identify`: identify the setpoint -> position model of the vehicle, per axis.
+
+Sources of data:
+
+- a flight (``--sim`` or a real vehicle): position steps (optionally doublets) on each axis from
+  the hover point, with the safety checks of ``gcs fly`` (see :mod:`gcs.identify_flight`); the
+  recording is kept as ``steps.npz`` in a folder under the session root;
+- ``--from FOLDER`` holding such a ``steps.npz`` or a session folder of ``gcs fly`` (every trial
+  is one experiment: the setpoints sent and the mocap path);
+- ``--from FILE.ulg``: a PX4 ULog with ``vehicle_local_position_setpoint`` (or
+  ``trajectory_setpoint``) and ``vehicle_local_position``; stretches where the setpoint is
+  finite (PX4 logs NaN outside position control) are separate experiments.
+
+Each experiment must start from rest. The fit itself is :func:`learner.identification.fit_axis`;
+the result is written with :mod:`mission.model_file`, the file ``[model] file`` of ``gcs fly``
+loads.
+
+``steps.npz`` (read with numpy alone): ``count`` (number of experiments), and per experiment k
+``t_k`` (M,) monotonic s, ``u_k`` (M, 3) NED setpoints [m] held from each sample to the next,
+``y_k`` (M, 3) NED mocap positions [m], ``axis_k`` (index 0/1/2 of the stepped axis, -1 for all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from learner import identification as idf
+
+AXES = "ned"
+STEPS_FILE = "steps.npz"
+
+
+class IdentifyError(RuntimeError):
+    """Identification cannot proceed; the message says why."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One recorded experiment from rest: ``t`` (M,) s; ``u`` setpoints and ``y`` positions,
+    both (M, 3) NED metres; ``axis`` the stepped axis index or ``None`` when all axes moved.
+    ``u`` is held constant from each sample to the next (what a vehicle does with setpoints).
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    axis: int | None = None
+
+
+# ------------------------------------------------------------------------------- loading data
+
+
+def load_steps(path: Path) -> list[Experiment]:
+    """Experiments from a ``steps.npz`` written by :func:`save_steps`."""
+    with np.load(path) as z:
+        count = int(z["count"])
+        out = []
+        for k in range(count):
+            axis = int(z[f"axis_{k}"])
+            out.append(
+                Experiment(z[f"t_{k}"], z[f"u_{k}"], z[f"y_{k}"], None if axis < 0 else axis)
+            )
+    return out
+
+
+def save_steps(path: Path, experiments: Sequence[Experiment]) -> None:
+    """Write experiments to ``path`` (``steps.npz`` layout of the module docstring), atomically."""
+    arrays: dict[str, np.ndarray] = {"count": np.array(len(experiments))}
+    for k, ex in enumerate(experiments):
+        arrays[f"t_{k}"] = np.asarray(ex.t, dtype=float)
+        arrays[f"u_{k}"] = np.asarray(ex.u, dtype=float)
+        arrays[f"y_{k}"] = np.asarray(ex.y, dtype=float)
+        arrays[f"axis_{k}"] = np.array(-1 if ex.axis is None else ex.axis)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    tmp.replace(path)
+
+
+def load_ulog(
+    path: Path, window: tuple[float, float] | None = None, min_duration: float = 1.0
+) -> list[Experiment]:
+    """Experiments from a PX4 ULog: stretches of finite position setpoints, NED metres.
+
+    Setpoints from ``vehicle_local_position_setpoint`` (``x, y, z``) or, if absent,
+    ``trajectory_setpoint`` (``position[0..2]``); positions from ``vehicle_local_position``.
+    ``window`` = (start, end) in seconds since the start of the log keeps only that stretch.
+    """
+    try:
+        from pyulog import ULog
+    except ImportError as exc:  # pragma: no cover - pyulog is a declared dependency
+        raise IdentifyError("reading ULog files needs the pyulog package") from exc
+    topics = ["vehicle_local_position", "vehicle_local_position_setpoint", "trajectory_setpoint"]
+    try:
+        ulog = ULog(str(path), topics)
+    except Exception as exc:
+        raise IdentifyError(f"{path}: not a readable ULog file ({exc})") from exc
+    data = {d.name: d.data for d in ulog.data_list if d.multi_id == 0}
+    if "vehicle_local_position" not in data:
+        raise IdentifyError(f"{path}: no vehicle_local_position topic in the log")
+    pos = data["vehicle_local_position"]
+    t0 = ulog.start_timestamp
+    t_y = (pos["timestamp"].astype(np.int64) - t0) * 1e-6
+    y = _columns(path, data, "vehicle_local_position", ("x", "y", "z"))
+    if "vehicle_local_position_setpoint" in data:
+        sp = data["vehicle_local_position_setpoint"]
+        u = _columns(path, data, "vehicle_local_position_setpoint", ("x", "y", "z"))
+    elif "trajectory_setpoint" in data:
+        sp = data["trajectory_setpoint"]
+        u = _columns(path, data, "trajectory_setpoint", [f"position[{i}]" for i in range(3)])
+    else:
+        raise IdentifyError(
+            f"{path}: no vehicle_local_position_setpoint or trajectory_setpoint topic in the log"
+        )
+    t_u = (sp["timestamp"].astype(np.int64) - t0) * 1e-6
+    ok_y = np.all(np.isfinite(y), axis=1)
+    t_y, y = t_y[ok_y], y[ok_y]
+    if window is not None:
+        lo, hi = window
+        if not hi > lo:
+            raise ValueError(f"window must be (start, end) with end > start, got {window!r}")
+        keep = (t_u >= lo) & (t_u <= hi)
+        t_u, u = t_u[keep], u[keep]
+    finite = np.all(np.isfinite(u), axis=1)
+    out = []
+    for a, b in _runs(finite):
+        ts, us = t_u[a:b], u[a:b]
+        lo, hi = ts[0], ts[-1]
+        sel = (t_y >= lo) & (t_y <= hi)
+        if hi - lo < min_duration or np.count_nonzero(sel) < 10:
+            continue
+        ty, yy = t_y[sel], y[sel]
+        # Setpoints as the vehicle saw them: held from each message to the next.
+        idx = np.clip(np.searchsorted(ts, ty, side="right") - 1, 0, ts.size - 1)
+        out.append(Experiment(ty, us[idx], yy, None))
+    if not out:
+        raise IdentifyError(
+            f"{path}: no stretch of at least {min_duration} s with finite position setpoints"
+        )
+    return out
+
+
+def load_session(path: Path) -> list[Experiment]:
+    """Experiments from a ``gcs fly`` session folder: every completed trial, NED metres."""
+    from gcs import session as gs
+
+    try:
+        sess = gs.Session.open(path)
+    except Exception as exc:
+        raise IdentifyError(f"{path}: cannot open the session ({exc})") from exc
+    out = []
+    for trial in sess.completed_trials():
+        sp_t, sp_pos = _trial_array(trial, "setpoints_t", "setpoints_pos")
+        mo_t, mo_pos = _trial_array(trial, "mocap_t", "mocap_pos")
+        if sp_t.size < 2 or mo_t.size < 10:
+            continue
+        sel = (mo_t >= sp_t[0]) & (mo_t <= sp_t[-1])
+        ty = mo_t[sel]
+        idx = np.clip(np.searchsorted(sp_t, ty, side="right") - 1, 0, sp_t.size - 1)
+        out.append(Experiment(ty, sp_pos[idx], mo_pos[sel], None))
+    if not out:
+        raise IdentifyError(f"{path}: the session has no completed trial with setpoints and mocap")
+    return out
+
+
+def load_source(path: Path, window: tuple[float, float] | None = None) -> list[Experiment]:
+    """Experiments from ``path``: a ``.ulg`` file, a ``steps.npz`` (or its folder), a session."""
+    path = Path(path)
+    if not path.exists():
+        raise IdentifyError(f"{path}: no such file or folder")
+    if path.is_file() and path.suffix.lower() == ".ulg":
+        return load_ulog(path, window=window)
+    if path.is_file() and path.suffix == ".npz":
+        return load_steps(path)
+    if path.is_dir() and (path / STEPS_FILE).exists():
+        return load_steps(path / STEPS_FILE)
+    if path.is_dir():
+        return load_session(path)
+    raise IdentifyError(f"{path}: expected a .ulg file, a {STEPS_FILE} or a session folder")
+
+
+# ------------------------------------------------------------------------------------ fitting
+
+
+def axis_segments(
+    experiments: Sequence[Experiment], axis: int, dt: float, min_excitation: float = 0.05
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Uniformly resampled (t, u, y) segments of one axis for ``fit_axis``.
+
+    Keeps experiments that stepped ``axis`` (or all axes) and whose setpoint on it moved by at
+    least ``min_excitation`` metres. The held setpoint is resampled by holding, the position by
+    linear interpolation.
+    """
+    ts, us, ys = [], [], []
+    for ex in experiments:
+        if ex.axis is not None and ex.axis != axis:
+            continue
+        u = ex.u[:, axis]
+        if np.ptp(u) < min_excitation:
+            continue
+        t_u, y_u = idf.uniform_resample(ex.t, ex.y[:, axis], dt)
+        idx = np.clip(np.searchsorted(ex.t, t_u + 1e-9, side="right") - 1, 0, ex.t.size - 1)
+        ts.append(t_u - t_u[0])
+        us.append(u[idx])
+        ys.append(y_u)
+    return ts, us, ys
+
+
+def fit_experiments(
+    experiments: Sequence[Experiment],
+    axes: str = AXES,
+    structure: str = "second",
+    dt: float = 0.02,
+    delay_max: float = 0.5,
+) -> dict[str, idf.TransferFunctionFit]:
+    """Fit every axis in ``axes`` (letters of "ned"); raises IdentifyError for an unexcited axis."""
+    fits = {}
+    for name in axes:
+        i = AXES.index(name)
+        ts, us, ys = axis_segments(experiments, i, dt)
+        if not ts:
+            raise IdentifyError(
+                f"axis {name.upper()}: no experiment moves its setpoint (need a step of >= 5 cm)"
+            )
+        fits[name] = idf.fit_axis(ts, us, ys, structure=structure, delay_max=delay_max)
+    return fits
+
+
+def fit_table(fits: dict[str, idf.TransferFunctionFit]) -> str:
+    """A plain-text table of the fits: one line per axis."""
+    lines = [f"{'axis':<5}{'K':>7}{'wn':>8}{'zeta':>7}{'tau':>7}{'delay':>8}{'NRMSE':>8}{'VAF':>8}"]
+    for name, f in fits.items():
+        p = f.params
+
+        def col(key: str, width: int, p: dict = p) -> str:
+            return f"{p[key]:>{width}.3f}" if key in p else f"{'-':>{width}}"
+
+        lines.append(
+            f"{name.upper():<5}{col('K', 7)}{col('wn', 8)}{col('zeta', 7)}{col('tau', 7)}"
+            f"{f.delay:>8.3f}{f.nrmse:>8.3f}{f.vaf:>7.1f}%"
+        )
+    return "\n".join(lines)
+
+
+def model_toml(fits: dict[str, idf.TransferFunctionFit], source: str) -> str:
+    """The model file text for ``fits`` (axes not fitted keep the default model)."""
+    from mission import model_file
+
+    return model_file.fits_to_toml(fits, source=source)
+
+
+# ----------------------------------------------------------------------------------------- CLI
+
+
+def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``identify`` subcommand to ``gcs``'s subparsers."""
+    p = subparsers.add_parser(
+        "identify",
+        help="identify the per-axis setpoint -> position model (flight, session or ULog)",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--out", required=True, type=Path, help="model file to write (TOML)")
+    p.add_argument("--config", type=Path, help="configuration file (TOML)")
+    p.add_argument("--sim", action="store_true", help="fly the embedded simulated vehicle")
+    p.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        help="fit recorded data instead of flying: a .ulg, a steps.npz folder or a session",
+    )
+    p.add_argument("--axes", default=AXES, help="axes to identify, letters of 'ned' (default ned)")
+    p.add_argument("--structure", default="second", choices=idf.STRUCTURES, help="model structure")
+    p.add_argument("--amplitude", type=float, default=0.5, help="step size [m] (default 0.5)")
+    p.add_argument("--hold", type=float, default=4.0, help="s to hold each step (default 4)")
+    p.add_argument("--doublet", action="store_true", help="fly doublets (+a, -a, 0) not steps")
+    p.add_argument("--repeats", type=int, default=1, help="experiments per axis (default 1)")
+    p.add_argument("--delay-max", type=float, default=0.5, help="delay search bound [s]")
+    p.add_argument("--dt", type=float, default=0.02, help="fit sample interval [s]")
+    p.add_argument(
+        "--window",
+        type=float,
+        nargs=2,
+        metavar=("START", "END"),
+        help="ULog only: seconds since the start of the log to use",
+    )
+    p.add_argument("--record", type=Path, help="folder for the flight recording (steps.npz)")
+    return p
+
+
+def _parse_axes(text: str) -> str:
+    axes = text.strip().lower()
+    if not axes or any(a not in AXES for a in axes) or len(set(axes)) != len(axes):
+        raise ValueError(f"--axes must be distinct letters of 'ned', got {text!r}")
+    return "".join(a for a in AXES if a in axes)
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    """Run ``gcs identify``; returns the process exit code."""
+    try:
+        axes = _parse_axes(args.axes)
+        for name in ("amplitude", "hold", "delay_max", "dt"):
+            value = getattr(args, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {value}")
+        if args.repeats < 1:
+            raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+        if args.source is not None:
+            experiments = load_source(args.source, window=args.window)
+            source = str(args.source)
+        else:
+            from gcs import identify_flight
+
+            experiments, source = identify_flight.run(args, axes)
+        print(f"identify: {len(experiments)} experiment(s) from {source}")
+        fits = fit_experiments(
+            experiments, axes, structure=args.structure, dt=args.dt, delay_max=args.delay_max
+        )
+        print(fit_table(fits))
+        text = model_toml(fits, source=source)
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(out)
+        print(f"identify: model written to {out}")
+        return 0
+    except (IdentifyError, ValueError, OSError) as exc:
+        print(f"gcs identify: error: {exc}", file=sys.stderr)
+        return 2
+
+
+# ----------------------------------------------------------------------------------- internals
+
+
+def _columns(path: Path, data: dict, topic: str, fields: Sequence[str]) -> np.ndarray:
+    missing = [f for f in fields if f not in data[topic]]
+    if missing:
+        raise IdentifyError(f"{path}: topic {topic} has no field(s) {', '.join(missing)}")
+    return np.column_stack([data[topic][f].astype(float) for f in fields])
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [a, b) where ``mask`` is True."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def _trial_array(trial: object, t_key: str, pos_key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t, pos) arrays of a stored trial, tolerant of attribute or mapping access."""
+    get = trial.get if isinstance(trial, dict) else lambda k: getattr(trial, k, None)
+    t, pos = get(t_key), get(pos_key)
+    if t is None or pos is None:
+        return np.zeros(0), np.zeros((0, 3))
+    return np.asarray(t, dtype=float), np.asarray(pos, dtype=float)
+
+
+def _dump_fits(fits: dict[str, idf.TransferFunctionFit]) -> str:
+    """JSON of the fits (for logs)."""
+    return json.dumps(
+        {
+            k: {"num": f.num, "den": f.den, "delay": f.delay, "nrmse": f.nrmse, "vaf": f.vaf}
+            for k, f in fits.items()
+        }
+    )
