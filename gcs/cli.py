@@ -1,24 +1,227 @@
-"""Command line entry point: ``gcs`` (and ``python -m gcs``)."""
+"""Command line entry point: ``gcs`` (and ``python -m gcs``).
+
+  gcs fly [--config FILE] [--out DIR] [--sim] [--trials N] [--resume DIR]
+          [--land-between-trials] [--set KEY=VALUE ...]
+  gcs config show [--config FILE] [--set KEY=VALUE ...]
+
+`gcs fly` flies a learning campaign headless and prints one line per trial (j, e_pos,
+e_pos_j/e_pos_0, change, update time, status) and the final table. `--trials N` is the total
+number of trials of the campaign: with `--resume DIR` the remaining ones are flown. Ctrl-C (or
+SIGTERM) ends the running trial, lands, disarms and keeps every completed trial.
+Exit codes: 0 campaign flown, 1 error, 2 bad configuration, 3 some trial aborted,
+130 interrupted.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
+import logging
+import signal
 import sys
 
+__all__ = ["build_parser", "main"]
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gcs", description=__doc__)
+
+def build_parser(extras: bool = True) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gcs", description="Ground control station for K-ILC learning campaigns on PX4."
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", required=True)
-    fly = sub.add_parser("fly", help="fly a learning campaign")
-    fly.add_argument("--sim", action="store_true", help="fly the embedded simulated vehicle")
-    fly.add_argument("--trials", type=int, default=3)
+
+    fly = sub.add_parser("fly", help="fly a learning campaign (headless)")
+    add_fly_arguments(fly)
+
+    config = sub.add_parser("config", help="configuration")
+    config_sub = config.add_subparsers(dest="config_command", required=True)
+    show = config_sub.add_parser("show", help="print the effective configuration (TOML)")
+    show.add_argument("--config", metavar="FILE", help="TOML configuration file")
+    show.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one key, e.g. learner.sigma=0.2",
+    )
+    for name in EXTRA_COMMANDS if extras else ():
+        add = _extra(name, "add_{}_parser")
+        if add is not None:
+            add(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    print(f"gcs {args.command}: the campaign engine is not built yet", file=sys.stderr)
+EXTRA_COMMANDS = ("tui", "identify", "report", "study")
+"""Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
+`run_<name>(args) -> int`; a module that is not installed is simply not offered."""
+
+
+def _extra(name: str, pattern: str):
+    import importlib
+
+    try:
+        module = importlib.import_module(f"gcs.{name}")
+    except ImportError:
+        return None
+    return getattr(module, pattern.format(name), None)
+
+
+def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    """The options `gcs fly` and `gcs tui` share."""
+    p.add_argument("--config", metavar="FILE", help="TOML configuration file")
+    p.add_argument("--out", metavar="DIR", help="session root folder (default: session.root)")
+    p.add_argument(
+        "--sim",
+        action="store_true",
+        help="fly the embedded simulated vehicle (mockpx4 on free loopback ports)",
+    )
+    p.add_argument(
+        "--trials", type=int, default=3, metavar="N", help="trials of the campaign (default 3)"
+    )
+    p.add_argument("--resume", metavar="DIR", help="continue the campaign recorded in DIR")
+    p.add_argument(
+        "--land-between-trials",
+        action="store_true",
+        help="fly each trial as a full take-off-to-landing mission",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one configuration key, e.g. trajectory.omega=0.8",
+    )
+    p.add_argument(
+        "--sim-fault",
+        dest="sim_faults",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help=argparse.SUPPRESS,
+    )
+    p.add_argument("--sim-log", metavar="FILE", help=argparse.SUPPRESS)
+
+
+def fly_options(args: argparse.Namespace):
+    from gcs.runner import FlyOptions, parse_overrides
+
+    if args.trials < 1:
+        raise ValueError(f"--trials: must be >= 1, got {args.trials}")
+    return FlyOptions(
+        config=args.config,
+        out=args.out,
+        sim=args.sim,
+        trials=args.trials,
+        resume=args.resume,
+        land_between_trials=args.land_between_trials,
+        overrides=parse_overrides(args.overrides),
+        sim_faults=tuple(args.sim_faults),
+        sim_log=args.sim_log,
+    )
+
+
+async def fly(args: argparse.Namespace) -> int:
+    from gcs.campaign import CampaignError, final_table
+    from gcs.runner import open_campaign
+
+    options = fly_options(args)
+    interrupted = False
+    async with open_campaign(options) as campaign:
+        loop = asyncio.get_running_loop()
+
+        def stop() -> None:
+            nonlocal interrupted
+            interrupted = True
+            campaign.request_stop()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, stop)
+
+        def show(event) -> None:
+            if event.kind == "trial_result":
+                print(event.message, flush=True)
+            elif event.level != "info" or event.kind in ("campaign", "preflight"):
+                print(f"[{event.level}] {event.message}", file=sys.stderr, flush=True)
+            elif args.verbose and event.kind in ("phase", "gate", "link", "vehicle"):
+                print(f"[{event.kind}] {event.message}", file=sys.stderr, flush=True)
+
+        campaign.events.add_listener(show)
+        if campaign.session is not None:
+            print(f"session: {campaign.session.path}", flush=True)
+        if campaign.next_j >= campaign.n_trials:
+            print(f"all {campaign.n_trials} trials already flown", flush=True)
+            return 0
+        try:
+            if not interrupted:
+                await campaign.connect()
+            if not interrupted:
+                await campaign.run()
+        except CampaignError as exc:
+            if not interrupted:
+                print(f"error: {exc}", file=sys.stderr, flush=True)
+                return 1
+        finally:
+            if campaign.results:
+                print("", flush=True)
+                print(final_table(campaign.results), flush=True)
+    if interrupted:
+        return 130
+    if any(not r.ok for r in campaign.results):
+        return 3
     return 0
+
+
+def config_show(args: argparse.Namespace) -> int:
+    from gcs.runner import FlyOptions, load_effective_config, parse_overrides
+    from mission.config import config_to_toml
+
+    cfg = load_effective_config(
+        FlyOptions(config=args.config, overrides=parse_overrides(args.overrides))
+    )
+    print(config_to_toml(cfg), end="")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    core = bool(argv) and argv[0] in ("fly", "config")  # no need to import the other commands
+    args = build_parser(extras=not core).parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if args.verbose < 2:
+        logging.getLogger("gcs.events").setLevel(logging.WARNING + 10)
+    from mission.config import ConfigError
+
+    try:
+        if args.command == "fly":
+            return asyncio.run(fly(args))
+        if args.command == "config":
+            return config_show(args)
+        run = _extra(args.command, "run_{}")
+        if run is not None:
+            return int(run(args) or 0)
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        from gcs.simproc import SimError
+
+        if isinstance(exc, SimError):
+            print(f"simulator error: {exc}", file=sys.stderr)
+            return 1
+        raise
+    return 1
 
 
 if __name__ == "__main__":

@@ -1,0 +1,141 @@
+"""From command-line options to a ready `Campaign` (shared by `gcs fly` and `gcs tui`).
+
+`open_campaign(options)` validates the whole configuration and the first setpoint series, starts
+the embedded simulator for `--sim`, creates (or reopens for `--resume`) the session folder, and
+on exit shuts the campaign down (land, disarm, summary) and stops the simulator, whatever
+happened in between.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import tomllib
+from collections.abc import AsyncIterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcs.campaign import Campaign
+from gcs.simproc import SimProcess
+
+__all__ = ["FlyOptions", "load_effective_config", "open_campaign", "parse_overrides"]
+
+
+@dataclass
+class FlyOptions:
+    """What `gcs fly` / `gcs tui` were asked to do."""
+
+    config: str | None = None  # TOML file
+    out: str | None = None  # session root (default: session.root of the config)
+    sim: bool = False
+    trials: int = 3  # total trials of the campaign (a resumed one flies the rest)
+    resume: str | None = None  # session folder to continue
+    land_between_trials: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)  # dotted key -> value
+    sim_faults: Sequence[str] = ()  # `mockpx4 --fault` specs (tests, demos)
+    sim_log: str | None = None  # where the simulator's log goes
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """`["learner.sigma=0.2", "trajectory.axes=\\"ned\\""]` -> {"learner.sigma": 0.2, ...}.
+
+    Values are TOML values; a bare word that is not valid TOML is taken as a string."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        out[key] = value
+    return out
+
+
+def read_text(path: str | Path, what: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"{what}: cannot read {str(path)!r}: {exc.strerror}") from None
+
+
+def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None):
+    """The validated configuration (user file, or the resumed session's, plus overrides).
+
+    Raises `mission.config.ConfigError` naming the key, or ValueError for unreadable files."""
+    from mission.config import load_config
+
+    text = None
+    if options.resume:
+        from gcs.session import Session
+
+        text = Session.open(options.resume).config_text()
+    elif options.config:
+        text = read_text(options.config, "--config")
+    overrides = dict(options.overrides)
+    if extra:
+        for table, values in extra.items():
+            for key, value in values.items():
+                overrides[f"{table}.{key}"] = value
+    return load_config(text, overrides)
+
+
+def _side_texts(cfg) -> tuple[str | None, str | None]:
+    csv_text = None
+    if cfg.trajectory.shape == "csv":
+        csv_text = read_text(cfg.trajectory.file, "trajectory.file")
+    model_text = read_text(cfg.model.file, "model.file") if cfg.model.file else None
+    return csv_text, model_text
+
+
+@contextlib.asynccontextmanager
+async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
+    """A validated, connected-to-nothing-yet campaign; shut down and cleaned up on exit."""
+    from mission.config import config_to_dict
+
+    cfg = load_effective_config(options)  # everything validated before anything starts
+    csv_text, model_text = _side_texts(cfg)
+    Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)  # dry run
+    sim = None
+    try:
+        if options.sim:
+            sim = SimProcess(
+                config_to_dict(cfg)["sim"], faults=options.sim_faults, log_path=options.sim_log,
+                mocap_key=cfg.mocap.key,
+            )  # fmt: skip
+            endpoints = await sim.start()
+            cfg = load_effective_config(options, endpoints.config_overrides())
+        session = _open_session(options, cfg, model_text)
+        campaign = Campaign(
+            cfg, session=session, n_trials=options.trials,
+            land_between_trials=options.land_between_trials, csv_text=csv_text,
+            model_text=model_text,
+        )  # fmt: skip
+        campaign.sim = sim
+        if session is not None and options.resume:
+            campaign.events.emit(
+                "campaign",
+                f"resuming {session.path}: {len(campaign.results)} trial(s) done, "
+                f"next j={campaign.next_j}",
+            )
+        try:
+            yield campaign
+        finally:
+            await campaign.shutdown()
+    finally:
+        if sim is not None:
+            await sim.stop()
+
+
+def _open_session(options: FlyOptions, cfg, model_text: str | None):
+    from gcs.session import Session
+    from mission.config import config_to_toml
+    from mission.model_file import default_model, model_to_toml
+
+    if options.resume:
+        return Session.open(options.resume)
+    root = options.out or cfg.session.root
+    model_toml = model_text if model_text is not None else model_to_toml(default_model())
+    return Session.create(root, config_to_toml(cfg), model_toml)

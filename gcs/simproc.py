@@ -1,0 +1,239 @@
+"""The embedded simulated vehicle: `mockpx4` as a child process on free loopback ports.
+
+`SimProcess.start()` launches `python -m tools.mockpx4` with MAVLink sent to a free UDP port
+(the GCS listens there with ``udpin://127.0.0.1:PORT``) and its Zenoh session listening on a
+free TCP port, waits for its ``mockpx4 ready ...`` line, and reports the URL, endpoint and key
+the GCS must use. `stop()` ends it (SIGINT, then SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+__all__ = ["SimEndpoints", "SimError", "SimProcess", "free_tcp_port", "free_udp_port"]
+
+
+class SimError(RuntimeError):
+    """The simulated vehicle could not be started or ended unexpectedly."""
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port that was free a moment ago on `host`."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago on `host`."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@dataclass(frozen=True)
+class SimEndpoints:
+    """Where the GCS reaches the running simulator."""
+
+    mavlink_url: str  # MAVSDK connection URL, e.g. "udpin://127.0.0.1:40123"
+    zenoh_endpoint: str  # e.g. "tcp/127.0.0.1:40124"
+    mocap_key: str  # e.g. "mocap/vehicle/pose"
+    control_key: str  # sibling "control" key taking JSON fault commands
+
+    def config_overrides(self) -> dict[str, dict[str, Any]]:
+        """Overrides for `mission.config.load_config` that point the GCS at this simulator."""
+        return {
+            "vehicle": {"url": self.mavlink_url},
+            "mocap": {
+                "endpoints": [self.zenoh_endpoint],
+                "key": self.mocap_key,
+                "format": "ros2-posestamped",
+                "frame": "enu",
+            },
+        }
+
+
+def sim_config_toml(sim: Mapping[str, Any]) -> str:
+    """The `mockpx4 --config` TOML for the GCS's `[sim]` table (a plain dict).
+
+    `[sim] vehicle, wind_ned, turbulence, mocap_noise_m, mocap_noise_deg` map to the mock's
+    `[vehicle] preset`, `[wind] steady_ned / turbulence` and `[mocap] noise_m / noise_deg`.
+    Keys the mock does not know are left out; `seed` goes on the command line.
+    """
+    doc: dict[str, Any] = {}
+    if "vehicle" in sim:
+        doc["vehicle"] = {"preset": str(sim["vehicle"])}
+    wind: dict[str, Any] = {}
+    if "wind_ned" in sim:
+        wind["steady_ned"] = [float(x) for x in sim["wind_ned"]]
+    if "turbulence" in sim:
+        turb = sim["turbulence"]
+        wind["turbulence"] = turb if isinstance(turb, str) else float(turb)
+    if wind:
+        doc["wind"] = wind
+    mocap: dict[str, Any] = {}
+    if "mocap_noise_m" in sim:
+        mocap["noise_m"] = float(sim["mocap_noise_m"])
+    if "mocap_noise_deg" in sim:
+        mocap["noise_deg"] = float(sim["mocap_noise_deg"])
+    if mocap:
+        doc["mocap"] = mocap
+    if sim.get("params"):
+        doc["params"] = dict(sim["params"])
+    return tomli_w.dumps(doc)
+
+
+class SimProcess:
+    """`mockpx4` as a child process (an async context manager).
+
+    `sim` is the `[sim]` table as a plain dict; `faults` are `--fault SPEC` strings;
+    `log_path` receives the mock's stderr (a temporary file when None).
+    """
+
+    def __init__(
+        self,
+        sim: Mapping[str, Any] | None = None,
+        *,
+        faults: Sequence[str] = (),
+        mocap_key: str = "mocap/vehicle/pose",
+        mocap_rate_hz: float | None = None,
+        log_path: str | Path | None = None,
+        ready_timeout_s: float = 30.0,
+        python: str = sys.executable,
+    ):
+        self.sim = dict(sim or {})
+        self.faults = list(faults)
+        self.mocap_key = mocap_key
+        self.mocap_rate_hz = mocap_rate_hz
+        self.log_path = Path(log_path) if log_path else None
+        self.ready_timeout_s = ready_timeout_s
+        self.python = python
+        self.endpoints: SimEndpoints | None = None
+        self.ready_line = ""
+        self._proc: asyncio.subprocess.Process | None = None
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._stdout_task: asyncio.Task | None = None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self._proc is None else self._proc.returncode
+
+    async def start(self) -> SimEndpoints:
+        self._tmp = tempfile.TemporaryDirectory(prefix="gcs-sim-")
+        tmp = Path(self._tmp.name)
+        cfg_path = tmp / "mockpx4.toml"
+        cfg_path.write_text(sim_config_toml(self.sim))
+        log_path = self.log_path or (tmp / "mockpx4.log")
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        udp = free_udp_port()
+        tcp = free_tcp_port()
+        endpoint = f"tcp/127.0.0.1:{tcp}"
+        args = [
+            self.python, "-m", "tools.mockpx4",
+            "--mavlink-out", f"127.0.0.1:{udp}",
+            "--zenoh-listen", endpoint,
+            "--mocap-key", self.mocap_key,
+            "--config", str(cfg_path),
+        ]  # fmt: skip
+        if "seed" in self.sim:
+            args += ["--seed", str(int(self.sim["seed"]))]
+        if self.mocap_rate_hz is not None:
+            args += ["--mocap-rate", str(float(self.mocap_rate_hz))]
+        for fault in self.faults:
+            args += ["--fault", fault]
+        self._log_file = open(log_path, "ab")  # noqa: SIM115 (closed in stop())
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self._proc = await asyncio.create_subprocess_exec(
+            *args, stdout=asyncio.subprocess.PIPE, stderr=self._log_file,
+            stdin=asyncio.subprocess.DEVNULL, env=env, start_new_session=True,
+        )  # fmt: skip
+        try:
+            line = await asyncio.wait_for(self._wait_ready(), self.ready_timeout_s)
+        except (TimeoutError, SimError) as exc:
+            if self._proc.returncode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    self._proc.kill()
+                await self._proc.wait()
+            self._log_file.flush()
+            tail = _tail(log_path)
+            await self.stop()
+            why = "did not report ready" if isinstance(exc, TimeoutError) else str(exc)
+            raise SimError(f"mockpx4 {why} (log {log_path}):\n{tail}") from exc
+        self.ready_line = line
+        fields = dict(part.split("=", 1) for part in line.split()[2:] if "=" in part)
+        key = fields.get("key", self.mocap_key)
+        control = key.rsplit("/", 1)[0] + "/control" if "/" in key else "control"
+        self.endpoints = SimEndpoints(
+            mavlink_url=f"udpin://127.0.0.1:{udp}",
+            zenoh_endpoint=fields.get("zenoh", endpoint),
+            mocap_key=key,
+            control_key=control,
+        )
+        self._stdout_task = asyncio.create_task(self._drain_stdout())
+        return self.endpoints
+
+    async def _wait_ready(self) -> str:
+        assert self._proc is not None and self._proc.stdout is not None
+        while True:
+            raw = await self._proc.stdout.readline()
+            if not raw:
+                raise SimError(f"exited with code {await self._proc.wait()} before ready")
+            line = raw.decode(errors="replace").strip()
+            if line.startswith("mockpx4 ready"):
+                return line
+
+    async def _drain_stdout(self) -> None:
+        assert self._proc is not None and self._proc.stdout is not None
+        with contextlib.suppress(Exception):
+            while await self._proc.stdout.readline():
+                pass
+
+    async def stop(self, grace_s: float = 5.0) -> int | None:
+        """End the process (SIGINT, then SIGKILL after `grace_s`); returns its exit code."""
+        proc = self._proc
+        if proc is not None and proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), grace_s)
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                await proc.wait()
+        if self._stdout_task is not None:
+            self._stdout_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._stdout_task
+            self._stdout_task = None
+        if getattr(self, "_log_file", None) is not None:
+            self._log_file.close()
+            self._log_file = None
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+        return None if proc is None else proc.returncode
+
+    async def __aenter__(self) -> SimEndpoints:
+        return await self.start()
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+
+def _tail(path: Path, n: int = 20) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""

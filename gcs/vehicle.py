@@ -1,0 +1,407 @@
+"""The MAVSDK 4 adapter: one PX4 vehicle over MAVLink (connect, health, parameters, actions,
+offboard setpoints, telemetry, external-vision forwarding).
+
+Everything here speaks NED metres and seconds; degrees appear only where MAVSDK asks for them
+(yaw of offboard setpoints). The adapter holds no flight logic: the campaign engine decides.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mocap import (
+    AngularVelocityBody,
+    Covariance,
+    MocapAsync,
+    Odometry,
+    PositionBody,
+    Quaternion,
+    SpeedBody,
+)
+from mavsdk.asyncio.plugins.offboard import (
+    OffboardAsync,
+    OffboardError,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Vehicle", "VehicleError", "VehicleStatus"]
+
+
+class VehicleError(RuntimeError):
+    """A vehicle operation failed; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the GCS knows about the vehicle (a snapshot; replaced, never mutated).
+
+    `position`/`velocity` are the autopilot's own estimate (LOCAL_POSITION_NED), NED m and m/s,
+    shape (3,), NaN until the first message. `t_position` is the monotonic receive time [s].
+    """
+
+    connected: bool = False
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"
+    landed_state: str = "UNKNOWN"
+    position: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    velocity: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    t_position: float = math.nan
+    battery_percent: float = math.nan
+    battery_voltage: float = math.nan
+    health_all_ok: bool = False
+    health: dict[str, bool] = field(default_factory=dict)
+    last_status_text: str = ""
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state == "ON_GROUND"
+
+
+_HEALTH_FIELDS = (
+    "is_gyrometer_calibration_ok",
+    "is_accelerometer_calibration_ok",
+    "is_magnetometer_calibration_ok",
+    "is_local_position_ok",
+    "is_global_position_ok",
+    "is_home_position_ok",
+    "is_armable",
+)
+
+Listener = Callable[[str, Any], None]
+
+
+class Vehicle:
+    """One autopilot reached through MAVSDK 4.
+
+    Listeners registered with `add_listener(cb)` are called on the event loop as
+    `cb(kind, value)` with kind in {"connected", "armed", "flight_mode", "landed_state",
+    "status_text"} whenever that value changes.
+
+    `yaw_deg` is the heading held by every offboard setpoint (degrees, NED, 0 = north).
+    """
+
+    def __init__(self, url: str, *, yaw_deg: float = 0.0, telemetry_rate_hz: float = 50.0):
+        self.url = url
+        self.yaw_deg = float(yaw_deg)
+        self.telemetry_rate_hz = float(telemetry_rate_hz)
+        self.status = VehicleStatus()
+        self._mavsdk: Mavsdk | None = None
+        self._system = None
+        self._action: ActionAsync | None = None
+        self._offboard: OffboardAsync | None = None
+        self._telemetry: TelemetryAsync | None = None
+        self._mocap: MocapAsync | None = None
+        self._param: ParamAsync | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._listeners: list[Listener] = []
+        self._forward_latest: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._forward_wake = asyncio.Event()
+        self._forward_task: asyncio.Task | None = None
+        self.forwarded = 0
+        self.forward_errors = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def connect(self, timeout_s: float = 20.0) -> None:
+        """Open the MAVLink connection and wait for an autopilot (raises VehicleError)."""
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except MavsdkError as exc:
+            raise VehicleError(f"cannot open MAVLink connection {self.url!r}: {exc}") from exc
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise VehicleError(
+                f"no autopilot heard on {self.url!r} within {timeout_s:.0f} s "
+                "(is PX4 running and sending to this port?)"
+            )
+        self._system = system
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._telemetry = TelemetryAsync(system)
+        self._mocap = MocapAsync(system)
+        self._param = ParamAsync(system)
+        self._set(connected=True)
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
+        self._start_streams()
+
+    async def close(self) -> None:
+        """Stop telemetry tasks and release MAVSDK (safe to call twice)."""
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        self._forward_task = None
+        for plugin in (self._offboard, self._mocap, self._action, self._telemetry, self._param):
+            if plugin is not None:
+                with contextlib.suppress(Exception):
+                    plugin.destroy()
+        self._offboard = self._mocap = self._action = self._telemetry = self._param = None
+        if self._mavsdk is not None:
+            with contextlib.suppress(Exception):
+                self._mavsdk.destroy()
+            self._mavsdk = None
+        self._set(connected=False)
+
+    def add_listener(self, cb: Listener) -> None:
+        self._listeners.append(cb)
+
+    # ------------------------------------------------------------------ telemetry
+    def _set(self, **changes: Any) -> None:
+        old = self.status
+        self.status = replace(old, **changes)
+        watched = ("connected", "armed", "flight_mode", "landed_state", "last_status_text")
+        for key, value in changes.items():
+            if key in watched and getattr(old, key) != value:
+                kind = "status_text" if key == "last_status_text" else key
+                for cb in list(self._listeners):
+                    try:
+                        cb(kind, value)
+                    except Exception:  # a view must never break telemetry
+                        log.exception("vehicle listener failed")
+
+    def _start_streams(self) -> None:
+        tel = self._telemetry
+        assert tel is not None and self._system is not None
+
+        def pv(msg):
+            p, v = msg.position, msg.velocity
+            self._set(
+                position=(p.north_m, p.east_m, p.down_m),
+                velocity=(v.north_m_s, v.east_m_s, v.down_m_s),
+                t_position=time.monotonic(),
+            )
+
+        def health(msg):
+            self._set(health={name: bool(getattr(msg, name)) for name in _HEALTH_FIELDS})
+
+        def battery(msg):
+            self._set(battery_percent=float(msg.remaining_percent), battery_voltage=msg.voltage_v)
+
+        streams = [
+            (tel.subscribe_position_velocity_ned, pv),
+            (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
+            (tel.subscribe_flight_mode, lambda m: self._set(flight_mode=m.name)),
+            (tel.subscribe_landed_state, lambda m: self._set(landed_state=m.name)),
+            (tel.subscribe_health, health),
+            (tel.subscribe_health_all_ok, lambda m: self._set(health_all_ok=bool(m))),
+            (tel.subscribe_battery, battery),
+            (tel.subscribe_status_text, lambda m: self._set(last_status_text=str(m.text))),
+            (self._system.is_connected_state, lambda m: self._set(connected=bool(m))),
+        ]
+        for subscribe, handle in streams:
+            self._tasks.append(asyncio.create_task(self._pump_stream(subscribe, handle)))
+        self._forward_task = asyncio.create_task(self._forward_loop())
+        self._tasks.append(self._forward_task)
+
+    @staticmethod
+    async def _pump_stream(subscribe, handle) -> None:
+        try:
+            async for msg in subscribe():
+                try:
+                    handle(msg)
+                except Exception:
+                    log.exception("telemetry handler failed")
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("telemetry stream ended")
+
+    async def wait_for(
+        self,
+        predicate: Callable[[VehicleStatus], bool],
+        timeout_s: float,
+        what: str,
+        poll_s: float = 0.05,
+    ) -> VehicleStatus:
+        """Wait until `predicate(status)` holds; VehicleError naming `what` on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status
+            if predicate(status):
+                return status
+            if time.monotonic() > deadline:
+                raise VehicleError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+            await asyncio.sleep(poll_s)
+
+    async def refresh_flight_mode(self) -> str:
+        """Read the cached flight mode (subscriptions only report changes after connect)."""
+        assert self._telemetry is not None
+        mode = await self._telemetry.flight_mode()
+        landed = await self._telemetry.landed_state()
+        armed = await self._telemetry.armed()
+        self._set(flight_mode=mode.name, landed_state=landed.name, armed=bool(armed))
+        return mode.name
+
+    # ------------------------------------------------------------------ parameters
+    async def set_param(self, name: str, value: float | int) -> None:
+        assert self._param is not None
+        try:
+            if isinstance(value, int) and not isinstance(value, bool):
+                await self._param.set_param_int(name, value)
+            else:
+                await self._param.set_param_float(name, float(value))
+        except MavsdkError as exc:
+            raise VehicleError(f"setting parameter {name}={value} failed: {exc}") from exc
+
+    async def get_param(self, name: str, kind: type = float) -> float | int:
+        assert self._param is not None
+        try:
+            if kind is int:
+                return await self._param.get_param_int(name)
+            return await self._param.get_param_float(name)
+        except MavsdkError as exc:
+            raise VehicleError(f"reading parameter {name} failed: {exc}") from exc
+
+    # ------------------------------------------------------------------ actions
+    async def _act(self, what: str, coro) -> None:
+        try:
+            await coro
+        except ActionError as exc:
+            raise VehicleError(f"{what} refused: {exc}") from exc
+        except MavsdkError as exc:
+            raise VehicleError(f"{what} failed: {exc}") from exc
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        assert self._action is not None
+        await self._act("set takeoff altitude", self._action.set_takeoff_altitude(altitude_m))
+
+    async def arm(self) -> None:
+        assert self._action is not None
+        await self._act("arm", self._action.arm())
+
+    async def disarm(self) -> None:
+        assert self._action is not None
+        await self._act("disarm", self._action.disarm())
+
+    async def takeoff(self) -> None:
+        assert self._action is not None
+        await self._act("takeoff", self._action.takeoff())
+
+    async def land(self) -> None:
+        assert self._action is not None
+        await self._act("land", self._action.land())
+
+    async def hold(self) -> None:
+        assert self._action is not None
+        await self._act("hold", self._action.hold())
+
+    async def kill(self) -> None:
+        """Motors off immediately, even in the air."""
+        assert self._action is not None
+        await self._act("kill", self._action.kill())
+
+    # ------------------------------------------------------------------ offboard
+    def _pos(self, pos: np.ndarray) -> PositionNedYaw:
+        return PositionNedYaw(float(pos[0]), float(pos[1]), float(pos[2]), self.yaw_deg)
+
+    async def set_position(self, pos: np.ndarray, vel: np.ndarray | None = None) -> None:
+        """Send one offboard setpoint: position (3,) NED m, optional velocity feed-forward (3,)."""
+        assert self._offboard is not None
+        try:
+            if vel is None:
+                await self._offboard.set_position_ned(self._pos(pos))
+            else:
+                v = VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), self.yaw_deg)
+                await self._offboard.set_position_velocity_ned(self._pos(pos), v)
+        except MavsdkError as exc:
+            raise VehicleError(f"offboard setpoint failed: {exc}") from exc
+
+    async def start_offboard(self, pos: np.ndarray) -> None:
+        """Set a first setpoint at `pos` and switch to offboard (raises VehicleError).
+
+        A real PX4 only accepts the switch once setpoints have streamed for about a second,
+        so the caller should already be streaming; this retries for up to 3 s.
+        """
+        assert self._offboard is not None
+        await self.set_position(pos)
+        last: Exception | None = None
+        for _ in range(6):
+            try:
+                await self._offboard.start()
+                return
+            except OffboardError as exc:
+                last = exc
+                await asyncio.sleep(0.5)
+                await self.set_position(pos)
+        raise VehicleError(f"switching to offboard refused: {last}")
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard for Hold."""
+        assert self._offboard is not None
+        try:
+            await self._offboard.stop()
+        except MavsdkError as exc:
+            raise VehicleError(f"leaving offboard failed: {exc}") from exc
+
+    async def offboard_active(self) -> bool:
+        assert self._offboard is not None
+        try:
+            return bool(await self._offboard.is_active())
+        except MavsdkError:
+            return False
+
+    # ------------------------------------------------------------------ external vision
+    def forward_pose(self, t: float, pos_ned: np.ndarray, q_ned_frd: np.ndarray) -> None:
+        """Queue one mocap pose for the vehicle (ODOMETRY, LOCAL_FRD, estimator VISION).
+
+        Called from the event loop for every mocap sample; a single forwarding task sends the
+        newest pose (older ones not yet sent are superseded, so it never falls behind).
+        `t` monotonic s, `pos_ned` (3,) m, `q_ned_frd` (4,) w x y z.
+        """
+        self._forward_latest = (t, pos_ned, q_ned_frd)
+        self._forward_wake.set()
+
+    async def _forward_loop(self) -> None:
+        nan = float("nan")
+        while True:
+            await self._forward_wake.wait()
+            self._forward_wake.clear()
+            item, self._forward_latest = self._forward_latest, None
+            if item is None or self._mocap is None:
+                continue
+            t, p, q = item
+            odom = Odometry(
+                time_usec=int(t * 1e6),
+                frame_id=Odometry.MavFrame.LOCAL_FRD,
+                position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
+                q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                speed_body=SpeedBody(nan, nan, nan),
+                angular_velocity_body=AngularVelocityBody(nan, nan, nan),
+                pose_covariance=Covariance([nan]),
+                velocity_covariance=Covariance([nan]),
+                reset_counter=0,
+                estimator_type=Odometry.MavEstimatorType.VISION,
+                quality_percent=100,
+            )
+            try:
+                await self._mocap.set_odometry(odom)
+                self.forwarded += 1
+            except MavsdkError as exc:
+                self.forward_errors += 1
+                if self.forward_errors in (1, 10, 100, 1000):
+                    log.warning(
+                        "forwarding mocap to the vehicle failed (%d): %s", self.forward_errors, exc
+                    )
