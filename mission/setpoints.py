@@ -1,0 +1,254 @@
+"""The offboard setpoint stream of a trial and the checks every setpoint passes before it is sent.
+
+`stream_series` turns the learner's series U_j (at f_ILC, on the learning axes) into NED position
+setpoints at the stream rate, optionally with velocity feed-forward (the reference's ILC-mode 2).
+
+Interpolation between ILC samples: piecewise linear by default. It is exact at the ILC samples,
+local (u(k) only moves the setpoints within one ILC period of t_k, so the causal structure the
+lifted model assumes is kept), never leaves the convex hull of neighbouring samples (no
+overshoot past the geofence or past `u_abs`), and bounds the step between setpoints by
+max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity (for feed-forward) is piecewise constant.
+`"pchip"` (shape-preserving cubic Hermite, scipy) is the smooth alternative: also local and
+without overshoot between monotone samples, with a continuous velocity feed-forward.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from mission.grid import IlcGrid
+
+FEEDFORWARD = ("none", "velocity")
+INTERPOLATION = ("linear", "pchip")
+
+
+class SetpointError(ValueError):
+    """A setpoint fails a check: `index` is its sample index (None for a lone setpoint)."""
+
+    def __init__(self, index: int | None, reason: str) -> None:
+        where = "setpoint" if index is None else f"setpoint {index}"
+        super().__init__(f"{where}: {reason}")
+        self.index = index
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)
+class SetpointSeries:
+    """Setpoints to stream: t (M,) [s] from the first setpoint (u(0) at t = 0), every
+    1 / rate_hz s; pos (M, 3) NED [m]; vel (M, 3) NED [m/s] feed-forward or None."""
+
+    t: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray | None
+    rate_hz: float
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """An axis-aligned box in NED: min, max (3,) [m], min < max on every axis."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        lo = np.asarray(self.min, dtype=float)
+        hi = np.asarray(self.max, dtype=float)
+        for name, v in (("min", lo), ("max", hi)):
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name}: expected 3 finite numbers (NED, m), got {v}")
+        if np.any(hi <= lo):
+            raise ValueError(f"max: must exceed min on every axis, got min {lo} max {hi}")
+        object.__setattr__(self, "min", tuple(float(x) for x in lo))
+        object.__setattr__(self, "max", tuple(float(x) for x in hi))
+
+    @classmethod
+    def from_config(cls, gf) -> Geofence:
+        """From a `GeofenceConfig` (or anything with `min` and `max`)."""
+        return cls(tuple(gf.min), tuple(gf.max))
+
+    def inner(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """The box shrunk by `margin` [m] on every side: (lo (3,), hi (3,))."""
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin: must be >= 0 [m], got {margin!r}")
+        lo = np.asarray(self.min) + margin
+        hi = np.asarray(self.max) - margin
+        if np.any(hi < lo):
+            raise ValueError(f"margin: {margin} m leaves nothing of the geofence")
+        return lo, hi
+
+    def contains(self, pos: Sequence[float], margin: float = 0.0) -> bool:
+        """Whether the NED point `pos` (3,) lies inside the box shrunk by `margin`."""
+        lo, hi = self.inner(margin)
+        p = np.asarray(pos, dtype=float)
+        return bool(np.all(np.isfinite(p)) and np.all(p >= lo) and np.all(p <= hi))
+
+
+def stream_series(
+    grid: IlcGrid,
+    U: np.ndarray,
+    rate_hz: float = 50.0,
+    feedforward: str = "none",
+    interpolation: str = "linear",
+) -> SetpointSeries:
+    """NED setpoints at `rate_hz` from the series U (N, ny) of the learning axes at `grid.t_u`.
+
+    The other axes follow the desired path (`grid.full_setpoints`). The stream runs from t = 0
+    (u(0)) to the first tick at or after t_u[N-1], holding the last sample after it. With
+    `feedforward="velocity"` the velocity is the time derivative of the interpolated series
+    (zero after the end); with "none" `vel` is None.
+    """
+    if feedforward not in FEEDFORWARD:
+        raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
+    if interpolation not in INTERPOLATION:
+        raise ValueError(f"interpolation: must be one of {INTERPOLATION}, got {interpolation!r}")
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz: must be > 0 [Hz], got {rate_hz!r}")
+    full = grid.full_setpoints(U)  # (N, 3) at t_u, checked
+    t_u = grid.t_u
+    t_end = float(t_u[-1])
+    m = int(np.ceil(t_end * rate_hz - 1e-9)) + 1
+    t = np.arange(m) / rate_hz
+    after = t > t_end
+    vel = None
+    if interpolation == "linear":
+        pos = np.stack([np.interp(t, t_u, full[:, i]) for i in range(3)], axis=1)
+        if feedforward == "velocity":
+            slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
+            # segment of each tick (a tick on a knot belongs to the segment after it)
+            k = np.clip(np.floor(t / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
+            vel = slopes[k]
+    else:
+        spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
+        tc = np.minimum(t, t_end)
+        pos = spline(tc)
+        if feedforward == "velocity":
+            vel = spline.derivative()(tc)
+    if vel is not None:
+        vel[after] = 0.0
+    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz))
+
+
+def check_setpoint(
+    prev: Sequence[float] | None,
+    pos: Sequence[float],
+    geofence: Geofence,
+    margin: float,
+    max_step: float,
+    vel: Sequence[float] | None = None,
+    max_speed: float | None = None,
+    index: int | None = None,
+) -> None:
+    """SetpointError (naming `index` and why) unless the NED setpoint `pos` (3,) [m] is finite,
+    inside `geofence` minus `margin` [m], within `max_step` [m] of `prev` (skipped when None),
+    and its feed-forward `vel` (3,) [m/s], if any, finite and at most `max_speed`."""
+    p = np.asarray(pos, dtype=float).reshape(1, 3)
+    pr = None if prev is None else np.asarray(prev, dtype=float).reshape(1, 3)
+    v = None if vel is None else np.asarray(vel, dtype=float).reshape(1, 3)
+    bad = _first_failure(p, v, pr, geofence, margin, max_step, max_speed)
+    if bad is not None:
+        raise SetpointError(index, bad[1])
+
+
+def check_series(
+    series: SetpointSeries,
+    geofence: Geofence,
+    margin: float,
+    max_step: float,
+    max_speed: float | None = None,
+    start: Sequence[float] | None = None,
+) -> None:
+    """Check every setpoint of `series` (see `check_setpoint`); the step bound applies between
+    consecutive setpoints and, if `start` (3,) NED [m] is given, from `start` to the first.
+    Raises SetpointError for the first failing setpoint."""
+    prev0 = None if start is None else np.asarray(start, dtype=float).reshape(1, 3)
+    bad = _first_failure(
+        np.asarray(series.pos, dtype=float),
+        None if series.vel is None else np.asarray(series.vel, dtype=float),
+        prev0,
+        geofence,
+        margin,
+        max_step,
+        max_speed,
+        consecutive=True,
+    )
+    if bad is not None:
+        raise SetpointError(*bad)
+
+
+def _first_failure(
+    pos: np.ndarray,
+    vel: np.ndarray | None,
+    prev: np.ndarray | None,
+    geofence: Geofence,
+    margin: float,
+    max_step: float,
+    max_speed: float | None,
+    consecutive: bool = False,
+) -> tuple[int, str] | None:
+    """The first (index, reason) failing a check, or None. pos (M, 3); vel (M, 3) or None;
+    prev (1, 3) or None: the setpoint before pos[0]; with `consecutive`, pos[i-1] precedes
+    pos[i]."""
+    if not (np.isfinite(max_step) and max_step > 0):
+        raise ValueError(f"max_step: must be > 0 [m], got {max_step!r}")
+    if max_speed is not None and not (np.isfinite(max_speed) and max_speed > 0):
+        raise ValueError(f"max_speed: must be > 0 [m/s], got {max_speed!r}")
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"pos: expected shape (M, 3), got {pos.shape}")
+    if vel is not None and vel.shape != pos.shape:
+        raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
+    lo, hi = geofence.inner(margin)
+    m = pos.shape[0]
+    failures: list[tuple[np.ndarray, object]] = []
+
+    finite = np.all(np.isfinite(pos), axis=1)
+    failures.append((~finite, lambda i: f"position {pos[i].tolist()} is not finite"))
+
+    def fence_reason(i: int) -> str:
+        for ax, name in enumerate("ned"):
+            if not lo[ax] <= pos[i, ax] <= hi[ax]:
+                return (
+                    f"{name} = {pos[i, ax]:.3f} m is outside the geofence minus margin "
+                    f"[{lo[ax]:.3f}, {hi[ax]:.3f}] m"
+                )
+        return "outside the geofence"
+
+    with np.errstate(invalid="ignore"):
+        outside = finite & ~np.all((pos >= lo) & (pos <= hi), axis=1)
+    failures.append((outside, fence_reason))
+
+    before = np.full((m, 3), np.nan)
+    if consecutive and m > 1:
+        before[1:] = pos[:-1]
+    if prev is not None:
+        before[0] = prev[0]
+    with np.errstate(invalid="ignore"):
+        step = np.linalg.norm(pos - before, axis=1)
+        too_far = finite & (step > max_step)
+    failures.append(
+        (too_far, lambda i: f"step of {step[i]:.4f} m from the previous setpoint > {max_step} m")
+    )
+    if vel is not None:
+        vfinite = np.all(np.isfinite(vel), axis=1)
+        failures.append((~vfinite, lambda i: f"velocity {vel[i].tolist()} is not finite"))
+        if max_speed is not None:
+            speed = np.linalg.norm(vel, axis=1)
+            with np.errstate(invalid="ignore"):
+                fast = vfinite & (speed > max_speed)
+            failures.append(
+                (fast, lambda i: f"velocity feed-forward {speed[i]:.3f} m/s > {max_speed} m/s")
+            )
+    first = None
+    for mask, reason in failures:
+        idx = np.flatnonzero(mask)
+        if idx.size and (first is None or idx[0] < first[0]):
+            first = (int(idx[0]), reason)
+    if first is None:
+        return None
+    return first[0], first[1](first[0])
