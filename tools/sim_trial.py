@@ -1,0 +1,304 @@
+"""Learning trials flown in-process on the simulated vehicle, faster than real time.
+
+The same pieces as a `gcs fly` trial, without MAVLink: the mission's trajectory, ILC grid,
+setpoint interpolation and checks, initial-state gate and resampling, and the configured learner,
+on the physics + PX4-like controller core of `tools.sim` (the plant inside `mockpx4`). Setpoints
+are applied at the configured stream rate; "mocap" is sampled at the configured mocap rate with
+the simulator's noise model. Nothing here reads clocks or files: time is simulated time.
+
+`SimRig` holds one vehicle (taken off once, hovering between trials as `gcs fly` does by default)
+and flies one trial with `fly`; `Campaign` is the learning loop over trials (update with the
+learner after each trial, optional initial-state correction and initial offsets), reporting each
+trial to a callback so the caller can store it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from learner import metrics
+from mission.config import Config
+from mission.gate import InitialStateGate
+from mission.grid import IlcGrid, resample
+from mission.setpoints import Geofence, SetpointError, check_series, stream_series
+from tools.sim import SimConfig, Simulator
+
+TAKEOFF_TIMEOUT_S = 30.0
+"""Longest simulated time to reach the hover point after take-off [s]."""
+TAIL_S = 0.5
+"""Hold at the end point this long after the last setpoint, so y(N) is recorded [s]."""
+
+
+def sim_config(cfg: Config) -> SimConfig:
+    """The simulator configuration of a mission config's `[sim]` table."""
+    s = cfg.sim
+    return SimConfig.from_dict(
+        {
+            "vehicle": {"preset": s.vehicle},
+            "wind": {"steady": list(s.wind_ned), "dryden_sigma": [s.turbulence] * 3},
+            "mocap": {
+                "pos_std": s.mocap_noise_m,
+                "att_std_deg": s.mocap_noise_deg,
+                "delay": s.mocap_delay_s,
+            },
+        }
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class FlownTrial:
+    """One trial as recorded. Times on the trial clock: 0 when u(0) is sent [s].
+
+    Attributes:
+        Y: (N, ny) measured path on the ILC output grid (one-step shift) [m].
+        t_mocap, pos_mocap, q_mocap: (M,), (M, 3) NED [m], (M, 4) w x y z mocap samples.
+        t_sp, pos_sp: (K,), (K, 3) setpoints applied [s, m]; vel_sp (K, 3) or None [m/s].
+        start_pos, start_vel: (3,) measured position [m] / true velocity [m/s] at t = 0.
+        gate_s: simulated time spent at the gate before the trial [s].
+        status: "ok" or "aborted: <why>".
+    """
+
+    Y: np.ndarray | None
+    t_mocap: np.ndarray
+    pos_mocap: np.ndarray
+    q_mocap: np.ndarray
+    t_sp: np.ndarray
+    pos_sp: np.ndarray
+    vel_sp: np.ndarray | None
+    start_pos: np.ndarray
+    start_vel: np.ndarray
+    gate_s: float
+    status: str = "ok"
+
+
+class SimRig:
+    """One simulated vehicle flying learning trials on one ILC grid.
+
+    Args:
+        cfg: the mission configuration (trajectory, gate, geofence, sim tables are used).
+        grid: the ILC grid of the trajectory.
+        seed: seed of the simulator and of the mocap noise (default `cfg.sim.seed`).
+    """
+
+    def __init__(self, cfg: Config, grid: IlcGrid, seed: int | None = None) -> None:
+        self.cfg = cfg
+        self.grid = grid
+        seed = cfg.sim.seed if seed is None else int(seed)
+        self.sim = Simulator(sim_config(cfg), seed=seed)
+        self.rng = np.random.default_rng([seed, 7])
+        self.mocap_period = 1.0 / cfg.sim.mocap_rate
+        self.geofence = Geofence.from_config(cfg.geofence)
+        self._t_next_mocap = 0.0
+        self._takeoff()
+
+    # ------------------------------------------------------------------ flight phases
+    def _takeoff(self) -> None:
+        hover = np.asarray(self.grid.start, dtype=float)
+        self.sim.reset(pos_ned=(hover[0], hover[1], 0.0), yaw=0.0)
+        self.sim.arm()
+        self.sim.set_target(pos=hover, vel=np.zeros(3))
+        t_end = self.sim.state.t + TAKEOFF_TIMEOUT_S
+        while self.sim.state.t < t_end:
+            self.sim.step(0.1)
+            st = self.sim.state
+            if np.linalg.norm(st.pos - hover) < 0.05 and np.linalg.norm(st.vel) < 0.05:
+                return
+        raise RuntimeError("the simulated vehicle did not reach the hover point after take-off")
+
+    def _mocap(self) -> tuple[float, np.ndarray, np.ndarray]:
+        m = self.sim.mocap_pose(self.rng)
+        return float(m.t), np.asarray(m.pos, dtype=float), np.asarray(m.q, dtype=float)
+
+    def gate(self, target: np.ndarray) -> float:
+        """Hold `target` (NED) until the initial-state gate passes there; the time it took [s]."""
+        g = self.cfg.gate
+        gate = InitialStateGate.from_config(g)
+        t0 = self.sim.state.t
+        gate.reset(t0, target)
+        self.sim.set_target(pos=target, vel=np.zeros(3))
+        while True:
+            self.sim.step(self.mocap_period)
+            t, pos, _ = self._mocap()
+            status = gate.update(self.sim.state.t, pos, self.sim.state.vel)
+            if status.state == "PASS":
+                return self.sim.state.t - t0
+            if status.state == "TIMEOUT":
+                raise RuntimeError(
+                    f"gate: no pass within {g.timeout} s (distance {status.distance:.3f} m)"
+                )
+
+    def fly(self, U: np.ndarray, offset: Sequence[float] | None = None) -> FlownTrial:
+        """Fly input `U` (N, ny) [m] once: gate at the start point (+ `offset`, NED m), stream
+        the setpoints, record mocap, resample onto the grid. A setpoint series that fails the
+        mission's checks is not flown (status "aborted: ...", Y None)."""
+        grid, tcfg = self.grid, self.cfg.trajectory
+        series = stream_series(
+            grid, U, tcfg.stream_rate, feedforward=tcfg.feedforward, interpolation=tcfg.interpolation
+        )
+        try:
+            check_series(
+                series,
+                self.geofence,
+                self.cfg.geofence.margin,
+                self.cfg.geofence.max_step,
+                max_speed=self.cfg.safety.max_speed if series.vel is not None else None,
+            )
+        except SetpointError as exc:
+            return _aborted(f"aborted: setpoints refused: {exc}")
+        target = np.asarray(grid.start, dtype=float)
+        if offset is not None:
+            target = target + np.asarray(offset, dtype=float)
+        gate_s = self.gate(target)
+        t0 = self.sim.state.t
+        start_pos = self._mocap()[1]
+        start_vel = np.array(self.sim.state.vel, dtype=float)
+        t_sp = np.asarray(series.t, dtype=float)
+        pos_sp = np.asarray(series.pos, dtype=float)
+        vel_sp = None if series.vel is None else np.asarray(series.vel, dtype=float)
+        t_end = float(t_sp[-1]) + grid.dt + TAIL_S
+        # event times on the trial clock: setpoint changes and mocap samples
+        n_mocap = int(np.floor(t_end / self.mocap_period)) + 1
+        t_mocap_grid = np.arange(n_mocap) * self.mocap_period
+        events = np.union1d(t_sp[t_sp <= t_end], t_mocap_grid)
+        sp_index = np.searchsorted(t_sp, events, side="right") - 1
+        mocap_at = np.isin(events, t_mocap_grid)
+        ts, ps, qs = [], [], []
+        last_sp = -1
+        for e, i_sp, is_mocap in zip(events, sp_index, mocap_at, strict=True):
+            now = self.sim.state.t - t0
+            if e > now + 1e-9:
+                self.sim.step(float(e - now))
+            if i_sp != last_sp and i_sp >= 0:
+                vel = None if vel_sp is None else vel_sp[i_sp]
+                self.sim.set_target(pos=pos_sp[i_sp], vel=vel)
+                last_sp = int(i_sp)
+            if is_mocap:
+                t, p, q = self._mocap()
+                ts.append(t - t0)
+                ps.append(p)
+                qs.append(q)
+        t_m, p_m, q_m = np.array(ts), np.array(ps), np.array(qs)
+        Y = resample(t_m, p_m, grid, max_gap=max(0.1, 3 * self.mocap_period))
+        hold = np.asarray(grid.y_desired_full[-1], dtype=float)
+        self.sim.set_target(pos=hold, vel=np.zeros(3))
+        return FlownTrial(
+            Y, t_m, p_m, q_m, t_sp, pos_sp, vel_sp, start_pos, start_vel, float(gate_s)
+        )
+
+
+def _aborted(status: str) -> FlownTrial:
+    z1, z3 = np.zeros(0), np.zeros((0, 3))
+    return FlownTrial(None, z1, z3, np.zeros((0, 4)), z1, z3, None, np.zeros(3), np.zeros(3),
+                      0.0, status)
+
+
+# ---------------------------------------------------------------------- the learning loop
+@dataclass(frozen=True)
+class CampaignOptions:
+    """What a simulated learning campaign does beyond the mission config.
+
+    Attributes:
+        iterations: trials to fly after j = 0 (the campaign flies iterations + 1 trials).
+        initial_offset: largest random initial offset from the start point [m] (0: none). Each
+            trial's offset is uniform in direction, radius uniform in [0, initial_offset], on
+            the learning axes only.
+        initial_state_correction: pass the measured initial state to the update, so the free
+            response of an off-target start is removed before the Kalman update.
+        floor_trials: after learning, fly the final input this many more times without
+            updating (2: the non-repetitive floor of "flying the same input twice").
+        U0: initial input (N, ny) [m] instead of the learner's `initial_input()` (e.g. a
+            correction carried over from another speed).
+        seed: seed of the simulator, mocap noise and offsets (default `cfg.sim.seed`).
+    """
+
+    iterations: int = 25
+    initial_offset: float = 0.0
+    initial_state_correction: bool = True
+    floor_trials: int = 2
+    U0: np.ndarray | None = field(default=None, repr=False)
+    seed: int | None = None
+
+
+@dataclass
+class TrialOutcome:
+    """One trial of a campaign: j, the input flown, the flight, e_pos [m] (whole trajectory and
+    figure-eight window), the update time [ms], the learner state after the update, and the
+    next input."""
+
+    j: int
+    U: np.ndarray
+    flight: FlownTrial
+    e_pos: float
+    e_pos_window: float
+    update_ms: float
+    offset: np.ndarray
+    x0: np.ndarray | None
+    learner_state: dict[str, np.ndarray]
+    U_next: np.ndarray | None
+    floor: bool = False
+
+
+def initial_state(model: Any, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
+    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) when the
+    trial starts, relative to the nominal start (at rest at the start point): the equilibrium of
+    the model held at the offset on the learning axes. The start of a trial is at rest by the
+    gate (speed below `gate.speed`), so the velocity part is negligible."""
+    offset = np.asarray(measured_start, dtype=float)[list(grid.axes)] - np.asarray(
+        grid.start, dtype=float
+    )[list(grid.axes)]
+    return model.equilibrium_state(offset)
+
+
+def run_campaign(
+    cfg: Config,
+    grid: IlcGrid,
+    model: Any,
+    learner: Any,
+    options: CampaignOptions,
+    on_trial: Callable[[TrialOutcome], None] | None = None,
+) -> list[TrialOutcome]:
+    """Fly ``options.iterations + 1`` learning trials (then ``floor_trials`` repeats of the final
+    input) and return every trial. `learner` is the configured algorithm (as `gcs fly` builds
+    it); an aborted trial is not learned from and the same input is flown again."""
+    seed = cfg.sim.seed if options.seed is None else int(options.seed)
+    rig = SimRig(cfg, grid, seed=seed)
+    rng = np.random.default_rng([seed, 11])
+    U = learner.initial_input() if options.U0 is None else grid.check_signal("U0", options.U0)
+    out: list[TrialOutcome] = []
+    n_learn = options.iterations + 1
+    for j in range(n_learn + options.floor_trials):
+        learning = j < n_learn
+        offset = np.zeros(3)
+        if options.initial_offset > 0 and learning:
+            d = rng.standard_normal(len(grid.axes))
+            d /= np.linalg.norm(d)
+            offset[list(grid.axes)] = d * options.initial_offset * rng.uniform()
+        flight = rig.fly(U, offset)
+        if flight.Y is None:
+            e = ew = float("nan")
+        else:
+            e = metrics.position_error(flight.Y, grid.y_desired)
+            ew = metrics.position_error(flight.Y, grid.y_desired, window=grid.window_mask)
+        x0 = None
+        U_next: np.ndarray | None = None
+        ms = 0.0
+        if learning and flight.Y is not None:
+            if options.initial_state_correction:
+                x0 = initial_state(model, grid, flight.start_pos)
+            t0 = time.perf_counter()
+            U_next = learner.update(U, flight.Y, x0=x0)
+            ms = 1e3 * (time.perf_counter() - t0)
+        outcome = TrialOutcome(
+            j, U, flight, e, ew, ms, offset, x0, learner.state_dict(), U_next, floor=not learning
+        )
+        out.append(outcome)
+        if on_trial is not None:
+            on_trial(outcome)
+        if U_next is not None:
+            U = U_next
+    return out
