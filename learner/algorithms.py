@@ -1,0 +1,372 @@
+"""ILC algorithms with one interface: K-ILC (eqs. 2.48-2.66), Q-ILC (1.43-1.48 / 2.83), P-type
+(1.13-1.14).
+
+Every learner takes a :class:`~learner.lifted.LiftedModel` and the desired output ``y_desired``
+``(N, ny)`` (``y(1..N)``, time-major) and offers::
+
+    U0 = ilc.initial_input()              # (N, nu)
+    U1 = ilc.update(U0, Y0, x0=None)      # measured Y0 (N, ny) for input U0 -> next input (N, nu)
+    ilc.iteration, ilc.disturbance (N, ny), ilc.covariance (N, ny)
+    ilc.predicted_output(U) -> (N, ny)    # model prediction of the next trial for input U
+    ilc.state_dict() / ilc.load_state_dict(state)   # plain numpy arrays only
+
+The error is ``E = Y - Y_d`` (eq. 2.23; chapter 1 uses the opposite sign). An update either
+returns a finite input that meets every constraint or raises (``LearnerError`` for infeasible
+constraints / solver failure, ``ValueError`` for bad arguments) and leaves the learner unchanged.
+
+``x0`` (optional, off when ``None``): the measured initial model state of the trial relative to
+the nominal start, e.g. ``model.equilibrium_state(p_start - p_nominal)``. Its free response
+``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target start does
+not teach a false disturbance; the next trial is assumed to start on target.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from learner.checks import as_finite, as_signal, nonnegative
+from learner.kalman import IterationKalman, KalmanParams
+from learner.lifted import LiftedModel
+from learner.qp import (
+    InputConstraints,
+    InputQP,
+    Weights,
+    constraint_violation,
+    project_onto_constraints,
+)
+
+
+class _Learner:
+    """Shared parts: arguments, nominal/initial input, checks of measurements, state."""
+
+    algorithm = ""
+
+    def __init__(
+        self,
+        model: LiftedModel,
+        y_desired: Any,
+        *,
+        constraints: InputConstraints | None = None,
+        u_nom: Any = None,
+        initial: str = "desired",
+    ) -> None:
+        if not isinstance(model, LiftedModel):
+            raise ValueError(f"model: expected a LiftedModel, got {type(model).__name__}")
+        self.model = model
+        N, nu, ny = model.n_samples, model.nu, model.ny
+        self.y_desired = as_signal("y_desired", y_desired, N, ny).copy()
+        if u_nom is None:
+            if nu != ny:
+                raise ValueError("u_nom: required when the model has nu != ny")
+            self.u_nom = self.y_desired.copy()
+        else:
+            self.u_nom = as_signal("u_nom", u_nom, N, nu).copy()
+        if initial not in ("desired", "nominal"):
+            raise ValueError(f"initial: expected 'desired' or 'nominal', got {initial!r}")
+        if initial == "desired" and nu != ny:
+            raise ValueError("initial: 'desired' needs nu == ny; use 'nominal'")
+        self.initial = initial
+        if constraints is not None and not isinstance(constraints, InputConstraints):
+            raise ValueError(
+                f"constraints: expected InputConstraints, got {type(constraints).__name__}"
+            )
+        self.constraints = constraints
+        self.iteration = 0
+        self.last_input: np.ndarray | None = None  # the input returned by the last update
+        self._Y_last: np.ndarray | None = None  # last measured output (free response removed)
+        self._U_last: np.ndarray | None = None  # the input that produced it
+
+    # -- inputs
+    def initial_input(self) -> np.ndarray:
+        """``U_0`` ``(N, nu)``: ``y_desired`` (default) or ``u_nom`` (``initial="nominal"``),
+        projected onto the constraints if it violates them."""
+        U0 = (self.y_desired if self.initial == "desired" else self.u_nom).copy()
+        if self.constraints is not None:
+            viol = constraint_violation(U0, self.constraints, self.model.dt)
+            if max(viol.values()) > 1e-9:
+                U0 = project_onto_constraints(U0, self.constraints, self.model.dt)
+        return U0
+
+    def _measurements(self, U: Any, Y: Any, x0: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        N = self.model.n_samples
+        U = as_signal("U", U, N, self.model.nu)
+        Y = as_signal("Y", Y, N, self.model.ny)
+        if x0 is not None:
+            Y = Y - self.model.free_response(x0)
+        E = Y - self.y_desired
+        return U, Y, E
+
+    def _commit(self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray) -> np.ndarray:
+        if U_next.shape != (self.model.n_samples, self.model.nu) or not np.all(np.isfinite(U_next)):
+            from learner.errors import LearnerError
+
+            raise LearnerError(f"{self.algorithm}: the update produced a non-finite input")
+        self._U_last, self._Y_last = U.copy(), Y.copy()
+        self.last_input = U_next.copy()
+        self.iteration += 1
+        return U_next
+
+    # -- model-based quantities shared by Q-ILC and P-type
+    @property
+    def disturbance(self) -> np.ndarray:
+        """``D = E_j - F V_j`` of the last trial (``(N, ny)``, zeros before the first update)."""
+        if self._Y_last is None:
+            return np.zeros((self.model.n_samples, self.model.ny))
+        return self._Y_last - self.y_desired - self.model.predict(self._U_last - self.u_nom)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Variance of the disturbance estimate ``(N, ny)``: zero (the measurement is trusted)."""
+        return np.zeros((self.model.n_samples, self.model.ny))
+
+    def predicted_output(self, U: Any) -> np.ndarray:
+        """``Y_j + F (U - U_j)`` (eq. 2.83) ``(N, ny)``; ``Y_d + F (U - U_nom)`` before any data."""
+        U = as_signal("U", U, self.model.n_samples, self.model.nu)
+        if self._Y_last is None:
+            return self.y_desired + self.model.predict(U - self.u_nom)
+        return self._Y_last + self.model.predict(U - self._U_last)
+
+    # -- state
+    def _base_state(self) -> dict[str, np.ndarray]:
+        N, nu, ny = self.model.n_samples, self.model.nu, self.model.ny
+        has = self._Y_last is not None
+        return {
+            "algorithm": np.array(self.algorithm),
+            "iteration": np.array(self.iteration),
+            "has_data": np.array(has),
+            "last_input": self.last_input.copy()
+            if self.last_input is not None
+            else np.zeros((N, nu)),
+            "measured_input": self._U_last.copy() if has else np.zeros((N, nu)),
+            "measured_output": self._Y_last.copy() if has else np.zeros((N, ny)),
+        }
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The learner's state as plain arrays (``np.savez``-able, no pickling needed)."""
+        return self._base_state()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` (also from ``np.load``); raises ValueError on mismatch."""
+        for key in self._base_state():
+            if key not in state:
+                raise ValueError(f"state: missing key {key!r}")
+        algo = str(np.asarray(state["algorithm"]))
+        if algo != self.algorithm:
+            raise ValueError(f"state['algorithm']: is {algo!r}, this learner is {self.algorithm!r}")
+        N, nu, ny = self.model.n_samples, self.model.nu, self.model.ny
+        iteration = int(np.asarray(state["iteration"]))
+        if iteration < 0:
+            raise ValueError(f"state['iteration']: must be >= 0, got {iteration}")
+        has = bool(np.asarray(state["has_data"]))
+        last = as_finite("state['last_input']", state["last_input"], (N, nu))
+        U_m = as_finite("state['measured_input']", state["measured_input"], (N, nu))
+        Y_m = as_finite("state['measured_output']", state["measured_output"], (N, ny))
+        self.iteration = iteration
+        self.last_input = last.copy() if iteration > 0 else None
+        self._U_last, self._Y_last = (U_m.copy(), Y_m.copy()) if has else (None, None)
+
+
+class _NormOptimal(_Learner):
+    def __init__(
+        self,
+        model: LiftedModel,
+        y_desired: Any,
+        *,
+        weights: Weights | None = None,
+        constraints: InputConstraints | None = None,
+        u_nom: Any = None,
+        initial: str = "desired",
+        formulation: str = "auto",
+    ) -> None:
+        super().__init__(model, y_desired, constraints=constraints, u_nom=u_nom, initial=initial)
+        self.weights = weights or Weights()
+        self.qp = InputQP(model, self.weights, constraints, formulation=formulation)
+        self._F_unom = model.predict(self.u_nom)
+
+
+class KalmanILC(_NormOptimal):
+    """Kalman-filter-enhanced norm-optimal ILC (K-ILC).
+
+    Per update: ``z_j = E_j - F V_j``; Kalman filter -> ``D_hat_{j+1}`` (eqs. 2.48-2.50); then the
+    QP (2.58-2.66) with ``E_hat = F V + D_hat_{j+1}``. ``weights``: :class:`Weights`;
+    ``kalman``: :class:`KalmanParams` (Table 3.1 defaults); ``constraints``:
+    :class:`InputConstraints`; ``u_nom``: nominal input ``(N, nu)`` (default ``y_desired``, the
+    natural choice for unit-gain position loops; the disturbance absorbs ``F U_nom - Y_d``);
+    ``initial``: ``"desired"`` or ``"nominal"``; ``d0``: initial disturbance estimate (zeros);
+    ``formulation``: QP formulation (``"auto"``, ``"sparse"``, ``"dense"``).
+    """
+
+    algorithm = "kilc"
+
+    def __init__(
+        self,
+        model: LiftedModel,
+        y_desired: Any,
+        *,
+        weights: Weights | None = None,
+        kalman: KalmanParams | None = None,
+        constraints: InputConstraints | None = None,
+        u_nom: Any = None,
+        initial: str = "desired",
+        d0: Any = None,
+        formulation: str = "auto",
+    ) -> None:
+        super().__init__(
+            model,
+            y_desired,
+            weights=weights,
+            constraints=constraints,
+            u_nom=u_nom,
+            initial=initial,
+            formulation=formulation,
+        )
+        kalman = kalman or KalmanParams()
+        if not isinstance(kalman, KalmanParams):
+            raise ValueError(f"kalman: expected KalmanParams, got {type(kalman).__name__}")
+        self.kalman_params = kalman
+        self.filter = IterationKalman(model.n_samples, model.ny, kalman, D0=d0)
+
+    def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
+        U, Y, E = self._measurements(U, Y, x0)
+        z = E - self.model.predict(U - self.u_nom)
+        saved = self.filter.state_dict()
+        try:
+            D_hat = self.filter.update(z)
+            U_next = self.qp.solve(D_hat - self._F_unom, U, self.u_nom)
+            return self._commit(U, Y, U_next)
+        except Exception:
+            self.filter.load_state_dict(saved)
+            raise
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        """Current estimate ``D_hat_{j+1}`` ``(N, ny)`` (eq. 2.49)."""
+        return self.filter.D.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Diagonal of ``P_{j+1}`` as ``(N, ny)`` (see ``covariance_matrix`` for all of P)."""
+        return self.filter.variance
+
+    @property
+    def covariance_matrix(self) -> np.ndarray:
+        return self.filter.covariance_matrix
+
+    def predicted_output(self, U: Any) -> np.ndarray:
+        """``Y_d + F (U - U_nom) + D_hat`` ``(N, ny)``: the next trial's expected output."""
+        U = as_signal("U", U, self.model.n_samples, self.model.nu)
+        return self.y_desired + self.model.predict(U - self.u_nom) + self.filter.D
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        state = self._base_state()
+        state.update(self.filter.state_dict())
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for key in ("D_hat", "P", "j"):
+            if key not in state:
+                raise ValueError(f"state: missing key {key!r}")
+        saved = self.filter.state_dict()
+        try:
+            self.filter.load_state_dict(state)
+            super().load_state_dict(state)
+        except Exception:
+            self.filter.load_state_dict(saved)
+            raise
+
+
+class QuadraticILC(_NormOptimal):
+    """Norm-optimal Q-ILC: the same QP with ``E_hat = E_j + F (U - U_j)`` (eq. 2.83).
+
+    Arguments as :class:`KalmanILC` without ``kalman``; K-ILC tends to it as ``eta -> 0``.
+    """
+
+    algorithm = "qilc"
+
+    def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
+        U, Y, E = self._measurements(U, Y, x0)
+        c = E - self.model.predict(U)
+        return self._commit(U, Y, self.qp.solve(c, U, self.u_nom))
+
+
+class PTypeILC(_Learner):
+    """P-type ILC with an optional zero-phase Q-filter (eqs. 1.13-1.14, Table 1.1)::
+
+        u_{j+1}(k) = Q( u_j(k) - gain * E_j(k + shift) )      (E = Y - Y_d; E_j(k) is e(k+1))
+
+    ``gain``: learning gain gamma (scalar or per axis, >= 0). ``shift``: extra time shift delta in
+    samples (scalar or per axis, >= 0) to compensate the loop's delay; ``None`` uses the index of
+    each axis's first significant Markov parameter (its delay in samples). Errors past the end are
+    taken as zero. ``cutoff_hz``: cut-off of the zero-phase Butterworth low-pass Q (order
+    ``order``, ``scipy.signal.filtfilt``); ``None`` = no filter. ``constraints``: the result is
+    projected onto them (least squares). Needs ``nu == ny`` (one input per output axis).
+    """
+
+    algorithm = "ptype"
+
+    def __init__(
+        self,
+        model: LiftedModel,
+        y_desired: Any,
+        *,
+        gain: Any = 0.5,
+        shift: Any = None,
+        cutoff_hz: float | None = None,
+        order: int = 2,
+        constraints: InputConstraints | None = None,
+        u_nom: Any = None,
+        initial: str = "desired",
+    ) -> None:
+        super().__init__(model, y_desired, constraints=constraints, u_nom=u_nom, initial=initial)
+        nu = model.nu
+        if model.ny != nu:
+            raise ValueError("model: P-type ILC needs one input per output (nu == ny)")
+        gain = nonnegative("gain", gain)
+        self.gain = np.broadcast_to(gain, (nu,)).astype(float) if gain.ndim in (0, 1) else None
+        if self.gain is None or self.gain.shape != (nu,):
+            raise ValueError(f"gain: expected a scalar or ({nu},), got shape {np.shape(gain)}")
+        if shift is None:
+            h = model.markov
+            shift = []
+            for i in range(nu):
+                hi = np.abs(h[:, i, i])
+                shift.append(int(np.argmax(hi > 1e-6 * hi.max())) if hi.max() > 0 else 0)
+        sh = np.asarray(shift)
+        if sh.ndim > 1 or np.any(sh < 0) or np.any(sh != np.round(sh)):
+            raise ValueError(
+                f"shift: expected non-negative whole samples (scalar or ({nu},)), got {shift}"
+            )
+        self.shift = np.broadcast_to(sh, (nu,)).astype(int).copy()
+        self.filter_ba = None
+        if cutoff_hz is not None:
+            if model.dt is None:
+                raise ValueError("cutoff_hz: the model has no dt")
+            nyq = 0.5 / model.dt
+            if not (0 < cutoff_hz < nyq):
+                raise ValueError(f"cutoff_hz: must be in (0, {nyq:g}) Hz, got {cutoff_hz}")
+            if not (isinstance(order, int) and order >= 1):
+                raise ValueError(f"order: must be a positive integer, got {order!r}")
+            self.filter_ba = signal.butter(order, cutoff_hz, fs=1.0 / model.dt)
+        self.cutoff_hz, self.order = cutoff_hz, order
+
+    def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
+        U, Y, E = self._measurements(U, Y, x0)
+        N = self.model.n_samples
+        Es = np.zeros_like(E)
+        for i, s in enumerate(self.shift):
+            if s < N:
+                Es[: N - s, i] = E[s:, i]
+        U_next = U - self.gain * Es
+        if self.filter_ba is not None:
+            b, a = self.filter_ba
+            padlen = min(3 * max(len(a), len(b)), N - 1)
+            U_next = signal.filtfilt(b, a, U_next, axis=0, padlen=padlen)
+        if self.constraints is not None:
+            U_next = project_onto_constraints(U_next, self.constraints, self.model.dt, U_ref=U)
+        return self._commit(U, Y, U_next)
+
+
+__all__ = ["KalmanILC", "PTypeILC", "QuadraticILC"]

@@ -1,0 +1,570 @@
+"""Constrained input-update QP of norm-optimal ILC (eqs. 2.58-2.66, 2.72-2.82), solved by Clarabel.
+
+Cost (eq. 2.60 with p = a = 2), for the predicted next-trial error ``E_hat(U) = F U + c``::
+
+    J(U) = |W_e E_hat(U)|^2 + |W_du (U - U_j)|^2 + |W_u U|^2 + |W_v (U - U_nom)|^2
+
+K-ILC uses ``c = D_hat - F U_nom`` (so ``E_hat = F V + D_hat``, eq. 2.61), Q-ILC
+``c = E_j - F U_j`` (eq. 2.83). The ``W`` are the weighting matrices of eq. 2.60 - diagonal here:
+scalars, per axis ``(n_axes,)`` or per sample ``(N, n_axes)`` - so the cost uses their squares
+``W~ = W^T W`` (eqs. 2.63-2.65). Note: the reference writes ``W~_u`` in the expansion of
+``J^(V)`` and in eq. 2.65 where ``W~_v`` is meant; here the ``V`` term uses ``W~_v``.
+
+Constraints (each optional, each per axis; ``inf`` disables an axis): ``|u(k)| <= u_abs``;
+``|u(k+1) - u(k)| <= du_dt dt`` (forward differences, k = 0..N-2); ``|u(k+2) - 2u(k+1) + u(k)| <=
+d2u_dt2 dt^2`` (k = 0..N-3); equalities ``u(0) = first``, ``u(N-1) = last``. The reference's
+backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}`` rows of 2.81)
+repeat forward-difference rows already present, so they are not added twice.
+
+Formulations: ``"sparse"`` (needs a state space) keeps the model states ``x(1..N)`` as decision
+variables with ``x(k+1) = A(k) x(k) + B(k) u(k)`` as equality rows, so the KKT system is banded and
+the cost grows about linearly in N; ``"dense"`` uses the dense lifted ``F`` (Markov models).
+Decoupled per-axis models with diagonal weights separate into one QP per axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import clarabel
+import numpy as np
+from scipy import signal, sparse
+
+from learner.checks import as_finite, broadcast_weight
+from learner.errors import LearnerError
+from learner.lifted import LiftedModel
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Diagonal ``W`` matrices of eq. 2.60 (scalar, ``(n_axes,)`` or ``(N, n_axes)``, >= 0).
+
+    ``e``: next-trial error ``W_e``; ``du``: change from the current input ``W_du``; ``u``: input
+    ``W_u``; ``v``: deviation from the nominal input ``W_v``. Defaults are Table 3.1's.
+    """
+
+    e: Any = 1.0
+    du: Any = 0.6
+    u: Any = 0.0
+    v: Any = 0.0
+
+
+@dataclass(frozen=True)
+class InputConstraints:
+    """Hard input constraints (Table 2.3); every field optional (``None`` = off).
+
+    ``u_abs``: bound on ``|u|`` in the input's units (m for position setpoints).
+    ``du_dt``: bound on the first discrete derivative [units/s]. ``d2u_dt2``: on the second
+    [units/s^2]. Each a scalar or per axis ``(nu,)``; ``inf`` leaves an axis free.
+    ``dt``: sample time [s] for the derivatives (default: the model's ``dt``).
+    ``first`` / ``last``: equality on ``u(0)`` / ``u(N-1)``: values (scalar or ``(nu,)``, NaN
+    leaves an axis free), or ``"keep"`` (also ``True``) to hold the current input's sample.
+    Reference values (Table 3.1): ``u_abs=4, du_dt=25, d2u_dt2=20``.
+    """
+
+    u_abs: Any = None
+    du_dt: Any = None
+    d2u_dt2: Any = None
+    dt: float | None = None
+    first: Any = None
+    last: Any = None
+
+
+@dataclass
+class _Bounds:
+    """Constraints resolved per axis: bounds (nu,) with inf = none, equalities (nu,) NaN = free."""
+
+    u_abs: np.ndarray
+    du: np.ndarray  # per-sample first difference bound = du_dt * dt
+    d2: np.ndarray  # per-sample second difference bound = d2u_dt2 * dt^2
+    first: np.ndarray | str
+    last: np.ndarray | str
+
+    def axis(self, i: int) -> _Bounds:
+        def pick(v):
+            return v if isinstance(v, str) else v[i : i + 1]
+
+        return _Bounds(
+            self.u_abs[i : i + 1],
+            self.du[i : i + 1],
+            self.d2[i : i + 1],
+            pick(self.first),
+            pick(self.last),
+        )
+
+
+def _per_axis_bound(name: str, value: Any, nu: int) -> np.ndarray:
+    if value is None:
+        return np.full(nu, np.inf)
+    arr = np.asarray(value, dtype=float)
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"constraints.{name}: NaN (use inf to leave an axis free)")
+    if np.any(arr < 0):
+        raise ValueError(f"constraints.{name}: must be >= 0, got {arr}")
+    if arr.ndim == 0:
+        return np.full(nu, float(arr))
+    if arr.shape != (nu,):
+        raise ValueError(f"constraints.{name}: expected a scalar or ({nu},), got shape {arr.shape}")
+    return arr.copy()
+
+
+def _per_axis_equality(name: str, value: Any, nu: int) -> np.ndarray | str:
+    if value is None or value is False:
+        return np.full(nu, np.nan)
+    if value is True or (isinstance(value, str) and value == "keep"):
+        return "keep"
+    if isinstance(value, str):
+        raise ValueError(f"constraints.{name}: expected values, None or 'keep', got {value!r}")
+    arr = np.asarray(value, dtype=float)
+    if np.any(np.isinf(arr)):
+        raise ValueError(f"constraints.{name}: inf is not a valid value (use NaN for a free axis)")
+    if arr.ndim == 0:
+        return np.full(nu, float(arr))
+    if arr.shape != (nu,):
+        raise ValueError(f"constraints.{name}: expected a scalar or ({nu},), got shape {arr.shape}")
+    return arr.copy()
+
+
+def resolve_constraints(
+    constraints: InputConstraints | None, nu: int, model_dt: float | None
+) -> _Bounds:
+    """Check ``constraints`` and resolve them per axis (raises ValueError naming the field)."""
+    c = constraints or InputConstraints()
+    if not isinstance(c, InputConstraints):
+        raise ValueError(f"constraints: expected InputConstraints, got {type(c).__name__}")
+    u_abs = _per_axis_bound("u_abs", c.u_abs, nu)
+    du_dt = _per_axis_bound("du_dt", c.du_dt, nu)
+    d2 = _per_axis_bound("d2u_dt2", c.d2u_dt2, nu)
+    dt = c.dt if c.dt is not None else model_dt
+    if dt is not None:
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"constraints.dt: must be > 0, got {c.dt}")
+        if c.dt is not None and model_dt is not None and abs(dt - model_dt) > 1e-9 * model_dt:
+            raise ValueError(f"constraints.dt: {dt} differs from the model's dt {model_dt}")
+    needs_dt = np.any(np.isfinite(du_dt)) or np.any(np.isfinite(d2))
+    if needs_dt and dt is None:
+        raise ValueError("constraints.dt: needed for du_dt / d2u_dt2 (the model has no dt)")
+    return _Bounds(
+        u_abs=u_abs,
+        du=du_dt * (dt if needs_dt else 1.0),
+        d2=d2 * (dt**2 if needs_dt else 1.0),
+        first=_per_axis_equality("first", c.first, nu),
+        last=_per_axis_equality("last", c.last, nu),
+    )
+
+
+def _equality_values(bounds: _Bounds, U_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    first = U_ref[0].copy() if isinstance(bounds.first, str) else bounds.first
+    last = U_ref[-1].copy() if isinstance(bounds.last, str) else bounds.last
+    return first, last
+
+
+def _precheck(bounds: _Bounds, first: np.ndarray, last: np.ndarray, N: int, axis0: int) -> None:
+    """Raise LearnerError for constraint sets that are infeasible on their face."""
+    for name, val in (("first", first), ("last", last)):
+        for i in np.flatnonzero(np.isfinite(val) & (np.abs(val) > bounds.u_abs)):
+            raise LearnerError(
+                f"constraint '{name}' infeasible: axis {axis0 + i} value {val[i]:g} lies outside "
+                f"'u_abs' (+-{bounds.u_abs[i]:g})",
+                constraint=name,
+            )
+    both = np.isfinite(first) & np.isfinite(last)
+    for i in np.flatnonzero(both):
+        if N == 1 and first[i] != last[i]:
+            raise LearnerError(
+                f"constraints 'first' and 'last' infeasible: N = 1 and axis {axis0 + i} has "
+                f"first {first[i]:g} != last {last[i]:g}",
+                constraint="last",
+            )
+        reach = (N - 1) * bounds.du[i]
+        if abs(last[i] - first[i]) > reach * (1 + 1e-9):
+            raise LearnerError(
+                f"constraint 'du_dt' infeasible with 'first'/'last': axis {axis0 + i} must move "
+                f"{abs(last[i] - first[i]):g} in {N - 1} steps of at most {bounds.du[i]:g}",
+                constraint="du_dt",
+            )
+
+
+def _inequality_rows(
+    bounds: _Bounds, N: int, nu: int
+) -> tuple[sparse.csc_matrix, np.ndarray, list]:
+    """``G U <= h`` rows for the |u|, first- and second-difference bounds (lifted row-major U)."""
+    rows, cols, vals, h, labels = [], [], [], [], []
+    r = 0
+
+    def add(name: str, i: int, stencil: list[float], bound: float) -> None:
+        nonlocal r
+        n_rows = N - len(stencil) + 1
+        if n_rows <= 0 or not np.isfinite(bound):
+            return
+        k = np.arange(n_rows)
+        for sign in (1.0, -1.0):
+            for off, coef in enumerate(stencil):
+                rows.append(r + k)
+                cols.append((k + off) * nu + i)
+                vals.append(np.full(n_rows, sign * coef))
+            h.append(np.full(n_rows, bound))
+            labels.append((name, i, r, r + n_rows))
+            r += n_rows
+
+    for i in range(nu):
+        add("u_abs", i, [1.0], bounds.u_abs[i])
+        add("du_dt", i, [-1.0, 1.0], bounds.du[i])
+        add("d2u_dt2", i, [1.0, -2.0, 1.0], bounds.d2[i])
+    if r == 0:
+        return sparse.csc_matrix((0, N * nu)), np.zeros(0), labels
+    G = sparse.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r, N * nu)
+    )
+    return G, np.concatenate(h), labels
+
+
+def constraint_violation(
+    U: np.ndarray,
+    constraints: InputConstraints | None,
+    dt: float | None = None,
+    U_ref: np.ndarray | None = None,
+) -> dict[str, float]:
+    """Largest violation of each constraint by ``U`` ``(N, nu)`` (0 when satisfied)."""
+    U = np.asarray(U, dtype=float)
+    N, nu = U.shape
+    b = resolve_constraints(constraints, nu, dt)
+    first, last = _equality_values(b, U if U_ref is None else U_ref)
+    d1 = np.diff(U, axis=0)
+    d2 = np.diff(U, n=2, axis=0)
+    out = {
+        "u_abs": float(np.max(np.abs(U) - b.u_abs, initial=0.0)),
+        "du_dt": float(np.max(np.abs(d1) - b.du, initial=0.0)) if N > 1 else 0.0,
+        "d2u_dt2": float(np.max(np.abs(d2) - b.d2, initial=0.0)) if N > 2 else 0.0,
+        "first": float(np.nanmax(np.abs(U[0] - first), initial=0.0)),
+        "last": float(np.nanmax(np.abs(U[-1] - last), initial=0.0)),
+    }
+    return {k: max(v, 0.0) for k, v in out.items()}
+
+
+def _settings() -> clarabel.DefaultSettings:
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.max_iter = 200
+    return s
+
+
+def _sparse_model_rows(
+    model: LiftedModel, N: int, nu: int, ny: int
+) -> tuple[sparse.csc_matrix, tuple[sparse.csc_matrix, sparse.csc_matrix]]:
+    """Auxiliary variables ``w`` for the sparse QP: output map ``Y = Gy w`` and equality rows
+    ``A_u U + A_w w = 0`` encoding the model with zero initial state.
+
+    SISO LTI models of low order use the output samples ``w = Y`` and the model's difference
+    equation ``sum_i a_i y(t-i) = sum_i b_i u(t-i)`` (``scipy.signal.ss2tf``; 2N variables, N
+    rows); other models keep the states ``w = x(1..N)`` with ``x(k+1) = A(k) x(k) + B(k) u(k)``.
+    """
+    nx = model.nx
+    if nu == 1 and ny == 1 and not model.time_varying and nx <= 8:
+        num, den = signal.ss2tf(model.A, model.B, model.C, np.zeros((1, 1)))
+        num = np.atleast_2d(num)[0]
+        scale = max(np.max(np.abs(den)), np.max(np.abs(num)))
+        num = np.where(np.abs(num) < 1e-13 * scale, 0.0, num)
+        den = np.where(np.abs(den) < 1e-13 * scale, 0.0, den)
+        num, den = num / den[0], den / den[0]
+        rows, cols_y, vals_y, rows_u, cols_u, vals_u = [], [], [], [], [], []
+        t = np.arange(1, N + 1)  # equation at time t, row t - 1
+        for i, a in enumerate(den):
+            if a == 0.0:
+                continue
+            m = t - i >= 1
+            rows.append(t[m] - 1)
+            cols_y.append(t[m] - i - 1)
+            vals_y.append(np.full(m.sum(), a))
+        for i, b in enumerate(num):
+            if b == 0.0:
+                continue
+            m = (t - i >= 0) & (t - i <= N - 1)
+            rows_u.append(t[m] - 1)
+            cols_u.append(t[m] - i)
+            vals_u.append(np.full(m.sum(), -b))
+        A_w = sparse.csc_matrix(
+            (np.concatenate(vals_y), (np.concatenate(rows), np.concatenate(cols_y))), shape=(N, N)
+        )
+        A_u = sparse.csc_matrix(
+            (np.concatenate(vals_u), (np.concatenate(rows_u), np.concatenate(cols_u))), shape=(N, N)
+        )
+        return sparse.identity(N, format="csc"), (A_u, A_w)
+    Cs = np.broadcast_to(model.C if model.C.ndim == 3 else model.C[None], (N, ny, nx))
+    As = np.broadcast_to(model.A if model.A.ndim == 3 else model.A[None], (N, nx, nx))
+    Bs = np.broadcast_to(model.B if model.B.ndim == 3 else model.B[None], (N, nx, nu))
+    k = np.arange(N)[:, None, None]
+    r_y = np.arange(ny)[None, :, None]
+    c_x = np.arange(nx)[None, None, :]
+    Gy = sparse.csc_matrix(
+        (Cs.ravel(), ((k * ny + r_y + 0 * c_x).ravel(), (k * nx + c_x + 0 * r_y).ravel())),
+        shape=(N * ny, N * nx),
+    )
+    r_x = np.arange(nx)[None, :, None]
+    c_u = np.arange(nu)[None, None, :]
+    kk = np.arange(1, N)[:, None, None]
+    rows_w = np.concatenate([np.arange(N * nx), (kk * nx + r_x + 0 * c_x).ravel()])
+    cols_w = np.concatenate([np.arange(N * nx), ((kk - 1) * nx + c_x + 0 * r_x).ravel()])
+    vals_w = np.concatenate([np.ones(N * nx), -As[1:].ravel()])
+    A_w = sparse.csc_matrix((vals_w, (rows_w, cols_w)), shape=(N * nx, N * nx))
+    A_u = sparse.csc_matrix(
+        (-Bs.ravel(), ((k * nx + r_x + 0 * c_u).ravel(), (k * nu + c_u + 0 * r_x).ravel())),
+        shape=(N * nx, N * nu),
+    )
+    return Gy, (A_u, A_w)
+
+
+class _AxisQP:
+    """One QP (all axes of a coupled model, or one axis of a decoupled one); matrices cached."""
+
+    def __init__(
+        self,
+        model: LiftedModel | None,
+        N: int,
+        nu: int,
+        ny: int,
+        we2: np.ndarray,
+        wd2: np.ndarray,
+        bounds: _Bounds,
+        formulation: str,
+        axis0: int,
+    ) -> None:
+        self.model, self.N, self.nu, self.ny = model, N, nu, ny
+        self.we2, self.bounds, self.axis0 = we2, bounds, axis0
+        self.formulation = formulation
+        nU = N * nu
+        self.G, self.h, self.labels = _inequality_rows(bounds, N, nu)
+        P_U = sparse.diags(2.0 * wd2.reshape(nU))
+        if model is None or not np.any(we2):
+            self.nz, self.nx = nU, 0
+            P = P_U
+            A_dyn = sparse.csc_matrix((0, nU))
+        elif formulation == "sparse":
+            Gy, A_aux = _sparse_model_rows(model, N, nu, ny)
+            self.nx = Gy.shape[1] // N
+            self.nz = nU + Gy.shape[1]
+            self.Gy = Gy
+            P_X = 2.0 * (Gy.T @ sparse.diags(we2.reshape(N * ny)) @ Gy)
+            P = sparse.block_diag([P_U, P_X], format="csc")
+            A_dyn = sparse.hstack([A_aux[0], A_aux[1]], format="csc")
+        else:
+            self.nz, self.nx = nU, 0
+            F = model.F
+            self.F = F
+            P = P_U + sparse.csc_matrix(2.0 * (F.T @ (we2.reshape(N * ny)[:, None] * F)))
+            A_dyn = sparse.csc_matrix((0, nU))
+        self.P = sparse.triu(P, format="csc")
+        self.A_dyn = A_dyn
+        self.n_dyn = A_dyn.shape[0]
+        G = self.G
+        if self.nz > nU:
+            G = sparse.hstack([G, sparse.csc_matrix((G.shape[0], self.nz - nU))], format="csc")
+        self.G_full = G
+        self._solver: clarabel.DefaultSolver | None = None
+        self._key: tuple = ()
+
+    def solve(
+        self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
+    ) -> np.ndarray:
+        """Minimise with linear term ``lin_U`` on U (the -2 W~ U_ref - 2 W~_v U_nom part) and the
+        error term from ``c``; returns U ``(N, nu)``."""
+        N, nu, nU = self.N, self.nu, self.N * self.nu
+        first, last = _equality_values(self.bounds, U_ref)
+        _precheck(self.bounds, first, last, N, self.axis0)
+        q = np.zeros(self.nz)
+        q[:nU] = lin_U.reshape(nU)
+        if self.model is not None and np.any(self.we2):
+            wc = (self.we2 * c).reshape(N * self.ny)
+            if self.formulation == "sparse":
+                q[nU:] = 2.0 * (self.Gy.T @ wc)
+            else:
+                q[:nU] += 2.0 * (self.F.T @ wc)
+        eq_rows, eq_b, eq_labels = [], [], []
+        for name, val, k in (("first", first, 0), ("last", last, N - 1)):
+            for i in np.flatnonzero(np.isfinite(val)):
+                if name == "last" and N == 1 and np.isfinite(first[i]):
+                    continue
+                eq_rows.append(k * nu + i)
+                eq_b.append(val[i])
+                eq_labels.append(name)
+        b = np.concatenate([np.zeros(self.n_dyn), np.array(eq_b, dtype=float), self.h])
+        key = tuple(eq_rows)
+        try:
+            if self._solver is not None and self._key == key:
+                # same structure as last time: only q and b change, reuse the solver's setup
+                self._solver.update(q=q, b=b)
+            else:
+                self._solver = None
+                E = sparse.csc_matrix(
+                    (
+                        np.ones(len(eq_rows)),
+                        (np.arange(len(eq_rows)), np.array(eq_rows, dtype=int)),
+                    ),
+                    shape=(len(eq_rows), self.nz),
+                )
+                A = sparse.vstack([self.A_dyn, E, self.G_full], format="csc")
+                cones = []
+                n_eq = self.n_dyn + len(eq_rows)
+                if n_eq:
+                    cones.append(clarabel.ZeroConeT(n_eq))
+                if self.h.size:
+                    cones.append(clarabel.NonnegativeConeT(self.h.size))
+                solver = clarabel.DefaultSolver(self.P, q, A, b, cones, _settings())
+                if solver.is_data_update_allowed():
+                    self._solver, self._key = solver, key
+            sol = (self._solver or solver).solve()
+        except Exception as exc:  # the binding raises on malformed data or internal errors
+            self._solver = None
+            raise LearnerError(f"QP solver failed on {axis_name}: {exc}") from exc
+        status = sol.status
+        if status != clarabel.SolverStatus.Solved:
+            self._solver = None  # start afresh next time
+        if status in (
+            clarabel.SolverStatus.PrimalInfeasible,
+            clarabel.SolverStatus.AlmostPrimalInfeasible,
+        ):
+            active = sorted({lab[0] for lab in self.labels} | set(eq_labels))
+            raise LearnerError(
+                f"constraints infeasible on {axis_name} (solver status {status}); active "
+                f"constraints: {', '.join(active)}",
+                constraint=",".join(active),
+            )
+        if status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
+            raise LearnerError(f"QP solver failed on {axis_name}: status {status}")
+        x = np.asarray(sol.x, dtype=float)
+        if x.shape != (self.nz,) or not np.all(np.isfinite(x)):
+            raise LearnerError(f"QP solver returned a non-finite input on {axis_name}")
+        U = x[:nU].reshape(N, nu).copy()
+        # equalities are met to solver tolerance; snap them exactly
+        for val, k in ((first, 0), (last, N - 1)):
+            m = np.isfinite(val)
+            U[k, m] = val[m]
+        self._check(U, first, last, axis_name)
+        return U
+
+    def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
+        """Reject a solution that violates a constraint by more than solver tolerance."""
+        if self.h.size == 0:
+            return
+        slack = self.h - self.G @ U.reshape(-1)
+        tol = 1e-6 * np.maximum(1.0, np.abs(self.h))
+        bad = slack < -tol
+        if np.any(bad):
+            r = int(np.flatnonzero(bad)[0])
+            name = next(lab[0] for lab in self.labels if lab[2] <= r < lab[3])
+            raise LearnerError(
+                f"QP solution violates '{name}' on {axis_name} by {-slack[r]:.3g}", constraint=name
+            )
+
+
+class InputQP:
+    """The input-update QP for one model, weights and constraints; reusable across iterations.
+
+    ``formulation``: ``"auto"`` (sparse when a state space exists, else dense), ``"sparse"`` or
+    ``"dense"``. ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
+    """
+
+    def __init__(
+        self,
+        model: LiftedModel,
+        weights: Weights | None = None,
+        constraints: InputConstraints | None = None,
+        formulation: str = "auto",
+    ) -> None:
+        weights = weights or Weights()
+        if not isinstance(weights, Weights):
+            raise ValueError(f"weights: expected Weights, got {type(weights).__name__}")
+        N, nu, ny = model.n_samples, model.nu, model.ny
+        self.model = model
+        self.N, self.nu, self.ny = N, nu, ny
+        self.we2 = broadcast_weight("weights.e", weights.e, N, ny) ** 2
+        self.wdu2 = broadcast_weight("weights.du", weights.du, N, nu) ** 2
+        self.wu2 = broadcast_weight("weights.u", weights.u, N, nu) ** 2
+        self.wv2 = broadcast_weight("weights.v", weights.v, N, nu) ** 2
+        self.constraints = constraints
+        self.bounds = resolve_constraints(constraints, nu, model.dt)
+        if formulation not in ("auto", "sparse", "dense"):
+            raise ValueError(
+                f"formulation: expected 'auto', 'sparse' or 'dense', got {formulation!r}"
+            )
+        if formulation == "sparse" and not model.has_state_space:
+            raise ValueError("formulation: 'sparse' needs a state-space model")
+        if formulation == "auto":
+            formulation = "sparse" if model.has_state_space else "dense"
+        self.formulation = formulation
+        wd2 = self.wdu2 + self.wu2 + self.wv2
+        if model.blocks is not None:
+            self.parts = [
+                (
+                    [i],
+                    _AxisQP(
+                        b,
+                        N,
+                        1,
+                        1,
+                        self.we2[:, i : i + 1],
+                        wd2[:, i : i + 1],
+                        self.bounds.axis(i),
+                        formulation,
+                        i,
+                    ),
+                )
+                for i, b in enumerate(model.blocks)
+            ]
+        else:
+            self.parts = [
+                (
+                    list(range(nu)),
+                    _AxisQP(model, N, nu, ny, self.we2, wd2, self.bounds, formulation, 0),
+                )
+            ]
+
+    def solve(self, c: Any, U_ref: Any, U_nom: Any) -> np.ndarray:
+        """``c`` ``(N, ny)``: the error offset in ``E_hat = F U + c``; ``U_ref`` ``(N, nu)``: the
+        current input ``U_j`` (``W_du`` term, ``"keep"`` equalities); ``U_nom`` ``(N, nu)``."""
+        N, nu, ny = self.N, self.nu, self.ny
+        c = as_finite("c", c, (N, ny))
+        U_ref = as_finite("U", U_ref, (N, nu))
+        U_nom = as_finite("U_nom", U_nom, (N, nu))
+        lin_U = -2.0 * (self.wdu2 * U_ref + self.wv2 * U_nom)
+        out = np.empty((N, nu))
+        for axes, part in self.parts:
+            name = f"axis {axes[0]}" if len(axes) == 1 and len(self.parts) > 1 else "all axes"
+            out[:, axes] = part.solve(
+                c[:, axes] if len(self.parts) > 1 else c, U_ref[:, axes], lin_U[:, axes], name
+            )
+        return out
+
+
+def project_onto_constraints(
+    U: Any, constraints: InputConstraints | None, dt: float | None, U_ref: Any = None
+) -> np.ndarray:
+    """Closest input to ``U`` ``(N, nu)`` (least squares) that meets ``constraints``."""
+    U = as_finite("U", U)
+    if U.ndim != 2:
+        raise ValueError(f"U: expected shape (N, nu), got {U.shape}")
+    N, nu = U.shape
+    U_ref = U if U_ref is None else as_finite("U_ref", U_ref, (N, nu))
+    bounds = resolve_constraints(constraints, nu, dt)
+    out = np.empty_like(U)
+    for i in range(nu):
+        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), bounds.axis(i), "dense", i)
+        # "keep" equalities refer to U_ref; the least-squares target is U
+        first, last = _equality_values(bounds.axis(i), U_ref[:, i : i + 1])
+        qp.bounds = _Bounds(qp.bounds.u_abs, qp.bounds.du, qp.bounds.d2, first, last)
+        out[:, i : i + 1] = qp.solve(
+            np.zeros((N, 1)), U_ref[:, i : i + 1], -2.0 * U[:, i : i + 1], f"axis {i}"
+        )
+    return out
+
+
+__all__ = [
+    "InputConstraints",
+    "InputQP",
+    "Weights",
+    "constraint_violation",
+    "project_onto_constraints",
+    "resolve_constraints",
+]
