@@ -1,0 +1,31 @@
+"""Hover, ground contact and arming behaviour of the in-process simulator."""
+
+import numpy as np
+import pytest
+
+from tools.sim import SimConfig, Simulator
+
+
+@pytest.mark.parametrize("preset", ["micro270", "sih"])
+def test_hover_is_stable_at_commanded_point(preset):
+    sim = Simulator(SimConfig.from_dict({"vehicle": {"preset": preset}}), seed=1)
+    sim.arm()
+    target = np.array([0.3, -0.2, -1.5])
+    sim.set_target(pos=target)
+    sim.step(10.0)
+    errs = []
+    for _ in range(50):
+        st = sim.step(0.1)
+        errs.append(np.linalg.norm(st.pos - target))
+    assert max(errs) < 0.02
+    assert np.linalg.norm(st.vel) < 0.02
+    assert not st.on_ground and not st.landed
+
+
+def test_disarmed_vehicle_sits_on_ground():
+    sim = Simulator(SimConfig(), seed=0)
+    sim.set_target(pos=(0.0, 0.0, -2.0))
+    st = sim.step(2.0)
+    assert st.on_ground and not st.armed
+    assert st.pos[2] == 0.0
+    assert np.all(st.rotor_speeds == 0.0)
