@@ -1,0 +1,112 @@
+"""``mockpx4``: a simulated PX4 quadrotor over MAVLink (UDP) with mocap published over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from .config import load_config
+from .faults import FaultError, parse_fault
+from .link import parse_hostport
+from .vehicle import MockVehicle, Options
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of mockpx4."""
+    p = argparse.ArgumentParser(
+        prog="mockpx4",
+        description="Simulated PX4 quadrotor: MAVLink 2 over UDP (like PX4 SITL) and mocap as "
+        "ROS 2 PoseStamped (ENU) over Zenoh.",
+        epilog="Fault SPEC: NAME[:KEY=VALUE,...], e.g. mocap_dropout:at=5,duration=2; names: "
+        "hover_offset(n,e,d) mocap_dropout mavlink_outage wind_gust(n,e,d) deny_offboard "
+        "param_echo_off battery_low(level); keys at, duration in s of simulated time.",
+    )
+    p.add_argument(
+        "--mavlink-out",
+        default="127.0.0.1:14540",
+        metavar="HOST:PORT",
+        help="where the GCS listens (udpin), default %(default)s",
+    )
+    p.add_argument(
+        "--zenoh-listen",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, default %(default)s",
+    )
+    p.add_argument(
+        "--mocap-key",
+        default="mocap/vehicle/pose",
+        metavar="KEY",
+        help="Zenoh key of the mocap pose, default %(default)s",
+    )
+    p.add_argument(
+        "--mocap-rate",
+        type=float,
+        default=120.0,
+        metavar="HZ",
+        help="mocap publication rate, default %(default)s Hz",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of every random source")
+    p.add_argument("--config", metavar="FILE", help="TOML: vehicle, wind, noise, params, ...")
+    p.add_argument(
+        "--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)"
+    )
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run until Ctrl-C or SIGTERM; prints the ``mockpx4 ready ...`` line on stdout."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=args.log_level,
+        format="%(asctime)s.%(msecs)03d %(name)s %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
+    try:
+        if not 0.0 < args.mocap_rate <= 1000.0:
+            raise ValueError(f"--mocap-rate: expected 0 < HZ <= 1000, got {args.mocap_rate}")
+        if not args.mocap_key or any(c in args.mocap_key for c in "*$?#"):
+            raise ValueError(f"--mocap-key: not a plain key expression: {args.mocap_key!r}")
+        cfg = load_config(args.config)
+        opts = Options(
+            mavlink_out=parse_hostport(args.mavlink_out),
+            zenoh_listen=args.zenoh_listen,
+            mocap_key=args.mocap_key,
+            mocap_rate=args.mocap_rate,
+            seed=args.seed,
+            sim_config=cfg.sim,
+            telemetry=cfg.telemetry,
+            commander=cfg.commander,
+            faults=[parse_fault(s) for s in args.fault],
+        )
+    except (ValueError, FaultError) as exc:
+        print(f"mockpx4: error: {exc}", file=sys.stderr)
+        return 2
+    vehicle = MockVehicle(opts)
+    try:
+        ready = vehicle.open()
+    except Exception as exc:
+        print(f"mockpx4: error: cannot open links: {exc}", file=sys.stderr)
+        vehicle.close()
+        return 1
+
+    def _stop(signum, _frame):
+        logging.getLogger("mockpx4").info("signal %d: stopping", signum)
+        vehicle.stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(ready, flush=True)
+    try:
+        vehicle.run()
+    finally:
+        vehicle.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

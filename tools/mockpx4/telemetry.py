@@ -1,0 +1,162 @@
+"""Telemetry streams on absolute deadlines, and the battery drain model.
+
+Each stream has an interval and a next deadline on the monotonic clock; after a send the
+deadline advances by exactly one interval (no drift), and a stream that fell more than one
+interval behind is re-anchored to now (counted in ``late``). SET_MESSAGE_INTERVAL changes the
+interval (``-1`` stops, ``0`` restores the default).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+# Message ids of the streams.
+HEARTBEAT = 0
+SYS_STATUS = 1
+ATTITUDE = 30
+ATTITUDE_QUATERNION = 31
+LOCAL_POSITION_NED = 32
+BATTERY_STATUS = 147
+AUTOPILOT_VERSION = 148
+EXTENDED_SYS_STATE = 245
+HOME_POSITION = 242
+
+#: Stream name -> (message id, default rate [Hz]); names are the ``[telemetry]`` TOML keys.
+DEFAULT_RATES: dict[str, tuple[int, float]] = {
+    "HEARTBEAT": (HEARTBEAT, 1.0),
+    "SYS_STATUS": (SYS_STATUS, 2.0),
+    "ATTITUDE": (ATTITUDE, 0.0),
+    "ATTITUDE_QUATERNION": (ATTITUDE_QUATERNION, 50.0),
+    "LOCAL_POSITION_NED": (LOCAL_POSITION_NED, 50.0),
+    "BATTERY_STATUS": (BATTERY_STATUS, 1.0),
+    "EXTENDED_SYS_STATE": (EXTENDED_SYS_STATE, 5.0),
+    "HOME_POSITION": (HOME_POSITION, 0.5),
+}
+
+
+def telemetry_rates(table: dict) -> dict[str, float]:
+    """Rates [Hz] from the ``[telemetry]`` table over the defaults; ValueError names a bad key."""
+    rates = {name: hz for name, (_, hz) in DEFAULT_RATES.items()}
+    for key, value in table.items():
+        if key not in rates:
+            raise ValueError(f"[telemetry]: unknown stream {key!r} (known: {', '.join(rates)})")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (0.0 <= value <= 1000.0)
+        ):
+            raise ValueError(f"[telemetry].{key}: expected a rate in [0, 1000] Hz, got {value!r}")
+        rates[key] = float(value)
+    return rates
+
+
+@dataclass
+class Stream:
+    """One periodic message; ``interval`` [s] (inf = off), ``next`` monotonic deadline [s]."""
+
+    name: str
+    msg_id: int
+    default_interval: float
+    build: Callable[[], object]
+    interval: float = math.inf
+    next: float = math.inf
+    sent: int = 0
+    late: int = 0
+
+    def set_interval(self, interval: float, now: float) -> None:
+        """New interval [s] (inf stops the stream); the first send is due now."""
+        self.interval = interval
+        self.next = now if math.isfinite(interval) else math.inf
+
+
+@dataclass
+class Scheduler:
+    """The set of streams, keyed by message id."""
+
+    streams: dict[int, Stream] = field(default_factory=dict)
+
+    def add(
+        self, name: str, msg_id: int, rate_hz: float, build: Callable[[], object], now: float
+    ) -> None:
+        """Register a stream at ``rate_hz`` (0 = off by default)."""
+        interval = 1.0 / rate_hz if rate_hz > 0 else math.inf
+        s = Stream(name, msg_id, interval, build)
+        s.set_interval(interval, now)
+        self.streams[msg_id] = s
+
+    def next_deadline(self) -> float:
+        """The earliest deadline of any stream."""
+        return min((s.next for s in self.streams.values()), default=math.inf)
+
+    def due(self, now: float) -> list[Stream]:
+        """Streams due at ``now``, with their deadlines advanced."""
+        out = []
+        for s in self.streams.values():
+            if s.next <= now:
+                out.append(s)
+                s.sent += 1
+                s.next += s.interval
+                if s.next <= now:  # fell behind a whole interval: re-anchor, do not burst
+                    s.late += 1
+                    s.next = now + s.interval
+        return out
+
+    def set_message_interval(self, msg_id: int, interval_us: float, now: float) -> bool:
+        """SET_MESSAGE_INTERVAL; False when the message is not a stream of this vehicle."""
+        s = self.streams.get(int(msg_id))
+        if s is None:
+            return False
+        if interval_us < 0:
+            s.set_interval(math.inf, now)
+        elif interval_us == 0:
+            s.set_interval(s.default_interval, now)
+        else:
+            s.set_interval(interval_us * 1e-6, now)
+        return True
+
+
+class Battery:
+    """A battery that drains with the thrust drawn; state of charge 0..1.
+
+    Current [A] = ``idle_current`` disarmed, else ``hover_current * (thrust/hover)^1.5`` where
+    the thrust ratio is the specific force over g. Voltage per cell is linear in the charge
+    (4.2 V full, 3.5 V empty) minus the internal resistance drop.
+    """
+
+    def __init__(
+        self,
+        capacity_mah: float = 1300.0,
+        cells: int = 3,
+        hover_current: float = 8.0,
+        idle_current: float = 0.3,
+        resistance: float = 0.02,
+    ) -> None:
+        self.capacity_mah = capacity_mah
+        self.cells = cells
+        self.hover_current = hover_current
+        self.idle_current = idle_current
+        self.resistance = resistance
+        self.consumed_mah = 0.0
+        self.current = idle_current
+        self.override: float | None = None  # fault battery_low: reported charge
+
+    @property
+    def remaining(self) -> float:
+        """State of charge 0..1 (the fault override if set)."""
+        soc = max(0.0, 1.0 - self.consumed_mah / self.capacity_mah)
+        return min(soc, self.override) if self.override is not None else soc
+
+    @property
+    def voltage(self) -> float:
+        """Pack voltage [V]."""
+        return self.cells * (3.5 + 0.7 * self.remaining) - self.resistance * self.current
+
+    def step(self, dt: float, armed: bool, thrust_ratio: float) -> None:
+        """Drain for ``dt`` [s]."""
+        if armed:
+            self.current = self.hover_current * max(thrust_ratio, 0.0) ** 1.5 + self.idle_current
+        else:
+            self.current = self.idle_current
+        self.consumed_mah += self.current * dt / 3.6

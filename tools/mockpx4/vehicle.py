@@ -1,0 +1,702 @@
+"""The mock PX4 process: one real-time loop stepping the simulator, answering MAVLink and
+publishing mocap over Zenoh.
+
+Threads: the loop (caller's thread) owns every piece of state; the MAVLink receive thread and
+Zenoh's callback thread only queue what they receive. The loop sleeps until the earliest of
+its absolute deadlines (physics tick, each telemetry stream, the next mocap pose), sends what is
+due first, then drains the queues and steps the physics up to the wall clock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from .commander import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    UNSUPPORTED,
+    Commander,
+    CommanderConfig,
+    parse_setpoint,
+)
+from .estimator import EV_CTRL_HPOS, EV_CTRL_VPOS, PositionEstimator
+from .faults import Fault, FaultError, FaultSet, parse_control
+from .link import SYSTEM_ID, MavlinkLink, mavlink
+from .mocap import control_key, encode_pose_stamped
+from .modes import FlightMode, base_mode
+from .params import ParamStore, param_name
+from .telemetry import (
+    AUTOPILOT_VERSION,
+    DEFAULT_RATES,
+    EXTENDED_SYS_STATE,
+    HOME_POSITION,
+    Battery,
+    Scheduler,
+)
+
+log = logging.getLogger("mockpx4")
+
+GRAVITY = 9.80665
+# A made-up lab origin for HOME_POSITION's geodetic fields (PX4 SITL's default).
+HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
+FORCE_DISARM_MAGIC = 21196
+PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 official
+
+S = mavlink  # MAVLink enums
+
+
+@dataclass
+class Options:
+    """What the command line and the TOML config decide."""
+
+    mavlink_out: tuple[str, int] = ("127.0.0.1", 14540)
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    mocap_key: str = "mocap/vehicle/pose"
+    mocap_rate: float = 120.0
+    seed: int = 0
+    sim_config: object = None  # tools.sim.SimConfig
+    telemetry: dict[str, float] = field(
+        default_factory=lambda: {n: hz for n, (_, hz) in DEFAULT_RATES.items()}
+    )
+    commander: CommanderConfig = field(default_factory=CommanderConfig)
+    faults: list[Fault] = field(default_factory=list)
+
+
+def zenoh_config(listen: str) -> zenoh.Config:
+    """A peer session listening on ``listen`` with multicast scouting off."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([listen]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class MockVehicle:
+    """The simulated PX4 vehicle (see module docstring). ``run()`` blocks until ``stop``."""
+
+    def __init__(self, opts: Options) -> None:
+        from tools.sim import (
+            PX4_PARAMS,
+            SimConfig,
+            Simulator,
+            ned_to_enu,
+            q_ned_frd_to_enu_flu,
+        )
+
+        self.opts = opts
+        cfg = opts.sim_config if opts.sim_config is not None else SimConfig.from_dict({})
+        self.sim_cfg = cfg
+        self.sim = Simulator(cfg, seed=opts.seed)
+        self.sim.reset(pos_ned=(0.0, 0.0, 0.0), yaw=0.0)
+        self.dt = self.sim.dt
+        self.params = ParamStore(PX4_PARAMS, lambda n: self.sim.params[n], self.sim.set_param)
+        self.commander = Commander(self.sim, self.sim.params, opts.commander)
+        self.estimator = PositionEstimator()
+        self._frames = (ned_to_enu, q_ned_frd_to_enu_flu)
+        self.battery = Battery()
+        self._gust = np.zeros(3)
+        self.faults = FaultSet(opts.faults)
+        self._faults_on: set[int] = set()
+        self.link = MavlinkLink(opts.mavlink_out)
+        self.control_rx: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop = threading.Event()
+        self.t0 = time.monotonic()
+        self.t_sim_offset = 0.0  # wall time skipped after an overrun [s]
+        self.sched = Scheduler()
+        self.est_pos = np.zeros(3)
+        self.est_vel = np.zeros(3)
+        self.est_valid = False
+        self.mocap_sent = 0
+        self.overruns = 0
+        self._warned: set[str] = set()
+        self._session: zenoh.Session | None = None
+        self._pub = None
+        self._sub = None
+
+    # --- time ----------------------------------------------------------------------------
+    def boot_ms(self, now: float | None = None) -> int:
+        """time_boot_ms."""
+        now = time.monotonic() if now is None else now
+        return int((now - self.t0) * 1000) & 0xFFFFFFFF
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return float(self.sim.state.t)
+
+    def _warn_once(self, key: str, text: str, *args) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(text, *args)
+
+    # --- set up / tear down --------------------------------------------------------------
+    def open(self) -> str:
+        """Open the UDP link and the Zenoh session; returns the ``ready`` line."""
+        zenoh.init_log_from_env_or("error")
+        self._session = zenoh.open(zenoh_config(self.opts.zenoh_listen))
+        self._pub = self._session.declare_publisher(
+            self.opts.mocap_key, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        ckey = control_key(self.opts.mocap_key)
+        self._sub = self._session.declare_subscriber(
+            ckey, lambda s: self.control_rx.put(s.payload.to_bytes())
+        )
+        self.link.start()
+        now = time.monotonic()
+        builders = {
+            "HEARTBEAT": self._heartbeat,
+            "SYS_STATUS": self._sys_status,
+            "ATTITUDE": self._attitude,
+            "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "LOCAL_POSITION_NED": self._local_position_ned,
+            "BATTERY_STATUS": self._battery_status,
+            "EXTENDED_SYS_STATE": self._extended_sys_state,
+            "HOME_POSITION": self._home_position,
+        }
+        for name, (msg_id, _) in DEFAULT_RATES.items():
+            self.sched.add(name, msg_id, self.opts.telemetry[name], builders[name], now)
+        for f in self.faults:
+            log.info("fault scheduled: %s", f.describe())
+        host, port = self.opts.mavlink_out
+        log.info(
+            "MAVLink from udp %s:%d to %s:%d; mocap on %r (control %r), %g Hz",
+            *self.link.local,
+            host,
+            port,
+            self.opts.mocap_key,
+            ckey,
+            self.opts.mocap_rate,
+        )
+        return (
+            f"mockpx4 ready mavlink={host}:{port} zenoh={self.opts.zenoh_listen} "
+            f"key={self.opts.mocap_key}"
+        )
+
+    def close(self) -> None:
+        """Release the socket and the Zenoh session."""
+        self.link.close()
+        for ent in (self._sub, self._pub):
+            try:
+                if ent is not None:
+                    ent.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        if self._session is not None:
+            self._session.close()
+        log.info(
+            "stopped at t=%.2f s: %d MAVLink sent, %d received, %d malformed, %d mocap, "
+            "%d overruns",
+            self.t,
+            self.link.sent,
+            self.link.received,
+            self.link.bad_packets,
+            self.mocap_sent,
+            self.overruns,
+        )
+
+    # --- the loop --------------------------------------------------------------------------
+    def run(self) -> None:
+        """The real-time loop; returns when ``self.stop`` is set."""
+        dt = self.dt
+        mocap_dt = 1.0 / self.opts.mocap_rate if self.opts.mocap_rate > 0 else math.inf
+        next_phys = time.monotonic()
+        next_mocap = next_phys
+        self._physics(next_phys)
+        while not self.stop.is_set():
+            nxt = min(next_phys, next_mocap, self.sched.next_deadline())
+            now = time.monotonic()
+            if nxt > now:
+                time.sleep(nxt - now)
+                now = time.monotonic()
+            if next_mocap <= now:
+                self._publish_mocap()
+                next_mocap += mocap_dt
+                if next_mocap <= now:
+                    next_mocap = now + mocap_dt
+            for stream in self.sched.due(now):
+                self.link.send(stream.build())
+            if next_phys <= now:
+                self._physics(now)
+                next_phys += dt
+                if next_phys <= now:
+                    next_phys = now + dt
+
+    def _physics(self, now: float) -> None:
+        """Handle inputs, then step the simulator to the wall clock and run the commander."""
+        t_wall = now - self.t0 - self.t_sim_offset
+        self._faults_tick(self.t)
+        self._drain_inputs()
+        behind = t_wall - self.t
+        n = int(behind / self.dt + 1e-9)
+        if n > 25:  # more than 0.1 s behind: skip the missed time rather than race
+            self.overruns += 1
+            self._warn_once("overrun", "physics %.3f s behind the wall clock: skipping", behind)
+            self.t_sim_offset += (n - 1) * self.dt
+            n = 1
+        for _ in range(n):
+            self._step_once()
+
+    def _step_once(self) -> None:
+        sim = self.sim
+        st = sim.state
+        base = sim.estimate
+        ev = int(sim.params.get("EKF2_EV_CTRL", 0))
+        vision_required = bool(ev & (EV_CTRL_HPOS | EV_CTRL_VPOS))
+        est = self.estimator.update(
+            self.t,
+            st.pos,
+            base.pos,
+            base.vel,
+            ev,
+            float(sim.params.get("EKF2_EV_DELAY", 0.0)) * 1e-3,
+        )
+        self.est_pos, self.est_vel, self.est_valid = est.pos, est.vel, est.valid
+        # The controller flies on the autopilot's estimate (vision-based when fused).
+        sim.set_position_estimate(est.pos if vision_required and self.estimator.samples else None)
+        target = self.commander.update(
+            self.t,
+            est.pos,
+            est.vel,
+            st.q,
+            bool(st.landed),
+            vision_required,
+            self.estimator.vision_fresh(self.t),
+        )
+        if target is not None:
+            sim.set_target(pos=target.pos, vel=target.vel, acc=target.acc, yaw=target.yaw)
+        thrust_ratio = float(np.linalg.norm(st.acc - np.array([0.0, 0.0, GRAVITY])) / GRAVITY)
+        self.battery.step(self.dt, bool(st.armed), thrust_ratio)
+        sim.step(self.dt)
+
+    # --- faults --------------------------------------------------------------------------
+    def _faults_tick(self, t: float) -> None:
+        on = set()
+        for f in self.faults:
+            if f.active(t):
+                on.add(id(f))
+                if id(f) not in self._faults_on:
+                    log.info("t=%.3f fault start: %s", t, f.describe())
+            elif id(f) in self._faults_on:
+                log.info("t=%.3f fault end: %s", t, f.name)
+        self._faults_on = on
+        self.link.outage = self.faults.active("mavlink_outage", t) is not None
+        self.commander.deny_offboard = self.faults.active("deny_offboard", t) is not None
+        off = self.faults.active("hover_offset", t)
+        self.commander.hover_offset = (
+            np.array([off.values["n"], off.values["e"], off.values["d"]]) if off else np.zeros(3)
+        )
+        gust = self.faults.active("wind_gust", t)
+        g = np.array([gust.values["n"], gust.values["e"], gust.values["d"]]) if gust else None
+        self._set_gust(np.zeros(3) if g is None else g)
+        low = self.faults.active("battery_low", t)
+        self.battery.override = low.values["level"] if low else None
+
+    def _set_gust(self, g: np.ndarray) -> None:
+        if not np.array_equal(g, self._gust):
+            self._gust = g
+            self.sim.set_wind_gust(g)
+
+    # --- inputs --------------------------------------------------------------------------
+    def _drain_inputs(self) -> None:
+        while True:
+            try:
+                payload = self.control_rx.get_nowait()
+            except queue.Empty:
+                break
+            self._handle_control(payload)
+        while True:
+            try:
+                t_rx, msg = self.link.rx.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                self._handle(t_rx - self.t0 - self.t_sim_offset, msg)
+            except Exception:
+                log.exception("error handling %s (ignored)", msg.get_type())
+
+    def _handle_control(self, payload: bytes) -> None:
+        try:
+            fault = parse_control(payload, self.t)
+        except FaultError as exc:
+            log.warning("control command rejected: %s", exc)
+            return
+        if fault is None:
+            self.faults.clear(self.t)
+            log.info("t=%.3f control: all faults cleared", self.t)
+            return
+        self.faults.add(fault)
+        log.info("t=%.3f control: fault %s", self.t, fault.describe())
+        self._faults_tick(self.t)
+
+    def _for_us(self, msg) -> bool:
+        return getattr(msg, "target_system", SYSTEM_ID) in (0, SYSTEM_ID)
+
+    def _handle(self, t_rx: float, msg) -> None:
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._for_us(msg):
+                self._command(msg)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if not self._for_us(msg):
+                return
+            if msg.coordinate_frame != S.MAV_FRAME_LOCAL_NED:
+                self._warn_once(
+                    f"frame{msg.coordinate_frame}",
+                    "setpoint frame %d not supported (only LOCAL_NED)",
+                    msg.coordinate_frame,
+                )
+                return
+            sp = parse_setpoint(t_rx, msg)
+            if sp is None:
+                self._warn_once(
+                    f"mask{msg.type_mask}", "setpoint type_mask 0x%X sets nothing", msg.type_mask
+                )
+                return
+            self.commander.on_setpoint(sp)
+        elif kind == "PARAM_SET":
+            if self._for_us(msg):
+                self._param_set(msg)
+        elif kind == "PARAM_REQUEST_READ":
+            if self._for_us(msg):
+                self._param_read(msg)
+        elif kind == "PARAM_REQUEST_LIST":
+            if self._for_us(msg):
+                for pv in self.params.all():
+                    self._send_param(pv)
+        elif kind == "ODOMETRY":
+            self._odometry(t_rx, msg)
+        elif kind == "VISION_POSITION_ESTIMATE":
+            self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float))
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+        elif kind == "HEARTBEAT":
+            self._warn_once(
+                "gcs-hb",
+                "first HEARTBEAT from the GCS (sys %d comp %d)",
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+            )
+        else:
+            self._warn_once(f"kind-{kind}", "ignoring %s (not handled by the mock)", kind)
+
+    def _vision(self, t_rx: float, p_ned: np.ndarray) -> None:
+        if self.estimator.samples == 0:
+            log.info("t=%.3f first external vision sample", self.t)
+        self.estimator.add_vision(t_rx, p_ned, np.asarray(self.sim.state.pos, float))
+
+    def _odometry(self, t_rx: float, msg) -> None:
+        if msg.frame_id not in (S.MAV_FRAME_LOCAL_FRD, S.MAV_FRAME_LOCAL_NED):
+            self._warn_once(
+                f"odomframe{msg.frame_id}",
+                "ODOMETRY frame_id %d ignored (EKF2 takes LOCAL_FRD/LOCAL_NED)",
+                msg.frame_id,
+            )
+            return
+        if msg.estimator_type not in (S.MAV_ESTIMATOR_TYPE_VISION, S.MAV_ESTIMATOR_TYPE_VIO):
+            self._warn_once(
+                f"odomest{msg.estimator_type}",
+                "ODOMETRY estimator_type %d ignored (EKF2 takes VISION/VIO)",
+                msg.estimator_type,
+            )
+            return
+        self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float))
+
+    # --- parameters ----------------------------------------------------------------------
+    def _send_param(self, pv) -> None:
+        self.link.send(
+            self.link.mav.param_value_encode(
+                pv.name.encode("ascii"), pv.wire_value(), pv.ptype, pv.count, pv.index
+            )
+        )
+
+    def _param_set(self, msg) -> None:
+        name = param_name(msg.param_id)
+        pv, text = self.params.handle_set(name, msg.param_value, msg.param_type)
+        if pv is None or "rejected" in text:
+            log.warning("t=%.3f %s", self.t, text)
+        else:
+            log.info("t=%.3f %s", self.t, text)
+        if pv is None:
+            return
+        if self.faults.active("param_echo_off", self.t):
+            log.info("t=%.3f PARAM_VALUE %s not sent (fault param_echo_off)", self.t, name)
+            return
+        self._send_param(pv)
+
+    def _param_read(self, msg) -> None:
+        if msg.param_index >= 0:
+            pv = self.params.by_index(msg.param_index)
+        else:
+            name = param_name(msg.param_id)
+            pv = self.params.value(name) if name in self.params else None
+        if pv is None:
+            self._warn_once(
+                f"pr-{msg.param_id}{msg.param_index}",
+                "PARAM_REQUEST_READ of unknown %r / index %d",
+                msg.param_id,
+                msg.param_index,
+            )
+            return
+        self._send_param(pv)
+
+    # --- commands ------------------------------------------------------------------------
+    def _ack(self, msg, result: int, text: str = "") -> None:
+        self.link.send(
+            self.link.mav.command_ack_encode(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+        level = logging.INFO if result == ACCEPTED else logging.WARNING
+        if (
+            msg.command not in (S.MAV_CMD_REQUEST_MESSAGE, S.MAV_CMD_SET_MESSAGE_INTERVAL)
+            or result != ACCEPTED
+        ):
+            log.log(level, "t=%.3f COMMAND %d -> result %d %s", self.t, msg.command, result, text)
+
+    def _position_ok(self) -> bool:
+        return bool(self.est_valid)
+
+    def _command(self, msg) -> None:
+        c = int(msg.command)
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        cm = self.commander
+        if c == S.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = p[0] > 0.5
+            force = round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False
+            result, text = cm.cmd_arm(arm, force, self._position_ok())
+        elif c == S.MAV_CMD_NAV_TAKEOFF:
+            result, text = cm.cmd_takeoff()
+        elif c == S.MAV_CMD_NAV_LAND:
+            result, text = cm.cmd_land()
+        elif c == S.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result, text = cm.cmd_rtl()
+        elif c == S.MAV_CMD_DO_FLIGHTTERMINATION:
+            result, text = cm.cmd_kill() if p[0] > 0.5 else (ACCEPTED, "termination off")
+        elif c == S.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & 1:
+                result, text = UNSUPPORTED, "only custom modes"
+            else:
+                result, text = cm.cmd_set_mode(FlightMode.from_main_sub(p[1], p[2]))
+            if result == ACCEPTED:
+                self._ack(msg, result, text)
+                self.link.send(self._heartbeat())  # report the mode at once
+                return
+        elif c == S.MAV_CMD_REQUEST_MESSAGE:
+            build = self._requestable(int(p[0])) if math.isfinite(p[0]) else None
+            if build is None:
+                result, text = UNSUPPORTED, f"message {p[0]} not available"
+            else:
+                self._ack(msg, ACCEPTED)
+                self.link.send(build())
+                return
+        elif c == S.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(msg, ACCEPTED)
+            self.link.send(self._autopilot_version())
+            return
+        elif c == S.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = (
+                math.isfinite(p[0])
+                and math.isfinite(p[1])
+                and self.sched.set_message_interval(int(p[0]), p[1], time.monotonic())
+            )
+            result, text = (ACCEPTED, "") if ok else (UNSUPPORTED, f"no stream {p[0]}")
+        elif c == S.MAV_CMD_GET_MESSAGE_INTERVAL:
+            s = self.sched.streams.get(int(p[0])) if math.isfinite(p[0]) else None
+            if s is None:
+                result, text = UNSUPPORTED, f"no stream {p[0]}"
+            else:
+                us = -1 if math.isinf(s.interval) else int(s.interval * 1e6)
+                self._ack(msg, ACCEPTED)
+                self.link.send(self.link.mav.message_interval_encode(s.msg_id, us))
+                return
+        else:
+            result, text = UNSUPPORTED, "unknown command"
+        self._ack(msg, result, text)
+
+    def _requestable(self, msg_id: int):
+        if msg_id == AUTOPILOT_VERSION:
+            return self._autopilot_version
+        s = self.sched.streams.get(msg_id)
+        return None if s is None else s.build
+
+    # --- mocap ---------------------------------------------------------------------------
+    def _publish_mocap(self) -> None:
+        if self.faults.active("mocap_dropout", self.t):
+            return
+        pose = self.sim.mocap_pose()
+        to_enu, q_to_enu = self._frames
+        try:
+            self._pub.put(encode_pose_stamped(pose.t, to_enu(pose.pos), q_to_enu(pose.q)))
+            self.mocap_sent += 1
+        except Exception as exc:
+            self._warn_once("mocap-put", "mocap publish failed: %s", exc)
+
+    # --- telemetry builders --------------------------------------------------------------
+    def _heartbeat(self):
+        cm = self.commander
+        status = S.MAV_STATE_ACTIVE if cm.armed else S.MAV_STATE_STANDBY
+        return self.link.mav.heartbeat_encode(
+            S.MAV_TYPE_QUADROTOR,
+            S.MAV_AUTOPILOT_PX4,
+            base_mode(cm.armed),
+            cm.mode.custom_mode,
+            status,
+        )
+
+    def _health_bits(self) -> tuple[int, int, int]:
+        base = (
+            S.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | S.MAV_SYS_STATUS_SENSOR_BATTERY
+        )
+        ev = int(self.sim.params.get("EKF2_EV_CTRL", 0)) & (EV_CTRL_HPOS | EV_CTRL_VPOS)
+        pos_bit = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION if ev else S.MAV_SYS_STATUS_SENSOR_GPS
+        present = base | pos_bit | S.MAV_SYS_STATUS_PREARM_CHECK
+        enabled = present
+        health = base
+        if self.est_valid:
+            health |= pos_bit
+        if (self._position_ok() and not self.commander.armed) or self.commander.armed:
+            health |= S.MAV_SYS_STATUS_PREARM_CHECK
+        return present, enabled, health
+
+    def _sys_status(self):
+        present, enabled, health = self._health_bits()
+        b = self.battery
+        return self.link.mav.sys_status_encode(
+            present,
+            enabled,
+            health,
+            250,
+            int(b.voltage * 1000),
+            int(b.current * 100),
+            round(b.remaining * 100),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+
+    def _battery_status(self):
+        b = self.battery
+        cell_mv = int(b.voltage / b.cells * 1000)
+        volts = [cell_mv] * b.cells + [65535] * (10 - b.cells)
+        rem = b.remaining
+        state = (
+            S.MAV_BATTERY_CHARGE_STATE_OK
+            if rem > 0.25
+            else S.MAV_BATTERY_CHARGE_STATE_LOW
+            if rem > 0.1
+            else S.MAV_BATTERY_CHARGE_STATE_CRITICAL
+        )
+        return self.link.mav.battery_status_encode(
+            0,
+            S.MAV_BATTERY_FUNCTION_ALL,
+            S.MAV_BATTERY_TYPE_LIPO,
+            2500,
+            volts,
+            int(b.current * 100),
+            int(b.consumed_mah),
+            -1,
+            round(rem * 100),
+            0,
+            state,
+        )
+
+    def _local_position_ned(self):
+        p, v = self.est_pos, self.est_vel
+        return self.link.mav.local_position_ned_encode(
+            self.boot_ms(),
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            float(v[0]),
+            float(v[1]),
+            float(v[2]),
+        )
+
+    def _attitude_quaternion(self):
+        st = self.sim.state
+        q = [float(x) for x in st.q]
+        w = [float(x) for x in st.omega]
+        return self.link.mav.attitude_quaternion_encode(self.boot_ms(), *q, *w)
+
+    def _attitude(self):
+        st = self.sim.state
+        w, x, y, z = (float(v) for v in st.q)
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        om = [float(v) for v in st.omega]
+        return self.link.mav.attitude_encode(self.boot_ms(), roll, pitch, yaw, *om)
+
+    def _extended_sys_state(self):
+        return self.link.mav.extended_sys_state_encode(
+            S.MAV_VTOL_STATE_UNDEFINED, self.commander.landed_state
+        )
+
+    def _home_position(self):
+        h = self.commander.home
+        lat = HOME_LAT_DEG + math.degrees(h[0] / 6_378_137.0)
+        lon = HOME_LON_DEG + math.degrees(
+            h[1] / (6_378_137.0 * math.cos(math.radians(HOME_LAT_DEG)))
+        )
+        q = [math.cos(self.commander.home_yaw / 2), 0.0, 0.0, math.sin(self.commander.home_yaw / 2)]
+        return self.link.mav.home_position_encode(
+            int(lat * 1e7),
+            int(lon * 1e7),
+            int((HOME_ALT_M - h[2]) * 1000),
+            float(h[0]),
+            float(h[1]),
+            float(h[2]),
+            q,
+            0.0,
+            0.0,
+            0.0,
+            int(self.t * 1e6),
+        )
+
+    def _autopilot_version(self):
+        caps = (
+            S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
+        return self.link.mav.autopilot_version_encode(
+            caps,
+            PX4_VERSION,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            0x4D4F434B50583401,
+            [0] * 18,
+        )
+
+
+__all__ = ["DENIED", "EXTENDED_SYS_STATE", "FAILED", "HOME_POSITION", "MockVehicle", "Options"]
