@@ -1,0 +1,620 @@
+"""The session folder: everything a campaign leaves on disk, written so a crash never loses a
+completed trial, and read back for ``--resume`` and ``gcs report``.
+
+Layout (format version 1; every file readable with numpy / pandas / any TOML or JSON reader)::
+
+    <session>/
+      session.json        {"kind": "kilc-gcs-session", "format_version": 1, "created": ISO-8601}
+      config.toml         effective configuration
+      model.toml          model used by the learner (absent when none was given)
+      events.jsonl        session events, one JSON object a line (appended, fsynced)
+      summary.json        {"format_version": 1, "trials": [{"j", "e_pos", "ratio", "change",
+                           "update_ms", "status"}, ...], "final": {...} (optional)}
+      summary.csv         the same table: j,e_pos,ratio,change,update_ms,status
+      trial_000/
+        trial.json        the summary row plus metadata, axes and the list of files
+        ilc.npz           t_u (N,), t_y (N,), U (N, nu), and where known Y, E, y_desired,
+                          D_hat (N, ny), window_mask (N,), P (as the learner exposes it),
+                          U_next (N, nu)
+        ilc.csv           t_u, t_y and the (N, .) signals of ilc.npz as columns (U_n, Y_n, ...)
+        learner_state.npz the learner's state_dict() after this trial (when given)
+        mocap.npz/.csv    t [s, GCS monotonic], n, e, d [m], qw, qx, qy, qz, t_source [s]
+        setpoints.npz/.csv t [s], n, e, d [m], vn, ve, vd [m/s] (NaN when not sent)
+        gate.csv          the gate log (columns as given, e.g. t, state, distance, speed, ...)
+        events.jsonl      the trial's events
+
+Atomicity: a trial is written into a hidden temporary folder, every file fsynced, then the
+folder is renamed to ``trial_NNN`` (and the parent fsynced); ``summary.json``/``summary.csv``
+are then replaced atomically (temp file, fsync, ``os.replace``). The trial folders are the
+truth: :meth:`Session.open` ignores (and removes) leftover temporary folders and rebuilds the
+summary from ``trial_*/trial.json`` if a crash hit between the rename and the summary update.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import os
+import re
+import secrets
+import shutil
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+KIND = "kilc-gcs-session"
+SUMMARY_KEYS = ("j", "e_pos", "ratio", "change", "update_ms", "status")
+_TRIAL_RE = re.compile(r"^trial_(\d{3,})$")
+_STATUS_RE = re.compile(r"^(ok|aborted: .+)$", re.S)
+_ILC_ARRAYS = ("t_u", "t_y", "U", "Y", "E", "y_desired", "D_hat", "window_mask", "U_next")
+_AXIS_DEFAULT = ("n", "e", "d")
+
+
+class SessionError(ValueError):
+    """A folder that is not a (readable) session, or a write that would break one."""
+
+
+class SessionFormatError(SessionError):
+    """A session written in a newer format than this version reads."""
+
+
+@dataclass
+class TrialRecord:
+    """Everything recorded for trial ``j``.
+
+    Summary: ``status`` ``"ok"`` or ``"aborted: <why>"``; ``e_pos`` [m] (eq. 3.2), ``ratio``
+    e_pos_j / e_pos_0, ``change`` (e_pos_j - e_pos_{j-1}) / e_pos_{j-1} (None for j = 0),
+    ``update_ms`` learner update time; None where unknown (e.g. an aborted trial).
+
+    ILC grid (time-major, ``(N, n_axes)``): ``t_u`` (N,) input times u(0..N-1) [s], ``t_y``
+    (N,) output times y(1..N) [s], ``U`` (N, nu) the input flown, ``Y`` (N, ny) measured path
+    on the grid, ``E`` (N, ny) error, ``y_desired`` (N, ny), ``D_hat`` (N, ny) disturbance
+    estimate, ``P`` covariance in whatever shape the learner exposes, ``window_mask`` (N,) bool,
+    ``U_next`` (N, nu) the input computed for the next trial. ``axes`` names the columns
+    (e.g. ``("n", "e")``).
+
+    Raw data: ``mocap`` with ``t`` (M,), ``pos`` (M, 3) NED, ``q`` (M, 4) w x y z and
+    ``t_source`` (M,) (a :class:`gcs.mocap.MocapTrace` or a mapping); ``setpoints`` with ``t``
+    (K,), ``pos`` (K, 3), ``vel`` (K, 3) or None; ``gate_log`` a list of flat dicts (one per
+    gate update); ``events`` a list of JSON-able dicts; ``learner_state`` the learner's
+    ``state_dict()`` after the update (arrays only); ``meta`` extra JSON-able metadata.
+    """
+
+    j: int
+    status: str
+    t_u: np.ndarray
+    t_y: np.ndarray
+    U: np.ndarray
+    e_pos: float | None = None
+    ratio: float | None = None
+    change: float | None = None
+    update_ms: float | None = None
+    Y: np.ndarray | None = None
+    E: np.ndarray | None = None
+    y_desired: np.ndarray | None = None
+    D_hat: np.ndarray | None = None
+    P: np.ndarray | None = None
+    window_mask: np.ndarray | None = None
+    U_next: np.ndarray | None = None
+    axes: Sequence[str] | None = None
+    learner_state: Mapping[str, np.ndarray] | None = None
+    mocap: Any = None
+    setpoints: Any = None
+    gate_log: Sequence[Mapping[str, Any]] = ()
+    events: Sequence[Mapping[str, Any]] = ()
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """The summary row: exactly the keys of :data:`SUMMARY_KEYS`."""
+        return {
+            "j": int(self.j),
+            "e_pos": _opt_float(self.e_pos, "e_pos"),
+            "ratio": _opt_float(self.ratio, "ratio"),
+            "change": _opt_float(self.change, "change"),
+            "update_ms": _opt_float(self.update_ms, "update_ms"),
+            "status": self.status,
+        }
+
+
+# -- small helpers ------------------------------------------------------------------------------
+def _opt_float(v: Any, name: str) -> float | None:
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise SessionError(f"{name}: expected a number or None, got {v!r}") from None
+    return f if math.isfinite(f) else None
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if v is None or isinstance(v, bool | int | float | str):
+        return v
+    return str(v)
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):  # not supported on every platform/filesystem
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder, fsync, os.replace."""
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    return buf.getvalue()
+
+
+def _csv_bytes(columns: Mapping[str, np.ndarray]) -> bytes:
+    names = list(columns)
+    cols = [np.asarray(columns[n]) for n in names]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for row in zip(*cols, strict=True):
+        w.writerow(_csv_cell(x) for x in row)
+    return buf.getvalue().encode()
+
+
+def _csv_cell(x: Any) -> str:
+    if isinstance(x, np.generic):
+        x = x.item()
+    if x is None:
+        return ""
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    if isinstance(x, float):
+        return "" if math.isnan(x) else repr(x)
+    return str(x)
+
+
+def _rows_csv_bytes(rows: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> bytes:
+    if names is None:
+        names = []
+        for r in rows:
+            names.extend(k for k in r if k not in names)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for r in rows:
+        w.writerow(_csv_cell(_jsonable(r.get(k))) for k in names)
+    return buf.getvalue().encode()
+
+
+def _jsonl_bytes(items: Sequence[Mapping[str, Any]]) -> bytes:
+    return "".join(json.dumps(_jsonable(e)) + "\n" for e in items).encode()
+
+
+def _get(obj: Any, name: str) -> Any:
+    if obj is None:
+        return None
+    if isinstance(obj, Mapping):
+        return obj.get(name)
+    return getattr(obj, name, None)
+
+
+def _as_2d(a: Any, name: str, n: int | None = None, width: int | None = None) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise SessionError(f"{name}: expected a time-major (N, n_axes) array, got {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise SessionError(f"{name}: expected {n} rows, got {arr.shape[0]}")
+    if width is not None and arr.shape[1] != width:
+        raise SessionError(f"{name}: expected {width} columns, got {arr.shape[1]}")
+    return arr
+
+
+def _axis_names(axes: Sequence[str] | None, width: int) -> list[str]:
+    if axes is not None and len(axes) == width:
+        return [str(a) for a in axes]
+    if width <= 3 and axes is None:
+        return list(_AXIS_DEFAULT[:width])
+    return [str(i) for i in range(width)]
+
+
+def _summary_csv_bytes(rows: Sequence[Mapping[str, Any]]) -> bytes:
+    return _rows_csv_bytes(rows, SUMMARY_KEYS)
+
+
+# -- the session --------------------------------------------------------------------------------
+class Session:
+    """A session folder. Create with :meth:`create`, reopen with :meth:`open`.
+
+    ``stage_hook`` (default None) is called with ``"files_written"``, ``"renamed"`` and
+    ``"summary_written"`` during :meth:`write_trial`: a seam for fault-injection tests.
+    """
+
+    def __init__(self, path: Path, meta: dict[str, Any], trials: list[dict[str, Any]]) -> None:
+        self.path = Path(path)
+        self.meta = meta
+        self._trials = trials
+        self._final: dict[str, Any] | None = None
+        self.stage_hook: Callable[[str], None] | None = None
+
+    # -- create / open ------------------------------------------------------------------------
+    @classmethod
+    def create(
+        cls,
+        root: str | os.PathLike,
+        cfg_toml: str,
+        model_toml: str | None = None,
+        *,
+        name: str | None = None,
+    ) -> Session:
+        """Make a new session folder under ``root`` (created if missing), named ``name`` or
+        the local time ``YYYYmmdd-HHMMSS`` (with a suffix if taken), holding ``cfg_toml`` as
+        ``config.toml`` and ``model_toml`` as ``model.toml``. Both must be valid TOML."""
+        for arg, text in (("cfg_toml", cfg_toml), ("model_toml", model_toml)):
+            if text is None and arg == "model_toml":
+                continue
+            if not isinstance(text, str):
+                raise SessionError(f"{arg}: expected TOML text, got {type(text).__name__}")
+            try:
+                tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                raise SessionError(f"{arg}: not valid TOML: {exc}") from None
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        now = _dt.datetime.now().astimezone()
+        base = name or now.strftime("%Y%m%d-%H%M%S")
+        if "/" in base or base in ("", ".", ".."):
+            raise SessionError(f"name: not a folder name: {base!r}")
+        path = root / base
+        for i in range(1, 1000):
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                if name is not None:
+                    raise SessionError(f"name: session folder {path} already exists") from None
+                path = root / f"{base}-{i}"
+        meta = {"kind": KIND, "format_version": FORMAT_VERSION, "created": now.isoformat()}
+        _atomic_write(path / "config.toml", cfg_toml.encode())
+        if model_toml is not None:
+            _atomic_write(path / "model.toml", model_toml.encode())
+        _atomic_write(path / "events.jsonl", b"")
+        session = cls(path, meta, [])
+        session._write_summary()
+        _atomic_write(path / "session.json", (json.dumps(meta, indent=2) + "\n").encode())
+        return session
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> Session:
+        """Open an existing session folder (for ``--resume`` and reports).
+
+        Raises SessionError when ``path`` is not a session folder or is damaged, and
+        SessionFormatError when it was written in a newer format.
+        """
+        path = Path(path)
+        if not path.is_dir():
+            raise SessionError(f"path: {path} is not a folder")
+        meta_file = path / "session.json"
+        if not meta_file.is_file():
+            raise SessionError(f"path: {path} is not a session folder (no session.json)")
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SessionError(f"path: {meta_file} is unreadable: {exc}") from None
+        if not isinstance(meta, dict) or meta.get("kind") != KIND:
+            raise SessionError(f"path: {meta_file} does not describe a {KIND}")
+        version = meta.get("format_version")
+        if not isinstance(version, int) or version < 1:
+            raise SessionError(f"path: {meta_file} has no valid format_version ({version!r})")
+        if version > FORMAT_VERSION:
+            raise SessionFormatError(
+                f"path: {path} uses session format {version}; this version reads formats up to"
+                f" {FORMAT_VERSION}: upgrade kilc-gcs to read it"
+            )
+        for tmp in path.glob(".tmp_trial_*"):  # a crash mid-write: never a completed trial
+            shutil.rmtree(tmp, ignore_errors=True)
+        trials = []
+        for j, tdir in enumerate(cls._trial_dirs(path)):
+            if _TRIAL_RE.match(tdir.name) is None or int(tdir.name[6:]) != j:
+                raise SessionError(f"path: trial folders are not contiguous at {tdir.name}")
+            try:
+                info = json.loads((tdir / "trial.json").read_text())
+                trials.append({k: info[k] for k in SUMMARY_KEYS})
+            except (OSError, json.JSONDecodeError, KeyError) as exc:
+                raise SessionError(f"path: {tdir / 'trial.json'} is unreadable: {exc}") from None
+        session = cls(path, meta, trials)
+        try:
+            summary = json.loads((path / "summary.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            summary = {}
+        session._final = summary.get("final") if isinstance(summary, dict) else None
+        if not isinstance(summary, dict) or summary.get("trials") != trials:
+            session._write_summary()  # crashed between trial rename and summary update
+        return session
+
+    @staticmethod
+    def _trial_dirs(path: Path) -> list[Path]:
+        dirs = [p for p in path.iterdir() if p.is_dir() and _TRIAL_RE.match(p.name)]
+        return sorted(dirs, key=lambda p: int(p.name[6:]))
+
+    # -- reading ------------------------------------------------------------------------------
+    @property
+    def format_version(self) -> int:
+        return int(self.meta["format_version"])
+
+    def completed_trials(self) -> list[dict[str, Any]]:
+        """The summary rows of the trials on disk, in order (``j`` = 0, 1, ...)."""
+        return [dict(t) for t in self._trials]
+
+    @property
+    def next_j(self) -> int:
+        """Index of the next trial to write."""
+        return len(self._trials)
+
+    def config_toml(self) -> str:
+        return (self.path / "config.toml").read_text()
+
+    def model_toml(self) -> str | None:
+        p = self.path / "model.toml"
+        return p.read_text() if p.is_file() else None
+
+    def config(self) -> dict[str, Any]:
+        """The effective configuration as a TOML dict."""
+        return tomllib.loads(self.config_toml())
+
+    def trial_dir(self, j: int) -> Path:
+        return self.path / f"trial_{j:03d}"
+
+    def trial_info(self, j: int) -> dict[str, Any]:
+        """The trial's ``trial.json`` (summary row, axes, meta, files)."""
+        self._check_j(j)
+        return json.loads((self.trial_dir(j) / "trial.json").read_text())
+
+    def load_arrays(self, j: int, name: str) -> dict[str, np.ndarray]:
+        """The arrays of ``trial_NNN/<name>.npz`` (``ilc``, ``mocap``, ``setpoints``,
+        ``learner_state``) as a dict; empty when the trial has none."""
+        self._check_j(j)
+        p = self.trial_dir(j) / f"{name}.npz"
+        if not p.is_file():
+            return {}
+        with np.load(p, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def gate_log(self, j: int) -> list[dict[str, str]]:
+        """The trial's gate log rows (values as CSV strings)."""
+        self._check_j(j)
+        p = self.trial_dir(j) / "gate.csv"
+        if not p.is_file():
+            return []
+        with open(p, newline="") as f:
+            return list(csv.DictReader(f))
+
+    def trial_events(self, j: int) -> list[dict[str, Any]]:
+        self._check_j(j)
+        return _read_jsonl(self.trial_dir(j) / "events.jsonl")
+
+    def learner_state(self) -> dict[str, np.ndarray] | None:
+        """The learner state saved with the last completed trial that has one (aborted trials
+        usually have none: they do not learn), or None."""
+        for j in range(self.next_j - 1, -1, -1):
+            state = self.load_arrays(j, "learner_state")
+            if state:
+                return state
+        return None
+
+    def next_input(self) -> np.ndarray | None:
+        """``U_next`` of the last trial that saved one (the input to fly next), or None."""
+        for j in range(self.next_j - 1, -1, -1):
+            u = self.load_arrays(j, "ilc").get("U_next")
+            if u is not None:
+                return u
+        return None
+
+    def events(self) -> list[dict[str, Any]]:
+        """The session's events (a line cut short by a crash is skipped)."""
+        return _read_jsonl(self.path / "events.jsonl")
+
+    def summary(self) -> dict[str, Any]:
+        return json.loads((self.path / "summary.json").read_text())
+
+    def _check_j(self, j: int) -> None:
+        if not 0 <= j < self.next_j:
+            raise SessionError(f"j: no completed trial {j} (session has {self.next_j})")
+
+    # -- writing ------------------------------------------------------------------------------
+    def log_event(self, kind: str, t: float | None = None, **data: Any) -> dict[str, Any]:
+        """Append one event (``kind``, GCS monotonic time ``t`` if given, wall time, ``data``)
+        to ``events.jsonl`` and fsync it. Returns the event as written."""
+        event = {
+            "kind": str(kind),
+            "wall": _dt.datetime.now().astimezone().isoformat(),
+            **({} if t is None else {"t": float(t)}),
+            **data,
+        }
+        line = json.dumps(_jsonable(event)) + "\n"
+        with open(self.path / "events.jsonl", "a") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        return event
+
+    def set_final(self, final: Mapping[str, Any]) -> None:
+        """Store the campaign's final results under ``summary.json["final"]``."""
+        self._final = _jsonable(dict(final))
+        self._write_summary()
+
+    def write_trial(self, record: TrialRecord) -> Path:
+        """Write trial ``record.j`` (must be :attr:`next_j`) atomically; update the summary.
+
+        Returns the trial folder. Raises SessionError for an out-of-order trial or arrays of
+        the wrong shape (nothing is written then).
+        """
+        if record.j != self.next_j:
+            raise SessionError(f"j: expected trial {self.next_j}, got {record.j}")
+        if not isinstance(record.status, str) or not _STATUS_RE.match(record.status):
+            raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
+        row = record.summary()
+        files = self._trial_files(record, row)
+        tmp = self.path / f".tmp_trial_{record.j:03d}_{secrets.token_hex(4)}"
+        tmp.mkdir()
+        try:
+            for fname, data in files.items():
+                _write_file(tmp / fname, data)
+            _fsync_dir(tmp)
+            self._stage("files_written")
+            final = self.trial_dir(record.j)
+            os.rename(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        _fsync_dir(self.path)
+        self._trials.append(row)
+        self._stage("renamed")
+        self._write_summary()
+        self._stage("summary_written")
+        return final
+
+    def _stage(self, stage: str) -> None:
+        if self.stage_hook is not None:
+            self.stage_hook(stage)
+
+    def _write_summary(self) -> None:
+        summary: dict[str, Any] = {"format_version": FORMAT_VERSION, "trials": self._trials}
+        if self._final is not None:
+            summary["final"] = self._final
+        _atomic_write(self.path / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+        _atomic_write(self.path / "summary.csv", _summary_csv_bytes(self._trials))
+
+    def _trial_files(self, rec: TrialRecord, row: dict[str, Any]) -> dict[str, bytes]:
+        files: dict[str, bytes] = {}
+        t_u = np.asarray(rec.t_u, float).reshape(-1)
+        n = len(t_u)
+        t_y = np.asarray(rec.t_y, float).reshape(-1)
+        if len(t_y) != n:
+            raise SessionError(f"t_y: expected {n} samples like t_u, got {len(t_y)}")
+        U = _as_2d(rec.U, "U", n)
+        ilc: dict[str, np.ndarray] = {"t_u": t_u, "t_y": t_y, "U": U}
+        ny = None
+        for name in ("Y", "E", "y_desired", "D_hat"):
+            v = getattr(rec, name)
+            if v is not None:
+                ilc[name] = _as_2d(v, name, n, ny)
+                ny = ilc[name].shape[1]
+        if rec.U_next is not None:
+            ilc["U_next"] = _as_2d(rec.U_next, "U_next", n, U.shape[1])
+        if rec.window_mask is not None:
+            mask = np.asarray(rec.window_mask, bool).reshape(-1)
+            if len(mask) != n:
+                raise SessionError(f"window_mask: expected {n} samples, got {len(mask)}")
+            ilc["window_mask"] = mask
+        if rec.P is not None:
+            ilc["P"] = np.asarray(rec.P, float)
+        files["ilc.npz"] = _npz_bytes(ilc)
+        cols: dict[str, np.ndarray] = {"t_u": t_u, "t_y": t_y}
+        for name in _ILC_ARRAYS[2:]:
+            v = ilc.get(name)
+            if v is None:
+                continue
+            if v.ndim == 1:
+                cols[name] = v
+            else:
+                for a, c in zip(_axis_names(rec.axes, v.shape[1]), v.T, strict=True):
+                    cols[f"{name}_{a}"] = c
+        files["ilc.csv"] = _csv_bytes(cols)
+        if rec.learner_state:
+            state = {str(k): np.asarray(v) for k, v in rec.learner_state.items()}
+            if any(a.dtype == object for a in state.values()):
+                raise SessionError("learner_state: arrays of numbers only")
+            files["learner_state.npz"] = _npz_bytes(state)
+        if rec.mocap is not None:
+            t = np.asarray(_get(rec.mocap, "t"), float).reshape(-1)
+            m = len(t)
+            pos = _as_2d(_get(rec.mocap, "pos"), "mocap.pos", m, 3)
+            q = _get(rec.mocap, "q")
+            q = np.full((m, 4), np.nan) if q is None else _as_2d(q, "mocap.q", m, 4)
+            ts = _get(rec.mocap, "t_source")
+            ts = np.full(m, np.nan) if ts is None else np.asarray(ts, float).reshape(m)
+            files["mocap.npz"] = _npz_bytes({"t": t, "pos": pos, "q": q, "t_source": ts})
+            files["mocap.csv"] = _csv_bytes(
+                {"t": t, **dict(zip(("n", "e", "d"), pos.T, strict=True)),
+                 **dict(zip(("qw", "qx", "qy", "qz"), q.T, strict=True)), "t_source": ts}
+            )  # fmt: skip
+        if rec.setpoints is not None:
+            t = np.asarray(_get(rec.setpoints, "t"), float).reshape(-1)
+            k = len(t)
+            pos = _as_2d(_get(rec.setpoints, "pos"), "setpoints.pos", k, 3)
+            vel = _get(rec.setpoints, "vel")
+            vel = np.full((k, 3), np.nan) if vel is None else _as_2d(vel, "setpoints.vel", k, 3)
+            files["setpoints.npz"] = _npz_bytes({"t": t, "pos": pos, "vel": vel})
+            files["setpoints.csv"] = _csv_bytes(
+                {"t": t, **dict(zip(("n", "e", "d"), pos.T, strict=True)),
+                 **dict(zip(("vn", "ve", "vd"), vel.T, strict=True))}
+            )  # fmt: skip
+        if rec.gate_log:
+            files["gate.csv"] = _rows_csv_bytes([dict(r) for r in rec.gate_log])
+        files["events.jsonl"] = _jsonl_bytes(list(rec.events))
+        info = {
+            **row,
+            "axes": None if rec.axes is None else [str(a) for a in rec.axes],
+            "n_samples": n,
+            "meta": _jsonable(dict(rec.meta)),
+            "files": sorted([*files, "trial.json"]),
+        }
+        files["trial.json"] = (json.dumps(info, indent=2) + "\n").encode()
+        return files
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # the last line of a crashed write
+    return out
