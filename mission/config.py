@@ -236,7 +236,7 @@ class LearnerConfig:
     first_equality: bool = _b()
     last_equality: bool = _b()
     ptype_gain: float = _f(0.0, 2.0, lo_open=True)
-    ptype_shift: int = _i(0, 20)
+    ptype_shift: int = _i(-1, 20)
     ptype_cutoff: float = _f(0.0, 50.0)
 
 

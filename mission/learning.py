@@ -1,0 +1,159 @@
+"""From a configuration to the learner: the lifted model of the learning axes and the configured
+ILC algorithm (K-ILC, Q-ILC or P-type) on an ILC grid.
+
+Coordinates: the learner works on absolute NED setpoints and positions of the learning axes
+(metres), like the reference. The lifted model starts from rest at zero, but K-ILC and Q-ILC
+only ever apply it to input changes (K-ILC to V = U - U_nom, Q-ILC to U - U_j), so the hover
+offset never enters a prediction; P-type uses the model only for its default time shift.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import linalg
+
+from learner import (
+    InputConstraints,
+    KalmanILC,
+    KalmanParams,
+    LiftedModel,
+    PTypeILC,
+    QuadraticILC,
+    Weights,
+)
+from mission.config import Config, LearnerConfig, ModelConfig
+from mission.grid import IlcGrid
+from mission.model_file import ModelFile, default_model, parse_model
+from mission.plan import build_grid, build_trajectory
+
+__all__ = [
+    "build_grid",
+    "build_learner",
+    "build_model",
+    "build_trajectory",
+    "nominal_input",
+]
+
+MAX_NOMINAL_SAMPLES = 4000
+"""Largest grid (per axis) for which `nominal_input` solves its dense least squares."""
+
+
+def build_model(
+    cfg: ModelConfig | Config,
+    grid: IlcGrid,
+    model_text: str | None = None,
+) -> LiftedModel:
+    """The lifted model (N = grid.n_samples, dt = grid.dt) of the learning axes `grid.axes`.
+
+    `model_text` is the text of the model file `cfg.file` (the caller reads it); with no file
+    configured the default model of `mission.model_file.default_model` is used. One decoupled
+    SISO transfer function per axis, discretised with a zero-order hold by the learner.
+    """
+    mcfg = cfg.model if isinstance(cfg, Config) else cfg
+    if not isinstance(mcfg, ModelConfig):
+        raise ValueError(f"cfg: expected a ModelConfig or Config, got {type(cfg).__name__}")
+    if model_text is not None:
+        model_file = parse_model(model_text)
+    elif mcfg.file.strip():
+        raise ValueError(f"model_text: model.file is set ({mcfg.file!r}); pass the file's text")
+    else:
+        model_file = default_model()
+    return model_from_file(model_file, grid)
+
+
+def model_from_file(model_file: ModelFile, grid: IlcGrid) -> LiftedModel:
+    """The lifted model of `model_file` on the learning axes of `grid`."""
+    return LiftedModel.from_transfer_functions(
+        model_file.transfer_functions(grid.axes), dt=grid.dt, n_samples=grid.n_samples
+    )
+
+
+def build_learner(
+    cfg: LearnerConfig | Config,
+    model: LiftedModel,
+    grid: IlcGrid | np.ndarray,
+) -> KalmanILC | QuadraticILC | PTypeILC:
+    """The configured algorithm for `model` and the desired output of `grid` (or a y_desired
+    array (N, ny) directly; then the equality toggles need a grid and raise ValueError).
+
+    Parameters map one to one: Weights(e=w_e, du=w_du, u=w_u, v=w_v), KalmanParams(p0, sigma,
+    eta) (sigma may be a per-iteration schedule), InputConstraints(u_abs, du_dt, d2u_dt2,
+    dt=grid.dt, first, last) where the equality toggles pin U(0) to the start point and U(N-1)
+    to the hover point of the trajectory. `initial_input = "nominal"` starts from the model
+    inverse `nominal_input` (which is then also U_nom); `"desired"` from U_0 = Y_d. P-type: gain,
+    shift (-1: the model's delay), cutoff [Hz] (0: no Q-filter).
+    """
+    lcfg = cfg.learner if isinstance(cfg, Config) else cfg
+    if not isinstance(lcfg, LearnerConfig):
+        raise ValueError(f"cfg: expected a LearnerConfig or Config, got {type(cfg).__name__}")
+    if isinstance(grid, IlcGrid):
+        y_desired = grid.y_desired
+        dt = grid.dt
+    else:
+        y_desired = np.asarray(grid, dtype=float)
+        dt = model.dt
+    first = last = None
+    if lcfg.first_equality or lcfg.last_equality:
+        if not isinstance(grid, IlcGrid):
+            raise ValueError("grid: the equality toggles need an IlcGrid (start and hover point)")
+        if lcfg.first_equality:
+            first = np.asarray(grid.start)[list(grid.axes)]
+        if lcfg.last_equality:
+            last = np.asarray(grid.hold)[list(grid.axes)]
+    constraints = InputConstraints(
+        u_abs=lcfg.u_abs,
+        du_dt=lcfg.du_dt,
+        d2u_dt2=lcfg.d2u_dt2,
+        dt=dt,
+        first=first,
+        last=last,
+    )
+    u_nom = None
+    if lcfg.initial_input == "nominal":
+        if not isinstance(grid, IlcGrid):
+            raise ValueError('grid: initial_input = "nominal" needs an IlcGrid')
+        u_nom = nominal_input(model, grid)
+    common: dict[str, Any] = dict(constraints=constraints, u_nom=u_nom, initial=lcfg.initial_input)
+    if lcfg.algorithm == "ptype":
+        return PTypeILC(
+            model,
+            y_desired,
+            gain=lcfg.ptype_gain,
+            shift=None if lcfg.ptype_shift < 0 else lcfg.ptype_shift,
+            cutoff_hz=lcfg.ptype_cutoff if lcfg.ptype_cutoff > 0 else None,
+            **common,
+        )
+    weights = Weights(e=lcfg.w_e, du=lcfg.w_du, u=lcfg.w_u, v=lcfg.w_v)
+    if lcfg.algorithm == "qilc":
+        return QuadraticILC(model, y_desired, weights=weights, **common)
+    if lcfg.algorithm == "kilc":
+        sigma = lcfg.sigma if np.ndim(lcfg.sigma) == 0 else tuple(lcfg.sigma)
+        kalman = KalmanParams(p0=lcfg.p0, sigma=sigma, eta=lcfg.eta)
+        return KalmanILC(model, y_desired, weights=weights, kalman=kalman, **common)
+    raise ValueError(f"cfg.algorithm: unknown algorithm {lcfg.algorithm!r}")
+
+
+def nominal_input(model: LiftedModel, grid: IlcGrid, smoothing: float = 1e-2) -> np.ndarray:
+    """U_nom (N, ny): the input whose model response, from rest at the start point, best
+    follows Y_d: per axis argmin |F u + D0 - y_d|^2 + smoothing^2 |D2 u|^2 [m], D0 the free
+    response of the model at rest at the start, D2 the second difference (a small smoothing
+    keeps the inverse of the delayed, low-pass loop finite: the last delayed samples cannot be
+    reached by any input). Dense; N <= MAX_NOMINAL_SAMPLES."""
+    N = grid.n_samples
+    if N > MAX_NOMINAL_SAMPLES:
+        raise ValueError(f"grid: N = {N} > {MAX_NOMINAL_SAMPLES} for the dense nominal input")
+    if model.n_samples != N or model.ny != grid.ny or model.nu != grid.ny:
+        raise ValueError("model: does not match the grid (N, axes)")
+    start = np.asarray(grid.start)[list(grid.axes)]
+    x0 = model.equilibrium_state(start)
+    free = model.free_response(x0)  # (N, ny)
+    D2 = np.diff(np.eye(N), n=2, axis=0)
+    out = np.empty((N, grid.ny))
+    for i in range(grid.ny):
+        F = model.axis_F(i)
+        A = np.vstack([F, smoothing * D2])
+        b = np.concatenate([grid.y_desired[:, i] - free[:, i], np.zeros(N - 2)])
+        out[:, i] = linalg.lstsq(A, b, lapack_driver="gelsy")[0]
+    return out

@@ -1,0 +1,169 @@
+"""Configuration -> lifted model and learner, checked by learning on a simulated plant."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from learner import KalmanILC, LiftedModel, PTypeILC, QuadraticILC
+from mission.config import load_config
+from mission.learning import build_grid, build_learner, build_model, nominal_input
+from mission.model_file import AxisModel, ModelFile, model_to_toml
+
+
+def _e_pos(Y, Yd):
+    return float(np.linalg.norm(Y - Yd, axis=1).mean())
+
+
+def test_default_model_is_the_zoh_discretised_default_transfer_functions() -> None:
+    cfg = load_config(overrides={"trajectory.axes": "ned"})
+    _, grid = build_grid(cfg)
+    model = build_model(cfg.model, grid)
+    assert (model.nu, model.ny, model.n_samples) == (3, 3, grid.n_samples)
+    assert model.dt == pytest.approx(0.05)
+    # unit step on each axis vs scipy's ZOH discretisation, delayed by one sample (0.05 s)
+    U = np.ones((grid.n_samples, 3))
+    Y = model.predict(U)
+    for i, (num, den) in enumerate([([1.71], [1, 1.8, 1.71])] * 2 + [([4.0], [1, 4, 4])]):
+        Ad, Bd, Cd, Dd, _ = signal.cont2discrete(signal.tf2ss(num, den), 0.05, method="zoh")
+        _, y, _ = signal.dlsim((Ad, Bd, Cd, Dd, 0.05), np.ones(grid.n_samples + 2))
+        # y(k) of dlsim is the response at k dt to u from 0; our Y[k] is at (k + 1) dt with a
+        # one-sample input delay, i.e. dlsim's y(k)
+        np.testing.assert_allclose(Y[:, i], y[: grid.n_samples, 0], atol=1e-9)
+    assert Y[-1] == pytest.approx([1.0, 1.0, 1.0], abs=1e-3)
+
+
+def test_model_file_text_is_used_and_required_when_configured() -> None:
+    cfg = load_config()
+    _, grid = build_grid(cfg)
+    slow = AxisModel((1.0,), (1.0, 2.0, 1.0), 0.1)
+    text = model_to_toml(ModelFile(axes={"n": slow, "e": slow, "d": slow}))
+    model = build_model(cfg, grid, model_text=text)
+    step = model.predict(np.ones((grid.n_samples, 2)))
+    assert np.abs(step[:2]).max() < 1e-12 and step[2, 0] > 1e-4  # two samples of delay (0.1 s)
+    assert not np.allclose(step, build_model(cfg, grid).predict(np.ones((grid.n_samples, 2))))
+    with_file = load_config(overrides={"model.file": "identified.toml"})
+    with pytest.raises(ValueError, match="model_text"):
+        build_model(with_file.model, grid)
+
+
+def test_each_algorithm_gets_its_configured_parameters() -> None:
+    cfg = load_config('[learner]\npreset = "reference"\n')
+    _, grid = build_grid(cfg)
+    model = build_model(cfg, grid)
+    kilc = build_learner(cfg.learner, model, grid)
+    assert isinstance(kilc, KalmanILC)
+    kp = kilc.kalman_params
+    assert (kp.p0, kp.sigma, kp.eta) == (100.0, 0.1, 0.01)
+    w = kilc.weights
+    assert (w.e, w.du, w.u, w.v) == (1.0, 0.6, 0.0, 0.0)
+    c = kilc.constraints
+    assert (c.u_abs, c.du_dt, c.d2u_dt2, c.dt) == (4.0, 25.0, 20.0, pytest.approx(0.05))
+    assert c.first is None and c.last is None
+    q = build_learner(dataclasses.replace(cfg.learner, algorithm="qilc"), model, grid)
+    assert isinstance(q, QuadraticILC)
+    p = build_learner(
+        dataclasses.replace(cfg.learner, algorithm="ptype", ptype_shift=2, ptype_cutoff=3.0),
+        model,
+        grid,
+    )
+    assert isinstance(p, PTypeILC)
+    assert list(p.shift) == [2, 2] and p.cutoff_hz == 3.0 and list(p.gain) == [0.5, 0.5]
+    auto = build_learner(
+        dataclasses.replace(cfg.learner, algorithm="ptype", ptype_cutoff=0.0), model, grid
+    )
+    assert auto.filter_ba is None and np.all(auto.shift >= 1)  # the delay of the model
+    # a schedule of sigma (per iteration) passes through
+    sched = build_learner(dataclasses.replace(cfg.learner, sigma=(0.1, 0.05, 0.01)), model, grid)
+    assert sched.kalman_params.sigma == (0.1, 0.05, 0.01)
+    # a y_desired array instead of a grid
+    arr = build_learner(cfg.learner, model, grid.y_desired)
+    np.testing.assert_allclose(arr.initial_input(), grid.y_desired)
+
+
+class _Plant:
+    """A decoupled 'true' plant unlike the default model, starting at rest at the start point,
+    plus a repeating disturbance and seeded measurement noise."""
+
+    def __init__(self, grid, seed=0):
+        tfs = [
+            ((1.5,), (1.0, 1.5, 1.5), 0.1),
+            ((2.0,), (1.0, 2.2, 2.0), 0.05),
+            ((3.0,), (1.0, 3.5, 3.0), 0.1),
+        ]
+        self.model = LiftedModel.from_transfer_functions(
+            [tfs[i] for i in grid.axes], dt=grid.dt, n_samples=grid.n_samples
+        )
+        self.x0 = self.model.equilibrium_state(np.asarray(grid.start)[list(grid.axes)])
+        t = grid.t_y[:, None]
+        self.disturbance = 0.03 * np.sin(0.7 * t + np.arange(grid.ny))
+        self.rng = np.random.default_rng(seed)
+
+    def fly(self, U):
+        Y = self.model.predict(U, x0=self.x0) + self.disturbance
+        return Y + 0.001 * self.rng.normal(size=Y.shape)
+
+
+@pytest.mark.parametrize("algorithm", ["kilc", "qilc"])
+def test_learning_reduces_the_error_on_a_mismatched_plant(algorithm: str) -> None:
+    # 3D learning around an off-centre hover point: the offset must not disturb learning
+    cfg = load_config(
+        overrides={
+            "learner.algorithm": algorithm,
+            "trajectory.axes": "ned",
+            "trajectory.hover_ne": [1.0, -0.5],
+            "trajectory.omega": 0.8,
+        }
+    )
+    _, grid = build_grid(cfg)
+    model = build_model(cfg, grid)
+    ilc = build_learner(cfg, model, grid)
+    plant = _Plant(grid, seed=1)
+    U = ilc.initial_input()
+    errors = []
+    for _ in range(5):
+        Y = plant.fly(U)
+        errors.append(_e_pos(Y, grid.y_desired))
+        U = ilc.update(U, Y)
+        assert np.all(np.isfinite(U))
+    errors.append(_e_pos(plant.fly(U), grid.y_desired))
+    ratios = np.array(errors) / errors[0]
+    assert np.all(np.diff(errors) < 0), ratios
+    assert ratios[-1] < 0.25, ratios
+
+
+def test_equality_toggles_pin_the_ends_to_the_start_and_hover_point() -> None:
+    cfg = load_config(
+        overrides={
+            "learner.first_equality": True,
+            "learner.last_equality": True,
+            "trajectory.hover_ne": [0.5, 0.2],
+        }
+    )
+    _, grid = build_grid(cfg)
+    model = build_model(cfg, grid)
+    ilc = build_learner(cfg, model, grid)
+    plant = _Plant(grid)
+    U0 = ilc.initial_input()
+    U1 = ilc.update(U0, plant.fly(U0))
+    np.testing.assert_allclose(U1[0], [0.5, 0.2], atol=1e-6)
+    np.testing.assert_allclose(U1[-1], [0.5, 0.2], atol=1e-6)
+    assert np.abs(U1 - U0).max() > 0.05  # it did learn something
+    with pytest.raises(ValueError, match="IlcGrid"):
+        build_learner(cfg.learner, model, grid.y_desired)
+
+
+def test_nominal_input_inverts_the_model() -> None:
+    cfg = load_config(
+        overrides={"learner.initial_input": "nominal", "trajectory.hover_ne": [0.5, 0.0]}
+    )
+    _, grid = build_grid(cfg)
+    model = build_model(cfg, grid)
+    U_nom = nominal_input(model, grid)
+    x0 = model.equilibrium_state(np.asarray(grid.start)[:2])
+    follow = _e_pos(model.predict(U_nom, x0=x0), grid.y_desired)
+    raw = _e_pos(model.predict(grid.y_desired, x0=x0), grid.y_desired)
+    assert follow < 0.02 * raw
+    ilc = build_learner(cfg, model, grid)
+    np.testing.assert_allclose(ilc.initial_input(), U_nom, atol=1e-9)  # within the constraints
