@@ -38,6 +38,8 @@ MASK_FORCE = 512
 MASK_YAW = 1024
 MASK_YAW_RATE = 2048
 
+TAKEOFF_BRAKE_ACC = 1.0  # m/s^2, deceleration at the end of the takeoff climb
+
 
 @dataclass(frozen=True)
 class CommanderConfig:
@@ -147,6 +149,9 @@ class Commander:
         self._took_off = False
         self._failsafe: str | None = None
         self._t = 0.0
+        self._dt = 0.0
+        self._ramp_z = 0.0
+        self._ramp_done: float | None = None
         self._on_ground = True
         self._pos = np.zeros(3)
         self._yaw = 0.0
@@ -165,7 +170,8 @@ class Commander:
         self._mode_since = self._t
         self._latch = _Latch(self._pos.copy(), self._yaw)
         if mode == FlightMode.TAKEOFF:
-            self._latch.pos[2] = self._pos[2]
+            self._ramp_z = float(self._pos[2])
+            self._ramp_done = None
         if mode != FlightMode.HOLD:
             self._failsafe = None
 
@@ -294,6 +300,7 @@ class Commander:
 
         Returns the controller target, or None when disarmed.
         """
+        self._dt = min(max(t - self._t, 0.0), 0.1)
         self._t = t
         self._pos = np.asarray(pos, float)
         self._yaw = yaw_of(q)
@@ -348,18 +355,21 @@ class Commander:
             alt = self._param("MIS_TAKEOFF_ALT", 2.5)
             speed = max(self._param("MPC_TKO_SPEED", 1.5), 0.1)
             z_goal = self.home[2] - alt
-            z = max(latch.pos[2] - speed * (t - self._mode_since), z_goal)
-            vz = -speed if z > z_goal else 0.0
-            ramp_end = self._mode_since + (latch.pos[2] - z_goal) / speed
+            # Climb at MPC_TKO_SPEED, braking at TAKEOFF_BRAKE_ACC so as not to overshoot.
+            rem = max(self._ramp_z - z_goal, 0.0)
+            vz = min(speed, math.sqrt(2.0 * TAKEOFF_BRAKE_ACC * rem))
+            self._ramp_z = max(self._ramp_z - vz * self._dt, z_goal)
+            if self._ramp_z <= z_goal and self._ramp_done is None:
+                self._ramp_done = t
             close = abs(self._pos[2] - z_goal) <= self.cfg.takeoff_tolerance_m
-            if close or t > ramp_end + 3.0:
+            if self._ramp_done is not None and (close or t > self._ramp_done + 3.0):
                 self._set_mode(FlightMode.HOLD, "takeoff altitude reached")
                 self._latch.pos = np.array([latch.pos[0], latch.pos[1], z_goal])
                 self._took_off = True
                 return self._target(t)
             return Target(
-                pos=np.array([latch.pos[0], latch.pos[1], z]),
-                vel=np.array([0, 0, vz]),
+                pos=np.array([latch.pos[0], latch.pos[1], self._ramp_z]),
+                vel=np.array([0.0, 0.0, -vz]),
                 yaw=latch.yaw,
             )
         if self.mode == FlightMode.LAND:

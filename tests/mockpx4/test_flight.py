@@ -1,0 +1,113 @@
+"""The GCS's flight against mockpx4 with the real MAVSDK 4 and a real Zenoh subscriber.
+
+Slow (about 40 s): takeoff, offboard figure-eight segment, hold, land.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import numpy as np
+import pytest
+from mavsdk.asyncio.plugins.offboard import PositionNedYaw, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+
+from .harness import Vehicle, start_mock, stop_mock
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SCALE, OMEGA = 0.6, 1.0  # figure-eight: n = s sin(wt), e = s sin(wt) cos(wt)
+
+
+def figure_eight(t: float, hover: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity (NED) of the figure-eight through ``hover`` at time t [s]."""
+    s, w = SCALE, OMEGA
+    pos = hover + np.array([s * math.sin(w * t), s * math.sin(w * t) * math.cos(w * t), 0.0])
+    vel = np.array([s * w * math.cos(w * t), s * w * math.cos(2 * w * t), 0.0])
+    return pos, vel
+
+
+async def test_takeoff_offboard_figure_eight_land(tmp_path):
+    mp = start_mock(tmp_path)
+    try:
+        veh = Vehicle(mp)
+        async with veh.connect() as v:
+            health = await v.wait_health(timeout=20)
+            assert health.is_local_position_ok and health.is_armable
+            assert v.mocap.frames == {"world"}
+
+            await v.action.set_takeoff_altitude(1.5)
+            assert await v.action.get_takeoff_altitude() == pytest.approx(1.5)
+
+            await v.action.arm()
+            await v.wait_armed(True)
+            await v.action.takeoff()
+            await v.wait_mode(FlightMode.HOLD, timeout=15)
+            p = await v.position()
+            assert p[2] == pytest.approx(-1.5, abs=0.15)
+            landed = await v.telemetry.landed_state()
+            assert landed == LandedState.IN_AIR
+
+            hover = np.array([0.0, 0.0, -1.5])
+            await v.offboard.set_position_velocity_ned(
+                PositionNedYaw(*hover, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0)
+            )
+            await asyncio.sleep(1.2)
+            await v.offboard.start()
+            await v.wait_mode(FlightMode.OFFBOARD, timeout=3)
+
+            lpn: list[tuple[float, np.ndarray]] = []
+
+            async def record():
+                async for pv in v.telemetry.subscribe_position_velocity_ned():
+                    q = pv.position
+                    lpn.append((time.monotonic(), np.array([q.north_m, q.east_m, q.down_m])))
+
+            rec = asyncio.create_task(record())
+            t0 = time.monotonic()
+            track = []
+            while (t := time.monotonic() - t0) < 2 * math.pi / OMEGA:
+                pos, vel = figure_eight(t, hover)
+                await v.offboard.set_position_velocity_ned(
+                    PositionNedYaw(*pos, 0.0), VelocityNedYaw(*vel, 0.0)
+                )
+                latest = v.mocap.latest()
+                if latest is not None and t > 1.0:
+                    track.append(np.linalg.norm(latest[1] - pos))
+                await asyncio.sleep(0.02)
+            rec.cancel()
+
+            # LOCAL_POSITION_NED agrees with the mocap pose (ENU -> NED) received at that time.
+            tm, pm = v.mocap.arrays()
+            assert len(tm) > 100 and len(lpn) > 100
+            errs = []
+            for t_rx, p_lpn in lpn:
+                i = int(np.searchsorted(tm, t_rx))
+                if 0 < i < len(tm):
+                    w = (t_rx - tm[i - 1]) / max(tm[i] - tm[i - 1], 1e-6)
+                    errs.append(np.linalg.norm(p_lpn - (pm[i - 1] + w * (pm[i] - pm[i - 1]))))
+            errs = np.array(errs)
+            assert len(errs) > 100
+            assert np.median(errs) < 0.03, np.median(errs)
+            assert np.percentile(errs, 95) < 0.06, np.percentile(errs, 95)
+            # It flew the shape: it moved through the figure-eight, lagging by centimetres.
+            assert pm[:, 0].max() - pm[:, 0].min() > 0.8 * SCALE
+            assert 0.005 < np.mean(track) < 0.4, np.mean(track)
+
+            await v.offboard.stop()
+            await v.wait_mode(FlightMode.HOLD, timeout=3)
+            await v.action.land()
+            await v.wait_for(
+                v.telemetry.subscribe_landed_state,
+                lambda s: s == LandedState.ON_GROUND,
+                15,
+                "landed",
+            )
+            await v.wait_armed(False, timeout=10)
+    finally:
+        code = stop_mock(mp)
+    assert code == 0, mp.log_text()
+    log = mp.log_text()
+    assert "Traceback" not in log, log
