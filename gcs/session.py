@@ -396,6 +396,8 @@ class Session:
     def config_toml(self) -> str:
         return (self.path / "config.toml").read_text()
 
+    config_text = config_toml
+
     def model_toml(self) -> str | None:
         p = self.path / "model.toml"
         return p.read_text() if p.is_file() else None
@@ -435,6 +437,40 @@ class Session:
         self._check_j(j)
         return _read_jsonl(self.trial_dir(j) / "events.jsonl")
 
+    def load_trial(self, j: int) -> TrialRecord:
+        """Trial ``j`` read back as a :class:`TrialRecord` (``mocap``/``setpoints`` as dicts of
+        arrays, ``gate_log`` rows with CSV string values)."""
+        info = self.trial_info(j)
+        ilc = self.load_arrays(j, "ilc")
+        mocap = self.load_arrays(j, "mocap") or None
+        setpoints = self.load_arrays(j, "setpoints") or None
+        if setpoints is not None and np.isnan(setpoints["vel"]).all():
+            setpoints["vel"] = None
+        return TrialRecord(
+            j=int(info["j"]),
+            status=info["status"],
+            e_pos=info["e_pos"],
+            ratio=info["ratio"],
+            change=info["change"],
+            update_ms=info["update_ms"],
+            t_u=ilc["t_u"],
+            t_y=ilc["t_y"],
+            U=ilc["U"],
+            **{k: ilc.get(k) for k in ("Y", "E", "y_desired", "D_hat", "P", "U_next")},
+            window_mask=ilc.get("window_mask"),
+            axes=info.get("axes"),
+            learner_state=self.load_arrays(j, "learner_state") or None,
+            mocap=mocap,
+            setpoints=setpoints,
+            gate_log=self.gate_log(j),
+            events=self.trial_events(j),
+            meta=info.get("meta") or {},
+        )
+
+    def trials(self) -> list[TrialRecord]:
+        """Every completed trial, read back (see :meth:`load_trial`)."""
+        return [self.load_trial(j) for j in range(self.next_j)]
+
     def learner_state(self) -> dict[str, np.ndarray] | None:
         """The learner state saved with the last completed trial that has one (aborted trials
         usually have none: they do not learn), or None."""
@@ -473,12 +509,16 @@ class Session:
             **({} if t is None else {"t": float(t)}),
             **data,
         }
-        line = json.dumps(_jsonable(event)) + "\n"
+        self.append_event(event)
+        return event
+
+    def append_event(self, event: Mapping[str, Any]) -> None:
+        """Append an already formed event (a JSON-able mapping) to ``events.jsonl``, fsynced."""
+        line = json.dumps(_jsonable(dict(event))) + "\n"
         with open(self.path / "events.jsonl", "a") as f:
             f.write(line)
             f.flush()
             os.fsync(f.fileno())
-        return event
 
     def set_final(self, final: Mapping[str, Any]) -> None:
         """Store the campaign's final results under ``summary.json["final"]``."""
