@@ -70,6 +70,8 @@ class Spec:
             return f"{what} in {left}{lo}, {hi}{right}{extra}"
         if self.kind == "bool":
             return "true or false"
+        if self.kind == "numtable":
+            return "a table of numbers (NAME = value)"
         if self.kind == "strs":
             return "a list of strings" + (" (at least one)" if self.nonempty else "")
         return "a string" + (" (not empty)" if self.nonempty else "")
@@ -77,6 +79,15 @@ class Spec:
     def check(self, key: str, value: Any) -> Any:
         """The validated value (floats as float, lists as tuples) or ConfigError."""
         k = self.kind
+        if k == "numtable":
+            if not isinstance(value, dict):
+                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
+            out = {}
+            for name, v in value.items():
+                if not (isinstance(name, str) and name and name.replace("_", "").isalnum()):
+                    raise ConfigError(f"{key}.{name}", "expected a parameter name like MPC_XY_P")
+                out[name] = Spec("float", allow_inf=False)._scalar(f"{key}.{name}", v, self)
+            return out
         if k in ("floats", "ints", "strs"):
             if not isinstance(value, list | tuple):
                 raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
@@ -281,7 +292,8 @@ class ModelConfig:
 @dataclass(frozen=True)
 class SimConfig:
     """[sim]: seed, vehicle preset, steady wind_ned [m/s], mocap noise [m, deg], rate [Hz],
-    delay [s], turbulence [m/s]."""
+    delay [s], turbulence [m/s], params: PX4 parameter overrides of the simulated vehicle
+    (names and ranges are checked by the simulator)."""
 
     seed: int = _i(0, 2**32 - 1)
     vehicle: str = _c("micro270", "sih")
@@ -291,6 +303,7 @@ class SimConfig:
     mocap_rate: float = _f(1.0, 1000.0)
     mocap_delay_s: float = _f(0.0, 1.0)
     turbulence: float = _f(0.0, 5.0)
+    params: dict[str, float] = field(metadata={"spec": Spec("numtable")})
 
 
 @dataclass(frozen=True)

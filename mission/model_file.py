@@ -60,6 +60,13 @@ class AxisModel:
     fit: Mapping[str, Scalar] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "num", tuple(float(x) for x in np.ravel(self.num)))
+            object.__setattr__(self, "den", tuple(float(x) for x in np.ravel(self.den)))
+            object.__setattr__(self, "delay", float(self.delay))
+        except (TypeError, ValueError):
+            raise ModelFileError("axis", "num, den must be numbers and delay a number") from None
+        object.__setattr__(self, "fit", dict(self.fit))
         _check_axis("axis", self)
 
     @property

@@ -144,6 +144,17 @@ def test_bad_values_name_the_key_and_what_is_allowed(text: str, key: str, allowe
     assert isinstance(info.value, ValueError)
 
 
+def test_sim_params_table() -> None:
+    assert load_config().sim.params == {}
+    cfg = load_config("[sim.params]\nMPC_XY_P = 1.2\nMPC_Z_P = 1\n")
+    assert cfg.sim.params == {"MPC_XY_P": 1.2, "MPC_Z_P": 1.0}
+    assert load_config(config_to_toml(cfg)) == cfg
+    with pytest.raises(ConfigError, match=r"^sim\.params\.MPC_XY_P: expected a table of numbers"):
+        load_config('[sim.params]\nMPC_XY_P = "fast"\n')
+    with pytest.raises(ConfigError, match=r"^sim\.params: expected a table"):
+        load_config("[sim]\nparams = 3\n")
+
+
 def test_bad_overrides() -> None:
     with pytest.raises(ConfigError, match=r"^gate\.nope: unknown key"):
         load_config(overrides={"gate.nope": 1.0})
