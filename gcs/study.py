@@ -23,6 +23,8 @@ of its own::
     pretrain_iterations = 6          #   time-scaled correction (learn slow, then fly fast)
     transfer = "derivatives"         # "derivatives" | "amplitude" | "time" (learner.corrections)
     library = ""                     # correction library (.npz): read if present, updated after
+    model = "identify"               # "identify": fit the closed loop on the simulator first (as
+                                     #   `gcs identify --sim`); "config": the [model] of the config
 
     [sweep]                          # one run per combination (Cartesian product)
     "learner.w_du" = [0.1, 0.6, 2.0]
@@ -65,6 +67,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "pretrain_iterations": 6,
     "transfer": "derivatives",
     "library": "",
+    "model": "identify",
     "seed": -1,
 }
 """`[study]` keys and defaults (seed -1: the config's `sim.seed`)."""
@@ -72,6 +75,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
 STUDY_CHOICES = {
     "sigma_schedule": ("constant", "exponential"),
     "transfer": ("derivatives", "amplitude", "time"),
+    "model": ("identify", "config"),
 }
 
 BASE_CONFIG: dict[str, dict[str, Any]] = {
@@ -179,6 +183,7 @@ class RunSpec:
     options: dict[str, Any]
     swept: dict[str, Any]
     out: str
+    model_toml: str | None = None
 
 
 def plan_runs(
@@ -246,6 +251,32 @@ def run_name(swept: dict[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------- one run
+def with_models(runs: list[RunSpec]) -> list[RunSpec]:
+    """Runs with `study.model = "identify"` get the model identified on the simulator (once per
+    distinct `[sim]` table and trajectory altitude) as model-file TOML; others read
+    `[model] file` if set."""
+    from mission.config import config_to_dict, load_config
+    from mission.model_file import model_to_toml
+    from tools.sim_trial import identify_model
+
+    cache: dict[str, str] = {}
+    out = []
+    for spec in runs:
+        cfg = load_config(spec.config_toml)
+        text = None
+        if spec.options["model"] == "identify":
+            d = config_to_dict(cfg)
+            key = json.dumps([d["sim"], cfg.trajectory.altitude, list(cfg.trajectory.hover_ne)])
+            if key not in cache:
+                seed = None if spec.options["seed"] < 0 else int(spec.options["seed"])
+                cache[key] = model_to_toml(identify_model(cfg, seed=seed))
+            text = cache[key]
+        elif cfg.model.file:
+            text = Path(cfg.model.file).read_text(encoding="utf-8")
+        out.append(dataclasses.replace(spec, model_toml=text))
+    return out
+
+
 def sigma_schedule(sigma: float, options: dict[str, Any], n: int) -> float | tuple[float, ...]:
     """sigma_j for j = 0..n-1: constant, or ``sigma_final + (sigma - sigma_final) decay^j``
     (large early while the input changes much, small late so converged learning averages the
@@ -257,14 +288,16 @@ def sigma_schedule(sigma: float, options: dict[str, Any], n: int) -> float | tup
     return tuple(lo + (float(sigma) - lo) * decay**j for j in range(max(n, 1)))
 
 
-def _build(cfg: Any, options: dict[str, Any], n_iter: int):
+def _build(cfg: Any, options: dict[str, Any], n_iter: int, model_toml: str | None):
     """Trajectory, grid, model and learner of a config, as `gcs fly` builds them."""
-    from mission.grid import IlcGrid
-    from mission.learning import build_learner, build_model, build_trajectory
+    from mission.learning import build_learner, build_model
+    from mission.plan import build_grid
 
-    traj = build_trajectory(cfg.trajectory)
-    grid = IlcGrid.from_trajectory(traj, cfg.trajectory.f_ilc, cfg.trajectory.axes)
-    model = build_model(cfg.model, grid)
+    csv_text = None
+    if cfg.trajectory.shape == "csv":
+        csv_text = Path(cfg.trajectory.file).read_text(encoding="utf-8")
+    traj, grid = build_grid(cfg, csv_text)
+    model = build_model(cfg.model, grid, model_text=model_toml)
     lcfg = cfg.learner
     if lcfg.algorithm == "kilc":
         lcfg = dataclasses.replace(lcfg, sigma=sigma_schedule(lcfg.sigma, options, n_iter + 1))
@@ -277,8 +310,13 @@ def _key_of(cfg: Any) -> str:
 
     t = cfg.trajectory
     return trajectory_key(
-        shape=t.shape, scale=t.scale, altitude=t.altitude, loops=t.loops, axes=t.axes,
-        hover_ne=t.hover_ne, spline_time=t.spline_time,
+        shape=t.shape,
+        scale=t.scale,
+        altitude=t.altitude,
+        loops=t.loops,
+        axes=t.axes,
+        hover_ne=t.hover_ne,
+        spline_time=t.spline_time,
     )
 
 
@@ -288,8 +326,6 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
     from learner.corrections import Correction, CorrectionLibrary, knots_of
     from mission.config import config_to_toml, load_config
     from tools.sim_trial import CampaignOptions, run_campaign
-
-    from gcs.study_session import SessionWriter
 
     wall0 = time.perf_counter()
     cfg = load_config(spec.config_toml)
@@ -303,14 +339,19 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
     key = _key_of(cfg)
     pre_trials: list[Any] = []
     if opts["pretrain_omega"] > 0:
-        slow = load_config(
-            config_to_toml(cfg), {"trajectory.omega": float(opts["pretrain_omega"])}
+        slow = load_config(config_to_toml(cfg), {"trajectory.omega": float(opts["pretrain_omega"])})
+        straj, sgrid, smodel, slearner = _build(
+            slow, opts, opts["pretrain_iterations"], spec.model_toml
         )
-        straj, sgrid, smodel, slearner = _build(slow, opts, opts["pretrain_iterations"])
         pre_trials = run_campaign(
-            slow, sgrid, smodel, slearner,
+            slow,
+            sgrid,
+            smodel,
+            slearner,
             CampaignOptions(
-                iterations=opts["pretrain_iterations"], floor_trials=0, seed=seed,
+                iterations=opts["pretrain_iterations"],
+                floor_trials=0,
+                seed=seed,
                 initial_offset=opts["initial_offset"],
                 initial_state_correction=opts["initial_state_correction"],
             ),
@@ -318,24 +359,40 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
         last = [t for t in pre_trials if t.U_next is not None][-1]
         library.add(
             Correction.from_learning(
-                key, slow.trajectory.omega, sgrid.t_u, knots_of(straj.duration, straj.window),
-                sgrid.y_desired, last.U_next, iterations=len(pre_trials), e_pos=last.e_pos,
+                key,
+                slow.trajectory.omega,
+                sgrid.t_u,
+                knots_of(straj.duration, straj.window),
+                sgrid.y_desired,
+                last.U_next,
+                iterations=len(pre_trials),
+                e_pos=last.e_pos,
             )
         )
-    traj, grid, model, learner = _build(cfg, opts, opts["iterations"])
+    traj, grid, model, learner = _build(cfg, opts, opts["iterations"], spec.model_toml)
     U0 = None
     if opts["pretrain_omega"] > 0 or lib_path is not None:
         U0 = library.initial_input(
-            key, cfg.trajectory.omega, grid.t_u, knots_of(traj.duration, traj.window),
-            grid.y_desired, method=opts["transfer"],
+            key,
+            cfg.trajectory.omega,
+            grid.t_u,
+            knots_of(traj.duration, traj.window),
+            grid.y_desired,
+            method=opts["transfer"],
         )
-    writer = SessionWriter(Path(spec.out), cfg, grid, spec, quiet=quiet)
+    writer = SessionWriter(Path(spec.out), cfg, grid, spec.model_toml, quiet=quiet)
     trials = run_campaign(
-        cfg, grid, model, learner,
+        cfg,
+        grid,
+        model,
+        learner,
         CampaignOptions(
-            iterations=opts["iterations"], initial_offset=opts["initial_offset"],
+            iterations=opts["iterations"],
+            initial_offset=opts["initial_offset"],
             initial_state_correction=opts["initial_state_correction"],
-            floor_trials=opts["floor_trials"], U0=U0, seed=seed,
+            floor_trials=opts["floor_trials"],
+            U0=U0,
+            seed=seed,
         ),
         on_trial=writer.write,
     )
@@ -344,8 +401,13 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
         if final:
             library.add(
                 Correction.from_learning(
-                    key, cfg.trajectory.omega, grid.t_u, knots_of(traj.duration, traj.window),
-                    grid.y_desired, final[-1].U_next, iterations=len(final),
+                    key,
+                    cfg.trajectory.omega,
+                    grid.t_u,
+                    knots_of(traj.duration, traj.window),
+                    grid.y_desired,
+                    final[-1].U_next,
+                    iterations=len(final),
                     e_pos=final[-1].e_pos,
                 )
             )
@@ -360,7 +422,8 @@ def summarize(
     spec: RunSpec, grid: Any, trials: list[Any], pre: list[Any], wall_s: float
 ) -> dict[str, Any]:
     """The numbers of one run: e_pos per learning trial [m] (whole and window), ratios,
-    the iteration reaching 2 %, the converged error (mean of the last 5 learning trials), the
+    the iteration reaching 2 %, the converged error (mean e_pos of the final input flown again
+    in the floor trials; without them, of the last 3 learning trials), the
     non-repetitive floor (mean distance between two flights of the same final input / sqrt 2),
     update times [ms], wall time [s]."""
     from learner import metrics
@@ -371,7 +434,8 @@ def summarize(
     ew = [t.e_pos_window for t in learn]
     e0 = e[0] if e and math.isfinite(e[0]) and e[0] > 0 else float("nan")
     ratio = [x / e0 for x in e]
-    tail = [x for x in e[-5:] if math.isfinite(x)]
+    fe = [t.e_pos for t in floor]
+    tail = fe if fe else [x for x in e[1:][-3:] if math.isfinite(x)]
     converged = float(np.mean(tail)) if tail else float("nan")
     floor_m = float("nan")
     if len(floor) >= 2:
@@ -398,6 +462,97 @@ def summarize(
         "pretrain_e_pos": [t.e_pos for t in pre],
         "wall_s": wall_s,
     }
+
+
+# ---------------------------------------------------------------------- sessions
+class SessionWriter:
+    """Writes each trial of a run into a session folder (`gcs.session`) as it completes.
+
+    `out` becomes the session folder itself. Learning trials get the usual summary row
+    (ratio and change against the learning trials); the floor trials (the final input flown
+    again without learning) are stored after them with ``meta.floor = true``."""
+
+    def __init__(
+        self, out: Path, cfg: Any, grid: Any, model_toml: str | None, quiet: bool = True
+    ) -> None:
+        from gcs.session import Session
+        from mission.config import config_to_toml
+        from mission.model_file import default_model, model_to_toml
+
+        if model_toml is None:
+            model_toml = model_to_toml(default_model())
+        self.session = Session.create(
+            out.parent, config_to_toml(cfg), model_toml, name=out.name or "study"
+        )
+        self.grid = grid
+        self.quiet = quiet
+        self.e: list[float] = []
+        self.axes = tuple("ned"[i] for i in grid.axes)
+
+    @property
+    def path(self) -> Path:
+        return Path(self.session.path)
+
+    def write(self, t: Any) -> None:
+        from gcs.session import TrialRecord
+
+        ok = t.flight.Y is not None and math.isfinite(t.e_pos)
+        e0 = self.e[0] if self.e else (t.e_pos if ok else None)
+        ratio = None if not ok or not e0 else t.e_pos / e0
+        prev = self.e[-1] if self.e else None
+        change = None if not ok or prev is None or not prev else (t.e_pos - prev) / prev
+        if not t.floor:
+            self.e.append(t.e_pos if ok else float("nan"))
+        state = {k: np.asarray(v) for k, v in t.learner_state.items()}
+        f = t.flight
+        n_m = f.t_mocap.size
+        rec = TrialRecord(
+            j=t.j,
+            status=f.status,
+            t_u=self.grid.t_u,
+            t_y=self.grid.t_y,
+            U=t.U,
+            e_pos=t.e_pos if ok else None,
+            ratio=ratio,
+            change=change,
+            update_ms=t.update_ms if t.U_next is not None else None,
+            Y=f.Y,
+            E=None if f.Y is None else f.Y - self.grid.y_desired,
+            y_desired=self.grid.y_desired,
+            D_hat=state.get("D_hat") if state.get("D_hat", np.zeros(0)).ndim == 2 else None,
+            window_mask=self.grid.window_mask,
+            U_next=t.U_next,
+            axes=self.axes,
+            learner_state=state,
+            mocap={"t": f.t_mocap, "pos": f.pos_mocap, "q": f.q_mocap, "t_source": f.t_mocap}
+            if n_m
+            else None,
+            setpoints={"t": f.t_sp, "pos": f.pos_sp, "vel": f.vel_sp} if f.t_sp.size else None,
+            meta={
+                "floor": bool(t.floor),
+                "e_pos_window": t.e_pos_window if ok else None,
+                "initial_offset": [float(x) for x in t.offset],
+                "start_pos": [float(x) for x in f.start_pos],
+                "x0_correction": t.x0 is not None,
+                "gate_s": f.gate_s,
+                "simulated": True,
+            },
+        )
+        self.session.write_trial(rec)
+        if not self.quiet:
+            tag = " (floor)" if t.floor else ""
+            print(
+                f"j={t.j:<3d} e_pos={_fmt(t.e_pos, 1e3, 2)} mm  "
+                f"ratio={_fmt(ratio, 100, 2)} %  update={_fmt(t.update_ms, 1, 0)} ms  "
+                f"{f.status}{tag}",
+                flush=True,
+            )
+
+    def finish(self, summary: dict[str, Any]) -> None:
+        self.session.set_final(
+            {k: v for k, v in summary.items() if k not in ("options",)} | {"study": True}
+        )
+        (self.path / "study.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
 
 
 # ---------------------------------------------------------------------- tables and plots
@@ -537,11 +692,17 @@ def add_study_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, metavar="N", help="trials after j = 0 (default 25)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
-        "--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
         help="sweep a key over values (repeatable: Cartesian product), e.g. w_du=0.1,0.6,2",
     )
     p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="set a key for every run, e.g. study.initial_offset=0.2 or trajectory.axes=ne",
     )
     p.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default 2)")
@@ -573,6 +734,11 @@ def run_study(args: argparse.Namespace) -> int:
     except (OSError, StudyError, tomllib.TOMLDecodeError) as exc:
         print(f"gcs study: {exc}", file=sys.stderr)
         return 2
+    try:
+        runs = with_models(runs)
+    except Exception as exc:
+        print(f"gcs study: identification failed: {exc}", file=sys.stderr)
+        return 1
     jobs = args.jobs or runs[0].options["jobs"]
     quiet = args.quiet or len(runs) > 1
     print(f"gcs study: {len(runs)} run(s) -> {out}", flush=True)

@@ -30,6 +30,8 @@ from tools.sim import SimConfig, Simulator
 
 TAKEOFF_TIMEOUT_S = 30.0
 """Longest simulated time to reach the hover point after take-off [s]."""
+IDENT_PERIOD = 0.02
+"""Sample period of the identification records [s] (a whole number of controller ticks)."""
 TAIL_S = 0.5
 """Hold at the end point this long after the last setpoint, so y(N) is recorded [s]."""
 
@@ -138,7 +140,11 @@ class SimRig:
         mission's checks is not flown (status "aborted: ...", Y None)."""
         grid, tcfg = self.grid, self.cfg.trajectory
         series = stream_series(
-            grid, U, tcfg.stream_rate, feedforward=tcfg.feedforward, interpolation=tcfg.interpolation
+            grid,
+            U,
+            tcfg.stream_rate,
+            feedforward=tcfg.feedforward,
+            interpolation=tcfg.interpolation,
         )
         try:
             check_series(
@@ -193,8 +199,9 @@ class SimRig:
 
 def _aborted(status: str) -> FlownTrial:
     z1, z3 = np.zeros(0), np.zeros((0, 3))
-    return FlownTrial(None, z1, z3, np.zeros((0, 4)), z1, z3, None, np.zeros(3), np.zeros(3),
-                      0.0, status)
+    return FlownTrial(
+        None, z1, z3, np.zeros((0, 4)), z1, z3, None, np.zeros(3), np.zeros(3), 0.0, status
+    )
 
 
 # ---------------------------------------------------------------------- the learning loop
@@ -248,9 +255,10 @@ def initial_state(model: Any, grid: IlcGrid, measured_start: np.ndarray) -> np.n
     trial starts, relative to the nominal start (at rest at the start point): the equilibrium of
     the model held at the offset on the learning axes. The start of a trial is at rest by the
     gate (speed below `gate.speed`), so the velocity part is negligible."""
-    offset = np.asarray(measured_start, dtype=float)[list(grid.axes)] - np.asarray(
-        grid.start, dtype=float
-    )[list(grid.axes)]
+    offset = (
+        np.asarray(measured_start, dtype=float)[list(grid.axes)]
+        - np.asarray(grid.start, dtype=float)[list(grid.axes)]
+    )
     return model.equilibrium_state(offset)
 
 
@@ -302,3 +310,53 @@ def run_campaign(
         if U_next is not None:
             U = U_next
     return out
+
+
+# ---------------------------------------------------------------------- identification
+def identify_model(
+    cfg: Config,
+    seed: int | None = None,
+    amplitude: float = 0.5,
+    duration: float = 5.0,
+    structure: str = "second",
+) -> Any:
+    """Identify the closed loop setpoint -> position per NED axis on the simulator, as
+    `gcs identify --sim` does on the mock: from hover, a position step of `amplitude` [m] on each
+    axis in turn (then back), mocap recorded every `IDENT_PERIOD` s for `duration` [s] per step and
+    fitted with `learner.identification.fit_axis` (both steps of an axis as two segments).
+    Returns a `mission.model_file.ModelFile` (source "sim identification")."""
+    from learner.identification import fit_axis
+    from mission.model_file import AXIS_NAMES, ModelFile
+    from mission.plan import build_grid
+
+    _, grid = build_grid(cfg)
+    rig = SimRig(cfg, grid, seed=seed)
+    hover = np.asarray(grid.start, dtype=float)
+    fits = {}
+    for axis, name in enumerate(AXIS_NAMES):
+        segs_t, segs_u, segs_y = [], [], []
+        for sign in (1.0, -1.0):
+            base = hover.copy()
+            rig.gate(base)
+            target = base.copy()
+            target[axis] += sign * amplitude
+            t0 = rig.sim.state.t
+            ts, us, ys = [0.0], [0.0], [rig._mocap()[1][axis] - base[axis]]
+            rig.sim.set_target(pos=target, vel=np.zeros(3))
+            while rig.sim.state.t - t0 < duration - 1e-9:
+                rig.sim.step(IDENT_PERIOD)
+                t, p, _ = rig._mocap()
+                ts.append(round((t - t0) / IDENT_PERIOD) * IDENT_PERIOD)
+                us.append(sign * amplitude)
+                ys.append(p[axis] - base[axis])
+            segs_t.append(np.array(ts))
+            segs_u.append(np.array(us))
+            segs_y.append(np.array(ys))
+        n = min(len(s) for s in segs_t)
+        fits[name] = fit_axis(
+            [s[:n] for s in segs_t],
+            [s[:n] for s in segs_u],
+            [s[:n] for s in segs_y],
+            structure=structure,
+        )
+    return ModelFile.from_fits(fits, meta={"source": "sim identification (tools.sim_trial)"})
