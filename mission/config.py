@@ -538,5 +538,15 @@ def _check_consistency(cfg: Config) -> None:
         return  # the file is read by the caller; mission.plan checks the built trajectory
     from mission.plan import build_trajectory, check_trajectory
 
-    traj = build_trajectory(tr)
+    try:
+        traj = build_trajectory(tr)
+    except ValueError as exc:
+        arg, _, why = str(exc).partition(": ")
+        arg = arg.split("/")[-1]  # "amplitude/frequency": the frequencies are the usual culprit
+        key = {"radius": "scale", "amplitude": "lissajous_amplitude"}.get(arg, arg)
+        key = {"frequency": "lissajous_frequency", "phase": "lissajous_phase"}.get(key, key)
+        names = {f.name for f in dataclasses.fields(TrajectoryConfig)}
+        if key not in names:
+            key, why = "shape", str(exc)
+        raise ConfigError(f"trajectory.{key}", why) from None
     check_trajectory(traj, cfg)

@@ -150,10 +150,11 @@ def nominal_input(model: LiftedModel, grid: IlcGrid, smoothing: float = 1e-2) ->
     x0 = model.equilibrium_state(start)
     free = model.free_response(x0)  # (N, ny)
     D2 = np.diff(np.eye(N), n=2, axis=0)
+    R = smoothing**2 * (D2.T @ D2)
     out = np.empty((N, grid.ny))
     for i in range(grid.ny):
         F = model.axis_F(i)
-        A = np.vstack([F, smoothing * D2])
-        b = np.concatenate([grid.y_desired[:, i] - free[:, i], np.zeros(N - 2)])
-        out[:, i] = linalg.lstsq(A, b, lapack_driver="gelsy")[0]
+        # normal equations of the regularised least squares (symmetric positive definite)
+        rhs = F.T @ (grid.y_desired[:, i] - free[:, i])
+        out[:, i] = linalg.solve(F.T @ F + R, rhs, assume_a="pos")
     return out

@@ -133,6 +133,16 @@ def test_round_trip() -> None:
         ('[learner]\nu_abs = 1.0\n[trajectory]\naxes = "ned"\n', "learner.u_abs", "infeasible"),
         ('[learner]\nalgorithm = "ptype"\nptype_cutoff = 12.0\n', "learner.ptype_cutoff", "f_ilc"),
         ("[trajectory\n", "<config>", "not valid TOML"),
+        (
+            '[trajectory]\nshape = "lissajous"\nlissajous_amplitude = [0.5, 0.5, 2.0]\n',
+            "trajectory.lissajous_amplitude",
+            "below altitude",
+        ),
+        (
+            '[trajectory]\nshape = "lissajous"\nlissajous_frequency = [0, 0, 0]\n',
+            "trajectory.lissajous_frequency",
+            "does not move",
+        ),
     ],
 )
 def test_bad_values_name_the_key_and_what_is_allowed(text: str, key: str, allowed: str) -> None:
