@@ -144,18 +144,23 @@ class _Learner:
             "measured_output": self._Y_last.copy() if has else np.zeros((N, ny)),
         }
 
+    def _check_algorithm(self, state: dict[str, Any]) -> None:
+        if "algorithm" not in state:
+            raise ValueError("state: missing key 'algorithm'")
+        algo = str(np.asarray(state["algorithm"]))
+        if algo != self.algorithm:
+            raise ValueError(f"state['algorithm']: is {algo!r}, this learner is {self.algorithm!r}")
+
     def state_dict(self) -> dict[str, np.ndarray]:
         """The learner's state as plain arrays (``np.savez``-able, no pickling needed)."""
         return self._base_state()
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` (also from ``np.load``); raises ValueError on mismatch."""
+        self._check_algorithm(state)
         for key in self._base_state():
             if key not in state:
                 raise ValueError(f"state: missing key {key!r}")
-        algo = str(np.asarray(state["algorithm"]))
-        if algo != self.algorithm:
-            raise ValueError(f"state['algorithm']: is {algo!r}, this learner is {self.algorithm!r}")
         N, nu, ny = self.model.n_samples, self.model.nu, self.model.ny
         iteration = int(np.asarray(state["iteration"]))
         if iteration < 0:
@@ -266,6 +271,7 @@ class KalmanILC(_NormOptimal):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._check_algorithm(state)
         for key in ("D_hat", "P", "j"):
             if key not in state:
                 raise ValueError(f"state: missing key {key!r}")
@@ -298,11 +304,12 @@ class PTypeILC(_Learner):
         u_{j+1}(k) = Q( u_j(k) - gain * E_j(k + shift) )      (E = Y - Y_d; E_j(k) is e(k+1))
 
     ``gain``: learning gain gamma (scalar or per axis, >= 0). ``shift``: extra time shift delta in
-    samples (scalar or per axis, >= 0) to compensate the loop's delay; ``None`` uses the index of
-    each axis's first significant Markov parameter (its delay in samples). Errors past the end are
-    taken as zero. ``cutoff_hz``: cut-off of the zero-phase Butterworth low-pass Q (order
-    ``order``, ``scipy.signal.filtfilt``); ``None`` = no filter. ``constraints``: the result is
-    projected onto them (least squares). Needs ``nu == ny`` (one input per output axis).
+    samples (scalar or per axis, >= 0) to compensate the loop's lag; ``None`` uses the peak of each
+    axis's impulse response (Markov parameters), a heuristic for step 2 of Table 1.1 that makes the
+    update converge on slow position loops where a shift of just the dead time does not. Errors
+    past the end are taken as zero. ``cutoff_hz``: cut-off of the zero-phase Butterworth low-pass
+    Q (order ``order``, ``scipy.signal.filtfilt``); ``None`` = no filter. ``constraints``: the
+    result is projected onto them (least squares). Needs ``nu == ny`` (one input per output axis).
     """
 
     algorithm = "ptype"
@@ -329,11 +336,9 @@ class PTypeILC(_Learner):
         if self.gain is None or self.gain.shape != (nu,):
             raise ValueError(f"gain: expected a scalar or ({nu},), got shape {np.shape(gain)}")
         if shift is None:
-            h = model.markov
-            shift = []
-            for i in range(nu):
-                hi = np.abs(h[:, i, i])
-                shift.append(int(np.argmax(hi > 1e-6 * hi.max())) if hi.max() > 0 else 0)
+            # the peak of each axis's impulse response: the loop's effective lag in samples
+            h = np.abs(model.markov)
+            shift = [int(np.argmax(h[:, i, i])) for i in range(nu)]
         sh = np.asarray(shift)
         if sh.ndim > 1 or np.any(sh < 0) or np.any(sh != np.round(sh)):
             raise ValueError(

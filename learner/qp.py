@@ -24,6 +24,7 @@ Decoupled per-axis models with diagonal weights separate into one QP per axis.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -244,10 +245,14 @@ def constraint_violation(
     return {k: max(v, 0.0) for k, v in out.items()}
 
 
-def _settings() -> clarabel.DefaultSettings:
+def _settings(overrides: dict[str, Any] | None = None) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.max_iter = 200
+    for key, value in (overrides or {}).items():
+        if not hasattr(s, key):
+            raise ValueError(f"solver_settings: Clarabel has no setting {key!r}")
+        setattr(s, key, value)
     return s
 
 
@@ -330,7 +335,9 @@ class _AxisQP:
         bounds: _Bounds,
         formulation: str,
         axis0: int,
+        solver_settings: dict[str, Any] | None = None,
     ) -> None:
+        self.settings = _settings(solver_settings)
         self.model, self.N, self.nu, self.ny = model, N, nu, ny
         self.we2, self.bounds, self.axis0 = we2, bounds, axis0
         self.formulation = formulation
@@ -411,7 +418,7 @@ class _AxisQP:
                     cones.append(clarabel.ZeroConeT(n_eq))
                 if self.h.size:
                     cones.append(clarabel.NonnegativeConeT(self.h.size))
-                solver = clarabel.DefaultSolver(self.P, q, A, b, cones, _settings())
+                solver = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings)
                 if solver.is_data_update_allowed():
                     self._solver, self._key = solver, key
             sol = (self._solver or solver).solve()
@@ -463,7 +470,9 @@ class InputQP:
     """The input-update QP for one model, weights and constraints; reusable across iterations.
 
     ``formulation``: ``"auto"`` (sparse when a state space exists, else dense), ``"sparse"`` or
-    ``"dense"``. ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
+    ``"dense"``. ``solver_settings``: Clarabel settings to override (e.g. ``{"max_iter": 50}``).
+    ``threads``: solve the per-axis QPs of a decoupled model on this many threads.
+    ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
     """
 
     def __init__(
@@ -472,7 +481,13 @@ class InputQP:
         weights: Weights | None = None,
         constraints: InputConstraints | None = None,
         formulation: str = "auto",
+        solver_settings: dict[str, Any] | None = None,
+        threads: int = 1,
     ) -> None:
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads: must be a positive integer, got {threads!r}")
+        self.threads = threads
+        self._pool: ThreadPoolExecutor | None = None
         weights = weights or Weights()
         if not isinstance(weights, Weights):
             raise ValueError(f"weights: expected Weights, got {type(weights).__name__}")
@@ -509,6 +524,7 @@ class InputQP:
                         self.bounds.axis(i),
                         formulation,
                         i,
+                        solver_settings,
                     ),
                 )
                 for i, b in enumerate(model.blocks)
@@ -517,7 +533,18 @@ class InputQP:
             self.parts = [
                 (
                     list(range(nu)),
-                    _AxisQP(model, N, nu, ny, self.we2, wd2, self.bounds, formulation, 0),
+                    _AxisQP(
+                        model,
+                        N,
+                        nu,
+                        ny,
+                        self.we2,
+                        wd2,
+                        self.bounds,
+                        formulation,
+                        0,
+                        solver_settings,
+                    ),
                 )
             ]
 
@@ -530,11 +557,23 @@ class InputQP:
         U_nom = as_finite("U_nom", U_nom, (N, nu))
         lin_U = -2.0 * (self.wdu2 * U_ref + self.wv2 * U_nom)
         out = np.empty((N, nu))
-        for axes, part in self.parts:
-            name = f"axis {axes[0]}" if len(axes) == 1 and len(self.parts) > 1 else "all axes"
-            out[:, axes] = part.solve(
+
+        def run(item: tuple[list[int], _AxisQP]) -> np.ndarray:
+            axes, part = item
+            name = f"axis {axes[0]}" if len(self.parts) > 1 else "all axes"
+            return part.solve(
                 c[:, axes] if len(self.parts) > 1 else c, U_ref[:, axes], lin_U[:, axes], name
             )
+
+        if self.threads > 1 and len(self.parts) > 1:
+            # Clarabel releases the GIL while solving, so per-axis QPs run in parallel
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=self.threads)
+            results = list(self._pool.map(run, self.parts))
+        else:
+            results = [run(item) for item in self.parts]
+        for (axes, _), U_part in zip(self.parts, results, strict=True):
+            out[:, axes] = U_part
         return out
 
 
