@@ -84,27 +84,6 @@ class _Program:
             self.done.set_result(reason)
 
 
-@dataclass(eq=False)
-class _Recording:
-    """Mocap samples of one trial: monotonic t [s], NED pos (3,), q (4,) w x y z."""
-
-    t: list[float] = field(default_factory=list)
-    pos: list[np.ndarray] = field(default_factory=list)
-    q: list[np.ndarray] = field(default_factory=list)
-
-    def add(self, sample) -> None:
-        self.t.append(float(sample.t))
-        self.pos.append(np.asarray(sample.pos, dtype=float))
-        self.q.append(np.asarray(sample.q, dtype=float))
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = len(self.t)
-        t = np.asarray(self.t[:n], dtype=float)
-        pos = np.asarray(self.pos[:n], dtype=float).reshape(-1, 3)
-        q = np.asarray(self.q[:n], dtype=float).reshape(-1, 4)
-        return t, pos, q
-
-
 # ------------------------------------------------------------------------------------------
 
 
@@ -153,6 +132,8 @@ class Campaign:
         if session is not None:
             self._restore_from_session()
         # runtime
+        self.sim = None  # the embedded simulator (gcs.simproc.SimProcess) when flying --sim
+        self.last_gate_log: list[tuple] = []
         self.vehicle: Vehicle | None = None
         self.mocap = None
         self.phase = "idle"
@@ -167,7 +148,7 @@ class Campaign:
         self._program: _Program | None = None
         self._hold_pos: np.ndarray | None = None
         self._last_sent: np.ndarray | None = None
-        self._recording: _Recording | None = None
+        self._recording = None  # gcs.mocap.MocapRecorder of the running trial
         self._abort_reason: str | None = None
         self._stop_requested = False
         self._offboard_confirmed = False
@@ -196,21 +177,20 @@ class Campaign:
 
     def _restore_from_session(self) -> None:
         """Continue a recorded campaign: completed trials, learner state, next input."""
-        done = list(self.session.completed_trials())
-        if not done:
+        rows = list(self.session.completed_trials())
+        if not rows:
             return
-        for row in done:
-            self.results.append(_result_from_row(row))
-        self.next_j = max(r.j for r in self.results) + 1
+        for row in rows:
+            meta = self.session.trial_info(int(row["j"])).get("meta") or {}
+            self.results.append(_result_from_row({**meta, **row}))
+        self.next_j = self.session.next_j
         state = self.session.learner_state()
         if state:
-            state = dict(state)
-            U_next = state.pop("gcs_U_next", None)
-            if state:
-                self.ilc.load_state_dict(state)
-            if U_next is not None:
-                self.U = np.asarray(U_next, dtype=float)
-                self.series = self._checked_series(self.U)
+            self.ilc.load_state_dict(dict(state))
+        U_next = self.session.next_input()
+        if U_next is not None:
+            self.U = np.asarray(U_next, dtype=float)
+            self.series = self._checked_series(self.U)
 
     # ------------------------------------------------------------------ observable state
     @property
@@ -239,9 +219,10 @@ class Campaign:
         """Arrays for a live N-E plot: `desired` (N, 3) desired path at t_y, `input` (N, 3) the
         setpoints of the current U_j at t_u, `actual` (K, 3) this trial's mocap path so far,
         `previous` (K', 3) the last trial's path. NED metres."""
-        if self._recording is not None:
-            _, pos, _ = self._recording.arrays()
-            self._current_path = pos
+        rec = self._recording
+        if rec is not None:
+            samples = rec.samples()
+            self._current_path = np.array([s.pos for s in samples], float).reshape(-1, 3)
         return {
             "desired": np.asarray(self.grid.y_desired_full),
             "input": self.grid.full_setpoints(self.U),
@@ -339,10 +320,7 @@ class Campaign:
             self.busy = None
 
     def _on_mocap(self, sample) -> None:
-        """Mocap listener: record (any thread: list appends are atomic) and forward (loop)."""
-        rec = self._recording
-        if rec is not None:
-            rec.add(sample)
+        """Mocap listener (on the event loop): forward the pose to the vehicle."""
         if self.cfg.mocap.forward_to_vehicle and self.vehicle is not None:
             if threading.get_ident() == self._loop_thread:
                 self.vehicle.forward_pose(sample.t, sample.pos, sample.q)
@@ -682,13 +660,17 @@ class Campaign:
         await self._ensure_hover()
         j = self.next_j
         gate_log: list[tuple] = []
+        self.last_gate_log = gate_log
+        start = np.asarray(self.grid.start, dtype=float)
         try:
+            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start) > 0.01:
+                await self._goto(start)
             gate_wait = await self._gate(j, gate_log)
         except TrialAborted as exc:
             return await self._finish_aborted(j, exc.reason, gate_log, None, None)
         self._set_phase("trial", f"trial {j}: streaming U_{j}")
         self.events.emit("trial_start", f"trial {j} of {self.n_trials}", j=j)
-        rec = _Recording()
+        rec = self.mocap.record()
         self._recording = rec
         period = 1.0 / self.cfg.trajectory.stream_rate
         pred = self._predicted_path(self.U)
@@ -721,10 +703,13 @@ class Campaign:
                     break
                 await asyncio.sleep(0.02)
         self._recording = None
+        trace = rec.stop()
         self.pump_late_ticks += prog.late_ticks
         if reason is not None:
-            return await self._finish_aborted(j, reason, gate_log, rec, prog, gate_wait, dev_max[0])
-        return await self._learn(j, rec, prog, gate_log, gate_wait, dev_max[0])
+            return await self._finish_aborted(
+                j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
+            )
+        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0])
 
     async def _gate(self, j: int, gate_log: list[tuple]) -> float:
         """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
@@ -772,7 +757,8 @@ class Campaign:
     def _predicted_path(self, U: np.ndarray) -> np.ndarray:
         """The learner's prediction of this trial's NED path at the stream samples (M, 3)."""
         grid = self.grid
-        pred_y = _predicted_output(self.ilc, self.model, U)  # (N, ny) at t_y
+        start_axes = np.asarray(grid.start, dtype=float)[list(grid.axes)]
+        pred_y = _predicted_output(self.ilc, self.model, U, start_axes)  # (N, ny) at t_y
         full = np.array(grid.y_desired_full, dtype=float)
         full[:, list(grid.axes)] = pred_y
         t = np.asarray(self.series.t, dtype=float)
@@ -780,18 +766,19 @@ class Campaign:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
-    async def _learn(self, j, rec, prog, gate_log, gate_wait, dev_max) -> TrialResult:
+    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max) -> TrialResult:
         from learner import metrics
         from mission.grid import resample
 
         self._set_phase("learn", f"trial {j}: learning")
-        t, pos, _q = rec.arrays()
+        t, pos = trace.t, trace.pos
         try:
             Y = resample(t, pos, self.grid, max_gap=max(0.1, 3 * self.grid.dt), t0=prog.t0)
         except ValueError as exc:
             return await self._finish_aborted(
-                j, f"mocap did not cover the trial: {exc}", gate_log, rec, prog, gate_wait, dev_max
-            )
+                j, f"mocap did not cover the trial: {exc}", gate_log, trace, prog, gate_wait,
+                dev_max,
+            )  # fmt: skip
         yd = np.asarray(self.grid.y_desired)
         e_pos = float(metrics.position_error(Y, yd))
         e_win = float(metrics.position_error(Y, yd, window=np.asarray(self.grid.window_mask)))
@@ -826,7 +813,7 @@ class Campaign:
         }
         for name, value in _learner_arrays(self.ilc).items():
             arrays[name] = value
-        self._store(result, arrays, rec, prog, gate_log, U_next)
+        self._store(result, arrays, trace, prog, gate_log, U_next)
         self.U, self.series = U_next, series_next
         self._previous_path = pos
         self._current_path = np.zeros((0, 3))
@@ -855,27 +842,35 @@ class Campaign:
             max_deviation=dev_max, learner_note=note,
         )  # fmt: skip
 
-    async def _finish_aborted(self, j, reason, gate_log, rec, prog, gate_wait=math.nan,
+    async def _finish_aborted(self, j, reason, gate_log, trace, prog, gate_wait=math.nan,
                               dev_max=math.nan) -> TrialResult:  # fmt: skip
-        self._recording = None
+        if self._recording is not None:
+            self._recording.stop()
+            self._recording = None
         interrupted = self._stop_requested and reason == "interrupted"
         self._warn("abort", f"trial {j} aborted: {reason}", reason=reason)
         await self._after_abort(reason)
-        n_mocap = len(rec.t) if rec is not None else 0
+        n_mocap = len(trace) if trace is not None else 0
         n_sp = len(prog.sent_t) if prog is not None else 0
         result = self._make_result(j, f"aborted: {reason}", None, None, math.nan, gate_wait,
                                    n_mocap, n_sp, dev_max)  # fmt: skip
-        arrays = {"t_u": np.asarray(self.grid.t_u), "U": self.U, "U_next": self.U}
+        arrays = {
+            "t_u": np.asarray(self.grid.t_u),
+            "t_y": np.asarray(self.grid.t_y),
+            "y_desired": np.asarray(self.grid.y_desired),
+            "U": self.U,
+            "U_next": self.U,
+        }
         if interrupted:
             # Not a completed trial: keep what was recorded beside the trials, fly it again on
             # --resume (no completed trial lost or repeated).
-            self._store_partial(j, reason, arrays, rec, prog, gate_log)
-            if rec is not None:
-                self._previous_path = rec.arrays()[1]
+            self._store_partial(j, reason, arrays, trace, prog, gate_log)
+            if trace is not None:
+                self._previous_path = trace.pos
             return result
-        self._store(result, arrays, rec, prog, gate_log, self.U)
-        if rec is not None:
-            self._previous_path = rec.arrays()[1]
+        self._store(result, arrays, trace, prog, gate_log, self.U)
+        if trace is not None:
+            self._previous_path = trace.pos
         return result
 
     async def _after_abort(self, reason: str) -> None:
@@ -930,29 +925,33 @@ class Campaign:
                     await self._land(exc.reason)
 
     # ------------------------------------------------------------------ storing
-    def _store(self, result, arrays, rec, prog, gate_log, U_next) -> None:
+    def _store(self, result, arrays, trace, prog, gate_log, U_next) -> None:
         self.results.append(result)
         self.next_j = result.j + 1
         if self.session is not None:
             from gcs.session_io import write_trial
 
+            arrays = dict(arrays, U_next=np.asarray(U_next, dtype=float))
+            arrays.setdefault("window_mask", np.asarray(self.grid.window_mask))
             state = dict(self.ilc.state_dict())
-            state["gcs_U_next"] = np.asarray(U_next, dtype=float)
-            write_trial(self.session, result, arrays, rec, prog, gate_log, state,
-                        self.events.history)  # fmt: skip
+            write_trial(self.session, result, arrays, trace, prog, gate_log, state,
+                        self.events.history, grid=self.grid)  # fmt: skip
+        row = result.summary_row()
+        del row["j"]
         self.events.emit(
             "trial_result",
             _result_line(result),
             level="info" if result.ok else "warning",
             j=result.j,
-            **result.summary_row(),
+            e_pos_window=result.e_pos_window,
+            **row,
         )
 
-    def _store_partial(self, j, reason, arrays, rec, prog, gate_log) -> None:
+    def _store_partial(self, j, reason, arrays, trace, prog, gate_log) -> None:
         if self.session is not None:
             from gcs.session_io import write_partial
 
-            write_partial(self.session, j, reason, arrays, rec, prog, gate_log)
+            write_partial(self.session, j, reason, arrays, trace, prog, gate_log)
         self.events.emit("abort", f"trial {j} interrupted; its recording is kept as partial",
                          level="warning", j=j)  # fmt: skip
 
@@ -1086,17 +1085,18 @@ def _ramp(start: np.ndarray, target: np.ndarray, speed: float, rate_hz: float) -
     return np.linspace(start, target, n)
 
 
-def _predicted_output(ilc, model, U: np.ndarray) -> np.ndarray:
-    """The learner's prediction of the output of U (N, ny): `ilc.predicted_output(U)` when the
-    algorithm offers it, else the model's response plus the estimated disturbance."""
-    fn = getattr(ilc, "predicted_output", None)
-    if fn is not None:
-        return np.asarray(fn(U), dtype=float)
-    y = np.asarray(model.predict(U), dtype=float)
-    d = getattr(ilc, "disturbance", None)
-    if d is not None:
-        y = y + np.asarray(d, dtype=float).reshape(y.shape)
-    return y
+def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """What this trial's output (N, ny) is expected to be.
+
+    Before any data the learner's own prediction is Y_d (its error model assumes the nominal
+    input is tracked), which says nothing about the lag; so the model's response to U from rest
+    at the start point `start` (ny,) is used: start + F (U - start). Once a trial has been
+    learned from, `ilc.predicted_output(U)` (measured output plus the model's response to the
+    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used.
+    """
+    if int(getattr(ilc, "iteration", 0)) == 0 or not hasattr(ilc, "predicted_output"):
+        return start + np.asarray(model.predict(U - start), dtype=float)
+    return np.asarray(ilc.predicted_output(U), dtype=float)
 
 
 def _learner_arrays(ilc) -> dict[str, np.ndarray]:

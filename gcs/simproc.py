@@ -68,26 +68,29 @@ class SimEndpoints:
 def sim_config_toml(sim: Mapping[str, Any]) -> str:
     """The `mockpx4 --config` TOML for the GCS's `[sim]` table (a plain dict).
 
-    `[sim] vehicle, wind_ned, turbulence, mocap_noise_m, mocap_noise_deg` map to the mock's
-    `[vehicle] preset`, `[wind] steady_ned / turbulence` and `[mocap] noise_m / noise_deg`.
-    Keys the mock does not know are left out; `seed` goes on the command line.
+    `vehicle` -> `[vehicle] preset`; `wind_ned` -> `[wind] steady`; `turbulence` [m/s, 1 sigma]
+    -> `[wind] dryden_sigma` on every axis; `mocap_noise_m`, `mocap_noise_deg`, `mocap_delay_s`
+    -> `[mocap] pos_std, att_std_deg, delay`; an optional `params` table passes PX4 parameter
+    overrides. `seed` and `mocap_rate` go on the command line.
     """
     doc: dict[str, Any] = {}
     if "vehicle" in sim:
         doc["vehicle"] = {"preset": str(sim["vehicle"])}
     wind: dict[str, Any] = {}
     if "wind_ned" in sim:
-        wind["steady_ned"] = [float(x) for x in sim["wind_ned"]]
-    if "turbulence" in sim:
-        turb = sim["turbulence"]
-        wind["turbulence"] = turb if isinstance(turb, str) else float(turb)
+        wind["steady"] = [float(x) for x in sim["wind_ned"]]
+    if float(sim.get("turbulence", 0.0)) > 0.0:
+        wind["dryden_sigma"] = [float(sim["turbulence"])] * 3
     if wind:
         doc["wind"] = wind
     mocap: dict[str, Any] = {}
-    if "mocap_noise_m" in sim:
-        mocap["noise_m"] = float(sim["mocap_noise_m"])
-    if "mocap_noise_deg" in sim:
-        mocap["noise_deg"] = float(sim["mocap_noise_deg"])
+    for ours, theirs in (
+        ("mocap_noise_m", "pos_std"),
+        ("mocap_noise_deg", "att_std_deg"),
+        ("mocap_delay_s", "delay"),
+    ):
+        if ours in sim:
+            mocap[theirs] = float(sim[ours])
     if mocap:
         doc["mocap"] = mocap
     if sim.get("params"):
@@ -149,8 +152,9 @@ class SimProcess:
         ]  # fmt: skip
         if "seed" in self.sim:
             args += ["--seed", str(int(self.sim["seed"]))]
-        if self.mocap_rate_hz is not None:
-            args += ["--mocap-rate", str(float(self.mocap_rate_hz))]
+        rate = self.mocap_rate_hz if self.mocap_rate_hz is not None else self.sim.get("mocap_rate")
+        if rate is not None:
+            args += ["--mocap-rate", str(float(rate))]
         for fault in self.faults:
             args += ["--fault", fault]
         self._log_file = open(log_path, "ab")  # noqa: SIM115 (closed in stop())

@@ -163,6 +163,7 @@ class Vehicle:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()
             self._mavsdk = None
+        self._listeners.clear()
         self._set(connected=False)
 
     def add_listener(self, cb: Listener) -> None:

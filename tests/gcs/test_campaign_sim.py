@@ -1,0 +1,142 @@
+"""The campaign engine against a real `mockpx4` process: real UDP MAVLink through MAVSDK 4 and
+real Zenoh mocap on loopback, each test on its own free ports. Slow (about 20-50 s each)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+
+import numpy as np
+import pytest
+
+from tests.gcs.conftest import read_summary, short_overrides
+
+pytestmark = pytest.mark.integration
+
+
+@contextlib.asynccontextmanager
+async def flying(tmp_path, n_trials: int, **overrides):
+    from gcs.runner import FlyOptions, open_campaign
+
+    opts = FlyOptions(
+        sim=True,
+        trials=n_trials,
+        out=str(tmp_path / "sessions"),
+        overrides=short_overrides(**overrides),
+        sim_log=str(tmp_path / "mockpx4.log"),
+    )
+    async with open_campaign(opts) as campaign:
+        await campaign.connect()
+        yield campaign
+
+
+def phases(campaign) -> list[str]:
+    return [e.data["phase"] for e in campaign.events.history if e.kind == "phase"]
+
+
+@pytest.mark.timeout(150)
+async def test_two_trials_reduce_the_error(tmp_path):
+    async with flying(tmp_path, 2) as c:
+        results = await c.run()
+    assert [r.status for r in results] == ["ok", "ok"], [r.status for r in results]
+    r0, r1 = results
+    assert r0.e_pos > 0.03, "the raw stream should lag the figure-eight by several cm"
+    assert r1.ratio is not None and r1.ratio <= 0.5, f"ratio at j=1: {r1.ratio}"
+    summary = read_summary(c.session.path)
+    assert [t["j"] for t in summary["trials"]] == [0, 1]
+    assert summary["trials"][0]["ratio"] == pytest.approx(1.0)
+    assert summary["trials"][1]["ratio"] == pytest.approx(r1.ratio)
+    assert summary["trials"][1]["change"] == pytest.approx(r1.e_pos / r0.e_pos - 1.0)
+    assert all(t["status"] == "ok" and t["update_ms"] > 0 for t in summary["trials"])
+    # the campaign ended on the ground, disarmed
+    assert phases(c)[-2:] == ["landed", "done"]
+    assert any(e.message == "disarmed" for e in c.events.history)
+
+
+@pytest.mark.timeout(150)
+async def test_gate_holds_the_trial_until_an_offset_settles(tmp_path, zenoh_put):
+    async with flying(tmp_path, 1) as c:
+        await c.takeoff()
+        ep = c.sim.endpoints
+        pushed: list[float] = []
+        gate_views = []
+
+        def on_event(ev) -> None:
+            if ev.kind == "phase" and ev.data.get("phase") == "gate" and not pushed:
+                # push the vehicle off the start point as the gate opens
+                zenoh_put(
+                    ep.zenoh_endpoint,
+                    ep.control_key,
+                    {"fault": "wind_gust", "duration": 1.5, "n": 5.0, "e": 3.0},
+                )
+                pushed.append(time.monotonic())
+
+        c.events.add_listener(on_event)
+
+        async def watch() -> None:
+            while True:
+                if c.state.gate is not None and c.phase == "gate":
+                    gate_views.append(c.state.gate)
+                await asyncio.sleep(0.02)
+
+        watcher = asyncio.create_task(watch())
+        result = await c.run_trial()
+        watcher.cancel()
+    assert pushed, "the gate phase never started"
+    assert result.status == "ok"
+    worst = max(v.distance for v in gate_views)
+    assert worst > c.cfg.gate.radius, f"the gust did not move the vehicle ({worst:.3f} m)"
+    # the gate only passed after the offset settled: after the gust plus the dwell
+    assert result.gate_wait_s >= 1.5 + c.cfg.gate.dwell - 0.1
+    passed = [e for e in c.events.history if e.kind == "gate"]
+    started = [e for e in c.events.history if e.kind == "trial_start"]
+    assert passed and started and started[0].t >= passed[0].t
+    last_wait = [v for v in gate_views if v.state == "WAIT"][-1]
+    assert last_wait.distance <= 2 * c.cfg.gate.radius
+
+
+@pytest.mark.timeout(150)
+async def test_mocap_dropout_aborts_holds_and_lands(tmp_path, zenoh_put):
+    async with flying(tmp_path, 2) as c:
+        ep = c.sim.endpoints
+        loop = asyncio.get_running_loop()
+        cut: list[float] = []
+
+        def on_event(ev) -> None:
+            if ev.kind == "trial_start" and not cut:
+                cut.append(time.monotonic())
+                loop.call_later(
+                    2.0,
+                    zenoh_put,
+                    ep.zenoh_endpoint,
+                    ep.control_key,
+                    {"fault": "mocap_dropout", "duration": 6.0},
+                )
+
+        c.events.add_listener(on_event)
+        results = await c.run()
+        ph = phases(c)
+    assert len(results) == 1, [r.status for r in results]
+    assert results[0].status.startswith("aborted: mocap lost"), results[0].status
+    after = ph[ph.index("trial") :]
+    assert "hold" in after and "landed" in after, after
+    summary = read_summary(c.session.path)
+    assert summary["trials"][0]["status"].startswith("aborted: mocap lost")
+    assert summary["trials"][0]["e_pos"] is None
+    aborts = [e for e in c.events.history if e.kind == "abort"]
+    assert aborts and aborts[0].level == "warning"
+
+
+@pytest.mark.timeout(60)
+async def test_setpoint_series_is_refused_before_anything_connects(tmp_path):
+    from gcs.campaign import Campaign
+    from mission.config import load_config
+    from mission.setpoints import SetpointError
+
+    cfg = load_config(None, short_overrides())
+    c = Campaign(cfg, n_trials=1)
+    bad = np.array(c.U, copy=True)
+    bad[len(bad) // 2, 0] += 1.0  # a 1 m jump in the middle of the series
+    with pytest.raises(SetpointError, match="step"):
+        c._checked_series(bad)
