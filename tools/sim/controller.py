@@ -21,20 +21,51 @@ import math
 
 import numpy as np
 
-from .frames import dcm_to_quat, quat_conj, quat_mul, quat_to_dcm, yaw_of
+from .frames import dcm_to_quat, yaw_of
 
 G = 9.80665  # PX4 CONSTANTS_ONE_G
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (np.cross is slow for single vectors)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))
+
+
+def _zero_nan(v: np.ndarray) -> np.ndarray:
+    return np.where(np.isnan(v), 0.0, v)
+
+
+def _qmul(a: tuple, b: tuple) -> tuple:
+    """Hamilton product of float 4-tuples w x y z."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _qconj(a: tuple) -> tuple:
+    return (a[0], -a[1], -a[2], -a[3])
 
 
 def _constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: float) -> np.ndarray:
     """PX4 ControlMath::constrainXY: v0 + s v1 limited to vmax, prioritizing v0 (2,)."""
     v = v0 + v1
-    if np.hypot(*v) <= vmax:
+    if math.hypot(v[0], v[1]) <= vmax:
         return v
-    n0 = float(np.hypot(*v0))
+    n0 = float(math.hypot(v0[0], v0[1]))
     if n0 >= vmax:
         return v0 / n0 * vmax
-    if abs(np.hypot(*v1)) < 1e-3:
+    if abs(math.hypot(v1[0], v1[1])) < 1e-3:
         return v0 / max(n0, 1e-6) * vmax
     # solve |v0 + s v1| = vmax for s in [0, 1]
     a = float(v1 @ v1)
@@ -51,7 +82,7 @@ def _limit_tilt(body_z: np.ndarray, max_angle: float) -> np.ndarray:
     if angle <= max_angle:
         return body_z
     rejection = body_z - dot * np.array([0.0, 0.0, 1.0])
-    n = float(np.linalg.norm(rejection))
+    n = float(_norm(rejection))
     if n < 1e-9:
         rejection = np.array([1.0, 0.0, 0.0])
         n = 1.0
@@ -61,28 +92,28 @@ def _limit_tilt(body_z: np.ndarray, max_angle: float) -> np.ndarray:
 
 def _quat_between(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """PX4 Quaternion(src, dst): shortest rotation taking unit vector src to dst."""
-    cr = np.cross(src, dst)
+    cr = _cross(src, dst)
     dt = float(src @ dst)
-    if np.linalg.norm(cr) < 1e-6 and dt < 0:
+    if _norm(cr) < 1e-6 and dt < 0:
         a = np.abs(src)
         axis = np.eye(3)[int(np.argmin(a))]
-        cr = np.cross(src, axis)
+        cr = _cross(src, axis)
         q = np.array([0.0, *cr])
     else:
         q = np.array([dt + math.sqrt(float(src @ src) * float(dst @ dst)), *cr])
-    return q / np.linalg.norm(q)
+    return q / _norm(q)
 
 
 def _bodyz_to_quat(body_z: np.ndarray, yaw: float) -> np.ndarray:
     """PX4 ControlMath::bodyzToAttitude: attitude with body z axis `body_z` and heading yaw."""
     y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    body_x = np.cross(y_c, body_z)
+    body_x = _cross(y_c, body_z)
     if body_z[2] < 0.0:
         body_x = -body_x
     if abs(body_z[2]) < 1e-6:
         body_x = np.array([0.0, 0.0, 1.0])
-    body_x /= np.linalg.norm(body_x)
-    body_y = np.cross(body_z, body_x)
+    body_x /= _norm(body_x)
+    body_y = _cross(body_z, body_x)
     return dcm_to_quat(np.column_stack([body_x, body_y, body_z]))
 
 
@@ -110,26 +141,22 @@ def px4_mixer(rotor_pos: np.ndarray, yaw_dir: np.ndarray, km_ratio: float) -> np
 
 def _desaturation_gain(u: np.ndarray, d: np.ndarray, hi: float = 1.0) -> float:
     """PX4 computeDesaturationGain: k_min + k_max over outputs outside [0, hi] along d."""
-    k_min = 0.0
-    k_max = 0.0
-    for ui, di in zip(u, d, strict=True):
-        if abs(di) < 1e-7:
-            continue
-        if ui < 0.0:
-            k = -ui / di
-            k_min = min(k_min, k)
-            k_max = max(k_max, k)
-        if ui > hi:
-            k = (hi - ui) / di
-            k_min = min(k_min, k)
-            k_max = max(k_max, k)
-    return k_min + k_max
+    if u.min() >= 0.0 and u.max() <= hi:
+        return 0.0
+    ok = np.abs(d) > 1e-7
+    k_lo = np.where((u < 0.0) & ok, -u / np.where(ok, d, 1.0), np.nan)
+    k_hi = np.where((u > hi) & ok, (hi - u) / np.where(ok, d, 1.0), np.nan)
+    k = np.concatenate([k_lo, k_hi])
+    k = k[~np.isnan(k)]
+    if k.size == 0:
+        return 0.0
+    return min(0.0, float(k.min())) + max(0.0, float(k.max()))
 
 
 def _desaturate(u: np.ndarray, d: np.ndarray, reduce_only: bool = False, hi: float = 1.0):
     """PX4 desaturateActuators (two passes, the second halved); `reduce_only`: gain <= 0."""
     g = _desaturation_gain(u, d, hi)
-    if reduce_only and g > 0.0:
+    if g == 0.0 or (reduce_only and g > 0.0):
         return u
     u = u + g * d
     g = _desaturation_gain(u, d, hi)
@@ -226,11 +253,11 @@ class MulticopterController:
 
         # _positionControl
         vel_sp_pos = (pos_sp - pos) * self.pos_p
-        vel_sp = np.where(np.isnan(vel_sp_ff), vel_sp_pos, vel_sp_ff + np.nan_to_num(vel_sp_pos))
+        vel_sp = np.where(np.isnan(vel_sp_ff), vel_sp_pos, vel_sp_ff + _zero_nan(vel_sp_pos))
         vel_sp = np.where(np.isnan(vel_sp_ff) & np.isnan(vel_sp_pos), np.nan, vel_sp)
-        vsp_pos0 = np.nan_to_num(vel_sp_pos)
+        vsp_pos0 = _zero_nan(vel_sp_pos)
         vel_sp_xy = _constrain_xy(
-            vsp_pos0[:2], np.nan_to_num(vel_sp[:2] - vsp_pos0[:2]), self.vel_max_xy
+            vsp_pos0[:2], _zero_nan(vel_sp[:2] - vsp_pos0[:2]), self.vel_max_xy
         )
         vel_nan = np.isnan(vel_sp)
         vel_sp = np.array([vel_sp_xy[0], vel_sp_xy[1], vel_sp[2]])
@@ -239,7 +266,7 @@ class MulticopterController:
         # an axis with neither position nor velocity setpoint is acceleration-controlled if it
         # has an acceleration setpoint (as PX4), else it holds zero velocity (PX4's failsafe)
         acc_only = np.isnan(vel_sp) & ~np.isnan(acc_sp_ff)
-        vel_sp = np.nan_to_num(vel_sp)
+        vel_sp = _zero_nan(vel_sp)
 
         # _velocityControl
         self.vel_int[2] = min(max(self.vel_int[2], -G), G)
@@ -252,7 +279,7 @@ class MulticopterController:
         # _accelerationControl
         z_specific = -G if self.decouple else -G + acc_sp[2]
         body_z = np.array([-acc_sp[0], -acc_sp[1], -z_specific])
-        body_z /= np.linalg.norm(body_z)
+        body_z /= _norm(body_z)
         body_z = _limit_tilt(body_z, self.tilt_max)
         thrust_ned_z = acc_sp[2] * (self.thr_hover / G) - self.thr_hover
         cos_ned_body = float(body_z[2])
@@ -266,7 +293,7 @@ class MulticopterController:
             vel_err[2] = 0.0
         # vertical priority with horizontal margin
         thr_xy = thr_sp[:2].copy()
-        thr_xy_norm = float(np.hypot(*thr_xy))
+        thr_xy_norm = float(math.hypot(thr_xy[0], thr_xy[1]))
         thr_max2 = self.thr_max**2
         alloc_h = min(thr_xy_norm, self.thr_xy_marg)
         thr_z_max2 = thr_max2 - alloc_h**2
@@ -284,46 +311,35 @@ class MulticopterController:
         )
         vel_err[:2] = vel_err[:2] - arw_gain * (acc_xy - acc_lim)
         if not landed:
-            self.vel_int += np.nan_to_num(vel_err) * self.vel_i * dt
+            self.vel_int += _zero_nan(vel_err) * self.vel_i * dt
         self.thrust_sp = thr_sp
         return thr_sp
 
     # ------------------------------------------------------------------ attitude
     def attitude(self, q: np.ndarray, thr_sp: np.ndarray, yaw_sp: float) -> np.ndarray:
-        """Thrust vector + yaw -> attitude setpoint -> body rate setpoint (3,) rad/s (PX4)."""
-        body_z = -thr_sp / max(float(np.linalg.norm(thr_sp)), 1e-9)
-        qd = _bodyz_to_quat(body_z, yaw_sp)
-        self.q_sp = qd
-        # AttitudeControl::update
-        R = quat_to_dcm(q)
-        e_z = R[:, 2]
-        e_z_d = quat_to_dcm(qd)[:, 2]
-        qd_red = _quat_between(e_z, e_z_d)
+        """Thrust vector + yaw -> attitude setpoint -> body rate setpoint (3,) rad/s (PX4
+        AttitudeControl::update; quaternions as float tuples for speed)."""
+        body_z = -thr_sp / max(_norm(thr_sp), 1e-9)
+        qd = tuple(_bodyz_to_quat(body_z, yaw_sp).tolist())
+        self.q_sp = np.array(qd)
+        qc = tuple(q.tolist())
+        w, x, y, z = qc
+        e_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        qd_red = tuple(_quat_between(e_z, body_z).tolist())
         if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
             qd_red = qd
         else:
-            qd_red = quat_mul(qd_red, q)
-        q_mix = quat_mul(quat_conj(qd_red), qd)
+            qd_red = _qmul(qd_red, qc)
+        q_mix = _qmul(_qconj(qd_red), qd)
         if q_mix[0] < 0:
-            q_mix = -q_mix
+            q_mix = tuple(-v for v in q_mix)
         q0 = min(max(q_mix[0], -1.0), 1.0)
         q3 = min(max(q_mix[3], -1.0), 1.0)
-        qd = quat_mul(
-            qd_red,
-            np.array(
-                [
-                    math.cos(self.yaw_w * math.acos(q0)),
-                    0.0,
-                    0.0,
-                    math.sin(self.yaw_w * math.asin(q3)),
-                ]
-            ),
-        )
-        qe = quat_mul(quat_conj(q), qd)
-        if qe[0] < 0:
-            qe = -qe
-        eq = 2.0 * qe[1:]
-        rate_sp = eq * self.att_p
+        yw = self.yaw_w
+        q_yaw = (math.cos(yw * math.acos(q0)), 0.0, 0.0, math.sin(yw * math.asin(q3)))
+        qe = _qmul(_qconj(qc), _qmul(qd_red, q_yaw))
+        sign = 2.0 if qe[0] >= 0 else -2.0
+        rate_sp = np.array([sign * qe[1], sign * qe[2], sign * qe[3]]) * self.att_p
         rate_sp = np.clip(rate_sp, -self.rate_max, self.rate_max)
         self.rate_sp = rate_sp
         return rate_sp
@@ -390,4 +406,4 @@ class MulticopterController:
             yaw_sp = yaw_of(q)
         rate_sp = self.attitude(q, thr_sp, yaw_sp)
         torque = self.rates(omega, rate_sp, landed)
-        return self.allocate(torque, float(np.linalg.norm(thr_sp)))
+        return self.allocate(torque, float(_norm(thr_sp)))

@@ -19,7 +19,7 @@ import numpy as np
 
 from .vehicles import GRAVITY, VehicleModel
 
-N_STATE = 17
+N_STATE = 17  # for 4 rotors: 13 + n_rotors
 #: Height (m, NED z) at or below which the vehicle touches the ground (ground plane z = 0).
 GROUND_EPS = 1e-3
 
@@ -33,14 +33,23 @@ class Dynamics:
         self.m = model.mass
         self.inertia = np.array(model.inertia, dtype=float)
         self.inv_inertia = np.linalg.inv(self.inertia)
-        self.rx, self.ry, self.rz = (np.array(model.rotor_pos[:, i]) for i in range(3))
-        self.yaw_km = model.yaw_dir * model.k_m
-        self.k_eta = model.k_eta
+        self.rotors = [tuple(float(c) for c in row) for row in model.rotor_pos]
+        self.yaw_km = [float(d) * model.k_m for d in model.yaw_dir]
+        self.k_eta = float(model.k_eta)
+        self.c_d = tuple(float(c) for c in model.c_d)
+        self.J = [float(v) for v in self.inertia.ravel()]
+        self.Ji = [float(v) for v in self.inv_inertia.ravel()]
+        self.inv_tau = 1.0 / model.tau_m
 
-    def derivative(self, s: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray:
-        """ds/dt (17,) for state s (17,), commanded rotor speeds (4,) rad/s, wind NED (3,) m/s."""
+    def derivative(self, s: np.ndarray, w_cmd, wind) -> np.ndarray:
+        """ds/dt (17,) for state s (17,), commanded rotor speeds (4,) rad/s, wind NED (3,) m/s
+        (sequences of floats or arrays).
+
+        Written on Python floats: for a 4-rotor vehicle this is several times faster than
+        small-array numpy.
+        """
         md = self.model
-        w, x, y, z = s[6], s[7], s[8], s[9]
+        (_, _, pz, vx, vy, vz, w, x, y, z, p, q, r, *rot) = s.tolist()
         # rotation FRD -> NED
         r00 = 1 - 2 * (y * y + z * z)
         r01 = 2 * (x * y - w * z)
@@ -51,85 +60,90 @@ class Dynamics:
         r20 = 2 * (x * z - w * y)
         r21 = 2 * (y * z + w * x)
         r22 = 1 - 2 * (x * x + y * y)
-        p, q, r = s[10], s[11], s[12]
-        rot = s[13:17]
-        rot2 = rot * rot
-        thrust = self.k_eta * rot2  # (4,) N along -z body
-
-        fx = fy = 0.0
-        fz = -float(thrust.sum())
-        # moments of the thrust alone (force (0, 0, -T) at (rx, ry, rz)): r x F
-        mx = -float(self.ry @ thrust)
-        my = float(self.rx @ thrust)
-        mz = float(self.yaw_km @ rot2)
-        if self.aero:
-            ax = s[3] - wind[0]
-            ay = s[4] - wind[1]
-            az = s[5] - wind[2]
+        k_eta = self.k_eta
+        fx = fy = fz = mx = my = mz = 0.0
+        aero = self.aero
+        if aero:
+            wn, we, wd = wind
+            ax = vx - wn
+            ay = vy - we
+            az = vz - wd
             # airspeed in body axes: R^T (v - wind)
             bx = r00 * ax + r10 * ay + r20 * az
             by = r01 * ax + r11 * ay + r21 * az
             bz = r02 * ax + r12 * ay + r22 * az
             speed = math.sqrt(bx * bx + by * by + bz * bz)
-            fx -= speed * md.c_d[0] * bx
-            fy -= speed * md.c_d[1] * by
-            fz -= speed * md.c_d[2] * bz
-            # local airspeed at each rotor hub: v_b + omega x r_i
-            lx = bx + q * self.rz - r * self.ry
-            ly = by + r * self.rx - p * self.rz
-            lz = bz + p * self.ry - q * self.rx
-            hx = -md.k_d * rot * lx
-            hy = -md.k_d * rot * ly
-            hz = -md.k_z * rot * lz
-            if md.k_h:
-                hz = hz - md.k_h * (lx * lx + ly * ly)  # translational lift (upwards, -z)
-            fx += float(hx.sum())
-            fy += float(hy.sum())
-            fz += float(hz.sum())
-            # moments of the H forces: r x H
-            mx += float(self.ry @ hz - self.rz @ hy)
-            my += float(self.rz @ hx - self.rx @ hz)
-            mz += float(self.rx @ hy - self.ry @ hx)
-            if md.k_flap:
-                # rotorpy (FLU): -k_flap w (v_i x e_z); in FRD this is +k_flap w (v_i x e_z)
-                mx += md.k_flap * float(rot @ ly)
-                my -= md.k_flap * float(rot @ lx)
+            cdx, cdy, cdz = self.c_d
+            fx = -speed * cdx * bx
+            fy = -speed * cdy * by
+            fz = -speed * cdz * bz
+            k_d, k_z, k_h, k_flap = md.k_d, md.k_z, md.k_h, md.k_flap
+        for i, wi in enumerate(rot):
+            rx, ry, rz = self.rotors[i]
+            t = k_eta * wi * wi  # thrust along -z body
+            hx = hy = 0.0
+            hz = -t
+            if aero:
+                # local airspeed at the rotor hub: v_b + omega x r_i
+                lx = bx + q * rz - r * ry
+                ly = by + r * rx - p * rz
+                lz = bz + p * ry - q * rx
+                hx = -k_d * wi * lx  # rotor drag (H force)
+                hy = -k_d * wi * ly
+                hz -= k_z * wi * lz + k_h * (lx * lx + ly * ly)  # induced inflow, transl. lift
+                if k_flap:
+                    # rotorpy (FLU): -k_flap w (v_i x e_z); in FRD +k_flap w (v_i x e_z)
+                    mx += k_flap * wi * ly
+                    my -= k_flap * wi * lx
+            fx += hx
+            fy += hy
+            fz += hz
+            # r x F and the rotor drag torque about body z
+            mx += ry * hz - rz * hy
+            my += rz * hx - rx * hz
+            mz += rx * hy - ry * hx + self.yaw_km[i] * wi * wi
 
-        # world force
+        m = self.m
         Fx = r00 * fx + r01 * fy + r02 * fz
         Fy = r10 * fx + r11 * fy + r12 * fz
-        Fz = r20 * fx + r21 * fy + r22 * fz + self.m * GRAVITY
-        if s[2] >= -GROUND_EPS and Fz > 0.0:
+        Fz = r20 * fx + r21 * fy + r22 * fz + m * GRAVITY
+        if pz >= -GROUND_EPS and Fz > 0.0:
             Fz = 0.0  # ground normal force cancels the net downward force
-
-        ds = np.empty(N_STATE)
-        ds[0:3] = s[3:6]
-        ds[3] = Fx / self.m
-        ds[4] = Fy / self.m
-        ds[5] = Fz / self.m
-        # quaternion kinematics: 0.5 q * (0, omega)
-        ds[6] = 0.5 * (-x * p - y * q - z * r)
-        ds[7] = 0.5 * (w * p + y * r - z * q)
-        ds[8] = 0.5 * (w * q - x * r + z * p)
-        ds[9] = 0.5 * (w * r + x * q - y * p)
         # Euler: I dw = M - w x (I w)
-        J = self.inertia
-        jx = J[0, 0] * p + J[0, 1] * q + J[0, 2] * r
-        jy = J[1, 0] * p + J[1, 1] * q + J[1, 2] * r
-        jz = J[2, 0] * p + J[2, 1] * q + J[2, 2] * r
+        J = self.J
+        jx = J[0] * p + J[1] * q + J[2] * r
+        jy = J[3] * p + J[4] * q + J[5] * r
+        jz = J[6] * p + J[7] * q + J[8] * r
         tx = mx - (q * jz - r * jy)
         ty = my - (r * jx - p * jz)
         tz = mz - (p * jy - q * jx)
-        Ji = self.inv_inertia
-        ds[10] = Ji[0, 0] * tx + Ji[0, 1] * ty + Ji[0, 2] * tz
-        ds[11] = Ji[1, 0] * tx + Ji[1, 1] * ty + Ji[1, 2] * tz
-        ds[12] = Ji[2, 0] * tx + Ji[2, 1] * ty + Ji[2, 2] * tz
-        ds[13:17] = (w_cmd - rot) / md.tau_m
-        return ds
+        Ji = self.Ji
+        inv_tau = self.inv_tau
+        out = [
+            vx,
+            vy,
+            vz,
+            Fx / m,
+            Fy / m,
+            Fz / m,
+            # quaternion kinematics: 0.5 q * (0, omega)
+            0.5 * (-x * p - y * q - z * r),
+            0.5 * (w * p + y * r - z * q),
+            0.5 * (w * q - x * r + z * p),
+            0.5 * (w * r + x * q - y * p),
+            Ji[0] * tx + Ji[1] * ty + Ji[2] * tz,
+            Ji[3] * tx + Ji[4] * ty + Ji[5] * tz,
+            Ji[6] * tx + Ji[7] * ty + Ji[8] * tz,
+        ]
+        for wc, wi in zip(w_cmd, rot, strict=True):
+            out.append((wc - wi) * inv_tau)
+        return np.array(out)
 
     def rk4(self, s: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray, dt: float) -> np.ndarray:
         """One classical Runge-Kutta step of dt s with constant inputs; renormalizes q."""
         f = self.derivative
+        w_cmd = [float(v) for v in w_cmd]
+        wind = [float(v) for v in wind]
         k1 = f(s, w_cmd, wind)
         k2 = f(s + (0.5 * dt) * k1, w_cmd, wind)
         k3 = f(s + (0.5 * dt) * k2, w_cmd, wind)

@@ -59,7 +59,8 @@ class Estimate:
 
 @dataclass(frozen=True)
 class MocapPose:
-    """A motion-capture sample: true pose `delay` s ago plus noise. t is the pose's time."""
+    """A motion-capture sample: true pose `delay` s ago (interpolated between controller ticks)
+    plus noise; t (s, simulator time) is the time the pose is of, pos (3,) NED, q (4,) NED->FRD."""
 
     t: float
     pos: np.ndarray
@@ -247,12 +248,25 @@ class Simulator:
         rng: the Generator to draw noise from (default: the simulator's seeded mocap stream).
         """
         rng = self.rng_mocap if rng is None else rng
-        t_want = self.t - self.cfg.mocap.delay
-        t, pos, q = self._history[0]
+        t_want = max(self.t - self.cfg.mocap.delay, self._history[0][0])
+        t, pos, q = self._history[-1]
+        older = None
         for entry in reversed(self._history):
             if entry[0] <= t_want + 1e-9:
-                t, pos, q = entry
+                older = entry
                 break
+            t, pos, q = entry
+        if older is not None:
+            t0, p0, q0 = older
+            if t - t0 > 1e-12 and t_want > t0 + 1e-12:
+                a = (t_want - t0) / (t - t0)  # linear in position, normalized lerp in attitude
+                pos = p0 + a * (pos - p0)
+                q1 = q if float(q @ q0) >= 0 else -q
+                q = (1 - a) * q0 + a * q1
+                q = q / np.linalg.norm(q)
+            else:
+                pos, q = p0, q0
+            t = t_want
         mc = self.cfg.mocap
         pos_n = pos + rng.normal(0.0, mc.pos_std, 3) if mc.pos_std > 0 else pos.copy()
         if mc.att_std_deg > 0:
