@@ -3,8 +3,8 @@
 Sources of data:
 
 - a flight (``--sim`` or a real vehicle): position steps (optionally doublets) on each axis from
-  the hover point, with the safety checks of ``gcs fly`` (see :mod:`gcs.identify_flight`); the
-  recording is kept as ``steps.npz`` in a folder under the session root;
+  the hover point, with the safety checks of ``gcs fly`` (:func:`fly_experiments`); the
+  recording is kept as ``steps.npz`` in a folder under the session root (or ``--record``);
 - ``--from FOLDER`` holding such a ``steps.npz`` or a session folder of ``gcs fly`` (every trial
   is one experiment: the setpoints sent and the mocap path);
 - ``--from FILE.ulg``: a PX4 ULog with ``vehicle_local_position_setpoint`` (or
@@ -23,6 +23,7 @@ loads.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from collections.abc import Sequence
@@ -250,11 +251,199 @@ def fit_table(fits: dict[str, idf.TransferFunctionFit]) -> str:
     return "\n".join(lines)
 
 
-def model_toml(fits: dict[str, idf.TransferFunctionFit], source: str) -> str:
-    """The model file text for ``fits`` (axes not fitted keep the default model)."""
-    from mission import model_file
+def model_toml(
+    fits: dict[str, idf.TransferFunctionFit], source: str, base_text: str | None = None
+) -> str:
+    """The model file text (``mission.model_file``) for ``fits``; axes not fitted keep the model
+    of ``base_text`` (a model file) or the default model. Fit metadata per axis: structure,
+    nrmse, vaf, n_samples, dt and the physical parameters."""
+    from mission import model_file as mf
 
-    return model_file.fits_to_toml(fits, source=source)
+    base = mf.parse_model(base_text) if base_text else mf.default_model()
+    axes = dict(base.axes)
+    for name, fit in fits.items():
+        info = dict(fitted_meta(fit))
+        axes[name] = mf.AxisModel(fit.num, fit.den, fit.delay, info)
+    meta = {
+        "source": f"gcs identify from {source}",
+        "fitted_axes": "".join(fits),
+        "kept_axes_from": "" if len(fits) == 3 else str(base.meta.get("source", "default")),
+    }
+    return mf.model_to_toml(mf.ModelFile(axes=axes, meta=meta))
+
+
+def fitted_meta(fit: idf.TransferFunctionFit) -> dict[str, float | int | str]:
+    """Scalar metadata of one fit for the model file."""
+    info: dict[str, float | int | str] = {
+        "structure": fit.structure,
+        "nrmse": round(fit.nrmse, 6),
+        "vaf": round(fit.vaf, 4),
+        "n_samples": fit.n_samples,
+        "dt": fit.dt,
+    }
+    info.update({k: round(v, 6) for k, v in fit.params.items()})
+    return info
+
+
+# ------------------------------------------------------------------------------------- flight
+
+
+def step_series(
+    start: np.ndarray,
+    axis: int,
+    amplitude: float,
+    hold: float,
+    rate_hz: float,
+    max_step: float,
+    doublet: bool = False,
+    pre: float = 1.0,
+):
+    """The setpoints of one experiment from rest at ``start`` (3,) NED [m] on ``axis``.
+
+    ``pre`` s at ``start``, then a step of ``amplitude`` m held ``hold`` s (a doublet goes on
+    to ``-amplitude`` for ``hold`` s), then back to ``start`` for ``hold`` s. Each step is the
+    steepest ramp the setpoint checks allow (``max_step`` m per sample at ``rate_hz``): the
+    recorded setpoints, not an ideal step, are what the fit uses. Returns a
+    ``mission.setpoints.SetpointSeries`` (velocity None).
+    """
+    from mission.setpoints import SetpointSeries
+
+    start = np.asarray(start, dtype=float)
+    levels = [0.0, amplitude] + ([-amplitude] if doublet else []) + [0.0]
+    n_pre, n_hold = round(pre * rate_hz), round(hold * rate_hz)
+    values = [np.zeros(max(n_pre, 1))]
+    for a, b in itertools.pairwise(levels):
+        n_ramp = max(1, int(np.ceil(abs(b - a) / (0.999 * max_step))))
+        values.append(a + (b - a) * np.arange(1, n_ramp + 1) / n_ramp)
+        values.append(np.full(n_hold, b))
+    offset = np.concatenate(values)
+    pos = np.tile(start, (offset.size, 1))
+    pos[:, axis] += offset
+    return SetpointSeries(np.arange(offset.size) / rate_hz, pos, None, float(rate_hz))
+
+
+def plan_experiments(cfg, start: np.ndarray, axes: str, args: argparse.Namespace) -> list:
+    """(axis index, series) of every experiment, each checked like a ``gcs fly`` series
+    (finite, inside the geofence minus its margin, bounded steps) before anything flies."""
+    from mission import setpoints
+
+    gf = cfg.geofence
+    fence = setpoints.Geofence.from_config(gf)
+    plan = []
+    for name in axes:
+        i = AXES.index(name)
+        # Steps on D go up (negative down) first: away from the floor.
+        amp = -args.amplitude if name == "d" else args.amplitude
+        for _ in range(args.repeats):
+            series = step_series(
+                start, i, amp, args.hold, cfg.trajectory.stream_rate, gf.max_step, args.doublet
+            )
+            try:
+                setpoints.check_series(series, fence, gf.margin, gf.max_step, start=start)
+            except setpoints.SetpointError as exc:
+                raise IdentifyError(
+                    f"the {name.upper()} step of {amp:+.2f} m from {np.round(start, 2)} is "
+                    f"refused: {exc}"
+                ) from None
+            plan.append((i, series))
+    return plan
+
+
+async def fly_experiments(campaign, plan: list) -> list[Experiment]:
+    """Fly every experiment of ``plan`` with the campaign engine's safety machinery: the
+    initial-state gate at the start point before each one, every setpoint checked as it is
+    sent, an abort on mocap loss, link loss, a pilot taking over or a deviation of more than
+    the step amplitude plus ``safety.max_deviation`` from the setpoint."""
+    from gcs import campaign as gc
+
+    cfg = campaign.cfg
+    out = []
+    for k, (axis, series) in enumerate(plan):
+        gate_log: list[tuple] = []
+        try:
+            await campaign._gate(k, gate_log)
+        except gc.TrialAborted as exc:
+            raise IdentifyError(f"experiment {k} ({AXES[axis].upper()}): {exc.reason}") from None
+        campaign.events.emit(
+            "identify", f"experiment {k}: {AXES[axis].upper()} step", j=k, axis=AXES[axis]
+        )
+        span = float(np.max(np.abs(series.pos - series.pos[0])))
+        limit = span + cfg.safety.max_deviation
+        rec = gc._Recording()
+        campaign._recording = rec
+
+        def monitor(i: int, now: float, series=series, limit=limit) -> str | None:
+            reason = campaign._flight_monitor()
+            if reason is not None:
+                return reason
+            latest = campaign.mocap.latest
+            if latest is not None:
+                dev = float(
+                    np.linalg.norm(np.asarray(latest.pos) - series.pos[min(i, len(series.pos) - 1)])
+                )
+                if dev > limit:
+                    return f"deviation {dev:.2f} m from the setpoint > {limit:.2f} m"
+            return None
+
+        prog = gc._Program(series.pos, None, monitor=monitor, record=True)
+        reason = await campaign._run_program(prog)
+        campaign._recording = None
+        if reason is not None:
+            raise IdentifyError(f"experiment {k} ({AXES[axis].upper()}) aborted: {reason}")
+        t, pos, _ = rec.arrays()
+        sp_t = np.asarray(prog.sent_t, dtype=float)
+        sp_pos = np.asarray(prog.sent_pos, dtype=float).reshape(-1, 3)
+        sel = (t >= sp_t[0]) & (t <= sp_t[-1])
+        idx = np.clip(np.searchsorted(sp_t, t[sel], side="right") - 1, 0, sp_t.size - 1)
+        out.append(Experiment(t[sel] - sp_t[0], sp_pos[idx], pos[sel], axis))
+        print(
+            f"identify: experiment {k} ({AXES[axis].upper()}): {np.count_nonzero(sel)} "
+            f"mocap samples, {sp_t.size} setpoints"
+        )
+    return out
+
+
+async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], str, Path]:
+    from gcs.campaign import Campaign, CampaignError
+    from gcs.runner import FlyOptions, load_effective_config
+    from gcs.simproc import SimProcess
+    from mission.config import config_to_dict
+
+    options = FlyOptions(config=str(args.config) if args.config else None, sim=args.sim)
+    cfg = load_effective_config(options)
+    Campaign(cfg, n_trials=1)  # validates trajectory, grid and learner before anything starts
+    start = None
+    sim = None
+    try:
+        if args.sim:
+            sim = SimProcess(config_to_dict(cfg)["sim"], mocap_key=cfg.mocap.key)
+            endpoints = await sim.start()
+            cfg = load_effective_config(options, endpoints.config_overrides())
+        campaign = Campaign(cfg, n_trials=1)
+        start = np.asarray(campaign.grid.start, dtype=float)
+        plan = plan_experiments(cfg, start, axes, args)
+        try:
+            await campaign.connect()
+            await campaign.takeoff()
+            experiments = await fly_experiments(campaign, plan)
+        except CampaignError as exc:
+            raise IdentifyError(str(exc)) from exc
+        finally:
+            await campaign.shutdown()
+    finally:
+        if sim is not None:
+            await sim.stop()
+    record = Path(args.record) if args.record else _default_record_dir(cfg)
+    record.mkdir(parents=True, exist_ok=True)
+    save_steps(record / STEPS_FILE, experiments)
+    where = "the simulated vehicle" if args.sim else cfg.vehicle.url
+    return experiments, f"steps flown on {where} (recorded in {record})", record
+
+
+def _default_record_dir(cfg) -> Path:
+    import time
+
+    return Path(cfg.session.root) / time.strftime("identify-%Y%m%d-%H%M%S")
 
 
 # ----------------------------------------------------------------------------------------- CLI
@@ -316,9 +505,9 @@ def run_identify(args: argparse.Namespace) -> int:
             experiments = load_source(args.source, window=args.window)
             source = str(args.source)
         else:
-            from gcs import identify_flight
+            import asyncio
 
-            experiments, source = identify_flight.run(args, axes)
+            experiments, source, _ = asyncio.run(_fly(args, axes))
         print(f"identify: {len(experiments)} experiment(s) from {source}")
         fits = fit_experiments(
             experiments, axes, structure=args.structure, dt=args.dt, delay_max=args.delay_max

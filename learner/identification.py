@@ -14,10 +14,12 @@ for every experiment segment i (a step or doublet flown from rest), with a per-s
 - ``"second"``: G0 = wn^2 / (s^2 + 2 zeta wn s + wn^2)              (default)
 - ``"third"``:  G0 = (tz s + 1) / ((tau s + 1)(s^2/wn^2 + 2 zeta s/wn + 1))
 
-The delay is found robustly by a grid over ``[0, delay_max]`` followed by a bounded scalar
-refinement; at each delay the shape parameters come from ``scipy.optimize.least_squares`` while
-``K`` and the offsets are eliminated by linear least squares (variable projection), so the fit
-never starts from a bad gain. Simulation uses the first-order-hold discretisation of the
+``K`` and the offsets are always eliminated by linear least squares (variable projection), so
+the fit never starts from a bad gain. The delay is found robustly: a grid over
+``[0, delay_max]`` for several start shapes (the delayed responses are shifts of one
+simulation, so the grid is cheap), then a bounded ``scipy.optimize.least_squares`` over shape
+and delay jointly from the best grid points, then the grid once more around the optimum shape
+to catch a delay local minimum. Simulation uses the first-order-hold discretisation of the
 transfer function (exact for piecewise-linear inputs, which is what ``scipy.signal.lsim``
 assumes) and ``scipy.signal.lfilter``, with the fractional delay applied to the input by linear
 interpolation.
@@ -29,7 +31,6 @@ powers of s (scipy / python-control convention) plus a pure delay in seconds.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -169,36 +170,32 @@ def fit_axis(
     if not np.isfinite(delay_step) or delay_step <= 0:
         raise ValueError(f"delay_step must be a finite number > 0 s, got {delay_step!r}")
     problem = _Problem(structure, segs, dt)
-
-    # 1. Coarse grid over the delay, warm-starting the shape parameters along the grid.
     delays = np.arange(0.0, delay_max + 0.5 * delay_step, delay_step) if delay_max > 0 else [0.0]
-    x_start = problem.best_start(float(delays[0]))
-    costs, xs = [], []
-    for delay in delays:
-        x, cost = problem.solve_shape(float(delay), x_start)
-        costs.append(cost)
-        xs.append(x)
-        x_start = x
-    i_best = int(np.argmin(costs))
-    # A multi-start at the best grid delay guards against a local minimum carried along the grid.
-    x_best, cost_best = problem.solve_shape(
-        float(delays[i_best]), problem.best_start(float(delays[i_best]), extra=xs[i_best])
-    )
-    delay_best = float(delays[i_best])
-    # 2. Bounded scalar refinement of the delay around the best grid point.
-    if delay_max > 0:
-        lo = max(0.0, delay_best - delay_step)
-        hi = min(delay_max, delay_best + delay_step)
-        res = optimize.minimize_scalar(
-            lambda d: problem.solve_shape(float(d), x_best)[1],
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": min(1e-3, 0.05 * dt)},
-        )
-        if res.fun < cost_best:
-            delay_best = float(res.x)
-            x_best, cost_best = problem.solve_shape(delay_best, x_best)
-    return problem.result(delay_best, x_best)
+    # 1. Grid over the delay with the inner linear least squares (K, offsets) for every start
+    #    shape: one simulation per start, the delays are shifts of its response.
+    candidates = []
+    for x0 in _STARTS[structure]:
+        x0 = np.asarray(x0, dtype=float)
+        g0 = problem.shapes(x0, 0.0)
+        costs = [float(np.sum(problem.linear(problem.shift(g0, d))[1] ** 2)) for d in delays]
+        i = int(np.argmin(costs))
+        candidates.append((costs[i], x0, float(delays[i])))
+    candidates.sort(key=lambda c: c[0])
+    # 2. Joint bounded least squares over shape and delay from the best grid points.
+    best = None
+    for _, x0, d0 in candidates[:3]:
+        x, cost = problem.solve_joint(x0, d0, delay_max)
+        if best is None or cost < best[0]:
+            best = (cost, x)
+    # 3. The delay grid again around the optimum shape guards against a local minimum in the
+    #    delay (e.g. one oscillation period off), then a last joint polish.
+    cost, x = best
+    g = problem.shapes(x[:-1], 0.0)
+    costs = [float(np.sum(problem.linear(problem.shift(g, d))[1] ** 2)) for d in delays]
+    i = int(np.argmin(costs))
+    if costs[i] < cost * (1 - 1e-6) and abs(delays[i] - x[-1]) > delay_step:
+        x, cost = problem.solve_joint(x[:-1], float(delays[i]), delay_max)
+    return problem.result(float(x[-1]), x[:-1])
 
 
 def uniform_resample(
@@ -254,10 +251,24 @@ class _Problem:
         self.bounds = _BOUNDS[structure]
 
     def shapes(self, x: np.ndarray, delay: float) -> np.ndarray:
+        """Stacked unit-gain responses of all segments to their input steps, delayed."""
         num, den = _unit_tf(self.structure, x)
-        return np.concatenate(
-            [_simulate(num, den, delay, ts, us - us[0], self.dt) for ts, us, _ in self.segs]
+        g = np.concatenate(
+            [_simulate(num, den, 0.0, ts, us - us[0], self.dt) for ts, us, _ in self.segs]
         )
+        return self.shift(g, delay) if delay > 0 else g
+
+    def shift(self, g: np.ndarray, delay: float) -> np.ndarray:
+        """Stacked responses ``g`` delayed by ``delay`` s (zero before; each segment at rest)."""
+        if delay <= 0:
+            return g
+        out = np.empty_like(g)
+        start = 0
+        for ts, _, _ in self.segs:
+            n = ts.size
+            out[start : start + n] = np.interp(ts - delay, ts, g[start : start + n], left=0.0)
+            start += n
+        return out
 
     def linear(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(K and offsets, residual) of the inner linear least squares for shape response g."""
@@ -265,27 +276,21 @@ class _Problem:
         beta, *_ = np.linalg.lstsq(cols, self.y, rcond=None)
         return beta, self.y - cols @ beta
 
-    def residual(self, x: np.ndarray, delay: float) -> np.ndarray:
-        return self.linear(self.shapes(x, delay))[1]
-
-    def solve_shape(self, delay: float, x0: np.ndarray) -> tuple[np.ndarray, float]:
+    def solve_joint(
+        self, x0: np.ndarray, delay0: float, delay_max: float
+    ) -> tuple[np.ndarray, float]:
+        """Bounded least squares over (shape parameters, delay); returns (x with the delay
+        last, cost)."""
         lo, hi = (np.asarray(b, dtype=float) for b in self.bounds)
-        x0 = np.clip(np.asarray(x0, dtype=float), lo + 1e-9, hi - 1e-9)
-        res = optimize.least_squares(
-            self.residual, x0, bounds=(lo, hi), args=(delay,), method="trf", x_scale=1.0
-        )
-        return res.x, float(np.sum(res.fun**2))
+        lo = np.append(lo, 0.0)
+        hi = np.append(hi, max(delay_max, 1e-9))
+        z0 = np.clip(np.append(np.asarray(x0, dtype=float), delay0), lo + 1e-9, hi - 1e-9)
 
-    def best_start(self, delay: float, extra: np.ndarray | None = None) -> np.ndarray:
-        starts = [np.asarray(s, dtype=float) for s in _STARTS[self.structure]]
-        if extra is not None:
-            starts.append(np.asarray(extra, dtype=float))
-        best, best_cost = starts[0], np.inf
-        for s in starts:
-            x, cost = self.solve_shape(delay, s)
-            if cost < best_cost:
-                best, best_cost = x, cost
-        return best
+        def residual(z: np.ndarray) -> np.ndarray:
+            return self.linear(self.shapes(z[:-1], z[-1]))[1]
+
+        res = optimize.least_squares(residual, z0, bounds=(lo, hi), method="trf")
+        return res.x, float(np.sum(res.fun**2))
 
     def result(self, delay: float, x: np.ndarray) -> TransferFunctionFit:
         g = self.shapes(x, delay)
@@ -340,11 +345,63 @@ def _simulate(
     num: np.ndarray, den: np.ndarray, delay: float, t: np.ndarray, u: np.ndarray, dt: float
 ) -> np.ndarray:
     u_d = np.interp(t - delay, t, u, left=u[0]) if delay > 0 else u
-    with warnings.catch_warnings():
-        # tz -> 0 in the third-order structure gives a negligible leading numerator coefficient.
-        warnings.simplefilter("ignore", signal.BadCoefficients)
-        numd, dend, _ = signal.cont2discrete((num, den), dt, method="foh")
-    return signal.lfilter(np.atleast_2d(numd)[0], dend, u_d)
+    b, a = _foh_tf(num, den, dt)
+    return signal.lfilter(b, a, u_d)
+
+
+def _foh_tf(num: np.ndarray, den: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """First-order-hold discretisation of ``num/den`` as a z^-1 polynomial pair ``(b, a)``.
+
+    The same result as ``scipy.signal.cont2discrete(..., method="foh")`` at a fraction of its
+    cost (the fit calls this hundreds of times): block matrix exponential of the controllable
+    canonical form, then the transfer function from the first Markov parameters.
+    """
+    a_c = np.asarray(den, dtype=float) / den[0]
+    n = a_c.size - 1
+    b_c = np.zeros(n + 1)
+    b_c[n + 1 - len(num) :] = np.asarray(num, dtype=float) / den[0]
+    A = np.zeros((n, n))
+    A[0, :] = -a_c[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = (b_c[1:] - b_c[0] * a_c[1:]).reshape(1, n)
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n] = A * dt
+    M[:n, n : n + 1] = B * dt
+    M[n, n + 1] = 1.0
+    E = _expm_small(M)
+    Ad, g1, g2 = E[:n, :n], E[:n, n : n + 1], E[:n, n + 1 : n + 2]
+    Bd = Ad @ g2 + (g1 - g2)
+    Dd = float((C @ g2)[0, 0]) + b_c[0]
+    a_d = np.real(np.poly(np.linalg.eigvals(Ad)))
+    h = np.empty(n + 1)
+    h[0] = Dd
+    x = Bd
+    for k in range(1, n + 1):
+        h[k] = float((C @ x)[0, 0])
+        x = Ad @ x
+    return np.convolve(a_d, h)[: n + 1], a_d
+
+
+def _expm_small(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix by scaling and squaring a Taylor series.
+
+    ``scipy.linalg.expm`` calls into threaded LAPACK, which costs milliseconds per call for a
+    4 x 4 matrix on a busy machine; this stays in numpy and is accurate to rounding for the
+    norms met here (||M|| is scaled below 0.5, 18 terms).
+    """
+    norm = float(np.max(np.sum(np.abs(M), axis=1)))
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    X = M / 2.0**squarings
+    E = np.eye(M.shape[0])
+    term = np.eye(M.shape[0])
+    for k in range(1, 19):
+        term = term @ X / k
+        E = E + term
+    for _ in range(squarings):
+        E = E @ E
+    return E
 
 
 def _check_signal_pair(t: np.ndarray, x: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:

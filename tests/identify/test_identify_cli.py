@@ -1,0 +1,116 @@
+"""`gcs identify --from ...` end to end on recorded data, and the step plan (fast)."""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+from identify_ulog_helpers import TRUE, make_log
+
+from gcs import identify as gid
+from learner import identification as idf
+from mission import model_file as mf
+from mission.config import load_config
+from mission.setpoints import Geofence, check_series
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="gcs")
+    sub = parser.add_subparsers(dest="command", required=True)
+    gid.add_identify_parser(sub)
+    return parser.parse_args(argv)
+
+
+def test_identify_from_ulog_writes_a_model_file_gcs_fly_loads(tmp_path: Path, capsys) -> None:
+    log = tmp_path / "flight.ulg"
+    make_log(log, np.random.default_rng(11))
+    out = tmp_path / "model.toml"
+    argv = ["identify", "--from", str(log), "--out", str(out), "--dt", "0.01"]
+    rc = gid.run_identify(_parse(argv))
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "VAF" in text and "model written" in text
+    model = mf.parse_model(out.read_text())
+    for name, (k, wn, zeta, delay) in TRUE.items():
+        ax = model.axes[name]
+        assert ax.fit["structure"] == "second"
+        assert ax.fit["vaf"] > 99.0
+        assert ax.dc_gain == pytest.approx(k, rel=0.03)
+        assert ax.den[1] == pytest.approx(2 * zeta * wn, rel=0.06)
+        assert ax.delay == pytest.approx(delay, abs=0.02)
+    assert "flight.ulg" in str(model.meta["source"])
+    # The configuration accepts it as [model] file.
+    load_config(f'[model]\nfile = "{out}"\n')
+
+
+def test_identify_steps_npz_roundtrip_and_partial_axes(tmp_path: Path) -> None:
+    rng = np.random.default_rng(12)
+    t = np.arange(0.0, 8.0, 0.01)
+    experiments = []
+    for axis in (0, 1):
+        u = np.tile([0.0, 0.0, -1.5], (t.size, 1))
+        u[t >= 1.0, axis] += 0.5
+        y = u.copy()
+        y[:, axis] = idf.simulate([2.0], [1.0, 2.0, 2.0], 0.08, t, u[:, axis])
+        y += rng.normal(0, 0.002, y.shape)
+        experiments.append(gid.Experiment(t, u, y, axis))
+    gid.save_steps(tmp_path / gid.STEPS_FILE, experiments)
+    back = gid.load_source(tmp_path)
+    assert [e.axis for e in back] == [0, 1]
+    assert np.array_equal(back[1].y, experiments[1].y)
+    out = tmp_path / "m.toml"
+    argv = ["identify", "--from", str(tmp_path), "--out", str(out), "--axes", "en"]
+    assert gid.run_identify(_parse([*argv, "--structure", "first"])) == 0
+    model = mf.parse_model(out.read_text())
+    assert model.axes["n"].fit["structure"] == "first"
+    # D was not identified: it keeps the default model.
+    assert model.axes["d"].tf == mf.default_model().axes["d"].tf
+    assert model.meta["fitted_axes"] == "ne"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--axes", "nx"], "--axes"),
+        (["--amplitude", "-1"], "--amplitude"),
+        (["--repeats", "0"], "--repeats"),
+        (["--from", "missing-folder"], "no such file"),
+    ],
+)
+def test_identify_bad_arguments(tmp_path: Path, capsys, argv: list[str], message: str) -> None:
+    rc = gid.run_identify(_parse(["identify", "--out", str(tmp_path / "m.toml"), *argv]))
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_identify_refuses_an_axis_without_steps(tmp_path: Path, capsys) -> None:
+    t = np.arange(0.0, 3.0, 0.01)
+    u = np.zeros((t.size, 3))
+    u[t > 1.0, 0] = 0.5
+    gid.save_steps(tmp_path / gid.STEPS_FILE, [gid.Experiment(t, u, u.copy(), 0)])
+    rc = gid.run_identify(_parse(["identify", "--from", str(tmp_path), "--out", "x.toml"]))
+    assert rc == 2
+    assert "axis E" in capsys.readouterr().err
+
+
+def test_step_series_respects_the_setpoint_checks() -> None:
+    cfg = load_config()
+    start = np.array([0.0, 0.0, -1.5])
+    gf = cfg.geofence
+    series = gid.step_series(start, 1, 0.5, 3.0, 50.0, gf.max_step, doublet=True)
+    check_series(series, Geofence.from_config(gf), gf.margin, gf.max_step, start=start)
+    e = series.pos[:, 1]
+    assert np.allclose(series.pos[:, [0, 2]], start[[0, 2]])
+    assert e.max() == pytest.approx(0.5) and e.min() == pytest.approx(-0.5)
+    assert e[0] == 0.0 and e[-1] == 0.0
+    assert np.max(np.abs(np.diff(e))) <= gf.max_step
+    # 3 s holds after the last ramp sample (which is already at the level)
+    assert np.count_nonzero(e == 0.5) == np.count_nonzero(e == -0.5) == 151
+    assert np.count_nonzero(series.t < 1.0) == 50 and np.all(e[:50] == 0.0)
+    args = argparse.Namespace(amplitude=2.8, hold=2.0, doublet=False, repeats=1)
+    with pytest.raises(gid.IdentifyError, match=r"E step of \+2\.80 m"):
+        gid.plan_experiments(cfg, start, "e", args)
+    args.amplitude = 0.5
+    plan = gid.plan_experiments(cfg, start, "ned", args)
+    assert [a for a, _ in plan] == [0, 1, 2]
+    assert plan[2][1].pos[:, 2].min() == pytest.approx(-2.0)  # D steps go up first
