@@ -15,7 +15,7 @@ of its own::
     jobs = 2                         # runs flown in parallel (processes)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
     initial_state_correction = true  # remove the free response of the measured start
-    floor_trials = 2                 # fly the final input twice more: the non-repetitive floor
+    floor_trials = 3                 # fly the final input again: the non-repetitive floor
     sigma_schedule = "exponential"   # "constant" | "exponential": sigma_j of the Kalman filter
     sigma_final = 0.001              # m^2: sigma_j -> sigma_final (exponential schedule)
     sigma_decay = 0.5                # factor per iteration of (sigma_j - sigma_final)
@@ -59,7 +59,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "jobs": 2,
     "initial_offset": 0.0,
     "initial_state_correction": True,
-    "floor_trials": 2,
+    "floor_trials": 3,
     "sigma_schedule": "exponential",
     "sigma_final": 0.001,
     "sigma_decay": 0.5,
@@ -424,7 +424,8 @@ def summarize(
     """The numbers of one run: e_pos per learning trial [m] (whole and window), ratios,
     the iteration reaching 2 %, the converged error (mean e_pos of the final input flown again
     in the floor trials; without them, of the last 3 learning trials), the
-    non-repetitive floor (mean distance between two flights of the same final input / sqrt 2),
+    non-repetitive floor (mean distance between two flights of the same final input / sqrt 2,
+    averaged over all pairs of floor trials),
     update times [ms], wall time [s]."""
     from learner import metrics
 
@@ -439,7 +440,8 @@ def summarize(
     converged = float(np.mean(tail)) if tail else float("nan")
     floor_m = float("nan")
     if len(floor) >= 2:
-        floor_m = metrics.position_error(floor[0].flight.Y, floor[1].flight.Y) / math.sqrt(2.0)
+        pairs = itertools.combinations([t.flight.Y for t in floor], 2)
+        floor_m = float(np.mean([metrics.position_error(a, b) for a, b in pairs])) / math.sqrt(2)
     j2 = next((j for j, r in enumerate(ratio) if r <= 0.02), None)
     ms = [t.update_ms for t in learn if t.update_ms > 0]
     return {
