@@ -205,6 +205,7 @@ class MocapClient:
             return
         self._loop = asyncio.get_running_loop()
         self._got_sample = asyncio.Event()
+        await asyncio.to_thread(formats.warm_up, self.fmt)  # not on the first sample
         conf = zenoh_config(self.endpoints, self.multicast)
         deadline = time.monotonic() + self.connect_timeout_s
         while True:

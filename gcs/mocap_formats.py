@@ -42,6 +42,8 @@ RMW_ATTACHMENT = struct.Struct("<qqB16s")
 """rmw_zenoh (Jazzy >= 0.2.4) attachment: sequence number, source timestamp [ns], GID length
 (16), GID."""
 
+FORMAT_TYPES = {"ros2-posestamped": POSESTAMPED, "ros2-odometry": ODOMETRY}
+
 _RMW_TYPES = {
     "geometry_msgs::msg::dds_::PoseStamped_": POSESTAMPED,
     "nav_msgs::msg::dds_::Odometry_": ODOMETRY,
@@ -76,6 +78,16 @@ def typestore():
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+def warm_up(fmt: str) -> None:
+    """Build the type store and rosbags' generated deserialisers for ``fmt`` now (about
+    0.3 s the first time) instead of on the first received sample."""
+    if fmt == "compact":
+        return
+    ts = typestore()
+    for msgtype in (POSESTAMPED, ODOMETRY) if fmt == "rmw-zenoh" else (FORMAT_TYPES[fmt],):
+        ts.get_msgdef(msgtype)
 
 
 def check_format(fmt: str) -> str:
@@ -140,15 +152,17 @@ def _stamp(header) -> float | None:
     return sec + nsec * 1e-9
 
 
-def _checked(pos, q) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-    px, py, pz = (float(v) for v in pos)
-    qw, qx, qy, qz = (float(v) for v in q)
-    if not all(math.isfinite(v) for v in (px, py, pz, qw, qx, qy, qz)):
+def _checked(
+    px: float, py: float, pz: float, qw: float, qx: float, qy: float, qz: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Reject non-finite values and non-unit quaternions (norm outside 0.5..1.5); normalise."""
+    if not math.isfinite(px + py + pz + qw + qx + qy + qz):  # inf - inf is nan: also caught
         raise DecodeError("pose has non-finite values")
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    if not 0.5 < n < 1.5:
-        raise DecodeError(f"quaternion norm {n:.3g} is not close to 1")
-    return (px, py, pz), (qw / n, qx / n, qy / n, qz / n)
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    if not 0.25 < n2 < 2.25:
+        raise DecodeError(f"quaternion norm {math.sqrt(n2):.3g} is not close to 1")
+    k = 1.0 / math.sqrt(n2)
+    return (px, py, pz), (qw * k, qx * k, qy * k, qz * k)
 
 
 def decode_cdr(payload: bytes, msgtype: str) -> RawPose:
@@ -161,7 +175,7 @@ def decode_cdr(payload: bytes, msgtype: str) -> RawPose:
         raise DecodeError(f"bad CDR {msgtype}: {type(exc).__name__}: {exc}") from None
     pose = msg.pose.pose if msgtype == ODOMETRY else msg.pose
     p, o = pose.position, pose.orientation
-    pos, q = _checked((p.x, p.y, p.z), (o.w, o.x, o.y, o.z))
+    pos, q = _checked(p.x, p.y, p.z, o.w, o.x, o.y, o.z)
     return RawPose(pos, q, _stamp(msg.header))
 
 
@@ -170,7 +184,7 @@ def decode_compact(payload: bytes) -> RawPose:
     if len(payload) != COMPACT.size:
         raise DecodeError(f"compact pose must be {COMPACT.size} bytes, got {len(payload)}")
     t_ns, x, y, z, qw, qx, qy, qz = COMPACT.unpack(payload)
-    pos, q = _checked((x, y, z), (qw, qx, qy, qz))
+    pos, q = _checked(x, y, z, qw, qx, qy, qz)
     return RawPose(pos, q, t_ns * 1e-9)
 
 
