@@ -152,3 +152,22 @@ def test_check_setpoint_single() -> None:
         check_setpoint(None, (0, 0, -1), FENCE, 0.3, 0.1, vel=(3, 0, 0), max_speed=2.0)
     with pytest.raises(ValueError, match="max_step"):
         check_setpoint(None, (0, 0, -1), FENCE, 0.3, 0.0)
+
+
+@pytest.mark.parametrize("shape", ["figure_eight", "circle", "lissajous"])
+@pytest.mark.parametrize("feedforward", ["none", "velocity"])
+def test_shipped_defaults_give_a_series_that_passes_the_checks(shape, feedforward) -> None:
+    from mission.config import load_config
+    from mission.plan import build_grid
+
+    overrides = {"trajectory.shape": shape, "trajectory.feedforward": feedforward}
+    if shape == "lissajous":
+        overrides |= {"trajectory.omega": 0.4, "trajectory.scale": 0.8}
+    cfg = load_config(overrides=overrides)
+    _, grid = build_grid(cfg)
+    tc, gf = cfg.trajectory, cfg.geofence
+    s = stream_series(grid, grid.y_desired, tc.stream_rate, tc.feedforward, tc.interpolation)
+    check_series(
+        s, Geofence.from_config(gf), gf.margin, gf.max_step, cfg.safety.max_speed, grid.start
+    )
+    assert (s.vel is None) == (feedforward == "none")
