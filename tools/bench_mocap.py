@@ -88,6 +88,10 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
+def _ms(values: list[float], q: float) -> str:
+    return f"{_pct(values, q):.3f}ms" if values else "-"
+
+
 class Publisher:
     def __init__(self) -> None:
         self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
@@ -217,7 +221,7 @@ async def main_async(rates: list[float], duration: float) -> int:
                 print(
                     f"{rate:6.0f} {name:>8} {r['sent']:6d} {r['received']:6d} {lost:5d} "
                     f"{_pct(r['recv_ms'], 50):7.3f}ms {_pct(r['recv_ms'], 99):5.2f}ms "
-                    f"{_pct(r['listener_ms'], 50):8.3f}ms {_pct(r['listener_ms'], 99):5.2f}ms "
+                    f"{_ms(r['listener_ms'], 50):>10} {_ms(r['listener_ms'], 99):>7} "
                     f"{ratio:9.2f}"
                 )
             if not cli["in_order"] or cli.get("bad"):
