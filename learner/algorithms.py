@@ -185,10 +185,13 @@ class _NormOptimal(_Learner):
         u_nom: Any = None,
         initial: str = "desired",
         formulation: str = "auto",
+        threads: int = 1,
     ) -> None:
         super().__init__(model, y_desired, constraints=constraints, u_nom=u_nom, initial=initial)
         self.weights = weights or Weights()
-        self.qp = InputQP(model, self.weights, constraints, formulation=formulation)
+        self.qp = InputQP(
+            model, self.weights, constraints, formulation=formulation, threads=threads
+        )
         self._F_unom = model.predict(self.u_nom)
 
 
@@ -201,7 +204,8 @@ class KalmanILC(_NormOptimal):
     :class:`InputConstraints`; ``u_nom``: nominal input ``(N, nu)`` (default ``y_desired``, the
     natural choice for unit-gain position loops; the disturbance absorbs ``F U_nom - Y_d``);
     ``initial``: ``"desired"`` or ``"nominal"``; ``d0``: initial disturbance estimate (zeros);
-    ``formulation``: QP formulation (``"auto"``, ``"sparse"``, ``"dense"``).
+    ``formulation``: QP formulation (``"auto"``, ``"sparse"``, ``"dense"``); ``threads``: solve
+    the per-axis QPs of a decoupled model in parallel on this many threads.
     """
 
     algorithm = "kilc"
@@ -218,6 +222,7 @@ class KalmanILC(_NormOptimal):
         initial: str = "desired",
         d0: Any = None,
         formulation: str = "auto",
+        threads: int = 1,
     ) -> None:
         super().__init__(
             model,
@@ -227,6 +232,7 @@ class KalmanILC(_NormOptimal):
             u_nom=u_nom,
             initial=initial,
             formulation=formulation,
+            threads=threads,
         )
         kalman = kalman or KalmanParams()
         if not isinstance(kalman, KalmanParams):

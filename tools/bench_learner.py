@@ -1,0 +1,230 @@
+"""Benchmark of one K-ILC update (3 axes, all inequality constraints) against baselines.
+
+The problem: 3 decoupled axes, each the nominal closed-loop position response
+1.71/(s^2 + 1.8 s + 1.71) with 0.05 s delay at f_ILC = 20 Hz; the desired path repeats a
+figure-eight (N samples per axis); the measured output comes from a mismatched plant (gain,
+time constant, extra delay) with a repetitive disturbance and 3 mm noise; Table 3.1 weights,
+Kalman parameters and constraints (|u| <= 4 m, |du/dt| <= 25 m/s, |d2u/dt2| <= 20 m/s^2), plus
+a tight-constraint variant in which the bounds bind.
+
+Timed, in one process and on the same data:
+- ``sparse``: ``KalmanILC.update`` with the sparse QP; ``cold`` = a fresh learner (includes the
+  solver setup), ``warm`` = a later update of the same learner (the solver structure is reused);
+- ``dense``: the same update with the dense lifted formulation (capped by ``--dense-max``);
+- ``slsqp``: the same QP (the identical cost and constraint rows) solved by
+  ``scipy.optimize.minimize(method="SLSQP")``, the fmincon-like baseline (capped by
+  ``--slsqp-max``).
+
+Prints medians [ms], ratios to the sparse cold update, the growth exponent of the sparse update
+time in N (least-squares slope of log t against log N) and the targets of issue 2.
+
+Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--repeats 5] [--threads 1]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from scipy import optimize
+
+from learner import InputConstraints, KalmanILC, KalmanParams, LiftedModel, Weights
+from learner.qp import constraint_violation
+
+DT = 0.05
+NOMINAL = ([1.71], [1.0, 1.8, 1.71], 0.05)
+WEIGHTS = Weights(e=1.0, du=0.6)
+KALMAN = KalmanParams(p0=100.0, sigma=0.1, eta=0.01)
+CONSTRAINTS = {
+    "table3.1": InputConstraints(u_abs=4.0, du_dt=25.0, d2u_dt2=20.0),
+    "tight": InputConstraints(u_abs=0.9, du_dt=0.8, d2u_dt2=1.5),
+}
+
+
+def loop(wn2_scale: float, gain: float, delay: float) -> tuple:
+    wn2 = 1.71 * wn2_scale
+    return ([gain * wn2], [1.0, 1.8 * np.sqrt(wn2_scale), wn2], delay)
+
+
+def problem(N: int, seed: int = 0) -> tuple[LiftedModel, np.ndarray, np.ndarray, np.ndarray]:
+    """Model, desired output, initial input U0 and measured output Y0 for N samples per axis."""
+    model = LiftedModel.from_transfer_functions([NOMINAL] * 3, dt=DT, n_samples=N)
+    plant = LiftedModel.from_transfer_functions(
+        [loop(1 / 1.3**2, 1.2, 0.10), loop(1 / 0.7**2, 0.8, 0.10), loop(1 / 0.7**2, 1.1, 0.15)],
+        dt=DT,
+        n_samples=N,
+    )
+    t = (np.arange(N) + 1) * DT
+    w = 2 * np.pi / 12.0  # one figure-eight every 12 s, repeated
+    ramp = np.clip(t / 2.0, 0.0, 1.0) * np.clip((t[-1] - t) / 2.0, 0.0, 1.0)
+    Yd = np.column_stack(
+        [0.5 * np.sin(2 * w * t) * ramp, (np.cos(w * t) - 1.0) * ramp, -1.5 + 0.2 * np.sin(w * t)]
+    )
+    rng = np.random.default_rng(seed)
+    U0 = Yd.copy()
+    x0 = plant.equilibrium_state(U0[0])
+    dist = np.column_stack([0.1 * np.sin(0.3 * t), 0.05 * np.sin(0.7 * t), 0.03 * np.cos(t)])
+    Y0 = plant.predict(U0, x0=x0) + dist + rng.normal(0.0, 0.003, (N, 3))
+    return model, Yd, U0, Y0
+
+
+def kilc(model, Yd, cons, formulation="auto", threads=1) -> KalmanILC:
+    return KalmanILC(
+        model,
+        Yd,
+        weights=WEIGHTS,
+        kalman=KALMAN,
+        constraints=cons,
+        formulation=formulation,
+        threads=threads,
+    )
+
+
+def slsqp_update(model: LiftedModel, Yd, U0, Y0, cons: InputConstraints) -> np.ndarray:
+    """The same K-ILC update with the QP handed to SLSQP (dense cost and constraint rows)."""
+    N, nu = U0.shape
+    ilc = kilc(model, Yd, cons)
+    # the Kalman step of the update, as in KalmanILC.update
+    z = (Y0 - Yd) - model.predict(U0 - ilc.u_nom)
+    D_hat = ilc.filter.update(z)
+    c = (D_hat - model.predict(ilc.u_nom)).reshape(-1)
+    F = model.F
+    we2 = ilc.qp.we2.reshape(-1)
+    wd2 = (ilc.qp.wdu2 + ilc.qp.wu2 + ilc.qp.wv2).reshape(-1)
+    H = 2.0 * (F.T @ (we2[:, None] * F) + np.diag(wd2))
+    f = 2.0 * (F.T @ (we2 * c)) - 2.0 * (ilc.qp.wdu2 * U0 + ilc.qp.wv2 * ilc.u_nom).reshape(-1)
+    # each per-axis part's rows act on its axis's samples of the row-major lifted input
+    h = np.concatenate([part.h for _, part in ilc.qp.parts])
+    G_full = np.zeros((h.size, N * nu))
+    row = 0
+    for axes, part in ilc.qp.parts:
+        G_full[row : row + part.G.shape[0], np.arange(N) * nu + axes[0]] = part.G.toarray()
+        row += part.G.shape[0]
+    res = optimize.minimize(
+        lambda x: 0.5 * x @ H @ x + f @ x,
+        U0.reshape(-1),
+        jac=lambda x: H @ x + f,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda x: h - G_full @ x, "jac": lambda x: -G_full}],
+        options={"maxiter": 500, "ftol": 1e-10},
+    )
+    return res.x.reshape(N, nu)
+
+
+def first_update_time(model, Yd, U0, Y0, cons, repeats, **kw) -> tuple[float, np.ndarray]:
+    """Median time of the first update of a fresh learner (built outside the timing)."""
+    times, U = [], None
+    for _ in range(repeats):
+        ilc = kilc(model, Yd, cons, **kw)
+        t0 = time.perf_counter()
+        U = ilc.update(U0, Y0)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), U
+
+
+def bench_size(N: int, cons: InputConstraints, args, slsqp_max: int) -> tuple:
+    model, Yd, U0, Y0 = problem(N)
+    kilc(model, Yd, cons).update(U0, Y0)  # warm-up: Markov parameters, imports, caches
+    t_cold, U_sp = first_update_time(model, Yd, U0, Y0, cons, args.repeats, threads=args.threads)
+    viol = max(constraint_violation(U_sp, cons, DT).values())
+    if viol > 1e-6:
+        raise SystemExit(f"constraint violated by {viol:g} at N={N}")
+    warm = kilc(model, Yd, cons, threads=args.threads)
+    warm.update(U0, Y0)
+    state = warm.state_dict()
+    times = []
+    for _ in range(args.repeats):
+        warm.load_state_dict(state)  # same data every repeat; the solver structure is kept
+        t0 = time.perf_counter()
+        warm.update(U0, Y0)
+        times.append(time.perf_counter() - t0)
+    t_warm = statistics.median(times)
+    t_dense = t_sl = d_de = d_sl = float("nan")
+    if args.dense_max >= N:
+        _ = model.F  # the dense lifted matrix belongs to the model and is built once
+        t_dense, U_de = first_update_time(
+            model, Yd, U0, Y0, cons, max(1, args.repeats // 2), formulation="dense"
+        )
+        d_de = float(np.max(np.abs(U_de - U_sp)))
+    if slsqp_max >= N:
+        t0 = time.perf_counter()
+        U_sl = slsqp_update(model, Yd, U0, Y0, cons)
+        t_sl = time.perf_counter() - t0
+        d_sl = float(np.max(np.abs(U_sl - U_sp)))
+    return t_cold, t_warm, t_dense, t_sl, d_de, d_sl
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--dense-max", type=int, default=1000, help="largest N for the dense path")
+    ap.add_argument(
+        "--slsqp-max",
+        type=int,
+        default=300,
+        help="largest N for SLSQP (table3.1; the tight set, which SLSQP solves far slower, <= 100)",
+    )
+    ap.add_argument("--threads", type=int, default=1, help="threads for the per-axis QPs")
+    ap.add_argument(
+        "--constraints", choices=sorted(CONSTRAINTS), nargs="+", default=["table3.1", "tight"]
+    )
+    args = ap.parse_args(argv)
+
+    print("one K-ILC update, 3 axes, |u|, du/dt, d2u/dt2 bounds; times are medians [ms]")
+    print(f"repeats={args.repeats} threads={args.threads}")
+    summary: dict[str, dict[int, float]] = {}
+    for cname in args.constraints:
+        cons = CONSTRAINTS[cname]
+        print(f"\nconstraints: {cname} {cons}")
+        print(
+            f"{'N/axis':>7} {'cold':>9} {'warm':>9} {'dense':>9} {'slsqp':>10} "
+            f"{'dense/cold':>10} {'slsqp/cold':>10} {'|dU| sp-de':>10} {'|dU| sp-sl':>10}"
+        )
+        cold_times = {}
+        for N in args.sizes:
+            row = bench_size(
+                N,
+                cons,
+                args,
+                slsqp_max=args.slsqp_max if cname == "table3.1" else min(args.slsqp_max, 100),
+            )
+            t_cold, t_warm, t_dense, t_sl, d_de, d_sl = row
+            cold_times[N] = t_cold
+            print(
+                f"{N:>7} {1e3 * t_cold:>9.1f} {1e3 * t_warm:>9.1f} {1e3 * t_dense:>9.1f} "
+                f"{1e3 * t_sl:>10.1f} {t_dense / t_cold:>10.1f} {t_sl / t_cold:>10.0f} "
+                f"{d_de:>10.1e} {d_sl:>10.1e}",
+                flush=True,
+            )
+            summary.setdefault(cname, {})[N] = t_cold
+            summary.setdefault(cname + ":warm", {})[N] = t_warm
+            if np.isfinite(t_sl):
+                summary.setdefault(cname + ":slsqp_ratio", {})[N] = t_sl / t_cold
+        if len(cold_times) >= 2:
+            ns = np.array(sorted(cold_times))
+            ts = np.array([cold_times[n] for n in ns])
+            slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
+            print(f"growth exponent (cold, log t vs log N): {slope:.2f}")
+            summary.setdefault(cname + ":exponent", {})[0] = slope
+
+    if "table3.1" in summary:
+        s = summary["table3.1"]
+        print("\ntargets (table3.1 constraints, cold update):")
+        for n, limit in ((300, 0.020), (3000, 0.300)):
+            if n in s:
+                verdict = "ok" if s[n] <= limit else "MISS"
+                print(f"  N={n}x3 <= {1e3 * limit:.0f} ms: {1e3 * s[n]:.1f} ms  {verdict}")
+        if "table3.1:exponent" in summary:
+            e = summary["table3.1:exponent"][0]
+            print(f"  exponent <= 1.2   : {e:.2f}  {'ok' if e <= 1.2 else 'MISS'}")
+        r = summary.get("table3.1:slsqp_ratio", {}).get(300)
+        if r is not None:
+            print(f"  >= 100x SLSQP at N=300x3: {r:.0f}x  {'ok' if r >= 100 else 'MISS'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
