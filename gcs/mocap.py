@@ -353,7 +353,9 @@ class MocapClient:
             pos, q = formats.enu_to_ned(raw.pos, raw.q)
         else:
             pos, q = raw.pos, raw.q
-        sample = MocapSample(t, np.array(pos), np.array(q), raw.t_source, key, raw.seq)
+        pos_a, q_a = np.array(pos), np.array(q)
+        pos_a.flags.writeable = q_a.flags.writeable = False  # shared by every consumer
+        sample = MocapSample(t, pos_a, q_a, raw.t_source, key, raw.seq)
         with self._lock:
             self.stats.decoded += 1
             if raw.seq is not None and raw.gid is not None:

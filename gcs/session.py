@@ -22,6 +22,7 @@ Layout (format version 1; every file readable with numpy / pandas / any TOML or 
         setpoints.npz/.csv t [s], n, e, d [m], vn, ve, vd [m/s] (NaN when not sent)
         gate.csv          the gate log (columns as given, e.g. t, state, distance, speed, ...)
         events.jsonl      the trial's events
+      interrupted_003/    what an interrupted trial recorded (same files; not a trial)
 
 Atomicity: a trial is written into a hidden temporary folder, every file fsynced, then the
 folder is renamed to ``trial_NNN`` (and the parent fsynced); ``summary.json``/``summary.csv``
@@ -525,6 +526,42 @@ class Session:
         self._final = _jsonable(dict(final))
         self._write_summary()
 
+    def write_partial(self, record: TrialRecord) -> Path:
+        """Keep what an interrupted trial recorded, beside the trials: written atomically to
+        ``interrupted_NNN`` (``-1``, ``-2``, ... when taken) and never counted as a completed
+        trial, so ``--resume`` flies trial ``record.j`` again. Returns the folder."""
+        if record.j != self.next_j:
+            raise SessionError(f"j: the interrupted trial must be {self.next_j}, got {record.j}")
+        if not isinstance(record.status, str) or not _STATUS_RE.match(record.status):
+            raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
+        files = self._trial_files(record, record.summary())
+        base = f"interrupted_{record.j:03d}"
+        final = self.path / base
+        for k in range(1, 1000):
+            if not final.exists():
+                break
+            final = self.path / f"{base}-{k}"
+        self._write_folder(files, final, record.j)
+        return final
+
+    def interrupted(self) -> list[Path]:
+        """Folders of interrupted trials (see :meth:`write_partial`), oldest first."""
+        return sorted(p for p in self.path.glob("interrupted_*") if p.is_dir())
+
+    def _write_folder(self, files: dict[str, bytes], final: Path, j: int) -> None:
+        tmp = self.path / f".tmp_trial_{j:03d}_{secrets.token_hex(4)}"
+        tmp.mkdir()
+        try:
+            for fname, data in files.items():
+                _write_file(tmp / fname, data)
+            _fsync_dir(tmp)
+            self._stage("files_written")
+            os.rename(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        _fsync_dir(self.path)
+
     def write_trial(self, record: TrialRecord) -> Path:
         """Write trial ``record.j`` (must be :attr:`next_j`) atomically; update the summary.
 
@@ -537,19 +574,8 @@ class Session:
             raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
         row = record.summary()
         files = self._trial_files(record, row)
-        tmp = self.path / f".tmp_trial_{record.j:03d}_{secrets.token_hex(4)}"
-        tmp.mkdir()
-        try:
-            for fname, data in files.items():
-                _write_file(tmp / fname, data)
-            _fsync_dir(tmp)
-            self._stage("files_written")
-            final = self.trial_dir(record.j)
-            os.rename(tmp, final)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        _fsync_dir(self.path)
+        final = self.trial_dir(record.j)
+        self._write_folder(files, final, record.j)
         self._trials.append(row)
         self._stage("renamed")
         self._write_summary()

@@ -64,6 +64,8 @@ async def test_posestamped_decoded_and_converted_to_ned(publisher) -> None:
         np.testing.assert_allclose(yaw_pitch_roll_deg(s.q), (90.0, 0.0, 0.0), atol=1e-9)
         assert s.t_source == pytest.approx(7.5)
         assert s.key == "mocap/cf1/pose"
+        with pytest.raises(ValueError, match="read-only"):
+            s.pos[0] = 0.0  # shared by every listener and recorder
         assert mc.stats.bad == 0
         assert await mc.wait_for_sample(1.0) is mc.latest
 

@@ -193,6 +193,22 @@ def test_resume_learner_state_next_input_and_events(tmp_path) -> None:
     assert [t["j"] for t in Session.open(s.path).completed_trials()] == [0, 1, 2, 3]
 
 
+def test_interrupted_trial_kept_beside_and_flown_again(tmp_path) -> None:
+    s = Session.create(tmp_path, CFG)
+    s.write_trial(make_record(0))
+    with pytest.raises(SessionError, match="interrupted trial must be 1"):
+        s.write_partial(make_record(0, status="aborted: interrupted"))
+    first = s.write_partial(make_record(1, status="aborted: interrupted"))
+    second = s.write_partial(make_record(1, status="aborted: interrupted"))
+    assert (first.name, second.name) == ("interrupted_001", "interrupted_001-1")
+    assert np.load(first / "mocap.npz")["pos"].shape == (240, 3)
+    r = Session.open(s.path)
+    assert r.next_j == 1 and r.interrupted() == [first, second]
+    assert [t["j"] for t in r.summary()["trials"]] == [0]
+    r.write_trial(make_record(1))
+    assert [t["j"] for t in Session.open(s.path).completed_trials()] == [0, 1]
+
+
 def test_open_rejects_non_sessions_and_newer_formats(tmp_path) -> None:
     with pytest.raises(SessionError, match="not a folder"):
         Session.open(tmp_path / "missing")
