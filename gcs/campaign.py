@@ -773,7 +773,7 @@ class Campaign:
         self._set_phase("learn", f"trial {j}: learning")
         t, pos = trace.t, trace.pos
         try:
-            Y = resample(t, pos, self.grid, max_gap=max(0.1, 3 * self.grid.dt), t0=prog.t0)
+            Y = resample(t, pos, self.grid, max_gap=max(0.25, 5 * self.grid.dt), t0=prog.t0)
         except ValueError as exc:
             return await self._finish_aborted(
                 j, f"mocap did not cover the trial: {exc}", gate_log, trace, prog, gate_wait,

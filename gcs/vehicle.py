@@ -42,6 +42,27 @@ log = logging.getLogger(__name__)
 __all__ = ["Vehicle", "VehicleError", "VehicleStatus"]
 
 
+_MAVSDK_LOG = logging.getLogger("mavsdk")
+_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send the MAVSDK library's own log lines to the `mavsdk` Python logger (once)."""
+    global _routed
+    if _routed:
+        return
+    from mavsdk import log_subscribe
+
+    levels = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+
+    def handler(level, message, file, line) -> bool:
+        _MAVSDK_LOG.log(levels.get(int(level), logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(handler)
+    _routed = True
+
+
 class VehicleError(RuntimeError):
     """A vehicle operation failed; the message says which and why."""
 
@@ -122,6 +143,7 @@ class Vehicle:
     # ------------------------------------------------------------------ lifecycle
     async def connect(self, timeout_s: float = 20.0) -> None:
         """Open the MAVLink connection and wait for an autopilot (raises VehicleError)."""
+        route_mavsdk_logs()
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(cfg)
         try:

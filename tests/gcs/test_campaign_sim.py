@@ -9,8 +9,7 @@ import time
 
 import numpy as np
 import pytest
-
-from tests.gcs.conftest import read_summary, short_overrides
+from fly_helpers import read_summary, short_overrides
 
 pytestmark = pytest.mark.integration
 

@@ -10,8 +10,7 @@ import subprocess
 import time
 
 import pytest
-
-from tests.gcs.conftest import (
+from fly_helpers import (
     REPO,
     gcs_cmd,
     only_session,
@@ -94,7 +93,7 @@ def test_sigint_mid_trial_lands_keeps_trials_and_resume_continues(tmp_path):
         _wait_for_line(proc, "j=0", 120)
         time.sleep(4.0)  # gate (>= 1 s dwell) and a few seconds into trial 1
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=90)
+        _, stderr = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -103,7 +102,8 @@ def test_sigint_mid_trial_lands_keeps_trials_and_resume_continues(tmp_path):
     summary = read_summary(session)
     assert [t["j"] for t in summary["trials"]] == [0]
     events = [json.loads(x) for x in (session / "events.jsonl").read_text().splitlines()]
-    messages = [e["message"] for e in events]
+    messages = [e.get("message", "") for e in events]
+    assert any(e["kind"] == "partial" for e in events), "the interrupted trial is kept"
     assert any("interrupted" in m for m in messages)
     assert "landed and disarmed" in messages
     assert "disarmed" in messages
