@@ -23,8 +23,11 @@ loads.
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
 import itertools
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -369,8 +372,7 @@ async def fly_experiments(campaign, plan: list) -> list[Experiment]:
         )
         span = float(np.max(np.abs(series.pos - series.pos[0])))
         limit = span + cfg.safety.max_deviation
-        rec = gc._Recording()
-        campaign._recording = rec
+        rec = campaign.mocap.record()
 
         def monitor(i: int, now: float, series=series, limit=limit) -> str | None:
             reason = campaign._flight_monitor()
@@ -386,11 +388,13 @@ async def fly_experiments(campaign, plan: list) -> list[Experiment]:
             return None
 
         prog = gc._Program(series.pos, None, monitor=monitor, record=True)
-        reason = await campaign._run_program(prog)
-        campaign._recording = None
+        try:
+            reason = await campaign._run_program(prog)
+        finally:
+            trace = rec.stop()
         if reason is not None:
             raise IdentifyError(f"experiment {k} ({AXES[axis].upper()}) aborted: {reason}")
-        t, pos, _ = rec.arrays()
+        t, pos = np.asarray(trace.t, dtype=float), np.asarray(trace.pos, dtype=float)
         sp_t = np.asarray(prog.sent_t, dtype=float)
         sp_pos = np.asarray(prog.sent_pos, dtype=float).reshape(-1, 3)
         sel = (t >= sp_t[0]) & (t <= sp_t[-1])
@@ -404,6 +408,7 @@ async def fly_experiments(campaign, plan: list) -> list[Experiment]:
 
 
 async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], str, Path]:
+    """Fly the experiments (take off, steps, land) and keep the recording; Ctrl-C lands."""
     from gcs.campaign import Campaign, CampaignError
     from gcs.runner import FlyOptions, load_effective_config
     from gcs.simproc import SimProcess
@@ -422,6 +427,16 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
         campaign = Campaign(cfg, n_trials=1)
         start = np.asarray(campaign.grid.start, dtype=float)
         plan = plan_experiments(cfg, start, axes, args)
+
+        def show(event) -> None:
+            if event.level != "info" or event.kind in ("phase", "identify", "preflight"):
+                print(f"[{event.level}] {event.message}", file=sys.stderr, flush=True)
+
+        campaign.events.add_listener(show)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, campaign.request_stop)
         try:
             await campaign.connect()
             await campaign.takeoff()
@@ -505,8 +520,6 @@ def run_identify(args: argparse.Namespace) -> int:
             experiments = load_source(args.source, window=args.window)
             source = str(args.source)
         else:
-            import asyncio
-
             experiments, source, _ = asyncio.run(_fly(args, axes))
         print(f"identify: {len(experiments)} experiment(s) from {source}")
         fits = fit_experiments(
