@@ -21,24 +21,13 @@ import math
 
 import numpy as np
 
-from .frames import dcm_to_quat, yaw_of
+from .frames import yaw_of
 
 G = 9.80665  # PX4 CONSTANTS_ONE_G
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """3-vector cross product (np.cross is slow for single vectors)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _norm(v: np.ndarray) -> float:
     return math.sqrt(float(v @ v))
-
-
-def _zero_nan(v: np.ndarray) -> np.ndarray:
-    return np.where(np.isnan(v), 0.0, v)
 
 
 def _qmul(a: tuple, b: tuple) -> tuple:
@@ -57,64 +46,93 @@ def _qconj(a: tuple) -> tuple:
     return (a[0], -a[1], -a[2], -a[3])
 
 
-def _constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: float) -> np.ndarray:
-    """PX4 ControlMath::constrainXY: v0 + s v1 limited to vmax, prioritizing v0 (2,)."""
-    v = v0 + v1
-    if math.hypot(v[0], v[1]) <= vmax:
-        return v
-    n0 = float(math.hypot(v0[0], v0[1]))
+def _constrain_xy2(x0: float, y0: float, x1: float, y1: float, vmax: float):
+    """PX4 ControlMath::constrainXY on floats: (x0, y0) + s (x1, y1) limited to vmax."""
+    x, y = x0 + x1, y0 + y1
+    if math.hypot(x, y) <= vmax:
+        return x, y
+    n0 = math.hypot(x0, y0)
     if n0 >= vmax:
-        return v0 / n0 * vmax
-    if abs(math.hypot(v1[0], v1[1])) < 1e-3:
-        return v0 / max(n0, 1e-6) * vmax
-    # solve |v0 + s v1| = vmax for s in [0, 1]
-    a = float(v1 @ v1)
-    b = 2.0 * float(v0 @ v1)
-    c = float(v0 @ v0) - vmax * vmax
-    s = (-b + math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a)
-    return v0 + s * v1
+        return x0 / n0 * vmax, y0 / n0 * vmax
+    if math.hypot(x1, y1) < 1e-3:
+        n0 = max(n0, 1e-6)
+        return x0 / n0 * vmax, y0 / n0 * vmax
+    a = x1 * x1 + y1 * y1
+    b = 2.0 * (x0 * x1 + y0 * y1)
+    c = x0 * x0 + y0 * y0 - vmax * vmax
+    sc = (-b + math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a)
+    return x0 + sc * x1, y0 + sc * y1
 
 
-def _limit_tilt(body_z: np.ndarray, max_angle: float) -> np.ndarray:
-    """PX4 ControlMath::limitTilt against world up (0, 0, 1) (NED "up" of -thrust)."""
-    dot = max(min(float(body_z[2]), 1.0), -1.0)
-    angle = math.acos(dot)
-    if angle <= max_angle:
-        return body_z
-    rejection = body_z - dot * np.array([0.0, 0.0, 1.0])
-    n = float(_norm(rejection))
+def _limit_tilt3(x: float, y: float, z: float, max_angle: float):
+    """PX4 ControlMath::limitTilt of unit vector (x, y, z) against (0, 0, 1), on floats."""
+    dot = max(min(z, 1.0), -1.0)
+    if math.acos(dot) <= max_angle:
+        return x, y, z
+    rx, ry = x, y  # rejection from (0, 0, 1): (x, y, z - dot) = (x, y, 0)
+    n = math.hypot(rx, ry)
     if n < 1e-9:
-        rejection = np.array([1.0, 0.0, 0.0])
-        n = 1.0
-    out = math.cos(max_angle) * np.array([0.0, 0.0, 1.0]) + math.sin(max_angle) * rejection / n
-    return out
+        rx, ry, n = 1.0, 0.0, 1.0
+    sa = math.sin(max_angle)
+    return sa * rx / n, sa * ry / n, math.cos(max_angle)
 
 
-def _quat_between(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """PX4 Quaternion(src, dst): shortest rotation taking unit vector src to dst."""
-    cr = _cross(src, dst)
-    dt = float(src @ dst)
-    if _norm(cr) < 1e-6 and dt < 0:
-        a = np.abs(src)
-        axis = np.eye(3)[int(np.argmin(a))]
-        cr = _cross(src, axis)
-        q = np.array([0.0, *cr])
+def _quat_between(src, dst) -> tuple:
+    """PX4 Quaternion(src, dst): shortest rotation taking unit vector src to dst (floats)."""
+    sx, sy, sz = src
+    dx, dy, dz = dst
+    cx, cy, cz = sy * dz - sz * dy, sz * dx - sx * dz, sx * dy - sy * dx
+    dt = sx * dx + sy * dy + sz * dz
+    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-6 and dt < 0:
+        a = (abs(sx), abs(sy), abs(sz))
+        axis = [0.0, 0.0, 0.0]
+        axis[a.index(min(a))] = 1.0
+        ax_, ay_, az_ = axis
+        q = (0.0, sy * az_ - sz * ay_, sz * ax_ - sx * az_, sx * ay_ - sy * ax_)
     else:
-        q = np.array([dt + math.sqrt(float(src @ src) * float(dst @ dst)), *cr])
-    return q / _norm(q)
+        n = math.sqrt((sx * sx + sy * sy + sz * sz) * (dx * dx + dy * dy + dz * dz))
+        q = (dt + n, cx, cy, cz)
+    n = math.sqrt(sum(v * v for v in q))
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-def _bodyz_to_quat(body_z: np.ndarray, yaw: float) -> np.ndarray:
-    """PX4 ControlMath::bodyzToAttitude: attitude with body z axis `body_z` and heading yaw."""
-    y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    body_x = _cross(y_c, body_z)
-    if body_z[2] < 0.0:
-        body_x = -body_x
-    if abs(body_z[2]) < 1e-6:
-        body_x = np.array([0.0, 0.0, 1.0])
-    body_x /= _norm(body_x)
-    body_y = _cross(body_z, body_x)
-    return dcm_to_quat(np.column_stack([body_x, body_y, body_z]))
+def _bodyz_to_quat(body_z, yaw: float) -> tuple:
+    """PX4 ControlMath::bodyzToAttitude: attitude (w, x, y, z) with body z axis `body_z`
+    (unit, NED) and heading yaw (rad)."""
+    zx, zy, zz = body_z
+    ycx, ycy = -math.sin(yaw), math.cos(yaw)
+    # body_x = y_C x body_z, y_C = (ycx, ycy, 0)
+    bx, by, bz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx
+    if zz < 0.0:
+        bx, by, bz = -bx, -by, -bz
+    if abs(zz) < 1e-6:
+        bx, by, bz = 0.0, 0.0, 1.0
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / n, by / n, bz / n
+    # body_y = body_z x body_x
+    yx, yy, yz = zy * bz - zz * by, zz * bx - zx * bz, zx * by - zy * bx
+    return _dcm_to_quat(bx, yx, zx, by, yy, zy, bz, yz, zz)
+
+
+def _dcm_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> tuple:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix given row by row."""
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0:
+        n = -n
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def px4_mixer(rotor_pos: np.ndarray, yaw_dir: np.ndarray, km_ratio: float) -> np.ndarray:
@@ -175,16 +193,16 @@ class MulticopterController:
 
     def reset(self) -> None:
         """Zero integrators and filters (on arming and while landed)."""
-        self.vel_int = np.zeros(3)
-        self.rate_int = np.zeros(3)
+        self.vel_int = [0.0, 0.0, 0.0]
+        self.rate_int = [0.0, 0.0, 0.0]
         self.vel_prev = None
-        self.vel_dot = np.zeros(3)
+        self.vel_dot = [0.0, 0.0, 0.0]
         self.rate_prev = None
-        self.ang_acc = np.zeros(3)
+        self.ang_acc = [0.0, 0.0, 0.0]
         self.yaw_torque_f = 0.0
         self.saturated = False
         self.thrust_sp = np.zeros(3)
-        self.q_sp = np.array([1.0, 0.0, 0.0, 0.0])
+        self.q_sp = (1.0, 0.0, 0.0, 0.0)  # attitude setpoint w x y z
         self.rate_sp = np.zeros(3)
         self.torque_sp = np.zeros(3)
 
@@ -195,6 +213,10 @@ class MulticopterController:
         self.vel_p = np.array([p["MPC_XY_VEL_P_ACC"]] * 2 + [p["MPC_Z_VEL_P_ACC"]])
         self.vel_i = np.array([p["MPC_XY_VEL_I_ACC"]] * 2 + [p["MPC_Z_VEL_I_ACC"]])
         self.vel_d = np.array([p["MPC_XY_VEL_D_ACC"]] * 2 + [p["MPC_Z_VEL_D_ACC"]])
+        self.pos_p_l = self.pos_p.tolist()
+        self.vel_p_l = self.vel_p.tolist()
+        self.vel_i_l = self.vel_i.tolist()
+        self.vel_d_l = self.vel_d.tolist()
         self.vel_max_xy = p["MPC_XY_VEL_MAX"]
         self.vel_max_up = p["MPC_Z_VEL_MAX_UP"]
         self.vel_max_dn = p["MPC_Z_VEL_MAX_DN"]
@@ -220,6 +242,10 @@ class MulticopterController:
         self.rate_ff = np.array([p["MC_ROLLRATE_FF"], p["MC_PITCHRATE_FF"], p["MC_YAWRATE_FF"]])
         self.rate_int_lim = np.array([p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]])
         self.dgyro_alpha = self._alpha(p["IMU_DGYRO_CUTOFF"])
+        self.rate_gains = tuple(
+            v.tolist()
+            for v in (self.rate_p, self.rate_i, self.rate_d, self.rate_ff, self.rate_int_lim)
+        )
         self.yaw_tq_alpha = self._alpha(p["MC_YAW_TQ_CUTOFF"])
 
     def _alpha(self, cutoff_hz: float) -> float:
@@ -242,76 +268,98 @@ class MulticopterController:
         """PX4 PositionControl::update: returns the thrust vector setpoint (3,) NED, normalized.
 
         NaN entries in the setpoints mean "not controlled" exactly as in PX4 (addIfNotNan).
+        Computed on Python floats (3-vectors as lists) for speed.
         """
         dt = self.dt
+        isnan = math.isnan
+        pos = pos.tolist()
+        vel = vel.tolist()
+        pos_sp = pos_sp.tolist()
+        vff = vel_sp_ff.tolist()
+        aff = acc_sp_ff.tolist()
         # velocity derivative for the D term (MPC_VELD_LP)
-        if self.vel_prev is None:
-            self.vel_prev = vel.copy()
-        raw = (vel - self.vel_prev) / dt
-        self.vel_prev = vel.copy()
-        self.vel_dot += self.veld_alpha * (raw - self.vel_dot)
+        prev = self.vel_prev if self.vel_prev is not None else vel
+        a = self.veld_alpha
+        vd = self.vel_dot
+        vd = [vd[i] + a * ((vel[i] - prev[i]) / dt - vd[i]) for i in range(3)]
+        self.vel_dot = vd
+        self.vel_prev = vel
 
-        # _positionControl
-        vel_sp_pos = (pos_sp - pos) * self.pos_p
-        vel_sp = np.where(np.isnan(vel_sp_ff), vel_sp_pos, vel_sp_ff + _zero_nan(vel_sp_pos))
-        vel_sp = np.where(np.isnan(vel_sp_ff) & np.isnan(vel_sp_pos), np.nan, vel_sp)
-        vsp_pos0 = _zero_nan(vel_sp_pos)
-        vel_sp_xy = _constrain_xy(
-            vsp_pos0[:2], _zero_nan(vel_sp[:2] - vsp_pos0[:2]), self.vel_max_xy
-        )
-        vel_nan = np.isnan(vel_sp)
-        vel_sp = np.array([vel_sp_xy[0], vel_sp_xy[1], vel_sp[2]])
-        vel_sp[vel_nan] = np.nan
-        vel_sp[2] = min(max(vel_sp[2], -self.vel_max_up), self.vel_max_dn)
+        # _positionControl: vel_sp = vel_ff (+) pos_p * (pos_sp - pos), addIfNotNan
+        kp = self.pos_p_l
+        vsp_pos = [(pos_sp[i] - pos[i]) * kp[i] for i in range(3)]
+        vel_sp = []
+        for i in range(3):
+            if isnan(vff[i]):
+                vel_sp.append(vsp_pos[i])
+            elif isnan(vsp_pos[i]):
+                vel_sp.append(vff[i])
+            else:
+                vel_sp.append(vff[i] + vsp_pos[i])
+        v0 = [0.0 if isnan(v) else v for v in vsp_pos]
+        dvx = 0.0 if isnan(vel_sp[0]) else vel_sp[0] - v0[0]
+        dvy = 0.0 if isnan(vel_sp[1]) else vel_sp[1] - v0[1]
+        cx, cy = _constrain_xy2(v0[0], v0[1], dvx, dvy, self.vel_max_xy)
+        vel_sp[0] = math.nan if isnan(vel_sp[0]) else cx
+        vel_sp[1] = math.nan if isnan(vel_sp[1]) else cy
+        if not isnan(vel_sp[2]):
+            vel_sp[2] = min(max(vel_sp[2], -self.vel_max_up), self.vel_max_dn)
         # an axis with neither position nor velocity setpoint is acceleration-controlled if it
         # has an acceleration setpoint (as PX4), else it holds zero velocity (PX4's failsafe)
-        acc_only = np.isnan(vel_sp) & ~np.isnan(acc_sp_ff)
-        vel_sp = _zero_nan(vel_sp)
+        acc_only = [isnan(vel_sp[i]) and not isnan(aff[i]) for i in range(3)]
+        vel_sp = [0.0 if isnan(v) else v for v in vel_sp]
 
         # _velocityControl
-        self.vel_int[2] = min(max(self.vel_int[2], -G), G)
-        vel_err = vel_sp - vel
-        acc_sp_vel = vel_err * self.vel_p + self.vel_int - self.vel_dot * self.vel_d
-        acc_sp_vel[acc_only] = 0.0
-        vel_err[acc_only] = 0.0
-        acc_sp = np.where(np.isnan(acc_sp_ff), acc_sp_vel, acc_sp_ff + acc_sp_vel)
+        vi = self.vel_int
+        vi[2] = min(max(vi[2], -G), G)
+        kv, kd = self.vel_p_l, self.vel_d_l
+        vel_err = [vel_sp[i] - vel[i] for i in range(3)]
+        acc_sp = []
+        for i in range(3):
+            if acc_only[i]:
+                vel_err[i] = 0.0
+                acc_sp.append(aff[i])
+                continue
+            acc = vel_err[i] * kv[i] + vi[i] - vd[i] * kd[i]
+            acc_sp.append(acc if isnan(aff[i]) else aff[i] + acc)
 
         # _accelerationControl
         z_specific = -G if self.decouple else -G + acc_sp[2]
-        body_z = np.array([-acc_sp[0], -acc_sp[1], -z_specific])
-        body_z /= _norm(body_z)
-        body_z = _limit_tilt(body_z, self.tilt_max)
-        thrust_ned_z = acc_sp[2] * (self.thr_hover / G) - self.thr_hover
-        cos_ned_body = float(body_z[2])
-        collective = min(thrust_ned_z / cos_ned_body, -self.thr_min)
-        thr_sp = body_z * collective
+        bx, by, bz = -acc_sp[0], -acc_sp[1], -z_specific
+        n = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = _limit_tilt3(bx / n, by / n, bz / n, self.tilt_max)
+        hover = self.thr_hover
+        thrust_ned_z = acc_sp[2] * (hover / G) - hover
+        collective = min(thrust_ned_z / bz, -self.thr_min)
+        tx, ty, tz = bx * collective, by * collective, bz * collective
 
         # anti-windup vertical
-        if (thr_sp[2] >= -self.thr_min and vel_err[2] >= 0.0) or (
-            thr_sp[2] <= -self.thr_max and vel_err[2] <= 0.0
+        if (tz >= -self.thr_min and vel_err[2] >= 0.0) or (
+            tz <= -self.thr_max and vel_err[2] <= 0.0
         ):
             vel_err[2] = 0.0
         # vertical priority with horizontal margin
-        thr_xy = thr_sp[:2].copy()
-        thr_xy_norm = float(math.hypot(thr_xy[0], thr_xy[1]))
-        thr_max2 = self.thr_max**2
+        thr_xy_norm = math.hypot(tx, ty)
+        thr_max2 = self.thr_max * self.thr_max
         alloc_h = min(thr_xy_norm, self.thr_xy_marg)
-        thr_z_max2 = thr_max2 - alloc_h**2
-        thr_sp[2] = max(thr_sp[2], -math.sqrt(max(thr_z_max2, 0.0)))
-        thr_max_xy2 = thr_max2 - thr_sp[2] ** 2
+        tz = max(tz, -math.sqrt(max(thr_max2 - alloc_h * alloc_h, 0.0)))
+        thr_max_xy2 = thr_max2 - tz * tz
         thr_max_xy = math.sqrt(thr_max_xy2) if thr_max_xy2 > 0 else 0.0
         if thr_xy_norm > thr_max_xy:
-            thr_sp[:2] = thr_xy / thr_xy_norm * thr_max_xy
+            tx, ty = tx / thr_xy_norm * thr_max_xy, ty / thr_xy_norm * thr_max_xy
         # tracking anti-windup horizontal
-        acc_xy_produced = thr_sp[:2] * (G / self.thr_hover)
-        arw_gain = 2.0 / self.vel_p[0]
-        acc_xy = acc_sp[:2]
-        acc_lim = (
-            acc_xy_produced if (acc_xy @ acc_xy) > (acc_xy_produced @ acc_xy_produced) else acc_xy
-        )
-        vel_err[:2] = vel_err[:2] - arw_gain * (acc_xy - acc_lim)
+        px, py = tx * (G / hover), ty * (G / hover)
+        arw_gain = 2.0 / kv[0]
+        ax, ay = acc_sp[0], acc_sp[1]
+        if ax * ax + ay * ay > px * px + py * py:
+            vel_err[0] -= arw_gain * (ax - px)
+            vel_err[1] -= arw_gain * (ay - py)
         if not landed:
-            self.vel_int += _zero_nan(vel_err) * self.vel_i * dt
+            ki = self.vel_i_l
+            for i in range(3):
+                if not isnan(vel_err[i]):
+                    vi[i] += vel_err[i] * ki[i] * dt
+        thr_sp = np.array([tx, ty, tz])
         self.thrust_sp = thr_sp
         return thr_sp
 
@@ -319,13 +367,15 @@ class MulticopterController:
     def attitude(self, q: np.ndarray, thr_sp: np.ndarray, yaw_sp: float) -> np.ndarray:
         """Thrust vector + yaw -> attitude setpoint -> body rate setpoint (3,) rad/s (PX4
         AttitudeControl::update; quaternions as float tuples for speed)."""
-        body_z = -thr_sp / max(_norm(thr_sp), 1e-9)
-        qd = tuple(_bodyz_to_quat(body_z, yaw_sp).tolist())
-        self.q_sp = np.array(qd)
+        tx, ty, tz = thr_sp.tolist()
+        n = max(math.sqrt(tx * tx + ty * ty + tz * tz), 1e-9)
+        body_z = (-tx / n, -ty / n, -tz / n)
+        qd = _bodyz_to_quat(body_z, yaw_sp)
+        self.q_sp = qd
         qc = tuple(q.tolist())
         w, x, y, z = qc
-        e_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
-        qd_red = tuple(_quat_between(e_z, body_z).tolist())
+        e_z = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+        qd_red = _quat_between(e_z, body_z)
         if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
             qd_red = qd
         else:
@@ -346,34 +396,39 @@ class MulticopterController:
 
     # ------------------------------------------------------------------ rates + mixer
     def rates(self, omega: np.ndarray, rate_sp: np.ndarray, landed: bool) -> np.ndarray:
-        """PX4 RateControl::update: normalized torque setpoint (3,)."""
+        """PX4 RateControl::update: normalized torque setpoint (3,) (floats for speed)."""
         dt = self.dt
-        if self.rate_prev is None:
-            self.rate_prev = omega.copy()
-        raw = (omega - self.rate_prev) / dt
-        self.rate_prev = omega.copy()
-        self.ang_acc += self.dgyro_alpha * (raw - self.ang_acc)
-        err = rate_sp - omega
-        torque = self.rate_p * err + self.rate_int - self.rate_d * self.ang_acc
-        torque += self.rate_ff * rate_sp
+        om = omega.tolist()
+        sp = rate_sp.tolist()
+        prev = self.rate_prev if self.rate_prev is not None else om
+        self.rate_prev = om
+        a = self.dgyro_alpha
+        acc = self.ang_acc
+        acc = [acc[i] + a * ((om[i] - prev[i]) / dt - acc[i]) for i in range(3)]
+        self.ang_acc = acc
+        kp, ki, kd, kff, lim = self.rate_gains
+        ri = self.rate_int
+        err = [sp[i] - om[i] for i in range(3)]
+        torque = [kp[i] * err[i] + ri[i] - kd[i] * acc[i] + kff[i] * sp[i] for i in range(3)]
         if not landed and not self.saturated:
-            i_factor = err / math.radians(400.0)
-            i_factor = np.maximum(0.0, 1.0 - i_factor * i_factor)
-            self.rate_int = np.clip(
-                self.rate_int + i_factor * self.rate_i * err * dt,
-                -self.rate_int_lim,
-                self.rate_int_lim,
-            )
+            for i in range(3):
+                f = err[i] / math.radians(400.0)
+                f = max(0.0, 1.0 - f * f)
+                ri[i] = min(max(ri[i] + f * ki[i] * err[i] * dt, -lim[i]), lim[i])
         # MC_YAW_TQ_CUTOFF low-pass on the yaw torque
         self.yaw_torque_f += self.yaw_tq_alpha * (torque[2] - self.yaw_torque_f)
         torque[2] = self.yaw_torque_f
         self.torque_sp = torque
-        return torque
+        return np.array(torque)
 
     def allocate(self, torque: np.ndarray, thrust: float) -> np.ndarray:
         """PX4 sequential desaturation, airmode off (mixAirmodeDisabled + mixYaw): u (n,)."""
         m = self.mix
         u = m[:, 3] * thrust + m[:, 0] * torque[0] + m[:, 1] * torque[1]
+        u_full = u + m[:, 2] * torque[2]
+        if min(u.min(), u_full.min()) >= 0.0 and max(u.max(), u_full.max()) <= 1.0:
+            self.saturated = False  # nothing to desaturate (the common case)
+            return u_full
         u = _desaturate(u, m[:, 3], reduce_only=True)  # only ever reduce thrust
         u = _desaturate(u, m[:, 0])
         u = _desaturate(u, m[:, 1])
@@ -398,8 +453,8 @@ class MulticopterController:
         """Run the whole cascade once; motor thrust fractions u (n,) in [0, 1]."""
         if landed:
             self.reset()
-            self.vel_prev = vel.copy()
-            self.rate_prev = omega.copy()
+            self.vel_prev = vel.tolist()
+            self.rate_prev = omega.tolist()
             return np.zeros(self.mix.shape[0])
         thr_sp = self.position_velocity(pos, vel, pos_sp, vel_sp, acc_sp, landed)
         if math.isnan(yaw_sp):
