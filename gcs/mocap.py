@@ -22,10 +22,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 from gcs import mocap_formats as formats
 
 log = logging.getLogger(__name__)
+_DELETE = zenoh.SampleKind.DELETE
 
 Listener = Callable[["MocapSample"], object]
 
@@ -131,8 +133,6 @@ class MocapRecorder:
 def zenoh_config(endpoints: Sequence[str], multicast: bool, listen: Sequence[str] = ()):
     """A ``zenoh.Config``: client mode connecting to ``endpoints`` (peer mode when there are
     none), multicast scouting only when ``multicast`` is True."""
-    import zenoh
-
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("client" if endpoints else "peer"))
     if endpoints:
@@ -199,8 +199,6 @@ class MocapClient:
     # -- lifecycle ---------------------------------------------------------------------------
     async def start(self) -> None:
         """Open the Zenoh session (retrying until ``connect_timeout_s``) and subscribe."""
-        import zenoh
-
         if self._session is not None:
             return
         self._loop = asyncio.get_running_loop()
@@ -320,6 +318,8 @@ class MocapClient:
     def _on_sample(self, zsample) -> None:
         t = time.monotonic()
         try:
+            if zsample.kind == _DELETE:  # a publisher undeclaring / deleting: not a pose
+                return
             key = str(zsample.key_expr)
             payload = zsample.payload.to_bytes()
             att = zsample.attachment

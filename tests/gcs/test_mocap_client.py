@@ -168,6 +168,7 @@ async def test_malformed_payloads_are_counted_not_fatal(publisher) -> None:
         for b in bad:
             pub.put(b)
             pub.put(good)
+        pub.delete()  # a DELETE sample is not a pose and not an error
         await asyncio.sleep(0.3)
         assert mc.stats.bad == len(bad)
         assert mc.stats.decoded == n_good + len(bad)
