@@ -1,0 +1,51 @@
+"""The iteration-varying sigma_j schedule: fast early learning, lower converged noise level."""
+
+import numpy as np
+import pytest
+
+from gcs.study import STUDY_DEFAULTS, StudyError, sigma_schedule, study_options
+from learner import KalmanILC, KalmanParams, LiftedModel, Weights
+from learner.metrics import position_error
+
+
+def _campaign(sigma, n_iter=20, seed=0):
+    """K-ILC on a mismatched LTI loop learning from noisy measurements; e_pos per iteration of
+    the true output (the noise the learned input copies shows, the sensor noise itself not)."""
+    N, dt = 120, 0.05
+    model = LiftedModel.from_transfer_functions([([1.7], [1, 1.5, 1.7], 0.1)], dt=dt, n_samples=N)
+    plant = LiftedModel.from_transfer_functions([([2.0], [1, 1.2, 2.0], 0.15)], dt=dt, n_samples=N)
+    t = np.arange(1, N + 1) * dt
+    yd = np.sin(1.5 * t)[:, None] * (1 - np.exp(-t))[:, None]
+    d = 0.05 * np.cos(0.7 * t)[:, None]  # repetitive disturbance
+    ilc = KalmanILC(
+        model, yd, weights=Weights(e=1.0, du=0.1), kalman=KalmanParams(100, sigma, 0.01)
+    )
+    rng = np.random.default_rng(seed)
+    U, e = ilc.initial_input(), []
+    for _ in range(n_iter):
+        Y_true = plant.predict(U) + d
+        e.append(position_error(Y_true, yd))  # what the input achieves, without sensor noise
+        U = ilc.update(U, Y_true + rng.normal(0.0, 0.01, (N, 1)))
+    return np.array(e)
+
+
+def test_schedule_learns_as_fast_and_converges_lower():
+    opts = study_options({})
+    sched = sigma_schedule(0.1, opts, 25)
+    assert sched[0] == pytest.approx(0.1) and sched[-1] == pytest.approx(opts["sigma_final"], 1e-3)
+    assert all(a >= b for a, b in zip(sched, sched[1:], strict=False))
+    const = np.mean([_campaign(0.1, seed=s) for s in range(3)], axis=0)
+    varying = np.mean([_campaign(sched, seed=s) for s in range(3)], axis=0)
+    assert varying[2] < 1.2 * const[2]  # early learning as fast
+    assert varying[-8:].mean() < 0.85 * const[-8:].mean()  # converged noise level lower
+
+
+def test_constant_schedule_and_option_checks():
+    assert sigma_schedule(0.1, study_options({"sigma_schedule": "constant"}), 5) == 0.1
+    with pytest.raises(StudyError, match="study.sigma_decay"):
+        study_options({"sigma_decay": 1.5})
+    with pytest.raises(StudyError, match="study.bogus"):
+        study_options({"bogus": 1})
+    with pytest.raises(StudyError, match="study.sigma_schedule"):
+        study_options({"sigma_schedule": "linear"})
+    assert set(STUDY_DEFAULTS) >= {"iterations", "initial_offset", "pretrain_omega"}
