@@ -126,7 +126,7 @@ class TrialRecord:
         }
 
 
-# -- small helpers ------------------------------------------------------------------------------
+# -- small utilities ----------------------------------------------------------------------------
 def _opt_float(v: Any, name: str) -> float | None:
     if v is None:
         return None
