@@ -125,7 +125,7 @@ class SimRig:
         self.sim.set_target(pos=target, vel=np.zeros(3))
         while True:
             self.sim.step(self.mocap_period)
-            t, pos, _ = self._mocap()
+            _, pos, _ = self._mocap()
             status = gate.update(self.sim.state.t, pos, self.sim.state.vel)
             if status.state == "PASS":
                 return self.sim.state.t - t0

@@ -1,5 +1,7 @@
 """The iteration-varying sigma_j schedule: fast early learning, lower converged noise level."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,7 @@ def test_schedule_learns_as_fast_and_converges_lower():
     opts = study_options({})
     sched = sigma_schedule(0.1, opts, 25)
     assert sched[0] == pytest.approx(0.1) and sched[-1] == pytest.approx(opts["sigma_final"], 1e-3)
-    assert all(a >= b for a, b in zip(sched, sched[1:], strict=False))
+    assert all(a >= b for a, b in itertools.pairwise(sched))
     const = np.mean([_campaign(0.1, seed=s) for s in range(3)], axis=0)
     varying = np.mean([_campaign(sched, seed=s) for s in range(3)], axis=0)
     assert varying[2] < 1.2 * const[2]  # early learning as fast
@@ -42,10 +44,10 @@ def test_schedule_learns_as_fast_and_converges_lower():
 
 def test_constant_schedule_and_option_checks():
     assert sigma_schedule(0.1, study_options({"sigma_schedule": "constant"}), 5) == 0.1
-    with pytest.raises(StudyError, match="study.sigma_decay"):
+    with pytest.raises(StudyError, match=r"study\.sigma_decay"):
         study_options({"sigma_decay": 1.5})
-    with pytest.raises(StudyError, match="study.bogus"):
+    with pytest.raises(StudyError, match=r"study\.bogus"):
         study_options({"bogus": 1})
-    with pytest.raises(StudyError, match="study.sigma_schedule"):
+    with pytest.raises(StudyError, match=r"study\.sigma_schedule"):
         study_options({"sigma_schedule": "linear"})
     assert set(STUDY_DEFAULTS) >= {"iterations", "initial_offset", "pretrain_omega"}
