@@ -78,3 +78,55 @@ def test_rk4_tracks_rotorpy_solve_ivp():
         state["wind"] = T_NED_ENU @ wind
     np.testing.assert_allclose(s[0:3], T_NED_ENU @ state["x"], atol=2e-4)
     np.testing.assert_allclose(s[3:6], T_NED_ENU @ state["v"], atol=5e-4)
+
+
+def test_frames_conversions():
+    q_north = np.array([1.0, 0.0, 0.0, 0.0])  # level, nose north
+    q_enu = q_ned_frd_to_enu_flu(q_north)
+    R = quat_to_dcm(q_enu)
+    np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)  # nose +y (N)
+    np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], atol=1e-12)  # FLU up = up
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = quat_from_rotvec(rng.normal(0, 1, 3))
+        back = q_enu_flu_to_ned_frd(q_ned_frd_to_enu_flu(q))
+        np.testing.assert_allclose(quat_to_dcm(back), quat_to_dcm(q), atol=1e-12)
+        v_frd = rng.normal(0, 1, 3)
+        np.testing.assert_allclose(
+            T_NED_ENU @ (quat_to_dcm(q) @ v_frd),
+            quat_to_dcm(q_ned_frd_to_enu_flu(q)) @ (np.diag([1.0, -1.0, -1.0]) @ v_frd),
+            atol=1e-12,
+        )
+
+
+def test_px4_mixer_normalization_for_quad_x():
+    from tools.sim.controller import px4_mixer
+
+    for preset in ("micro270", "sih"):
+        m = build_vehicle(preset)
+        mix = px4_mixer(m.rotor_pos, m.yaw_dir, m.k_m / m.k_eta)
+        np.testing.assert_allclose(np.abs(mix[:, 0:2]), np.sqrt(0.5), rtol=1e-9)
+        np.testing.assert_allclose(np.abs(mix[:, 2]), 1.0, rtol=1e-9)
+        np.testing.assert_allclose(mix[:, 3], 1.0, rtol=1e-9)
+        # positive roll torque (right side down, FRD +x) raises the left rotors (y < 0)
+        assert np.all((mix[:, 0] > 0) == (m.rotor_pos[:, 1] < 0))
+
+
+def test_sih_preset_is_rotorpys_px4_sihsim_quadx():
+    from rotorpy.vehicles.px4_sihsim_quadx_params import quad_params
+
+    back = build_vehicle("sih").to_rotorpy()
+    for key in ("mass", "Ixx", "Iyy", "Izz", "k_eta", "k_m", "tau_m", "rotor_speed_max"):
+        assert back[key] == pytest.approx(quad_params[key])
+    for k, v in quad_params["rotor_pos"].items():
+        np.testing.assert_allclose(back["rotor_pos"][k], v)
+    np.testing.assert_array_equal(back["rotor_directions"], quad_params["rotor_directions"])
+
+
+def test_micro270_matches_table_4_1():
+    m = build_vehicle("micro270")
+    assert m.mass == 0.270
+    span = np.ptp(m.rotor_pos[:, 0]) + 3 * 0.0254  # motor spacing + one propeller diameter
+    assert span == pytest.approx(0.20, abs=0.005)
+    assert 2.0 < 4 * m.thrust_max / (m.mass * 9.81) < 3.0  # thrust/weight of a 3S 3" micro
+    assert m.param_defaults["MPC_THR_HOVER"] == pytest.approx(m.hover_throttle, abs=0.005)
