@@ -282,7 +282,7 @@ def fitted_meta(fit: idf.TransferFunctionFit) -> dict[str, float | int | str]:
         "nrmse": round(fit.nrmse, 6),
         "vaf": round(fit.vaf, 4),
         "n_samples": fit.n_samples,
-        "dt": fit.dt,
+        "dt": round(fit.dt, 9),
     }
     info.update({k: round(v, 6) for k, v in fit.params.items()})
     return info
