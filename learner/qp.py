@@ -24,6 +24,7 @@ Decoupled per-axis models with diagonal weights separate into one QP per axis.
 
 from __future__ import annotations
 
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +32,7 @@ from typing import Any
 import clarabel
 import numpy as np
 from scipy import signal, sparse
+from scipy.sparse import linalg as splinalg
 
 from learner.checks import as_finite, broadcast_weight
 from learner.errors import LearnerError
@@ -363,6 +365,7 @@ class _AxisQP:
             P = P_U + sparse.csc_matrix(2.0 * (F.T @ (we2.reshape(N * ny)[:, None] * F)))
             A_dyn = sparse.csc_matrix((0, nU))
         self.P = sparse.triu(P, format="csc")
+        self.P_sym = sparse.csc_matrix(P)
         self.A_dyn = A_dyn
         self.n_dyn = A_dyn.shape[0]
         G = self.G
@@ -371,6 +374,8 @@ class _AxisQP:
         self.G_full = G
         self._solver: clarabel.DefaultSolver | None = None
         self._key: tuple = ()
+        self._kkt: tuple | None = None  # (equality structure, LU factor of the KKT matrix)
+        self._all_rows = np.arange(self.h.size)
 
     def solve(
         self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
@@ -396,32 +401,67 @@ class _AxisQP:
                 eq_rows.append(k * nu + i)
                 eq_b.append(val[i])
                 eq_labels.append(name)
-        b = np.concatenate([np.zeros(self.n_dyn), np.array(eq_b, dtype=float), self.h])
-        key = tuple(eq_rows)
+        b_eq = np.concatenate([np.zeros(self.n_dyn), np.array(eq_b, dtype=float)])
+        eq_key = tuple(eq_rows)
+        m = self.h.size
+        # First the equality-constrained optimum (one cached sparse LU solve): when it meets
+        # every inequality row it is the optimum of the full problem, and no interior-point
+        # solve is needed. Otherwise Clarabel solves the full problem. (Growing a working set of
+        # violated rows was tried: each extra Clarabel call costs about as much as the full one.)
+        x = self._solve_rows(q, b_eq, eq_rows, eq_key, np.zeros(0, dtype=int), eq_labels, axis_name)
+        if m and np.any(self.h - self.G @ x[:nU] < -1e-9 * np.maximum(1.0, np.abs(self.h))):
+            x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
+        U = x[:nU].reshape(N, nu).copy()
+        # equalities are met to solver tolerance; snap them exactly
+        for val, k in ((first, 0), (last, N - 1)):
+            fixed = np.isfinite(val)
+            U[k, fixed] = val[fixed]
+        self._check(U, first, last, axis_name)
+        return U
+
+    def _solve_rows(
+        self,
+        q: np.ndarray,
+        b_eq: np.ndarray,
+        eq_rows: list[int],
+        eq_key: tuple,
+        W: np.ndarray,
+        eq_labels: list[str],
+        axis_name: str,
+    ) -> np.ndarray:
+        """Minimiser with the equalities and the inequality rows ``W``; ``x`` ``(nz,)``."""
+        n_eq = self.n_dyn + len(eq_rows)
+        m = self.h.size
+        if W.size == 0:
+            x = self._solve_equality(q, b_eq, eq_rows, eq_key)
+            if x is not None:
+                return x
+        key = (eq_key, W.size)
+        b = np.concatenate([b_eq, self.h[W]])
         try:
             if self._solver is not None and self._key == key:
                 # same structure as last time: only q and b change, reuse the solver's setup
                 self._solver.update(q=q, b=b)
+                solver = self._solver
             else:
                 self._solver = None
-                E = sparse.csc_matrix(
-                    (
-                        np.ones(len(eq_rows)),
-                        (np.arange(len(eq_rows)), np.array(eq_rows, dtype=int)),
-                    ),
-                    shape=(len(eq_rows), self.nz),
+                A = sparse.vstack(
+                    [
+                        self.A_dyn,
+                        self._eq_matrix(eq_rows),
+                        self.G_full if W.size == m else self.G_full[W],
+                    ],
+                    format="csc",
                 )
-                A = sparse.vstack([self.A_dyn, E, self.G_full], format="csc")
                 cones = []
-                n_eq = self.n_dyn + len(eq_rows)
                 if n_eq:
                     cones.append(clarabel.ZeroConeT(n_eq))
-                if self.h.size:
-                    cones.append(clarabel.NonnegativeConeT(self.h.size))
+                if W.size:
+                    cones.append(clarabel.NonnegativeConeT(W.size))
                 solver = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings)
                 if solver.is_data_update_allowed():
                     self._solver, self._key = solver, key
-            sol = (self._solver or solver).solve()
+            sol = solver.solve()
         except Exception as exc:  # the binding raises on malformed data or internal errors
             self._solver = None
             raise LearnerError(f"QP solver failed on {axis_name}: {exc}") from exc
@@ -443,13 +483,38 @@ class _AxisQP:
         x = np.asarray(sol.x, dtype=float)
         if x.shape != (self.nz,) or not np.all(np.isfinite(x)):
             raise LearnerError(f"QP solver returned a non-finite input on {axis_name}")
-        U = x[:nU].reshape(N, nu).copy()
-        # equalities are met to solver tolerance; snap them exactly
-        for val, k in ((first, 0), (last, N - 1)):
-            m = np.isfinite(val)
-            U[k, m] = val[m]
-        self._check(U, first, last, axis_name)
-        return U
+        return x
+
+    def _eq_matrix(self, eq_rows: list[int]) -> sparse.csc_matrix:
+        n = len(eq_rows)
+        return sparse.csc_matrix(
+            (np.ones(n), (np.arange(n), np.array(eq_rows, dtype=int))), shape=(n, self.nz)
+        )
+
+    def _solve_equality(
+        self, q: np.ndarray, b_eq: np.ndarray, eq_rows: list[int], eq_key: tuple
+    ) -> np.ndarray | None:
+        """Equality-constrained minimiser from the sparse KKT system (LU factor cached), or
+        ``None`` when the KKT matrix is singular (e.g. no W_du and inputs the model ignores)."""
+        if self._kkt is None or self._kkt[0] != eq_key:
+            A = sparse.vstack([self.A_dyn, self._eq_matrix(eq_rows)], format="csc")
+            n_eq = A.shape[0]
+            K = sparse.bmat([[self.P_sym, A.T], [A, sparse.csc_matrix((n_eq, n_eq))]], format="csc")
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error")
+                    lu = splinalg.splu(K, permc_spec="MMD_AT_PLUS_A")
+            except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
+                lu = None
+            self._kkt = (eq_key, lu)
+        lu = self._kkt[1]
+        if lu is None:
+            return None
+        sol = lu.solve(np.concatenate([-q, b_eq]))
+        x = sol[: self.nz]
+        if not np.all(np.isfinite(sol)):
+            return None
+        return x
 
     def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
         """Reject a solution that violates a constraint by more than solver tolerance."""

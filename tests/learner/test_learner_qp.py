@@ -185,3 +185,18 @@ def test_bad_weights_and_constraints_raise_value_error_naming_them():
     qp = InputQP(model, Weights())
     with pytest.raises(ValueError, match="c"):
         qp.solve(np.full((20, 3), np.nan), np.zeros((20, 3)), np.zeros((20, 3)))
+
+
+def test_singular_equality_system_falls_back_to_the_interior_point_solver():
+    # no input weights and a delayed model: the last inputs move no output, the KKT matrix of
+    # the equality-only problem is singular; the minimum error is still found
+    N = 60
+    model = nominal_model(N, 1)
+    Yd, c = _problem(N)
+    Yd, c = Yd[:, :1], c[:, :1]
+    U = InputQP(model, Weights(e=1.0, du=0.0)).solve(c, Yd, Yd)
+    assert np.all(np.isfinite(U))
+    F = model.F
+    best = np.linalg.lstsq(F, -c[:, 0], rcond=None)[0]
+    cost = np.sum((F @ U[:, 0] + c[:, 0]) ** 2)
+    assert cost <= np.sum((F @ best + c[:, 0]) ** 2) + 1e-6
