@@ -406,13 +406,19 @@ class Campaign:
             raise CampaignError("not connected to the vehicle")
 
     # ------------------------------------------------------------------ the setpoint pump
-    def _setpoint_ok(self, pos: np.ndarray, vel: np.ndarray | None = None) -> str | None:
+    def _setpoint_ok(
+        self, pos: np.ndarray, vel: np.ndarray | None = None, ticks: int = 1
+    ) -> str | None:
+        """Why `pos` may not be sent (None: it may). `ticks` stream periods have passed since
+        the last setpoint (a pump that fell behind sends the sample due now, so the step bound,
+        a speed bound, scales with the time elapsed)."""
         from mission import setpoints
 
         gf = self.cfg.geofence
         try:
             setpoints.check_setpoint(
-                self._last_sent, pos, self.geofence, gf.margin, gf.max_step, vel=vel,
+                self._last_sent, pos, self.geofence, gf.margin, gf.max_step * max(1, ticks),
+                vel=vel,
                 max_speed=self.cfg.safety.max_speed,
             )  # fmt: skip
         except setpoints.SetpointError as exc:
@@ -425,6 +431,7 @@ class Campaign:
         period = 1.0 / self.cfg.trajectory.stream_rate
         nxt = loop.time()
         vehicle = self.vehicle
+        last_send = None
         while True:
             delay = nxt - loop.time()
             if delay > 0:
@@ -448,7 +455,8 @@ class Campaign:
                     else:
                         pos = prog.pos[k]
                         vel = prog.vel[k] if prog.vel is not None else None
-            why = None if pos is None else self._setpoint_ok(pos, vel)
+            ticks = 1 if last_send is None else max(1, round((now - last_send) / period))
+            why = None if pos is None else self._setpoint_ok(pos, vel, ticks)
             if why is not None:
                 if prog is not None:
                     prog.finish(f"setpoint refused: {why}")
@@ -460,6 +468,7 @@ class Campaign:
                     self._warn("link", str(exc))
                 self._last_sent = np.asarray(pos, dtype=float)
                 self._hold_pos = self._last_sent
+                last_send = now
                 if prog is not None and prog.record and not prog.done.done():
                     prog.sent_t.append(now)
                     prog.sent_pos.append(self._last_sent)
@@ -1011,6 +1020,22 @@ class Campaign:
         self._set_phase("killed", "motors killed")
         self.events.emit("failsafe", "kill: motors stopped", level="error")
 
+    def set_learner_params(self, values: dict[str, Any]) -> None:
+        """Change `[learner]` keys between trials (e.g. {"w_du": 0.2}): validated like the
+        configuration (ConfigError naming the key), the learner rebuilt with its state (D_hat,
+        P, j, last input) kept, and the change recorded as an event."""
+        from mission.config import config_to_toml, load_config
+
+        if self.busy:
+            raise CampaignError(f"busy: {self.busy}")
+        overrides = {f"learner.{k}": v for k, v in values.items()}
+        cfg = load_config(config_to_toml(self.cfg), overrides)
+        _, ilc = _build_learner(cfg, self.grid, None, model=self.model)
+        if int(getattr(self.ilc, "iteration", 0)) > 0:
+            ilc.load_state_dict(self.ilc.state_dict())
+        self.cfg, self.ilc = cfg, ilc
+        self.events.emit("learner", f"learner parameters changed: {values}", changes=values)
+
     def pause(self) -> None:
         """Stop auto-running after the current trial."""
         self.paused = True
@@ -1070,10 +1095,11 @@ class Campaign:
 # helpers
 
 
-def _build_learner(cfg, grid, model_text):
+def _build_learner(cfg, grid, model_text, model=None):
     from mission import learning
 
-    model = learning.build_model(cfg.model, grid, model_text=model_text)
+    if model is None:
+        model = learning.build_model(cfg.model, grid, model_text=model_text)
     ilc = learning.build_learner(cfg.learner, model, grid)
     return model, ilc
 

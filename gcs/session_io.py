@@ -4,8 +4,6 @@ the recording of an interrupted trial beside the trials, and the final table."""
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -104,31 +102,21 @@ def write_trial(
 
 
 def write_partial(session: Session, j: int, reason: str, arrays, trace, prog, gate_log) -> Path:
-    """Keep the recording of an interrupted (not completed) trial as
-    `<session>/interrupted_NNN.npz` (mocap t/pos/q, setpoints t/pos/vel, U, gate log), written
-    atomically; it is not a trial: `--resume` flies trial j again."""
-    out: dict[str, np.ndarray] = {"U": np.asarray(arrays["U"], dtype=float)}
-    if trace is not None and len(trace):
-        out.update(mocap_t=trace.t, mocap_pos=trace.pos, mocap_q=trace.q)
-    sp = _setpoints(prog)
-    if sp is not None:
-        out.update(setpoints_t=sp["t"], setpoints_pos=sp["pos"], setpoints_vel=sp["vel"])
-    if gate_log:
-        out["gate_t"] = np.asarray([row[0] for row in gate_log], dtype=float)
-        out["gate_distance"] = np.asarray([row[2] for row in gate_log], dtype=float)
-        out["gate_speed"] = np.asarray([row[3] for row in gate_log], dtype=float)
-    path = Path(session.path) / f"interrupted_{j:03d}.npz"
-    fd, tmp = tempfile.mkstemp(dir=session.path, prefix=".interrupted-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **out)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    session.log_event("partial", j=j, reason=reason, file=path.name)
+    """Keep the recording of an interrupted (not completed) trial beside the trials
+    (`Session.write_partial`: `interrupted_NNN/`); `--resume` flies trial j again."""
+    record = TrialRecord(
+        j=j,
+        status=f"aborted: {reason}",
+        t_u=np.asarray(arrays["t_u"], dtype=float),
+        t_y=np.asarray(arrays["t_y"], dtype=float),
+        U=np.asarray(arrays["U"], dtype=float),
+        y_desired=arrays.get("y_desired"),
+        mocap=trace if trace is not None and len(trace) else None,
+        setpoints=_setpoints(prog),
+        gate_log=_gate_rows(gate_log),
+    )
+    path = session.write_partial(record)
+    session.log_event("partial", j=j, reason=reason, folder=path.name)
     return path
 
 

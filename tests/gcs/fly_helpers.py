@@ -22,6 +22,8 @@ SHORT = {
     "learner.w_du": 0.1,
     "learner.first_equality": True,
     "geofence.max_step": 0.25,
+    # a shared, loaded test machine stalls the mock's mocap now and then for ~0.25 s
+    "mocap.max_age_s": 0.5,
 }
 
 
