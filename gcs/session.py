@@ -27,8 +27,10 @@ Layout (format version 1; every file readable with numpy / pandas / any TOML or 
 Atomicity: a trial is written into a hidden temporary folder, every file fsynced, then the
 folder is renamed to ``trial_NNN`` (and the parent fsynced); ``summary.json``/``summary.csv``
 are then replaced atomically (temp file, fsync, ``os.replace``). The trial folders are the
-truth: :meth:`Session.open` ignores (and removes) leftover temporary folders and rebuilds the
-summary from ``trial_*/trial.json`` if a crash hit between the rename and the summary update.
+truth: :meth:`Session.open` ignores leftover temporary folders and rebuilds the summary from
+``trial_*/trial.json`` if a crash hit between the rename and the summary update. Opening and
+reading never change the folder (a report may read a session while a campaign writes it); the
+first write after :meth:`Session.open` removes the leftovers and rewrites a stale summary.
 """
 
 from __future__ import annotations
@@ -278,6 +280,8 @@ class Session:
         self.meta = meta
         self._trials = trials
         self._final: dict[str, Any] | None = None
+        self._stale = False
+        self._repaired = True
         self.stage_hook: Callable[[str], None] | None = None
 
     # -- create / open ------------------------------------------------------------------------
@@ -354,8 +358,6 @@ class Session:
                 f"path: {path} uses session format {version}; this version reads formats up to"
                 f" {FORMAT_VERSION}: upgrade kilc-gcs to read it"
             )
-        for tmp in path.glob(".tmp_trial_*"):  # a crash mid-write: never a completed trial
-            shutil.rmtree(tmp, ignore_errors=True)
         trials = []
         for j, tdir in enumerate(cls._trial_dirs(path)):
             if _TRIAL_RE.match(tdir.name) is None or int(tdir.name[6:]) != j:
@@ -371,9 +373,23 @@ class Session:
         except (OSError, json.JSONDecodeError):
             summary = {}
         session._final = summary.get("final") if isinstance(summary, dict) else None
-        if not isinstance(summary, dict) or summary.get("trials") != trials:
-            session._write_summary()  # crashed between trial rename and summary update
+        # A crash between a trial's rename and the summary update leaves summary.json stale;
+        # a crash mid-write leaves a .tmp_trial_* folder. Reading never changes the folder
+        # (a report may run while a campaign writes); the first write repairs both.
+        session._stale = not isinstance(summary, dict) or summary.get("trials") != trials
+        session._repaired = False
         return session
+
+    def _repair(self) -> None:
+        """Before the first write of a reopened session: drop temp folders left by a crash
+        (never completed trials) and rewrite a stale summary."""
+        if self._repaired:
+            return
+        for tmp in self.path.glob(".tmp_trial_*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+        if self._stale:
+            self._write_summary()
+        self._repaired = True
 
     @staticmethod
     def _trial_dirs(path: Path) -> list[Path]:
@@ -494,7 +510,9 @@ class Session:
         return _read_jsonl(self.path / "events.jsonl")
 
     def summary(self) -> dict[str, Any]:
-        return json.loads((self.path / "summary.json").read_text())
+        """The content of ``summary.json`` as it is (or, after a crash left the file stale,
+        as it will be rewritten: built from the trial folders)."""
+        return self._summary_dict()
 
     def _check_j(self, j: int) -> None:
         if not 0 <= j < self.next_j:
@@ -524,6 +542,7 @@ class Session:
     def set_final(self, final: Mapping[str, Any]) -> None:
         """Store the campaign's final results under ``summary.json["final"]``."""
         self._final = _jsonable(dict(final))
+        self._repair()
         self._write_summary()
 
     def write_partial(self, record: TrialRecord) -> Path:
@@ -535,6 +554,7 @@ class Session:
         if not isinstance(record.status, str) or not _STATUS_RE.match(record.status):
             raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
         files = self._trial_files(record, record.summary())
+        self._repair()
         base = f"interrupted_{record.j:03d}"
         final = self.path / base
         for k in range(1, 1000):
@@ -574,6 +594,7 @@ class Session:
             raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
         row = record.summary()
         files = self._trial_files(record, row)
+        self._repair()
         final = self.trial_dir(record.j)
         self._write_folder(files, final, record.j)
         self._trials.append(row)
@@ -586,10 +607,18 @@ class Session:
         if self.stage_hook is not None:
             self.stage_hook(stage)
 
-    def _write_summary(self) -> None:
-        summary: dict[str, Any] = {"format_version": FORMAT_VERSION, "trials": self._trials}
+    def _summary_dict(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {
+            "format_version": FORMAT_VERSION,
+            "trials": [dict(t) for t in self._trials],
+        }
         if self._final is not None:
             summary["final"] = self._final
+        return summary
+
+    def _write_summary(self) -> None:
+        summary = self._summary_dict()
+        self._stale = False
         _atomic_write(self.path / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
         _atomic_write(self.path / "summary.csv", _summary_csv_bytes(self._trials))
 

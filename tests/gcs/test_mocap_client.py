@@ -213,6 +213,42 @@ async def test_listeners_on_loop_and_recording_lossless(publisher) -> None:
         assert len(seen) == n and len(trace) == n
 
 
+async def test_recording_lossless_while_the_event_loop_is_blocked(publisher) -> None:
+    endpoint, session = publisher
+    pub = session.declare_publisher(
+        "mocap/vehicle/pose", congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    async with MocapClient([endpoint], "mocap/vehicle/pose") as mc:
+        await publish_until(
+            pub, posestamped_cdr((0, 0, 0), (1, 0, 0, 0)), lambda: mc.latest is not None
+        )
+        seen: list[float] = []
+        mc.add_listener(lambda s: seen.append(s.pos[1]))
+        rec = mc.record()
+        n = 240
+        payloads = [posestamped_cdr((float(k), 0.0, 0.0), (1, 0, 0, 0)) for k in range(n)]
+
+        def stream() -> None:  # 240 Hz for 1 s from another thread
+            t0 = time.monotonic()
+            for k, p in enumerate(payloads):
+                pub.put(p)
+                time.sleep(max(0.0, t0 + (k + 1) / 240 - time.monotonic()))
+
+        th = threading.Thread(target=stream)
+        th.start()
+        time.sleep(1.2)  # the event loop is blocked (a slow step) for the whole stream
+        assert len(rec) >= n // 2  # recorded on the Zenoh thread meanwhile
+        assert seen == []  # listeners run on the loop: none yet
+        th.join()
+        deadline = time.monotonic() + 3.0
+        while len(seen) < n and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        trace = rec.stop()
+        assert len(trace) == n
+        np.testing.assert_array_equal(trace.pos[:, 1], np.arange(n, dtype=float))
+        assert seen == list(range(n))  # delivered late, in order, none lost
+
+
 async def test_unreachable_endpoint_and_timeout() -> None:
     port = free_port()
     mc = MocapClient([f"tcp/127.0.0.1:{port}"], "mocap/x", connect_timeout_s=0.5)

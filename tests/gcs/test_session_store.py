@@ -285,13 +285,17 @@ def test_killed_mid_write_leaves_completed_trials_intact(tmp_path, stage, expect
         assert list(path.glob(".tmp_trial_002_*")), "the kill did not land mid-write"
     else:  # renamed but summary.json not yet updated
         assert len(json.loads((path / "summary.json").read_text())["trials"]) == 2
+    before = sorted(p.name for p in path.iterdir())
     s = Session.open(path)
-    assert not list(path.glob(".tmp_trial_*"))
+    assert sorted(p.name for p in path.iterdir()) == before  # opening and reading change nothing
     assert [t["j"] for t in s.completed_trials()] == list(range(expect))
-    assert len(json.loads((path / "summary.json").read_text())["trials"]) == expect
-    with open(path / "summary.csv", newline="") as f:
-        assert [int(r["j"]) for r in csv.DictReader(f)] == list(range(expect))
+    assert [t["j"] for t in s.summary()["trials"]] == list(range(expect))
     for j in range(expect):  # every listed trial is complete and readable
         rec = s.load_trial(j)
         assert rec.Y is not None and len(rec.mocap["t"]) == 6 * len(rec.t_u)
-    s.write_trial(make_record(expect))  # and the campaign can continue
+    s.write_trial(make_record(expect))  # the campaign continues; the first write repairs
+    assert not list(path.glob(".tmp_trial_*"))
+    done = list(range(expect + 1))
+    assert [t["j"] for t in json.loads((path / "summary.json").read_text())["trials"]] == done
+    with open(path / "summary.csv", newline="") as f:
+        assert [int(r["j"]) for r in csv.DictReader(f)] == done
