@@ -1041,49 +1041,6 @@ class Campaign:
         self.paused = True
         self.events.emit("command", "pause after the current trial")
 
-    EDITABLE_LEARNER_KEYS = (
-        "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "u_abs", "du_dt", "d2u_dt2",
-    )  # fmt: skip
-    """`[learner]` keys that `edit_learner` may change between trials."""
-
-    async def edit_learner(self, changes: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
-        """Change `[learner]` parameters between trials, e.g. `{"sigma": 0.2, "w_du": 0.05}`.
-
-        Values are validated like the configuration file (`ConfigError` naming
-        `learner.<key>` and the allowed range); only `EDITABLE_LEARNER_KEYS` may change. The
-        learner is rebuilt with the new parameters and its state carried over (D_hat, P, the
-        iteration and the last measured input/output); the next input is kept. The change is
-        recorded as a `learner` event (in the session's events) with old and new values.
-        Refused with CampaignError while a command runs. Returns {key: (old, new)}."""
-        from mission import learning
-        from mission.config import ConfigError, config_to_toml, load_config
-
-        for key in changes:
-            if key not in self.EDITABLE_LEARNER_KEYS:
-                raise ConfigError(
-                    f"learner.{key}",
-                    "cannot change between trials (editable: "
-                    + ", ".join(self.EDITABLE_LEARNER_KEYS) + ")",
-                )  # fmt: skip
-        overrides = {f"learner.{k}": v for k, v in changes.items()}
-        cfg = load_config(config_to_toml(self.cfg), overrides)  # raises naming the key
-        async with self._busy("edit"):
-            ilc = learning.build_learner(cfg.learner, self.model, self.grid)
-            ilc.load_state_dict(dict(self.ilc.state_dict()))
-            old = self.cfg.learner
-            self.cfg, self.ilc = cfg, ilc
-        changed = {
-            k: (getattr(old, k), getattr(cfg.learner, k))
-            for k in changes
-            if getattr(old, k) != getattr(cfg.learner, k)
-        }
-        text = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changed.items()) or "no change"
-        self.events.emit(
-            "learner", f"learner parameters before trial {self.next_j}: {text}",
-            changes={k: [a, b] for k, (a, b) in changed.items()},
-        )  # fmt: skip
-        return changed
-
     # ------------------------------------------------------------------ the whole campaign
     async def run(self) -> list[TrialResult]:
         """Fly the remaining trials (taking off first), then land. Stops early on a stop
