@@ -1058,8 +1058,12 @@ class Campaign:
                     break
                 self._warn("campaign", f"campaign stopped: {exc}")
                 raise
-            if not result.ok and self.phase in ("landed", "pilot", "link-lost", "killed"):
-                break
+            if not result.ok and (
+                self.phase in ("landed", "land", "hold", "pilot", "link-lost", "killed")
+                or result.status.startswith(("aborted: mocap lost", "aborted: link lost"))
+                or not self.vehicle.status.in_air
+            ):
+                break  # after a failsafe the operator decides; never take off again on our own
             if self.land_between_trials and self.next_j < self.n_trials:
                 async with self._busy("land"):
                     await self._land("between trials")
