@@ -16,10 +16,20 @@ d2u_dt2 dt^2`` (k = 0..N-3); equalities ``u(0) = first``, ``u(N-1) = last``. The
 backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}`` rows of 2.81)
 repeat forward-difference rows already present, so they are not added twice.
 
-Formulations: ``"sparse"`` (needs a state space) keeps the model states ``x(1..N)`` as decision
-variables with ``x(k+1) = A(k) x(k) + B(k) u(k)`` as equality rows, so the KKT system is banded and
-the cost grows about linearly in N; ``"dense"`` uses the dense lifted ``F`` (Markov models).
+Formulations: ``"sparse"`` (needs a state space) keeps model variables beside U with the model
+as equality rows - the output samples and the difference equation for low-order SISO axes, the
+states ``x(1..N)`` with ``x(k+1) = A(k) x(k) + B(k) u(k)`` otherwise - so the KKT system is banded
+and the cost grows about linearly in N; ``"dense"`` uses the dense lifted ``F`` (Markov models).
 Decoupled per-axis models with diagonal weights separate into one QP per axis.
+
+Solution: the equality-constrained optimum comes first from a sparse LU factorisation of its KKT
+matrix (cached across iterations); when it meets every bound it is the constrained optimum too.
+Otherwise Clarabel solves the whole QP (its setup is reused while the structure is unchanged).
+The result is checked against every constraint and never returned non-finite.
+
+Feasibility: these constraint sets are feasible exactly when ``first`` and ``last`` lie inside
+``u_abs`` and ``|last - first| <= (N - 1) du_dt dt`` (the straight line between them then meets
+every bound), so those checks run before solving and name the constraint that fails.
 """
 
 from __future__ import annotations

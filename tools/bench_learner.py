@@ -24,6 +24,7 @@ Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--repeats 5] [--
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -174,7 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     print("one K-ILC update, 3 axes, |u|, du/dt, d2u/dt2 bounds; times are medians [ms]")
-    print(f"repeats={args.repeats} threads={args.threads}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"repeats={args.repeats} threads={args.threads} cpus={os.cpu_count()} "
+        f"load average (1 min) at start={load:.1f}"
+    )
     summary: dict[str, dict[int, float]] = {}
     for cname in args.constraints:
         cons = CONSTRAINTS[cname]

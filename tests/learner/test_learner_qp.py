@@ -45,6 +45,25 @@ def test_unconstrained_matches_closed_form_with_per_sample_weights_squared():
     np.testing.assert_allclose(U, ref, atol=1e-7)
 
 
+def test_equality_constraints_only_match_the_kkt_closed_form():
+    N = 80
+    model = nominal_model(N)
+    Yd, c = _problem(N)
+    cons = InputConstraints(first="keep", last=[0.1, np.nan, -0.2])
+    U = InputQP(model, Weights(e=1.0, du=0.6), cons).solve(c, Yd, Yd)
+    F = model.F
+    n = 3 * N
+    H = F.T @ F + 0.36 * np.eye(n)
+    g = -F.T @ c.reshape(-1) + 0.36 * Yd.reshape(-1)
+    rows = [0, 1, 2, (N - 1) * 3 + 0, (N - 1) * 3 + 2]
+    vals = [Yd[0, 0], Yd[0, 1], Yd[0, 2], 0.1, -0.2]
+    E = np.zeros((len(rows), n))
+    E[np.arange(len(rows)), rows] = 1.0
+    K = np.block([[H, E.T], [E, np.zeros((len(rows), len(rows)))]])
+    ref = np.linalg.solve(K, np.concatenate([g, vals]))[:n].reshape(N, 3)
+    np.testing.assert_allclose(U, ref, atol=1e-9)
+
+
 def test_w_v_pulls_to_u_nom_and_w_u_pulls_to_zero():
     # guards the fix of eq. 2.65: the V term uses W_v (the reference wrote W_u there)
     N = 60
