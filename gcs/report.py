@@ -250,6 +250,7 @@ def figure_learning_curve(rows: Sequence[dict], name: str) -> Figure:
     ax1.set_ylabel("e_pos [m]")
     ax2.set_ylabel("e_pos_j / e_pos_0 [%]")
     for ax in (ax1, ax2):
+        ax.set_ylim(bottom=0.0)
         ax.set_xlabel("iteration j")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)

@@ -24,6 +24,10 @@ SHORT = [
     "trajectory.omega=1.2",
     "trajectory.spline_time=1.5",
     "mocap.max_age_s=0.5",  # the test machine is shared and busy
+    # learner settings of the flight tests, so the recorded trials learn
+    "learner.w_du=0.1",
+    "learner.first_equality=true",
+    "geofence.max_step=0.25",
 ]
 
 
