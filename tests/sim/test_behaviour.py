@@ -10,7 +10,7 @@ from tools.sim.frames import quat_conj, quat_mul
 
 NOISY = {
     "wind": {"steady": [0.5, 0.0, 0.0], "dryden_sigma": [0.3, 0.3, 0.1]},
-    "noise": {"pos_std": 0.002, "vel_std": 0.01, "gyro_std": 0.001},
+    "noise": {"pos_std": 0.002, "vel_std": 0.01, "gyro_std": 0.001, "motor_std": 10.0},
 }
 
 

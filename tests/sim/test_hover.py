@@ -29,3 +29,17 @@ def test_disarmed_vehicle_sits_on_ground():
     assert st.on_ground and not st.armed
     assert st.pos[2] == 0.0
     assert np.all(st.rotor_speeds == 0.0)
+
+
+def test_hover_with_non_repetitive_disturbances_stays_close():
+    cfg = {
+        "wind": {"steady": [1.0, -0.5, 0.0], "dryden_sigma": [0.3, 0.3, 0.1]},
+        "noise": {"pos_std": 0.001, "vel_std": 0.01, "gyro_std": 0.002, "motor_std": 20.0},
+    }
+    sim = Simulator(SimConfig.from_dict(cfg), seed=5)
+    sim.arm()
+    target = np.array([0.0, 0.0, -1.5])
+    sim.set_target(pos=target)
+    sim.step(10.0)
+    errs = [np.linalg.norm(sim.step(0.1).pos - target) for _ in range(100)]
+    assert 0.002 < np.mean(errs) < 0.15  # it moves, but it holds its point

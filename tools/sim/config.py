@@ -26,6 +26,7 @@ dryden_airspeed = 1.0
 pos_std = 0.0              # m
 vel_std = 0.0              # m/s
 gyro_std = 0.0             # rad/s
+motor_std = 0.0            # rad/s added to each rotor speed every step (rotorpy motor noise)
 
 [latency]
 setpoint = 0.0             # s between set_target and the controller using it (repetitive)
@@ -100,6 +101,7 @@ class NoiseConfig:
     pos_std: float = 0.0
     vel_std: float = 0.0
     gyro_std: float = 0.0
+    motor_std: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,7 @@ class SimConfig:
         return cls(
             vehicle=_vehicle(d.get("vehicle", {})),
             wind=_wind(d.get("wind", {})),
-            noise=_simple(NoiseConfig, "noise", d.get("noise", {}), lo=0.0, hi=10.0),
+            noise=_simple(NoiseConfig, "noise", d.get("noise", {}), lo=0.0, hi=1000.0),
             latency=_simple(LatencyConfig, "latency", d.get("latency", {}), lo=0.0, hi=2.0),
             mocap=_simple(MocapConfig, "mocap", d.get("mocap", {}), lo=0.0, hi=10.0),
             controller=_controller(d.get("controller", {})),

@@ -293,10 +293,6 @@ class Simulator:
             self._tick_once()
         return self.state
 
-    def run(self, duration: float) -> VehicleState:
-        """Alias of step(duration)."""
-        return self.step(duration)
-
     def _make_estimate(self) -> Estimate:
         s = self.s
         nc = self.cfg.noise
@@ -341,6 +337,12 @@ class Simulator:
             s_new = self.dynamics.rk4(s, self._w_cmd, wind, dt)
         else:
             s_new = s.copy()  # resting on the ground with motors stopped
+        if self.cfg.noise.motor_std > 0 and self.armed:
+            s_new[13:] = np.clip(
+                s_new[13:] + self.rng_est.normal(0.0, self.cfg.noise.motor_std, md.n_rotors),
+                md.w_min,
+                md.w_max,
+            )
         self.on_ground = self.dynamics.ground_contact(s_new)
         self.s = s_new
         self._acc = (s_new[3:6] - v0) / dt

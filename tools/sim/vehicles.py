@@ -12,13 +12,13 @@ The "micro270" derivation (reference Table 4.1: 270 g, 20 x 20 x 4 cm, 3S 950 mA
 - Inertia: lumped masses, see `_micro270_inertia` (motors + propellers 4 x 11 g at the rotor
   positions, battery 78 g as a 70 x 35 x 22 mm box, FC + companion + ESC 55 g as a
   45 x 45 x 20 mm box, frame the remaining 93 g as a 124 x 124 x 4 mm plate), giving
-  Ixx ~ 3.6e-4, Iyy ~ 4.1e-4, Izz ~ 6.9e-4 kg m^2.
+  Ixx = 3.1e-4, Iyy = 3.3e-4, Izz = 6.3e-4 kg m^2.
 - Rotor: static thrust and power coefficients of a 3 x 4 in three-blade propeller
   C_T = 0.17, C_P = 0.11 (rev/s convention); k_eta = C_T rho D^4 / (2 pi)^2 = 1.78e-7 N/(rad/s)^2,
   k_m = C_P rho D^5 / (2 pi)^3 = 1.40e-9 N m/(rad/s)^2 (k_m/k_eta = 7.9 mm).
 - Motor: KV3250 on 3S (11.1 V) is 36 000 rpm unloaded; about 78 % under this propeller load,
-  28 000 rpm = 2930 rad/s at full throttle: 1.53 N per rotor, thrust/weight 2.3, hover
-  throttle 0.43. Time constant 30 ms (small brushless motor + ESC).
+  28 100 rpm = 2947 rad/s at full throttle: 1.54 N (157 g) per rotor, thrust/weight 2.3, hover
+  throttle 0.43 (rotor speed 1930 rad/s). Time constant 30 ms (small brushless motor + ESC).
 - Drag: frame drag 0.5 rho C_d A with C_d = 1.0 on 200 x 40 mm side area (c_Dx = c_Dy = 4.9e-3)
   and C_d = 1.2 on 120 cm^2 top area (c_Dz = 8.8e-3) N/(m/s)^2; rotor drag (H force) and induced
   inflow scaled from the Crazyflie's identified values (rotorpy crazyflie_params) by D^3:
