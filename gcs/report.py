@@ -212,10 +212,13 @@ def _shade_window(ax, t: np.ndarray, window: np.ndarray) -> None:
         ax.axvspan(t[idx[0]], t[idx[-1]], color="#fff2b3", alpha=0.6, lw=0, zorder=0)
 
 
-def figure_axis(data: ReportData, axis: int) -> Figure:
-    """Input, output and desired position over time on NED axis ``axis`` for shown trials."""
+def figure_axis(data: ReportData, axis: int) -> Figure | None:
+    """Input, output and desired position over time on NED axis ``axis`` for shown trials
+    (None when no trial recorded a path)."""
     col = data.axes.index(axis)
     shown = _shown_trials([tr for tr in data.trials if tr.has_path])
+    if not shown:
+        return None
     fig = Figure(figsize=(10, 2.1 * len(shown) + 0.6), layout="constrained")
     axs = fig.subplots(len(shown), 1, sharex=True, squeeze=False)[:, 0]
     for ax, tr in zip(axs, shown, strict=True):

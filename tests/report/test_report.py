@@ -146,6 +146,15 @@ def test_report_with_an_aborted_trial(tmp_path: Path) -> None:
     assert "aborted: mocap lost" in (tmp_path / "out" / "report.md").read_text()
 
 
+def test_report_of_a_session_whose_only_trial_aborted(tmp_path: Path) -> None:
+    path, _ = _synthetic(tmp_path, statuses=("aborted: mocap lost",))
+    assert gr.run_report(_args(path, tmp_path / "out")) == 0
+    _check_files(tmp_path / "out", figures=("paths_ne", "learning_curve"))
+    assert not (tmp_path / "out" / "axis_n.png").exists()
+    rows = _read_csv(tmp_path / "out" / "learning.csv")
+    assert [r["status"] for r in rows] == ["aborted: mocap lost"] * 2
+
+
 def test_report_rebuilds_the_desired_path_from_the_config(tmp_path: Path) -> None:
     path, grid = _synthetic(tmp_path, statuses=("ok", "ok"), store_desired=False)
     data = gr.load_session(path)
