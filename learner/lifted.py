@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 from learner.checks import as_finite, as_signal
 
@@ -105,18 +105,29 @@ class LiftedModel:
 
     @classmethod
     def from_transfer_functions(
-        cls, tfs: Sequence[tuple[Any, Any, float]], dt: float, n_samples: int
+        cls,
+        tfs: Sequence[tuple[Any, Any, float]],
+        dt: float,
+        n_samples: int,
+        fractional_delay: str = "round",
     ) -> LiftedModel:
         """Decoupled MIMO model from one continuous SISO transfer function per axis.
 
         ``tfs[i] = (num, den, delay_s)``: polynomial coefficients in s (highest power first) of
         the strictly proper closed loop ``u_i -> y_i`` and its input delay [s]. Each is discretised
-        with a zero-order hold (``scipy.signal.cont2discrete``) at ``dt`` [s]. The delay is
-        applied as ``round(delay_s / dt)`` whole samples (extra states holding past inputs); a
-        fractional remainder is rounded to the nearest sample (error <= dt / 2), not approximated
-        by a Pade or Thiran filter, so the model stays a plain shift register. The rounded delays
-        are in :attr:`delays`.
+        with a zero-order hold (``scipy.signal.cont2discrete``) at ``dt`` [s]; the delay becomes
+        whole samples of input held in extra states (a shift register).
+
+        ``fractional_delay``: ``"round"`` (default) applies ``round(delay_s / dt)`` samples, so a
+        fractional remainder is rounded to the nearest sample (timing error <= dt / 2; no Pade or
+        Thiran filter); ``"exact"`` keeps it exactly: the ZOH of a delayed input splits over two
+        consecutive input samples (modified z-transform, ``x(k+1) = Phi x + G0 u(k-d+1) +
+        G1 u(k-d)``). :attr:`delays` holds the whole-sample delays (``ceil`` for ``"exact"``).
         """
+        if fractional_delay not in ("round", "exact"):
+            raise ValueError(
+                f"fractional_delay: expected 'round' or 'exact', got {fractional_delay!r}"
+            )
         N = _check_n(n_samples)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be > 0, got {dt}")
@@ -141,9 +152,14 @@ class LiftedModel:
             if num.size >= den.size:
                 raise ValueError(f"tfs[{i}]: transfer function must be strictly proper")
             Ac, Bc, Cc, Dc = signal.tf2ss(num, den)
-            Ad, Bd, Cd, _, _ = signal.cont2discrete((Ac, Bc, Cc, Dc), dt, method="zoh")
-            d = round(delay_s / dt)
-            Ad, Bd, Cd = _add_input_delay(Ad, Bd, Cd, d)
+            steps = delay_s / dt
+            if fractional_delay == "exact" and abs(steps - round(steps)) > 1e-9:
+                d = int(np.ceil(steps))
+                Ad, Bd, Cd = _exact_delay_zoh(Ac, Bc, Cc, dt, delay_s, d)
+            else:
+                d = round(steps)
+                Ad, Bd, Cd, _, _ = signal.cont2discrete((Ac, Bc, Cc, Dc), dt, method="zoh")
+                Ad, Bd, Cd = _add_input_delay(Ad, Bd, Cd, d)
             blocks.append(cls(n_samples=N, nu=1, ny=1, dt=dt, A=Ad, B=Bd, C=Cd))
             delays.append(d)
         return cls(n_samples=N, nu=len(blocks), ny=len(blocks), dt=dt, blocks=blocks, delays=delays)
@@ -361,5 +377,40 @@ def _add_input_delay(
         Aa[n + i, n + i - 1] = 1.0  # shift register
     Ba = np.zeros((n + d, 1))
     Ba[n, 0] = 1.0  # newest stored input u(k)
+    Ca = np.hstack([C, np.zeros((C.shape[0], d))])
+    return Aa, Ba, Ca
+
+
+def _exact_delay_zoh(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, h: float, tau: float, d: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH of ``x' = A x + B u(t - tau)`` with ``(d-1) h < tau < d h`` (Astrom & Wittenmark):
+    ``x(k+1) = Phi x(k) + G0 u(k-d+1) + G1 u(k-d)`` with ``t' = tau - (d-1) h``,
+    ``G0 = int_0^{h-t'} e^{As} ds B``, ``G1 = e^{A(h-t')} int_0^{t'} e^{As} ds B``; the past
+    inputs ``u(k-1) .. u(k-d)`` are extra states."""
+    n = A.shape[0]
+
+    def phi_gamma(t: float) -> tuple[np.ndarray, np.ndarray]:
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n], M[:n, n:] = A * t, B * t
+        E = linalg.expm(M)
+        return E[:n, :n], E[:n, n:]
+
+    t_frac = tau - (d - 1) * h
+    Phi, _ = phi_gamma(h)
+    Phi_a, G0 = phi_gamma(h - t_frac)
+    _, Gt = phi_gamma(t_frac)
+    G1 = Phi_a @ Gt
+    Aa = np.zeros((n + d, n + d))
+    Aa[:n, :n] = Phi
+    Aa[:n, n + d - 1] = G1[:, 0]  # u(k-d), the oldest stored input
+    Ba = np.zeros((n + d, 1))
+    Ba[n, 0] = 1.0  # store u(k)
+    if d >= 2:
+        Aa[:n, n + d - 2] += G0[:, 0]  # u(k-d+1) is stored too
+    else:
+        Ba[:n, 0] = G0[:, 0]  # d = 1: u(k-d+1) = u(k) acts directly
+    for i in range(1, d):
+        Aa[n + i, n + i - 1] = 1.0
     Ca = np.hstack([C, np.zeros((C.shape[0], d))])
     return Aa, Ba, Ca

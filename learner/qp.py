@@ -517,14 +517,18 @@ class _AxisQP:
             except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
                 lu = None
             self._kkt = (eq_key, lu)
+            self._kkt_matrix = K
         lu = self._kkt[1]
         if lu is None:
             return None
-        sol = lu.solve(np.concatenate([-q, b_eq]))
-        x = sol[: self.nz]
+        rhs = np.concatenate([-q, b_eq])
+        sol = lu.solve(rhs)
         if not np.all(np.isfinite(sol)):
             return None
-        return x
+        # a near-singular factor gives a poor solution: then let the interior-point solver work
+        if np.max(np.abs(self._kkt_matrix @ sol - rhs)) > 1e-8 * max(1.0, np.max(np.abs(rhs))):
+            return None
+        return sol[: self.nz]
 
     def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
         """Reject a solution that violates a constraint by more than solver tolerance."""

@@ -125,3 +125,23 @@ def test_bad_arguments_raise_value_error_naming_them():
         m.free_response(np.zeros(2))
     with pytest.raises(ValueError, match="x0"):
         LiftedModel.from_markov(m.markov).free_response(np.zeros(m.nx))
+
+
+@pytest.mark.parametrize("delay", [0.03, 0.07, 0.12])
+def test_exact_fractional_delay_matches_a_fine_continuous_simulation(delay):
+    N, fine = 100, 200  # the delay is a whole number of fine steps
+    u = np.random.default_rng(4).normal(size=N)
+    t_fine = np.arange(N * fine) * DT / fine
+    shift = round(delay / (DT / fine))
+    u_fine = np.concatenate([np.zeros(shift), np.repeat(u, fine)[:-shift]])
+    _, y_fine, _ = signal.lsim(([1.71], [1, 1.8, 1.71]), u_fine, t_fine, interp=False)
+    ref = y_fine[fine::fine][: N - 1]  # y(1..N-1) at the sample instants
+    exact = LiftedModel.from_transfer_functions(
+        [([1.71], [1, 1.8, 1.71], delay)], dt=DT, n_samples=N, fractional_delay="exact"
+    )
+    rounded = LiftedModel.from_transfer_functions(
+        [([1.71], [1, 1.8, 1.71], delay)], dt=DT, n_samples=N
+    )
+    np.testing.assert_allclose(exact.predict(u[:, None])[:-1, 0], ref, atol=1e-9)
+    assert np.max(np.abs(rounded.predict(u[:, None])[:-1, 0] - ref)) > 1e-3
+    assert exact.delays == [int(np.ceil(delay / DT))]

@@ -219,3 +219,15 @@ def test_singular_equality_system_falls_back_to_the_interior_point_solver():
     best = np.linalg.lstsq(F, -c[:, 0], rcond=None)[0]
     cost = np.sum((F @ U[:, 0] + c[:, 0]) ** 2)
     assert cost <= np.sum((F @ best + c[:, 0]) ** 2) + 1e-6
+
+
+def test_sparse_and_dense_agree_for_an_exact_fractional_delay_model():
+    N = 90
+    model = LiftedModel.from_transfer_functions(
+        [([1.71], [1, 1.8, 1.71], 0.07)] * 2, dt=DT, n_samples=N, fractional_delay="exact"
+    )
+    Yd, c = _problem(N)
+    Yd, c = Yd[:, :2], c[:, :2]
+    Us = InputQP(model, Weights(), formulation="sparse").solve(c, Yd, Yd)
+    Ud = InputQP(model, Weights(), formulation="dense").solve(c, Yd, Yd)
+    np.testing.assert_allclose(Us, Ud, atol=1e-8)
