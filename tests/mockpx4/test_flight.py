@@ -47,8 +47,12 @@ async def test_takeoff_offboard_figure_eight_land(tmp_path):
             await v.wait_mode(FlightMode.HOLD, timeout=15)
             p = await v.position()
             assert p[2] == pytest.approx(-1.5, abs=0.15)
-            landed = await v.telemetry.landed_state()
-            assert landed == LandedState.IN_AIR
+            await v.wait_for(
+                v.telemetry.subscribe_landed_state,
+                lambda s: s == LandedState.IN_AIR,
+                2,
+                "landed state IN_AIR",
+            )
 
             hover = np.array([0.0, 0.0, -1.5])
             await v.offboard.set_position_velocity_ned(

@@ -53,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)"
     )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="run under SCHED_FIFO priority 10 when permitted (falls back to normal priority)",
+    )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -86,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FaultError) as exc:
         print(f"mockpx4: error: {exc}", file=sys.stderr)
         return 2
+    if args.realtime:
+        MockVehicle.set_realtime()
     vehicle = MockVehicle(opts)
     try:
         ready = vehicle.open()

@@ -85,8 +85,8 @@ class MavlinkLink:
         self.sock.close()
 
     def send(self, msg) -> None:
-        """Pack and send one message to the current remote (dropped during an outage)."""
-        if self.outage:
+        """Pack and send one message to the current remote (dropped during an outage or None)."""
+        if self.outage or msg is None:
             return
         with self._send_lock:
             try:

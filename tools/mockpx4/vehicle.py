@@ -9,12 +9,16 @@ due first, then drains the queues and steps the physics up to the wall clock.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
+import os
 import queue
+import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +44,7 @@ from .telemetry import (
     DEFAULT_RATES,
     EXTENDED_SYS_STATE,
     HOME_POSITION,
+    LOCAL_POSITION_NED,
     Battery,
     Scheduler,
 )
@@ -117,6 +122,8 @@ class MockVehicle:
         self.est_vel = np.zeros(3)
         self.est_valid = False
         self.mocap_sent = 0
+        self.mocap_lateness: deque[float] = deque(maxlen=100_000)  # send - deadline [s]
+        self.lpn_lateness: deque[float] = deque(maxlen=100_000)
         self.overruns = 0
         self._warned: set[str] = set()
         self._session: zenoh.Session | None = None
@@ -182,8 +189,19 @@ class MockVehicle:
             f"key={self.opts.mocap_key}"
         )
 
+    def lateness_ms(self) -> dict[str, tuple[float, float]]:
+        """(p50, p99) of send time minus deadline [ms] for mocap and LOCAL_POSITION_NED."""
+        out = {}
+        for name, d in (("mocap", self.mocap_lateness), ("LOCAL_POSITION_NED", self.lpn_lateness)):
+            if d:
+                arr = np.array(d) * 1e3
+                out[name] = (float(np.percentile(arr, 50)), float(np.percentile(arr, 99)))
+        return out
+
     def close(self) -> None:
         """Release the socket and the Zenoh session."""
+        for name, (p50, p99) in self.lateness_ms().items():
+            log.info("%s send lateness: p50 %.3f ms, p99 %.3f ms", name, p50, p99)
         self.link.close()
         for ent in (self._sub, self._pub):
             try:
@@ -205,34 +223,61 @@ class MockVehicle:
         )
 
     # --- the loop --------------------------------------------------------------------------
+    @staticmethod
+    def set_realtime(priority: int = 10) -> bool:
+        """SCHED_FIFO for the calling thread and the threads it starts later (call before
+        ``open``, so that the receive threads share the priority and cannot hold the GIL
+        while preempted); False when not permitted."""
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (AttributeError, OSError) as exc:
+            log.info("realtime: SCHED_FIFO not permitted (%s): normal priority", exc)
+            return False
+        log.info("realtime: SCHED_FIFO priority %d", priority)
+        return True
+
     def run(self) -> None:
         """The real-time loop; returns when ``self.stop`` is set."""
         dt = self.dt
+        # Long-lived objects (numpy, rosbags, pymavlink tables) out of the collector's way, so
+        # a full collection cannot stall the loop for milliseconds.
+        gc.collect()
+        gc.freeze()
+        # A thread waiting for the GIL forces a hand-over after this long (default 5 ms).
+        sys.setswitchinterval(0.0005)
         mocap_dt = 1.0 / self.opts.mocap_rate if self.opts.mocap_rate > 0 else math.inf
         next_phys = time.monotonic()
         next_mocap = next_phys
-        self._physics(next_phys)
         while not self.stop.is_set():
-            nxt = min(next_phys, next_mocap, self.sched.next_deadline())
+            next_send = min(next_mocap, self.sched.next_deadline())
             now = time.monotonic()
-            if nxt > now:
-                time.sleep(nxt - now)
+            if min(next_phys, next_send) > now:
+                time.sleep(min(next_phys, next_send) - now)
                 now = time.monotonic()
             if next_mocap <= now:
                 self._publish_mocap()
+                self.mocap_lateness.append(time.monotonic() - next_mocap)
                 next_mocap += mocap_dt
                 if next_mocap <= now:
                     next_mocap = now + mocap_dt
             for stream in self.sched.due(now):
+                deadline = stream.next - stream.interval
                 self.link.send(stream.build())
+                if stream.msg_id == LOCAL_POSITION_NED:
+                    self.lpn_lateness.append(time.monotonic() - deadline)
             if next_phys <= now:
-                self._physics(now)
-                next_phys += dt
-                if next_phys <= now:
+                behind = self._physics(now, min(next_mocap, self.sched.next_deadline()))
+                next_phys = now if behind else next_phys + dt
+                if next_phys <= now and not behind:
                     next_phys = now + dt
 
-    def _physics(self, now: float) -> None:
-        """Handle inputs, then step the simulator to the wall clock and run the commander."""
+    def _physics(self, now: float, next_send: float) -> bool:
+        """Handle inputs, then step the simulator towards the wall clock and run the commander.
+
+        Steps at least one tick, and more (catching up after a stall) only while they end
+        before ``next_send``, so that catching up never delays a telemetry or mocap deadline.
+        Returns True while the simulation is still behind the wall clock.
+        """
         t_wall = now - self.t0 - self.t_sim_offset
         self._faults_tick(self.t)
         self._drain_inputs()
@@ -243,8 +288,16 @@ class MockVehicle:
             self._warn_once("overrun", "physics %.3f s behind the wall clock: skipping", behind)
             self.t_sim_offset += (n - 1) * self.dt
             n = 1
-        for _ in range(n):
+        done = 0
+        tick_cost = 0.0
+        while done < n:
+            t_start = time.monotonic()
+            if done and t_start + tick_cost > next_send:
+                return True
             self._step_once()
+            tick_cost = time.monotonic() - t_start
+            done += 1
+        return False
 
     def _step_once(self) -> None:
         sim = self.sim
@@ -621,6 +674,10 @@ class MockVehicle:
         )
 
     def _local_position_ned(self):
+        """LOCAL_POSITION_NED of the estimate, None while it is invalid (as PX4: no message
+        without a valid local position; MAVSDK infers local position health from it)."""
+        if not self.est_valid:
+            return None
         p, v = self.est_pos, self.est_vel
         return self.link.mav.local_position_ned_encode(
             self.boot_ms(),
