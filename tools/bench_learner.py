@@ -8,12 +8,14 @@ Kalman parameters and constraints (|u| <= 4 m, |du/dt| <= 25 m/s, |d2u/dt2| <= 2
 a tight-constraint variant in which the bounds bind.
 
 Timed, in one process and on the same data:
-- ``sparse``: ``KalmanILC.update`` with the sparse QP; ``cold`` = a fresh learner (includes the
-  solver setup), ``warm`` = a later update of the same learner (the solver structure is reused);
+- ``sparse``: ``KalmanILC.update`` with the sparse QP; ``cold`` = the first update of a fresh
+  learner (built outside the timing; the update factorises / sets up its solvers), ``warm`` = a
+  later update of the same learner (factorisation and solver setup reused), on the same data;
 - ``dense``: the same update with the dense lifted formulation (capped by ``--dense-max``);
 - ``slsqp``: the same QP (the identical cost and constraint rows) solved by
-  ``scipy.optimize.minimize(method="SLSQP")``, the fmincon-like baseline (capped by
-  ``--slsqp-max``).
+  ``scipy.optimize.minimize(method="SLSQP")``, the fmincon-like baseline (one run, capped by
+  ``--slsqp-max``; 300 for the Table 3.1 set, 100 for the tight one, which SLSQP solves far
+  slower). ``|dU|`` columns: largest difference of the dense / SLSQP input from the sparse one.
 
 Prints medians [ms], ratios to the sparse cold update, the growth exponent of the sparse update
 time in N (least-squares slope of log t against log N) and the targets of issue 2.
