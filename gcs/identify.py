@@ -26,7 +26,6 @@ import argparse
 import asyncio
 import contextlib
 import itertools
-import json
 import signal
 import sys
 from collections.abc import Sequence
@@ -153,25 +152,33 @@ def load_ulog(
 
 
 def load_session(path: Path) -> list[Experiment]:
-    """Experiments from a ``gcs fly`` session folder: every completed trial, NED metres."""
+    """Experiments from a ``gcs fly`` session folder: every trial with setpoints and mocap (the
+    trial starts at rest at the gate), NED metres."""
     from gcs import session as gs
 
     try:
-        sess = gs.Session.open(path)
+        records = gs.Session.open(path).trials()
     except Exception as exc:
         raise IdentifyError(f"{path}: cannot open the session ({exc})") from exc
     out = []
-    for trial in sess.completed_trials():
-        sp_t, sp_pos = _trial_array(trial, "setpoints_t", "setpoints_pos")
-        mo_t, mo_pos = _trial_array(trial, "mocap_t", "mocap_pos")
-        if sp_t.size < 2 or mo_t.size < 10:
+    for rec in records:
+        sp, mo = rec.setpoints, rec.mocap
+        if not sp or not mo or len(sp["t"]) < 2 or len(mo["t"]) < 10:
             continue
+        sp_t, sp_pos = np.asarray(sp["t"], float), np.asarray(sp["pos"], float)
+        mo_t, mo_pos = np.asarray(mo["t"], float), np.asarray(mo["pos"], float)
+        order = np.argsort(mo_t, kind="stable")
+        mo_t, mo_pos = mo_t[order], mo_pos[order]
+        keep = np.concatenate([[True], np.diff(mo_t) > 0])
+        mo_t, mo_pos = mo_t[keep], mo_pos[keep]
         sel = (mo_t >= sp_t[0]) & (mo_t <= sp_t[-1])
+        if np.count_nonzero(sel) < 10:
+            continue
         ty = mo_t[sel]
         idx = np.clip(np.searchsorted(sp_t, ty, side="right") - 1, 0, sp_t.size - 1)
-        out.append(Experiment(ty, sp_pos[idx], mo_pos[sel], None))
+        out.append(Experiment(ty - ty[0], sp_pos[idx], mo_pos[sel], None))
     if not out:
-        raise IdentifyError(f"{path}: the session has no completed trial with setpoints and mocap")
+        raise IdentifyError(f"{path}: the session has no trial with setpoints and mocap")
     return out
 
 
@@ -216,6 +223,21 @@ def axis_segments(
         us.append(u[idx])
         ys.append(y_u)
     return ts, us, ys
+
+
+def excited_axes(experiments: Sequence[Experiment], min_excitation: float = 0.05) -> str:
+    """The axes (letters of "ned") whose setpoint moves by ``min_excitation`` m somewhere."""
+    axes = "".join(
+        name
+        for i, name in enumerate(AXES)
+        if any(
+            (ex.axis is None or ex.axis == i) and np.ptp(ex.u[:, i]) >= min_excitation
+            for ex in experiments
+        )
+    )
+    if not axes:
+        raise IdentifyError("no recorded setpoint moves by 5 cm or more: nothing to identify")
+    return axes
 
 
 def fit_experiments(
@@ -480,7 +502,11 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         type=Path,
         help="fit recorded data instead of flying: a .ulg, a steps.npz folder or a session",
     )
-    p.add_argument("--axes", default=AXES, help="axes to identify, letters of 'ned' (default ned)")
+    p.add_argument(
+        "--axes",
+        help="axes to identify, letters of 'ned' (default: ned for a flight, the axes the "
+        "recorded setpoints move for --from)",
+    )
     p.add_argument("--structure", default="second", choices=idf.STRUCTURES, help="model structure")
     p.add_argument("--amplitude", type=float, default=0.5, help="step size [m] (default 0.5)")
     p.add_argument("--hold", type=float, default=4.0, help="s to hold each step (default 4)")
@@ -509,7 +535,7 @@ def _parse_axes(text: str) -> str:
 def run_identify(args: argparse.Namespace) -> int:
     """Run ``gcs identify``; returns the process exit code."""
     try:
-        axes = _parse_axes(args.axes)
+        axes = _parse_axes(args.axes) if args.axes is not None else None
         for name in ("amplitude", "hold", "delay_max", "dt"):
             value = getattr(args, name)
             if not np.isfinite(value) or value <= 0:
@@ -519,7 +545,10 @@ def run_identify(args: argparse.Namespace) -> int:
         if args.source is not None:
             experiments = load_source(args.source, window=args.window)
             source = str(args.source)
+            if axes is None:
+                axes = excited_axes(experiments)
         else:
+            axes = axes or AXES
             experiments, source, _ = asyncio.run(_fly(args, axes))
         print(f"identify: {len(experiments)} experiment(s) from {source}")
         fits = fit_experiments(
@@ -553,22 +582,3 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges [a, b) where ``mask`` is True."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
-
-
-def _trial_array(trial: object, t_key: str, pos_key: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t, pos) arrays of a stored trial, tolerant of attribute or mapping access."""
-    get = trial.get if isinstance(trial, dict) else lambda k: getattr(trial, k, None)
-    t, pos = get(t_key), get(pos_key)
-    if t is None or pos is None:
-        return np.zeros(0), np.zeros((0, 3))
-    return np.asarray(t, dtype=float), np.asarray(pos, dtype=float)
-
-
-def _dump_fits(fits: dict[str, idf.TransferFunctionFit]) -> str:
-    """JSON of the fits (for logs)."""
-    return json.dumps(
-        {
-            k: {"num": f.num, "den": f.den, "delay": f.delay, "nrmse": f.nrmse, "vaf": f.vaf}
-            for k, f in fits.items()
-        }
-    )

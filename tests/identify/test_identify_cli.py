@@ -88,9 +88,13 @@ def test_identify_refuses_an_axis_without_steps(tmp_path: Path, capsys) -> None:
     u = np.zeros((t.size, 3))
     u[t > 1.0, 0] = 0.5
     gid.save_steps(tmp_path / gid.STEPS_FILE, [gid.Experiment(t, u, u.copy(), 0)])
-    rc = gid.run_identify(_parse(["identify", "--from", str(tmp_path), "--out", "x.toml"]))
-    assert rc == 2
+    argv = ["identify", "--from", str(tmp_path), "--out", str(tmp_path / "x.toml")]
+    assert gid.run_identify(_parse([*argv, "--axes", "ne"])) == 2
     assert "axis E" in capsys.readouterr().err
+    u[:] = 0.0
+    gid.save_steps(tmp_path / gid.STEPS_FILE, [gid.Experiment(t, u, u.copy(), 0)])
+    assert gid.run_identify(_parse(argv)) == 2
+    assert "nothing to identify" in capsys.readouterr().err
 
 
 def test_step_series_respects_the_setpoint_checks() -> None:
@@ -114,3 +118,45 @@ def test_step_series_respects_the_setpoint_checks() -> None:
     plan = gid.plan_experiments(cfg, start, "ned", args)
     assert [a for a, _ in plan] == [0, 1, 2]
     assert plan[2][1].pos[:, 2].min() == pytest.approx(-2.0)  # D steps go up first
+
+
+def test_identify_from_a_session_folder_of_figure_eight_trials(tmp_path: Path) -> None:
+    """Each trial of a `gcs fly` session (setpoints sent + mocap, from rest) is an experiment."""
+    from gcs.session import Session, TrialRecord
+    from mission import plan
+    from mission.config import config_to_toml
+
+    cfg = load_config("[trajectory]\nscale = 0.8\nomega = 1.2\nspline_time = 1.5\n")
+    traj, grid = plan.build_grid(cfg)
+    sess = Session.create(tmp_path, config_to_toml(cfg), None, name="s")
+    rng = np.random.default_rng(13)
+    k, wn, zeta, delay = 0.98, 1.3, 0.55, 0.13
+    for j in range(2):
+        t0 = 100.0 + 30.0 * j  # monotonic clock of the GCS
+        t_sp = np.arange(0.0, traj.duration + 1.0, 0.02)
+        sp = np.array([traj.at(min(t, traj.duration))[0] for t in t_sp])
+        t_mo = np.arange(0.0, t_sp[-1], 1 / 120) + rng.uniform(0, 1e-3)
+        idx = np.searchsorted(t_sp, t_mo, side="right") - 1
+        mo = sp[idx].copy()
+        for i in (0, 1):
+            u = sp[idx, i]
+            resp = idf.simulate([k * wn**2], [1, 2 * zeta * wn, wn**2], delay, t_mo, u - u[0])
+            mo[:, i] = u[0] + resp
+        mo += rng.normal(0, 5e-4, mo.shape)
+        sess.write_trial(
+            TrialRecord(
+                j=j, status="ok", t_u=grid.t_u, t_y=grid.t_y, U=grid.y_desired, e_pos=0.1,
+                ratio=1.0, axes=("n", "e"),
+                setpoints={"t": t0 + t_sp, "pos": sp, "vel": None},
+                mocap={"t": t0 + t_mo, "pos": mo, "q": None, "t_source": None},
+            )
+        )  # fmt: skip
+    out = tmp_path / "m.toml"
+    assert gid.run_identify(_parse(["identify", "--from", str(sess.path), "--out", str(out)])) == 0
+    model = mf.parse_model(out.read_text())
+    assert model.meta["fitted_axes"] == "ne"  # D never moves: kept from the default model
+    for name in "ne":
+        fit = model.axes[name].fit
+        assert fit["wn"] == pytest.approx(wn, rel=0.05)
+        assert fit["zeta"] == pytest.approx(zeta, rel=0.05)
+        assert model.axes[name].delay == pytest.approx(delay, abs=0.02)
