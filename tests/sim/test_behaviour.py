@@ -250,3 +250,16 @@ def test_external_position_estimate_drives_the_controller():
     sim.set_position_estimate(None)
     st = sim.step(8.0)
     assert abs(st.pos[1]) < 0.05
+
+
+def test_arming_keeps_a_fresh_setpoint_but_not_a_stale_one():
+    sim = Simulator(SimConfig(), seed=0)
+    sim.set_target(pos=(0.0, 0.0, -1.0))  # streamed before arming (offboard)
+    sim.arm()
+    assert sim.step(4.0).pos[2] < -0.8
+    sim.set_target(vel=(0.0, 0.0, 0.7))
+    sim.step(5.0)
+    sim.disarm()
+    sim.arm()  # the old setpoint is stale: hold on the ground
+    st = sim.step(2.0)
+    assert st.on_ground and st.landed

@@ -80,3 +80,24 @@ def test_drag_adds_repetitive_error():
         duration=3 * np.pi,
     )
     assert draggy > 1.5 * base
+
+
+def test_velocity_and_tilt_limits_hold_on_a_large_step():
+    params = {
+        "MPC_XY_VEL_MAX": 2.0,
+        "MPC_TILTMAX_AIR": 20.0,
+        "MPC_XY_VEL_P_ACC": 4.0,
+        "MPC_Z_VEL_MAX_UP": 1.0,
+    }
+    sim = _hovering(params=params)
+    sim.set_target(pos=(8.0, 0.0, -4.0))
+    speeds, tilts, climbs = [], [], []
+    for _ in range(300):
+        st = sim.step(0.02)
+        speeds.append(np.hypot(st.vel[0], st.vel[1]))
+        climbs.append(-st.vel[2])
+        _w, x, y, _z = st.q
+        tilts.append(np.degrees(np.arccos(1 - 2 * (x * x + y * y))))
+    assert 1.8 < max(speeds) < 2.15
+    assert 15.0 < max(tilts) < 22.0
+    assert 0.9 < max(climbs) < 1.1

@@ -132,6 +132,7 @@ class Simulator:
         self.controller.reset()
         self.target = Target(p.copy(), _NAN3.copy(), _NAN3.copy(), float(yaw))
         self._pending: deque[tuple[float, Target]] = deque()
+        self._target_fresh = False  # set_target called since the last reset/disarm
         self._ext_pos: np.ndarray | None = None
         n_hist = math.ceil(max(self.cfg.mocap.delay, 0.0) / self.dt) + 2
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=n_hist)
@@ -139,19 +140,26 @@ class Simulator:
         self._estimate = self._make_estimate()
 
     def arm(self) -> None:
-        """Arm: motors enabled; the controller starts from zeroed integrators, landed."""
+        """Arm: motors enabled; the controller starts from zeroed integrators, landed.
+
+        A setpoint given since the last reset/disarm is kept (as PX4 keeps a streamed offboard
+        setpoint across arming); otherwise the target is the current position and heading.
+        """
         if not self.armed:
             self.armed = True
             self.landed = True
             self.controller.reset()
-            st = self.s
-            self.target = Target(st[0:3].copy(), _NAN3.copy(), _NAN3.copy(), yaw_of(st[6:10]))
-            self._pending.clear()
+            if not self._target_fresh:
+                st = self.s
+                pos, yaw = st[0:3].copy(), yaw_of(st[6:10])
+                self.target = Target(pos, _NAN3.copy(), _NAN3.copy(), yaw)
+                self._pending.clear()
 
     def disarm(self) -> None:
         """Disarm: motors off now (commander logic such as "denied in air" is the caller's)."""
         self.armed = False
         self.landed = True
+        self._target_fresh = False
 
     def kill(self) -> None:
         """Emergency stop: motors off and rotors stopped immediately, disarmed."""
@@ -181,6 +189,7 @@ class Simulator:
         else:
             yaw_sp = float(yaw)
         tgt = Target(vecs[0], vecs[1], vecs[2], yaw_sp)
+        self._target_fresh = True
         latency = self.cfg.latency.setpoint
         if latency <= 0.0:
             self._apply_target(tgt)
