@@ -432,11 +432,15 @@ async def fly_experiments(campaign, plan: list) -> list[Experiment]:
 async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], str, Path]:
     """Fly the experiments (take off, steps, land) and keep the recording; Ctrl-C lands."""
     from gcs.campaign import Campaign, CampaignError
-    from gcs.runner import FlyOptions, load_effective_config
+    from gcs.runner import FlyOptions, load_effective_config, parse_overrides
     from gcs.simproc import SimProcess
     from mission.config import config_to_dict
 
-    options = FlyOptions(config=str(args.config) if args.config else None, sim=args.sim)
+    options = FlyOptions(
+        config=str(args.config) if args.config else None,
+        sim=args.sim,
+        overrides=parse_overrides(getattr(args, "overrides", None) or []),
+    )
     cfg = load_effective_config(options)
     Campaign(cfg, n_trials=1)  # validates trajectory, grid and learner before anything starts
     start = None
@@ -509,7 +513,7 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     )
     p.add_argument("--structure", default="second", choices=idf.STRUCTURES, help="model structure")
     p.add_argument("--amplitude", type=float, default=0.5, help="step size [m] (default 0.5)")
-    p.add_argument("--hold", type=float, default=4.0, help="s to hold each step (default 4)")
+    p.add_argument("--hold", type=float, default=6.0, help="s to hold each step (default 6)")
     p.add_argument("--doublet", action="store_true", help="fly doublets (+a, -a, 0) not steps")
     p.add_argument("--repeats", type=int, default=1, help="experiments per axis (default 1)")
     p.add_argument("--delay-max", type=float, default=0.5, help="delay search bound [s]")
@@ -522,6 +526,14 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         help="ULog only: seconds since the start of the log to use",
     )
     p.add_argument("--record", type=Path, help="folder for the flight recording (steps.npz)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one configuration key, e.g. sim.seed=3",
+    )
     return p
 
 
@@ -563,7 +575,8 @@ def run_identify(args: argparse.Namespace) -> int:
         tmp.replace(out)
         print(f"identify: model written to {out}")
         return 0
-    except (IdentifyError, ValueError, OSError) as exc:
+    except (IdentifyError, ValueError, OSError, RuntimeError) as exc:
+        # IdentifyError, ConfigError/ValueError (bad input), SimError/CampaignError (flight)
         print(f"gcs identify: error: {exc}", file=sys.stderr)
         return 2
 

@@ -75,6 +75,9 @@ def test_identify_steps_npz_roundtrip_and_partial_axes(tmp_path: Path) -> None:
         (["--amplitude", "-1"], "--amplitude"),
         (["--repeats", "0"], "--repeats"),
         (["--from", "missing-folder"], "no such file"),
+        # validated before any simulator starts
+        (["--sim", "--set", "trajectory.scale=-1"], "trajectory.scale"),
+        (["--sim", "--set", "gate.nonsense=1"], "gate.nonsense"),
     ],
 )
 def test_identify_bad_arguments(tmp_path: Path, capsys, argv: list[str], message: str) -> None:
