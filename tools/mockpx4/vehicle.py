@@ -24,16 +24,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from .autopilot import Autopilot
 from .commander import (
     ACCEPTED,
     DENIED,
     FAILED,
     UNSUPPORTED,
-    Commander,
     CommanderConfig,
     parse_setpoint,
 )
-from .estimator import EV_CTRL_HPOS, EV_CTRL_VPOS, PositionEstimator
 from .faults import Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
 from .mocap import control_key, encode_pose_stamped
@@ -45,13 +44,11 @@ from .telemetry import (
     EXTENDED_SYS_STATE,
     HOME_POSITION,
     LOCAL_POSITION_NED,
-    Battery,
     Scheduler,
 )
 
 log = logging.getLogger("mockpx4")
 
-GRAVITY = 9.80665
 # A made-up lab origin for HOME_POSITION's geodetic fields (PX4 SITL's default).
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
 FORCE_DISARM_MAGIC = 21196
@@ -105,10 +102,11 @@ class MockVehicle:
         self.sim.reset(pos_ned=(0.0, 0.0, 0.0), yaw=0.0)
         self.dt = self.sim.dt
         self.params = ParamStore(PX4_PARAMS, lambda n: self.sim.params[n], self.sim.set_param)
-        self.commander = Commander(self.sim, self.sim.params, opts.commander)
-        self.estimator = PositionEstimator()
+        self.ap = Autopilot(self.sim, opts.commander)
+        self.commander = self.ap.commander
+        self.estimator = self.ap.estimator
+        self.battery = self.ap.battery
         self._frames = (ned_to_enu, q_ned_frd_to_enu_flu)
-        self.battery = Battery()
         self._gust = np.zeros(3)
         self.faults = FaultSet(opts.faults)
         self._faults_on: set[int] = set()
@@ -118,9 +116,6 @@ class MockVehicle:
         self.t0 = time.monotonic()
         self.t_sim_offset = 0.0  # wall time skipped after an overrun [s]
         self.sched = Scheduler()
-        self.est_pos = np.zeros(3)
-        self.est_vel = np.zeros(3)
-        self.est_valid = False
         self.mocap_sent = 0
         self.mocap_lateness: deque[float] = deque(maxlen=100_000)  # send - deadline [s]
         self.lpn_lateness: deque[float] = deque(maxlen=100_000)
@@ -300,36 +295,22 @@ class MockVehicle:
         return False
 
     def _step_once(self) -> None:
-        sim = self.sim
-        st = sim.state
-        base = sim.estimate
-        ev = int(sim.params.get("EKF2_EV_CTRL", 0))
-        vision_required = bool(ev & (EV_CTRL_HPOS | EV_CTRL_VPOS))
-        est = self.estimator.update(
-            self.t,
-            st.pos,
-            base.pos,
-            base.vel,
-            ev,
-            float(sim.params.get("EKF2_EV_DELAY", 0.0)) * 1e-3,
-        )
-        self.est_pos, self.est_vel, self.est_valid = est.pos, est.vel, est.valid
-        # The controller flies on the autopilot's estimate (vision-based when fused).
-        sim.set_position_estimate(est.pos if vision_required and self.estimator.samples else None)
-        target = self.commander.update(
-            self.t,
-            est.pos,
-            est.vel,
-            st.q,
-            bool(st.landed),
-            vision_required,
-            self.estimator.vision_fresh(self.t),
-        )
-        if target is not None:
-            sim.set_target(pos=target.pos, vel=target.vel, acc=target.acc, yaw=target.yaw)
-        thrust_ratio = float(np.linalg.norm(st.acc - np.array([0.0, 0.0, GRAVITY])) / GRAVITY)
-        self.battery.step(self.dt, bool(st.armed), thrust_ratio)
-        sim.step(self.dt)
+        self.ap.step()
+
+    @property
+    def est_pos(self) -> np.ndarray:
+        """The autopilot's position estimate (3,) NED [m]."""
+        return self.ap.est_pos
+
+    @property
+    def est_vel(self) -> np.ndarray:
+        """The autopilot's velocity estimate (3,) NED [m/s]."""
+        return self.ap.est_vel
+
+    @property
+    def est_valid(self) -> bool:
+        """The local position estimate is valid."""
+        return self.ap.est_valid
 
     # --- faults --------------------------------------------------------------------------
     def _faults_tick(self, t: float) -> None:
@@ -446,7 +427,7 @@ class MockVehicle:
     def _vision(self, t_rx: float, p_ned: np.ndarray) -> None:
         if self.estimator.samples == 0:
             log.info("t=%.3f first external vision sample", self.t)
-        self.estimator.add_vision(t_rx, p_ned, np.asarray(self.sim.state.pos, float))
+        self.ap.add_vision(t_rx, p_ned)
 
     def _odometry(self, t_rx: float, msg) -> None:
         if msg.frame_id not in (S.MAV_FRAME_LOCAL_FRD, S.MAV_FRAME_LOCAL_NED):
@@ -617,8 +598,8 @@ class MockVehicle:
             | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
             | S.MAV_SYS_STATUS_SENSOR_BATTERY
         )
-        ev = int(self.sim.params.get("EKF2_EV_CTRL", 0)) & (EV_CTRL_HPOS | EV_CTRL_VPOS)
-        pos_bit = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION if ev else S.MAV_SYS_STATUS_SENSOR_GPS
+        vision = self.ap.vision_required
+        pos_bit = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION if vision else S.MAV_SYS_STATUS_SENSOR_GPS
         present = base | pos_bit | S.MAV_SYS_STATUS_PREARM_CHECK
         enabled = present
         health = base

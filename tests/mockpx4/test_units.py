@@ -1,0 +1,249 @@
+"""Fast checks of mockpx4's pieces: fault grammar, parameter encoding, modes, mocap payload,
+setpoint masks, configuration errors, and the commander flying the real simulator in-process."""
+
+from __future__ import annotations
+
+import math
+import struct
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tools.mockpx4.autopilot import Autopilot
+from tools.mockpx4.cli import main as cli_main
+from tools.mockpx4.commander import (
+    ACCEPTED,
+    DENIED,
+    LANDED_IN_AIR,
+    LANDED_ON_GROUND,
+    CommanderConfig,
+    parse_setpoint,
+)
+from tools.mockpx4.config import parse_config
+from tools.mockpx4.faults import FaultError, FaultSet, parse_control, parse_fault
+from tools.mockpx4.mocap import control_key, decode_pose_stamped, encode_pose_stamped
+from tools.mockpx4.modes import FlightMode, base_mode
+from tools.mockpx4.params import (
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32,
+    ParamStore,
+    decode_value,
+    encode_value,
+)
+from tools.mockpx4.telemetry import Battery, Scheduler, telemetry_rates
+from tools.sim import PX4_PARAMS, SimConfig, Simulator
+
+
+def test_fault_grammar():
+    f = parse_fault("mocap_dropout:at=5,duration=2")
+    assert (f.name, f.at, f.duration) == ("mocap_dropout", 5.0, 2.0)
+    assert not f.active(4.99) and f.active(5.0) and f.active(6.99) and not f.active(7.0)
+    g = parse_fault("wind_gust:n=2,e=-1")
+    assert g.values == {"n": 2.0, "e": -1.0, "d": 0.0} and math.isinf(g.duration)
+    assert parse_fault("battery_low").values == {"level": 0.15}
+    for bad, word in [
+        ("nonsense", "unknown fault"),
+        ("mocap_dropout:speed=3", "speed"),
+        ("wind_gust:n", "KEY=VALUE"),
+        ("wind_gust:n=fast", "'n'"),
+        ("mocap_dropout:duration=0", "duration"),
+        ("battery_low:level=2", "level"),
+    ]:
+        with pytest.raises(FaultError, match=word):
+            parse_fault(bad)
+
+
+def test_control_commands_and_fault_set():
+    f = parse_control(b'{"fault": "mocap_dropout", "duration": 2.0}', now=10.0)
+    assert (f.at, f.duration) == (10.0, 2.0)
+    assert parse_control('{"fault": "clear"}', now=1.0) is None
+    for bad in (b"not json", b"[1]", b'{"fault": 3}', b'{"fault": "deny_offboard", "x": 1}'):
+        with pytest.raises(FaultError):
+            parse_control(bad, now=0.0)
+    fs = FaultSet([parse_fault("deny_offboard:at=1")])
+    fs.add(f)
+    assert fs.active("deny_offboard", 0.5) is None and fs.active("deny_offboard", 1.5)
+    assert fs.active("mocap_dropout", 11.0) is f
+    fs.clear(11.0)
+    assert fs.active("mocap_dropout", 11.5) is None and fs.active("deny_offboard", 12.0) is None
+
+
+def test_param_encoding_and_store():
+    raw = encode_value(11, MAV_PARAM_TYPE_INT32)
+    assert struct.pack("<f", raw) == struct.pack("<i", 11)  # bytewise, as PX4
+    assert decode_value(raw, MAV_PARAM_TYPE_INT32) == 11.0
+    assert encode_value(1.5, MAV_PARAM_TYPE_REAL32) == 1.5
+    sim = Simulator(SimConfig.from_dict({}), seed=0)
+    store = ParamStore(PX4_PARAMS, lambda n: sim.params[n], sim.set_param)
+    assert set(store.names) == set(PX4_PARAMS)
+    pv, _ = store.handle_set("MIS_TAKEOFF_ALT", 1.25, MAV_PARAM_TYPE_REAL32)
+    assert pv.value == 1.25 and sim.params["MIS_TAKEOFF_ALT"] == 1.25
+    pv, text = store.handle_set("MIS_TAKEOFF_ALT", 500.0, MAV_PARAM_TYPE_REAL32)
+    assert pv.value == 1.25 and "rejected" in text  # old value kept and echoed
+    pv, _ = store.handle_set("EKF2_EV_CTRL", encode_value(3, 6), MAV_PARAM_TYPE_INT32)
+    assert pv.value == 3.0 and pv.ptype == MAV_PARAM_TYPE_INT32
+    pv, text = store.handle_set("EKF2_EV_CTRL", 2.5, MAV_PARAM_TYPE_REAL32)
+    assert pv.value == 3.0 and "not an integer" in text
+    assert store.handle_set("NO_SUCH_PARAM", 1.0, 9)[0] is None
+    assert store.by_index(store.value("MPC_XY_P").index).name == "MPC_XY_P"
+    assert store.by_index(len(store.names)) is None
+
+
+def test_px4_modes():
+    assert FlightMode.OFFBOARD.custom_mode == 6 << 16
+    assert FlightMode.HOLD.custom_mode == (4 << 16) | (3 << 24)
+    assert FlightMode.LAND.custom_mode == (4 << 16) | (6 << 24)
+    assert FlightMode.TAKEOFF.custom_mode == (4 << 16) | (2 << 24)
+    assert FlightMode.from_main_sub(4, 3) is FlightMode.HOLD
+    assert FlightMode.from_main_sub(6, 0) is FlightMode.OFFBOARD
+    assert FlightMode.from_main_sub(1, 0) is None  # MANUAL is not flown
+    assert FlightMode.from_custom_mode(FlightMode.LAND.custom_mode) is FlightMode.LAND
+    assert base_mode(True) == 129 and base_mode(False) == 1
+
+
+def test_pose_stamped_payload():
+    payload = encode_pose_stamped(12.25, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0]))
+    assert payload[:4] == b"\x00\x01\x00\x00"  # CDR little endian header
+    t, p, q, frame = decode_pose_stamped(payload)
+    assert t == pytest.approx(12.25) and frame == "world"
+    np.testing.assert_allclose(p, [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(q, [1.0, 0, 0, 0])
+    assert control_key("mocap/vehicle/pose") == "mocap/vehicle/control"
+    assert control_key("pose") == "control"
+
+
+def _sp(mask, x=1.0, y=2.0, z=-3.0, vx=0.1, vy=0.2, vz=0.3, ax=0.0, ay=0.0, az=0.0, yaw=0.5):
+    return SimpleNamespace(
+        type_mask=mask, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz, afx=ax, afy=ay, afz=az, yaw=yaw
+    )
+
+
+def test_setpoint_type_masks():
+    sp = parse_setpoint(0.0, _sp(0x9F8))  # position + yaw (MAVSDK set_position_ned)
+    np.testing.assert_allclose(sp.pos, [1, 2, -3])
+    assert sp.vel is None and sp.acc is None and sp.yaw == 0.5
+    sp = parse_setpoint(0.0, _sp(0x9C0))  # position + velocity
+    np.testing.assert_allclose(sp.vel, [0.1, 0.2, 0.3])
+    assert sp.acc is None
+    sp = parse_setpoint(0.0, _sp(0x9C0 & ~0x1C0))  # + acceleration feed-forward
+    assert sp.acc is not None
+    sp = parse_setpoint(0.0, _sp(0x9C7))  # velocity only
+    assert sp.pos is None and sp.vel is not None
+    sp = parse_setpoint(0.0, _sp(0x9F8, z=math.nan, yaw=math.nan))  # NaN fields ignored
+    assert math.isnan(sp.pos[2]) and sp.yaw is None
+    assert parse_setpoint(0.0, _sp(0xFFF)) is None
+
+
+def test_config_tables_and_errors(tmp_path):
+    cfg = parse_config(
+        {
+            "params": {"MIS_TAKEOFF_ALT": 1.0},
+            "telemetry": {"LOCAL_POSITION_NED": 100},
+            "commander": {"failsafe_hold_s": 1.0},
+            "wind": {"steady": [1, 0, 0]},
+        }
+    )
+    assert cfg.telemetry["LOCAL_POSITION_NED"] == 100.0
+    assert cfg.commander.failsafe_hold_s == 1.0 and cfg.sim.params["MIS_TAKEOFF_ALT"] == 1.0
+    for bad, word in [
+        ({"nope": {}}, "nope"),
+        ({"telemetry": {"FOO": 1}}, "FOO"),
+        ({"telemetry": {"HEARTBEAT": -1}}, "HEARTBEAT"),
+        ({"commander": {"x": 1}}, "'x'"),
+        ({"params": {"MPC_XY_P": 99}}, "MPC_XY_P"),
+    ]:
+        with pytest.raises(ValueError, match=word):
+            parse_config(bad)
+    assert telemetry_rates({})["HEARTBEAT"] == 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[vehicle\n")
+    assert cli_main(["--config", str(bad)]) == 2
+    assert cli_main(["--mavlink-out", "nohostport"]) == 2
+    assert cli_main(["--fault", "bogus"]) == 2
+    assert cli_main(["--mocap-rate", "0"]) == 2
+
+
+def test_scheduler_deadlines_do_not_drift():
+    sched = Scheduler()
+    sched.add("X", 32, 50.0, lambda: "x", now=0.0)
+    sent = [t for t in np.arange(0.0, 1.0, 0.001) if sched.due(float(t))]
+    assert len(sent) == 50
+    np.testing.assert_allclose(np.diff(sent), 0.02, atol=1.1e-3)
+    assert sched.set_message_interval(32, 10_000, now=1.0)
+    assert sched.streams[32].interval == pytest.approx(0.01)
+    assert sched.set_message_interval(32, -1, now=1.0) and math.isinf(sched.next_deadline())
+    assert sched.set_message_interval(32, 0, now=1.0)
+    assert sched.streams[32].interval == pytest.approx(0.02)
+    assert not sched.set_message_interval(999, 0, now=1.0)
+
+
+def test_battery_drains_faster_in_flight():
+    idle, flying = Battery(), Battery()
+    for _ in range(600):
+        idle.step(0.1, armed=False, thrust_ratio=0.0)
+        flying.step(0.1, armed=True, thrust_ratio=1.0)
+    assert 0.0 < flying.remaining < idle.remaining < 1.0
+    assert flying.voltage < idle.voltage
+    flying.override = 0.1
+    assert flying.remaining == 0.1
+
+
+class Plant:
+    """The autopilot over the real simulator, stepped faster than real time."""
+
+    def __init__(self, params=None, cfg: CommanderConfig | None = None):
+        self.sim = Simulator(SimConfig.from_dict({"params": params or {}}), seed=3)
+        self.ap = Autopilot(self.sim, cfg)
+        self.cm = self.ap.commander
+
+    def run(self, seconds: float, setpoint=None, vision=False) -> None:
+        for _ in range(round(seconds / self.sim.dt)):
+            t = self.sim.state.t
+            if vision:
+                self.ap.add_vision(t, self.sim.state.pos)
+            if setpoint is not None:
+                self.cm.on_setpoint(parse_setpoint(t, _sp(0x9F8, *setpoint, yaw=0.0)))
+            self.ap.step()
+
+
+def test_commander_takeoff_offboard_loss_hold_land_disarm():
+    p = Plant({"EKF2_EV_CTRL": 0, "MIS_TAKEOFF_ALT": 1.0})
+    assert p.cm.cmd_takeoff()[0] == DENIED  # disarmed
+    assert p.cm.cmd_arm(True, False, position_ok=True)[0] == ACCEPTED
+    assert p.cm.cmd_takeoff()[0] == ACCEPTED
+    p.run(4.0)
+    assert p.cm.mode is FlightMode.HOLD and p.cm.landed_state == LANDED_IN_AIR
+    assert p.sim.state.pos[2] == pytest.approx(-1.0, abs=0.1)
+    assert p.cm.cmd_arm(False, False, True)[0] == DENIED  # no disarm in the air
+    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == DENIED  # no setpoint stream yet
+    p.run(0.4, setpoint=(0.5, 0.0, -1.0))
+    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == DENIED  # streamed too briefly
+    p.run(0.6, setpoint=(0.5, 0.0, -1.0))
+    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == ACCEPTED
+    p.run(3.0, setpoint=(0.5, 0.0, -1.0))
+    assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.1)
+    p.run(1.1)  # setpoints stop: COM_OF_LOSS_T = 1 s
+    assert p.cm.mode is FlightMode.HOLD
+    p.run(2.1)  # failsafe_hold_s = 2 s, then land
+    assert p.cm.mode is FlightMode.LAND
+    p.run(4.0)
+    assert not p.cm.armed and p.cm.landed_state == LANDED_ON_GROUND
+    assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.15)  # landed where it held
+
+
+def test_commander_vision_loss_lands_and_preflight_disarm():
+    p = Plant({"MIS_TAKEOFF_ALT": 1.0}, CommanderConfig(preflight_disarm_s=2.0))
+    assert p.cm.cmd_arm(True, False, position_ok=True)[0] == ACCEPTED
+    p.run(2.5, vision=True)
+    assert not p.cm.armed  # armed on the ground without taking off: auto-disarm
+    p.cm.cmd_arm(True, False, position_ok=True)
+    p.cm.cmd_takeoff()
+    p.run(4.0, vision=True)
+    assert p.cm.mode is FlightMode.HOLD
+    p.run(0.4)  # vision stops: still within the 0.5 s timeout
+    assert p.cm.mode is FlightMode.HOLD
+    p.run(0.2)
+    assert p.cm.mode is FlightMode.LAND
+    p.run(5.0)
+    assert not p.cm.armed
