@@ -81,6 +81,7 @@ class ReportData:
     summary: dict = field(default_factory=dict)
     format_version: int | None = None
     notes: list[str] = field(default_factory=list)
+    parameters: list[tuple[str, str]] = field(default_factory=list)
 
 
 # ------------------------------------------------------------------------------------- tables
@@ -361,6 +362,9 @@ def write_report(data: ReportData, out: Path) -> dict[str, list[str]]:
         "Tables as CSV: [learning.csv](learning.csv).",
         "",
     ]
+    if data.parameters:
+        lines += ["## Parameters", "", "| Key | Value |", "|---|---|"]
+        lines += [f"| `{k}` | {v} |" for k, v in data.parameters] + [""]
     for stem, title, caption in figures:
         lines += [
             f"## {title}",
@@ -437,6 +441,7 @@ def _from_session(sess, path: Path) -> ReportData:
             )
         )
     return ReportData(
+        parameters=_parameters(sess),
         name=path.name,
         t_y=t_y,
         y_desired=np.asarray(y_desired, dtype=float),
@@ -447,6 +452,38 @@ def _from_session(sess, path: Path) -> ReportData:
         format_version=version,
         notes=notes,
     )
+
+
+_PARAMETER_KEYS = {
+    "trajectory": ("shape", "scale", "omega", "altitude", "spline_time", "f_ilc", "stream_rate",
+                   "axes", "feedforward"),
+    "learner": ("algorithm", "preset", "sigma", "eta", "p0", "w_e", "w_du", "u_abs", "du_dt",
+                "d2u_dt2"),
+}  # fmt: skip
+
+
+def _parameters(sess) -> list[tuple[str, str]]:
+    """The campaign's main parameters (like the reference's Table 4.3) and the model's source."""
+    out: list[tuple[str, str]] = []
+    try:
+        cfg = sess.config()
+    except Exception:
+        return out
+    for table, keys in _PARAMETER_KEYS.items():
+        for key in keys:
+            if key in cfg.get(table, {}):
+                out.append((f"{table}.{key}", str(cfg[table][key])))
+    try:
+        import tomllib
+
+        model = sess.model_toml()
+        if model:
+            source = tomllib.loads(model).get("meta", {}).get("source")
+            if source:
+                out.append(("model", str(source)))
+    except Exception:
+        pass
+    return out
 
 
 def _desired_from_config(sess, path: Path, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:

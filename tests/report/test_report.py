@@ -100,6 +100,7 @@ def test_report_of_a_recorded_sim_session(sim_session: Path) -> None:
     s1 = summary[1]
     assert f"| whole trajectory | j = 1 | {s1['e_pos']:.4f} | {100 * s1['ratio']:.1f} |" in md
     assert "report.md" in proc.stdout
+    assert "| `learner.w_du` | 0.1 |" in (out / "report.md").read_text()
 
 
 # -------------------------------------------------------------------- synthetic sessions (fast)
@@ -143,7 +144,9 @@ def test_report_with_an_aborted_trial(tmp_path: Path) -> None:
     assert all(r["e_pos_m"] == "" for r in aborted)
     summary = json.loads((path / "summary.json").read_text())["trials"]
     assert float(rows[1]["ratio"]) == summary[1]["ratio"]
-    assert "aborted: mocap lost" in (tmp_path / "out" / "report.md").read_text()
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "aborted: mocap lost" in md
+    assert "| `trajectory.omega` | 1.2 |" in md  # the parameters table (like Table 4.3)
 
 
 def test_report_of_a_session_whose_only_trial_aborted(tmp_path: Path) -> None:
