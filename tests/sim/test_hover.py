@@ -43,3 +43,15 @@ def test_hover_with_non_repetitive_disturbances_stays_close():
     sim.step(10.0)
     errs = [np.linalg.norm(sim.step(0.1).pos - target) for _ in range(100)]
     assert 0.002 < np.mean(errs) < 0.15  # it moves, but it holds its point
+
+
+@pytest.mark.parametrize("mass", [0.22, 0.33])
+def test_hover_thrust_estimator_learns_an_unexpected_mass(mass):
+    """MPC_THR_HOVER is the nominal airframe's; PX4's estimator finds the real hover thrust."""
+    sim = Simulator(SimConfig.from_dict({"vehicle": {"mass": mass}}), seed=0)
+    assert sim.params["MPC_THR_HOVER"] == pytest.approx(0.43)
+    sim.arm()
+    sim.set_target(pos=(0.0, 0.0, -1.5))
+    sim.step(12.0)
+    assert sim.controller.thr_hover == pytest.approx(sim.model.hover_throttle, abs=0.01)
+    assert abs(sim.state.pos[2] + 1.5) < 0.01

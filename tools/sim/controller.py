@@ -7,12 +7,12 @@ anti-windup) -> thrust vector + yaw -> attitude (quaternion, reduced/full with M
 thrust -> pseudo-inverse mixer normalized as PX4's ControlAllocationPseudoInverse, with
 sequential desaturation (airmode off) -> motor thrust fractions u in [0, 1].
 
-Simplifications against PX4, stated: no hover-thrust estimator (MPC_USE_HTE is listed but the
-airframe default of MPC_THR_HOVER is the vehicle's true hover throttle and the vertical velocity
-integrator absorbs the rest); no gyro low-pass (IMU_GYRO_CUTOFF) or notch filters; offboard
-setpoints reach the position controller unsmoothed, as in PX4 offboard (no jerk-limited
-trajectory, so MPC_ACC_HOR* do not act here; the acceleration limit is the tilt limit
-g tan(MPC_TILTMAX_AIR) and the thrust limits); the land detector is a ground-contact flag.
+With PX4's hover thrust estimator (MPC_USE_HTE, HTE_*). Simplifications against PX4, stated:
+no gyro low-pass (IMU_GYRO_CUTOFF) or notch filters; the estimator input is the vehicle state
+(plus configured noise) instead of EKF2; offboard setpoints reach the position controller
+unsmoothed, as in PX4 offboard (no jerk-limited trajectory, so MPC_ACC_HOR* do not act here; the
+acceleration limit is the tilt limit g tan(MPC_TILTMAX_AIR) and the thrust limits); no takeoff
+ramp (MPC_TKO_RAMP_T); the land detector is ground contact without a climb setpoint.
 """
 
 from __future__ import annotations
@@ -181,6 +181,67 @@ def _desaturate(u: np.ndarray, d: np.ndarray, reduce_only: bool = False, hi: flo
     return u + 0.5 * g * d
 
 
+_HTE_KEYS = (
+    "MPC_THR_HOVER",
+    "HTE_HT_NOISE",
+    "HTE_ACC_GATE",
+    "HTE_HT_ERR_INIT",
+    "HTE_VXY_THR",
+    "HTE_VZ_THR",
+    "HTE_THR_RANGE",
+)
+
+
+class HoverThrustEstimator:
+    """PX4 ZeroOrderHoverThrustEkf (mc_hover_thrust_estimator): one-state Kalman filter of the
+    hover thrust from vertical acceleration and collective thrust, with PX4's innovation gate
+    and measurement-noise adaptation. Inputs: acc_up m/s^2 (upwards), thrust (norm, upwards)."""
+
+    def __init__(self, params: dict, dt: float):
+        self.dt = dt
+        self.reset(params)
+
+    def reset(self, params: dict) -> None:
+        self.hover = params["MPC_THR_HOVER"]
+        self.center = params["MPC_THR_HOVER"]
+        self.range = params["HTE_THR_RANGE"]
+        self.var = params["HTE_HT_ERR_INIT"] ** 2
+        self.process_var = params["HTE_HT_NOISE"] ** 2
+        self.gate = params["HTE_ACC_GATE"]
+        self.vxy_thr = params["HTE_VXY_THR"]
+        self.vz_thr = params["HTE_VZ_THR"]
+        self.acc_var = 5.0
+        self.residual_lpf = 0.0
+        self.test_ratio = 0.0
+
+    @property
+    def valid(self) -> bool:
+        return self.var < 0.001 and self.test_ratio < 1.0
+
+    def update(self, acc_up: float, thrust: float, vel: list) -> None:
+        dt = self.dt
+        self.var += self.process_var * dt * dt
+        if math.hypot(vel[0], vel[1]) > self.vxy_thr or abs(vel[2]) > self.vz_thr:
+            return
+        h = -G * thrust / (self.hover * self.hover)
+        innov_var = h * self.var * h + self.acc_var
+        innov = acc_up - (G * thrust / self.hover - G)
+        k = self.var * h / innov_var
+        self.test_ratio = innov * innov / (self.gate * self.gate * innov_var)
+        residual = innov
+        if self.test_ratio < 1.0:
+            hover = self.hover + k * innov
+            lo, hi = self.center - self.range, self.center + self.range
+            self.hover = min(max(hover, max(lo, 0.05)), min(hi, 0.95))
+            self.var = max((1.0 - k * h) * self.var, 1e-10)
+            residual = acc_up - (G * thrust / self.hover - G)
+        alpha = dt / (2.0 + dt)  # noise learning time constant 2 s
+        res_no_bias = residual - self.residual_lpf
+        p = h * self.var * h
+        self.acc_var = max((1.0 - alpha) * self.acc_var + alpha * (res_no_bias**2 + p), 1.0)
+        self.residual_lpf = (1.0 - alpha) * self.residual_lpf + alpha * residual
+
+
 class MulticopterController:
     """State of the cascade; `update` runs all loops once and returns motor fractions (n,)."""
 
@@ -188,8 +249,8 @@ class MulticopterController:
         self.params = params
         self.mix = mix
         self.dt = dt
-        self.reset()
         self.reload()
+        self.reset()
 
     def reset(self) -> None:
         """Zero integrators and filters (on arming and while landed)."""
@@ -205,6 +266,9 @@ class MulticopterController:
         self.q_sp = (1.0, 0.0, 0.0, 0.0)  # attitude setpoint w x y z
         self.rate_sp = np.zeros(3)
         self.torque_sp = np.zeros(3)
+        self.acc_sp_z = 0.0
+        self.thr_hover = self.params["MPC_THR_HOVER"]
+        self.hte.reset(self.params)
 
     def reload(self) -> None:
         """Recompute gains from `params` (call after a parameter change)."""
@@ -223,7 +287,12 @@ class MulticopterController:
         self.tilt_max = math.radians(p["MPC_TILTMAX_AIR"])
         self.thr_min = p["MPC_THR_MIN"]
         self.thr_max = p["MPC_THR_MAX"]
-        self.thr_hover = p["MPC_THR_HOVER"]
+        self.use_hte = p["MPC_USE_HTE"] > 0.5
+        hte_key = tuple(p[k] for k in _HTE_KEYS)
+        if hte_key != getattr(self, "_hte_key", None):  # keep a running estimate otherwise
+            self._hte_key = hte_key
+            self.thr_hover = p["MPC_THR_HOVER"]
+            self.hte = HoverThrustEstimator(p, self.dt)
         self.thr_xy_marg = p["MPC_THR_XY_MARG"]
         self.decouple = p["MPC_ACC_DECOUPLE"] > 0.5
         self.veld_alpha = self._alpha(p["MPC_VELD_LP"])
@@ -323,6 +392,7 @@ class MulticopterController:
             acc = vel_err[i] * kv[i] + vi[i] - vd[i] * kd[i]
             acc_sp.append(acc if isnan(aff[i]) else aff[i] + acc)
 
+        self.acc_sp_z = acc_sp[2]
         # _accelerationControl
         z_specific = -G if self.decouple else -G + acc_sp[2]
         bx, by, bz = -acc_sp[0], -acc_sp[1], -z_specific
@@ -438,6 +508,19 @@ class MulticopterController:
         self.saturated = bool(np.any(u < -1e-6) or np.any(u > 1.0 + 1e-6))
         return np.clip(u, 0.0, 1.0)
 
+    def _update_hover_thrust(self) -> None:
+        """Feed the estimator with the last thrust and the measured vertical acceleration,
+        then move MPC_THR_HOVER's role to the estimate as PX4's PositionControl::
+        updateHoverThrust (the vertical integrator absorbs the change)."""
+        if self.vel_prev is None:
+            return
+        self.hte.update(-self.vel_dot[2], -float(self.thrust_sp[2]), self.vel_prev)
+        if self.hte.valid and self.hte.hover != self.thr_hover:
+            prev = self.thr_hover
+            self.thr_hover = self.hte.hover
+            a = self.acc_sp_z
+            self.vel_int[2] += (a - G) * prev / self.thr_hover + G - a
+
     def update(
         self,
         pos: np.ndarray,
@@ -456,6 +539,8 @@ class MulticopterController:
             self.vel_prev = vel.tolist()
             self.rate_prev = omega.tolist()
             return np.zeros(self.mix.shape[0])
+        if self.use_hte:
+            self._update_hover_thrust()
         thr_sp = self.position_velocity(pos, vel, pos_sp, vel_sp, acc_sp, landed)
         if math.isnan(yaw_sp):
             yaw_sp = yaw_of(q)

@@ -70,6 +70,13 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "MPC_LAND_ALT1": _f(10.0, 0.0, 122.0, "m", "Altitude for first step of slow landing"),
     "MPC_LAND_ALT2": _f(5.0, 0.0, 122.0, "m", "Altitude for second step of slow landing"),
     "MPC_YAWRAUTO_MAX": _f(45.0, 0.0, 360.0, "deg/s", "Max yaw rate in autonomous modes"),
+    # --- mc_hover_thrust_estimator
+    "HTE_HT_NOISE": _f(0.0036, 0.0001, 1.0, "norm", "Hover thrust process noise"),
+    "HTE_ACC_GATE": _f(3.0, 1.0, 10.0, "SD", "Gate size for acceleration fusion"),
+    "HTE_HT_ERR_INIT": _f(0.1, 0.0, 1.0, "norm", "1-sigma initial hover thrust uncertainty"),
+    "HTE_VXY_THR": _f(10.0, 1.0, 20.0, "m/s", "Max horizontal velocity for hover estimation"),
+    "HTE_VZ_THR": _f(2.0, 1.0, 10.0, "m/s", "Max vertical velocity for hover estimation"),
+    "HTE_THR_RANGE": _f(0.2, 0.01, 0.4, "norm", "Max deviation from MPC_THR_HOVER"),
     # --- mc_att_control
     "MC_ROLL_P": _f(6.5, 0.0, 12.0, "1/s", "Roll P gain"),
     "MC_PITCH_P": _f(6.5, 0.0, 12.0, "1/s", "Pitch P gain"),

@@ -232,13 +232,15 @@ OVERRIDABLE = {
 
 
 def build_vehicle(preset: str, overrides: dict | None = None, drag_scale: float = 1.0):
-    """VehicleModel of a preset with rotorpy-named overrides and a drag multiplier.
+    """VehicleModel of a preset with rotorpy-named overrides and a drag multiplier; its
+    `param_defaults` (MPC_THR_HOVER) are those of the nominal preset.
 
     Raises ValueError naming the preset or the overridden key.
     """
     if preset not in PRESETS:
         raise ValueError(f"vehicle.preset: unknown preset {preset!r} (one of {sorted(PRESETS)})")
     qp = PRESETS[preset]()
+    nominal = VehicleModel.from_rotorpy(preset, qp)
     for key, value in (overrides or {}).items():
         if key not in OVERRIDABLE:
             raise ValueError(f"vehicle.{key}: unknown vehicle parameter")
@@ -251,7 +253,9 @@ def build_vehicle(preset: str, overrides: dict | None = None, drag_scale: float 
         raise ValueError(f"vehicle.drag_scale: {drag_scale} outside [0, 100]")
     for key in ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z"):
         qp[key] = qp.get(key, 0.0) * drag_scale
-    model = VehicleModel.from_rotorpy(preset, qp)
+    # airframe defaults come from the nominal preset: overrides (a payload, another battery)
+    # are what the autopilot must discover, e.g. with its hover thrust estimator
+    model = replace(VehicleModel.from_rotorpy(preset, qp), param_defaults=nominal.param_defaults)
     if model.hover_throttle >= 0.95:
         raise ValueError(f"vehicle: hover throttle {model.hover_throttle:.2f} >= 0.95 (too heavy)")
     return model
