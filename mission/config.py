@@ -10,7 +10,10 @@ range or choices. `config_to_toml(cfg)` writes the effective configuration back 
 
 Learner presets: `learner.preset` supplies the keys of `PRESET_KEYS`; a key set explicitly in the
 user text or the overrides wins over the preset. `"reference"` is Table 3.1 of the reference
-exactly; `"default"` equals it for now (to be tuned against the simulator).
+exactly; `"default"` is Table 3.1 with w_du = 0.1 instead of 0.6 (with the shipped identified
+model and the equality constraints on, it learns the default figure-eight on the simulated vehicle
+to about 6 % of e_pos_0 at j = 1 and 1 % at j = 2, where Table 3.1 gives about 40 % and 20 %;
+`tools/bench_campaign.py` measures both).
 """
 
 from __future__ import annotations
@@ -358,8 +361,9 @@ REFERENCE_PRESET = {
 """Table 3.1 (and 4.3) of the reference; w_u = w_v = 0 as there (the table lists no such term)."""
 PRESETS: dict[str, dict[str, float]] = {
     "reference": REFERENCE_PRESET,
-    "default": dict(REFERENCE_PRESET),
+    "default": {**REFERENCE_PRESET, "w_du": 0.1},
 }
+"""`default`: Table 3.1 except w_du (see the module docstring)."""
 
 
 # --------------------------------------------------------------------------------------------

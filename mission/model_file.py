@@ -17,8 +17,11 @@ Format (`format = "kilc-model"`, `version = 1`)::
     nrmse = 0.04                 # optional fit metadata (numbers or strings)
     vaf = 99.2
 
-The default model (`default_model`) is PX4's closed loop with its default gains:
-1.71 / (s^2 + 1.8 s + 1.71) for N and E and 4 / (s^2 + 4 s + 4) for D, each with a 0.05 s delay.
+The default model (`default_model`) was identified on the simulated vehicle (`tools.sim` with the
+mock PX4's default parameters, position steps of 0.5 m from hover, second order plus delay):
+1.70 / (s^2 + 1.46 s + 1.74) with a 0.144 s delay for N and E, 5.29 / (s^2 + 4.65 s + 5.35) with a
+0.044 s delay for D. Identify your own vehicle with `gcs identify` and set `model.file`.
+`px4_nominal_model` is the textbook PX4 default-gain loop the project started from.
 """
 
 from __future__ import annotations
@@ -124,13 +127,37 @@ class ModelFile:
 
 
 def default_model() -> ModelFile:
-    """PX4's default-gain closed loops: N, E 1.71/(s^2+1.8s+1.71), D 4/(s^2+4s+4), 0.05 s delay
-    each (to be replaced by measured ones)."""
+    """The shipped model, identified on the simulated vehicle; identify your own vehicle with
+    `gcs identify`.
+
+    Fitted with `learner.identification.fit_axis` (structure "second") to 0.5 m position steps
+    from hover, both directions, 5 s each, flown on `tools.sim.Simulator` with the mock PX4's
+    default parameters (seed 0), rounded to three digits: N and E (one model, the vehicle is
+    symmetric) 1.70 / (s^2 + 1.46 s + 1.74), delay 0.144 s (wn 1.32 rad/s, zeta 0.55, DC gain
+    0.977: the fit spreads PX4's slow velocity-integrator tail over the window); D 5.29 / (s^2 +
+    4.65 s + 5.35), delay 0.044 s. Both fits VAF > 99.9 %; the mock identified the same way
+    (`gcs identify --sim`) gives wn 1.31, zeta 0.54, delay 0.14 s on N and E.
+    Measured: this model learns the default figure-eight about three times faster than
+    `px4_nominal_model` (whose 0.05 s delay is a third of the real one)."""
+    ne = AxisModel((1.70,), (1.0, 1.46, 1.74), 0.144)
+    d = AxisModel((5.29,), (1.0, 4.65, 5.35), 0.044)
+    return ModelFile(
+        axes={"n": ne, "e": ne, "d": d},
+        meta={
+            "source": "default: identified on the simulated vehicle (tools.sim, mock PX4 "
+            "default parameters); identify your own vehicle with gcs identify",
+        },
+    )
+
+
+def px4_nominal_model() -> ModelFile:
+    """PX4's default-gain closed loops as first assumed (not identified): N, E
+    1.71/(s^2+1.8s+1.71), D 4/(s^2+4s+4), 0.05 s delay each."""
     ne = AxisModel((1.71,), (1.0, 1.8, 1.71), 0.05)
     d = AxisModel((4.0,), (1.0, 4.0, 4.0), 0.05)
     return ModelFile(
         axes={"n": ne, "e": ne, "d": d},
-        meta={"source": "default: PX4 default-gain closed loops (not identified)"},
+        meta={"source": "PX4 default-gain closed loops (not identified)"},
     )
 
 

@@ -1,11 +1,13 @@
-"""Learning benchmark: `gcs fly --sim` on the default figure-eight (s = 1 m, omega = 1 rad/s),
+"""Learning benchmark: `gcs fly --sim` on the default figure-eight (s = 1 m, omega = 1 rad/s, 2D),
 e_pos_j / e_pos_0 at j = 1 and j = 2, with the shipped defaults and with the `reference` preset
-(Table 3.1), each against its own mockpx4 (seeded). Targets (shipped defaults): <= 12 % at j = 1,
-<= 5 % at j = 2; the reference's own flight (Table 4.5): 100 / 14.8 / 7.3 %.
+(Table 3.1; every other key, e.g. the equality constraints, as shipped), each campaign against
+its own seeded mockpx4 over real UDP MAVLink and Zenoh. Targets (shipped defaults): <= 12 % at
+j = 1, <= 5 % at j = 2; the reference's own flight (Table 4.5): 100 / 14.8 / 7.3 %.
 
-    python tools/bench_campaign.py [--trials 3] [--seed 0] [--set KEY=VALUE ...]
+    python tools/bench_campaign.py [--trials 3] [--seeds 0,1,2] [--set KEY=VALUE ...]
 
-About 1 minute per campaign.
+About 1 minute per campaign (two per seed). Prints each campaign's Table-4.5-like table, then a
+summary: e_pos_0 and the ratios per trial, whole trajectory and figure-eight only.
 """
 
 from __future__ import annotations
@@ -17,6 +19,11 @@ import tempfile
 from gcs.campaign import final_table
 from gcs.runner import FlyOptions, open_campaign, parse_overrides
 
+CONFIGURATIONS = (
+    ("shipped defaults", {}),
+    ("reference preset", {"learner.preset": "reference"}),
+)
+
 
 async def campaign(trials: int, overrides: dict, out: str):
     opts = FlyOptions(sim=True, trials=trials, out=out, overrides=overrides)
@@ -27,36 +34,39 @@ async def campaign(trials: int, overrides: dict, out: str):
 
 
 def pct(x) -> str:
-    return "   -  " if x is None else f"{100 * x:5.1f}%"
+    return "  -  " if x is None else f"{100 * x:5.1f}"
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", default="0", help="comma-separated sim seeds (default 0)")
     p.add_argument("--set", dest="overrides", action="append", default=[])
     args = p.parse_args()
-    base = {"sim.seed": args.seed, **parse_overrides(args.overrides)}
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    user = parse_overrides(args.overrides)
     rows = []
     with tempfile.TemporaryDirectory() as out:
-        for name, extra in (
-            ("shipped defaults", {}),
-            ("reference preset", {"learner.preset": "reference"}),
-        ):
-            results = asyncio.run(campaign(args.trials, {**base, **extra}, out))
-            print(f"\n== {name}\n{final_table(results)}", flush=True)
-            rows.append((name, results))
-    print("\nsummary (whole trajectory; figure-eight only in brackets)")
-    print(f"{'configuration':<20}{'e_pos_0 [m]':>12}{'j=1':>16}{'j=2':>16}")
-    for name, res in rows:
-        e0 = res[0].e_pos if res and res[0].e_pos is not None else float("nan")
-        cells = []
-        for j in (1, 2):
-            r = res[j] if len(res) > j else None
-            cells.append(
-                "      -       " if r is None else f"{pct(r.ratio)} ({pct(r.ratio_window)})"
-            )
-        print(f"{name:<20}{e0:>12.4f}{cells[0]:>16}{cells[1]:>16}")
+        for seed in seeds:
+            for name, extra in CONFIGURATIONS:
+                overrides = {"sim.seed": seed, **user, **extra}
+                results = asyncio.run(campaign(args.trials, overrides, out))
+                print(f"\n== {name}, seed {seed}\n{final_table(results)}", flush=True)
+                rows.append((name, seed, results))
+    js = range(1, args.trials)
+    print("\nsummary: e_pos_0 [m] and e_pos_j / e_pos_0 [%], whole trajectory | figure-eight only")
+    head = "".join(f"{'j=' + str(j):>7}" for j in js)
+    print(f"{'configuration':<18}{'seed':>5}{'e_pos_0':>9}{head}  |{'e_pos_0':>8}{head}  status")
+    for name, seed, res in rows:
+        first = res[0] if res else None
+        whole = "".join(f"{pct(res[j].ratio) if len(res) > j else '  -  ':>7}" for j in js)
+        win = "".join(f"{pct(res[j].ratio_window) if len(res) > j else '  -  ':>7}" for j in js)
+        e0 = f"{first.e_pos:.4f}" if first and first.e_pos is not None else "-"
+        e0w = f"{first.e_pos_window:.4f}" if first and first.e_pos_window is not None else "-"
+        bad = [f"j={r.j}: {r.status}" for r in res if not r.ok]
+        notes = [f"j={r.j}: {r.learner_note}" for r in res if r.learner_note]
+        status = "; ".join(bad + notes) or "all ok"
+        print(f"{name:<18}{seed:>5}{e0:>9}{whole}  |{e0w:>8}{win}  {status}")
 
 
 if __name__ == "__main__":

@@ -72,6 +72,14 @@ def test_reference_preset_is_table_3_1_exactly() -> None:
     assert lr3.w_du == 1.2 and lr3.p0 == 100.0
 
 
+def test_default_preset_is_table_3_1_with_a_smaller_w_du() -> None:
+    lr = load_config().learner
+    assert lr.preset == "default"
+    for key, value in TABLE_3_1.items():
+        assert getattr(lr, key) == (0.1 if key == "w_du" else value), key
+    assert lr.first_equality is True and lr.last_equality is True
+
+
 def test_layering_text_then_overrides() -> None:
     text = "[gate]\ndwell = 2.0\nradius = 0.1\n[trajectory]\nomega = 0.5\n"
     cfg = load_config(text, overrides={"gate": {"dwell": 3.0}, "trajectory.axes": "ned"})

@@ -9,7 +9,7 @@ from scipy import signal
 from learner import KalmanILC, LiftedModel, PTypeILC, QuadraticILC
 from mission.config import load_config
 from mission.learning import build_grid, build_learner, build_model, nominal_input
-from mission.model_file import AxisModel, ModelFile, model_to_toml
+from mission.model_file import AxisModel, ModelFile, model_to_toml, px4_nominal_model
 
 
 def _e_pos(Y, Yd):
@@ -17,21 +17,28 @@ def _e_pos(Y, Yd):
 
 
 def test_default_model_is_the_zoh_discretised_default_transfer_functions() -> None:
+    from mission.model_file import default_model
+
     cfg = load_config(overrides={"trajectory.axes": "ned"})
     _, grid = build_grid(cfg)
     model = build_model(cfg.model, grid)
     assert (model.nu, model.ny, model.n_samples) == (3, 3, grid.n_samples)
     assert model.dt == pytest.approx(0.05)
-    # unit step on each axis vs scipy's ZOH discretisation, delayed by one sample (0.05 s)
+    # unit step on each axis vs scipy's ZOH discretisation, delayed by the model's delay rounded
+    # to whole samples (0.144 s -> 3 on N, E; 0.044 s -> 1 on D)
     U = np.ones((grid.n_samples, 3))
     Y = model.predict(U)
-    for i, (num, den) in enumerate([([1.71], [1, 1.8, 1.71])] * 2 + [([4.0], [1, 4, 4])]):
+    N = grid.n_samples
+    for i, (num, den, delay) in enumerate(default_model().transfer_functions()):
+        d = round(delay / 0.05)
+        assert d == (3 if i < 2 else 1)
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete(signal.tf2ss(num, den), 0.05, method="zoh")
-        _, y, _ = signal.dlsim((Ad, Bd, Cd, Dd, 0.05), np.ones(grid.n_samples + 2))
+        _, y, _ = signal.dlsim((Ad, Bd, Cd, Dd, 0.05), np.ones(N + 2))
         # y(k) of dlsim is the response at k dt to u from 0; our Y[k] is at (k + 1) dt with a
-        # one-sample input delay, i.e. dlsim's y(k)
-        np.testing.assert_allclose(Y[:, i], y[: grid.n_samples, 0], atol=1e-9)
-    assert Y[-1] == pytest.approx([1.0, 1.0, 1.0], abs=1e-3)
+        # d-sample input delay, i.e. dlsim's y(k + 1 - d)
+        expected = np.concatenate([np.zeros(d - 1), y[: N - d + 1, 0]])
+        np.testing.assert_allclose(Y[:, i], expected, atol=1e-9)
+        assert Y[-1, i] == pytest.approx(num[-1] / den[-1], abs=1e-3)
 
 
 def test_model_file_text_is_used_and_required_when_configured() -> None:
@@ -60,7 +67,13 @@ def test_each_algorithm_gets_its_configured_parameters() -> None:
     assert (w.e, w.du, w.u, w.v) == (1.0, 0.6, 0.0, 0.0)
     c = kilc.constraints
     assert (c.u_abs, c.du_dt, c.d2u_dt2, c.dt) == (4.0, 25.0, 20.0, pytest.approx(0.05))
-    assert c.first is None and c.last is None
+    # the shipped defaults pin both ends to the hover point (equality constraints)
+    hover = np.asarray(grid.start)[list(grid.axes)]
+    np.testing.assert_allclose(c.first, hover)
+    np.testing.assert_allclose(c.last, hover)
+    free = dataclasses.replace(cfg.learner, first_equality=False, last_equality=False)
+    c_free = build_learner(free, model, grid).constraints
+    assert c_free.first is None and c_free.last is None
     q = build_learner(dataclasses.replace(cfg.learner, algorithm="qilc"), model, grid)
     assert isinstance(q, QuadraticILC)
     p = build_learner(
@@ -77,8 +90,8 @@ def test_each_algorithm_gets_its_configured_parameters() -> None:
     # a schedule of sigma (per iteration) passes through
     sched = build_learner(dataclasses.replace(cfg.learner, sigma=(0.1, 0.05, 0.01)), model, grid)
     assert sched.kalman_params.sigma == (0.1, 0.05, 0.01)
-    # a y_desired array instead of a grid
-    arr = build_learner(cfg.learner, model, grid.y_desired)
+    # a y_desired array instead of a grid (no start point: no equality constraints)
+    arr = build_learner(free, model, grid.y_desired)
     np.testing.assert_allclose(arr.initial_input(), grid.y_desired)
 
 
@@ -156,10 +169,18 @@ def test_equality_toggles_pin_the_ends_to_the_start_and_hover_point() -> None:
 
 def test_nominal_input_inverts_the_model() -> None:
     cfg = load_config(
-        overrides={"learner.initial_input": "nominal", "trajectory.hover_ne": [0.5, 0.0]}
+        overrides={
+            "learner.initial_input": "nominal",
+            "trajectory.hover_ne": [0.5, 0.0],
+            # the inverse starts ahead of the start point: pinned ends would move it
+            "learner.first_equality": False,
+            "learner.last_equality": False,
+        }
     )
     _, grid = build_grid(cfg)
-    model = build_model(cfg, grid)
+    # the slow, short-delay loop, whose inverse stays inside the rate constraints (the
+    # default model's 0.144 s delay asks for faster input changes at the start)
+    model = build_model(cfg, grid, model_text=model_to_toml(px4_nominal_model()))
     U_nom = nominal_input(model, grid)
     x0 = model.equilibrium_state(np.asarray(grid.start)[:2])
     follow = _e_pos(model.predict(U_nom, x0=x0), grid.y_desired)

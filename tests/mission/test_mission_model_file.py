@@ -13,22 +13,32 @@ from mission.model_file import (
     default_model,
     model_to_toml,
     parse_model,
+    px4_nominal_model,
 )
 
 
-def test_default_model_is_px4_closed_loops() -> None:
+def test_default_model_is_the_identified_simulated_vehicle() -> None:
     m = default_model()
     assert m.transfer_functions() == [
+        ((1.70,), (1.0, 1.46, 1.74), 0.144),
+        ((1.70,), (1.0, 1.46, 1.74), 0.144),
+        ((5.29,), (1.0, 4.65, 5.35), 0.044),
+    ]
+    assert m.transfer_functions(("e", "d")) == m.transfer_functions((1, 2))
+    assert "identified" in str(m.meta["source"]) and "gcs identify" in str(m.meta["source"])
+    for axis in m.axes.values():
+        assert axis.dc_gain == pytest.approx(1.0, abs=0.03)
+        # stable, settles near 1
+        _, y = signal.step((axis.num, axis.den), T=np.linspace(0, 20, 400))
+        assert y[-1] == pytest.approx(axis.dc_gain, abs=1e-3)
+
+
+def test_px4_nominal_model_is_the_default_gain_closed_loop() -> None:
+    assert px4_nominal_model().transfer_functions() == [
         ((1.71,), (1.0, 1.8, 1.71), 0.05),
         ((1.71,), (1.0, 1.8, 1.71), 0.05),
         ((4.0,), (1.0, 4.0, 4.0), 0.05),
     ]
-    assert m.transfer_functions(("e", "d")) == m.transfer_functions((1, 2))
-    for axis in m.axes.values():
-        assert axis.dc_gain == pytest.approx(1.0)
-        # a step settles to 1 (unit DC gain, stable)
-        _, y = signal.step((axis.num, axis.den), T=np.linspace(0, 20, 400))
-        assert y[-1] == pytest.approx(1.0, abs=1e-3)
 
 
 def test_round_trip_with_metadata() -> None:
@@ -63,7 +73,7 @@ def test_from_fits_takes_fit_objects() -> None:
     assert parse_model(model_to_toml(m)) == m
 
 
-GOOD = model_to_toml(default_model())
+GOOD = model_to_toml(px4_nominal_model())  # the replacements below match its numbers
 
 
 @pytest.mark.parametrize(
