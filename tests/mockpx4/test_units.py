@@ -21,7 +21,8 @@ from tools.mockpx4.commander import (
     parse_setpoint,
 )
 from tools.mockpx4.config import parse_config
-from tools.mockpx4.faults import FaultError, FaultSet, parse_control, parse_fault
+from tools.mockpx4.estimator import PositionEstimator
+from tools.mockpx4.faults import Clear, FaultError, FaultSet, parse_control, parse_fault
 from tools.mockpx4.mocap import control_key, decode_pose_stamped, encode_pose_stamped
 from tools.mockpx4.modes import FlightMode, base_mode
 from tools.mockpx4.params import (
@@ -57,16 +58,25 @@ def test_fault_grammar():
 def test_control_commands_and_fault_set():
     f = parse_control(b'{"fault": "mocap_dropout", "duration": 2.0}', now=10.0)
     assert (f.at, f.duration) == (10.0, 2.0)
-    assert parse_control('{"fault": "clear"}', now=1.0) is None
-    for bad in (b"not json", b"[1]", b'{"fault": 3}', b'{"fault": "deny_offboard", "x": 1}'):
+    assert parse_control('{"fault": "clear"}', now=1.0) == Clear(None)
+    assert parse_control('{"fault": "clear", "name": "wind_gust"}', now=1.0) == Clear("wind_gust")
+    for bad in (
+        b"not json",
+        b"[1]",
+        b'{"fault": 3}',
+        b'{"fault": "deny_offboard", "x": 1}',
+        b'{"fault": "clear", "name": "nope"}',
+    ):
         with pytest.raises(FaultError):
             parse_control(bad, now=0.0)
     fs = FaultSet([parse_fault("deny_offboard:at=1")])
     fs.add(f)
     assert fs.active("deny_offboard", 0.5) is None and fs.active("deny_offboard", 1.5)
     assert fs.active("mocap_dropout", 11.0) is f
+    fs.clear(11.0, "mocap_dropout")
+    assert fs.active("mocap_dropout", 11.5) is None and fs.active("deny_offboard", 11.5)
     fs.clear(11.0)
-    assert fs.active("mocap_dropout", 11.5) is None and fs.active("deny_offboard", 12.0) is None
+    assert fs.active("deny_offboard", 12.0) is None
 
 
 def test_param_encoding_and_store():
@@ -247,3 +257,24 @@ def test_commander_vision_loss_lands_and_preflight_disarm():
     assert p.cm.mode is FlightMode.LAND
     p.run(5.0)
     assert not p.cm.armed
+
+
+def test_estimator_vision_delay_timeout_and_axes():
+    est = PositionEstimator(timeout=0.5)
+    truth = np.array([1.0, 2.0, -1.0])
+    base = truth + 0.01
+    e = est.update(0.0, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
+    assert not e.valid  # vision required, none received
+    bias = np.array([0.1, 0.0, 0.0])
+    est.add_vision(0.0, truth + bias, truth)  # a biased vision frame
+    e = est.update(0.02, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
+    assert not e.valid  # not yet usable: EKF2_EV_DELAY = 50 ms
+    e = est.update(0.06, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
+    assert e.valid
+    np.testing.assert_allclose(e.pos, truth + bias)
+    e = est.update(0.06, truth, base, np.zeros(3), ev_ctrl=1, ev_delay_s=0.05)
+    np.testing.assert_allclose(e.pos, [1.1, 2.0, base[2]])  # horizontal only
+    assert not est.update(0.6, truth, base, np.zeros(3), 15, 0.05).valid  # > 0.5 s old
+    e = est.update(0.6, truth, base, np.zeros(3), ev_ctrl=0, ev_delay_s=0.05)
+    assert e.valid
+    np.testing.assert_allclose(e.pos, base)  # vision off: the simulator's own estimate

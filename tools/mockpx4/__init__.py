@@ -4,7 +4,7 @@ Run it as ``mockpx4`` or ``python -m tools.mockpx4`` (see ``cli``); embed with
 ``MockVehicle(Options(...))``.
 """
 
-from .faults import Fault, FaultError, parse_control, parse_fault
+from .faults import Clear, Fault, FaultError, parse_control, parse_fault
 from .modes import FlightMode
 
-__all__ = ["Fault", "FaultError", "FlightMode", "parse_control", "parse_fault"]
+__all__ = ["Clear", "Fault", "FaultError", "FlightMode", "parse_control", "parse_fault"]

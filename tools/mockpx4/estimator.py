@@ -8,6 +8,10 @@ estimate equal to the truth plus that noise, and a biased vision frame biases th
 through the controller, the vehicle) by the same amount. Vision is "fresh" while the newest
 sample is at most ``timeout`` (0.5 s) old. Without vision fusion the estimate is the simulator's
 own (truth plus its configured ``[noise]``).
+
+Frames: LOCAL_NED and LOCAL_FRD vision positions are both taken as the vehicle's NED frame (a
+mocap frame aligned with north, as a lab sets it up); PX4 would additionally rotate LOCAL_FRD by
+the yaw alignment it estimates, which is the identity for an aligned mocap frame.
 """
 
 from __future__ import annotations

@@ -24,8 +24,8 @@ Examples: ``mocap_dropout:at=5,duration=2``, ``wind_gust:at=3,duration=1.5,n=2``
 ``hover_offset:n=0.3,e=-0.2``.
 
 The control channel (Zenoh key ``<parent of mocap key>/control``) takes JSON objects with the
-same keys, e.g. ``{"fault": "mocap_dropout", "duration": 2.0}`` or
-``{"fault": "clear"}`` (ends every active fault).
+same keys, e.g. ``{"fault": "mocap_dropout", "duration": 2.0}``; ``{"fault": "clear"}`` ends
+every fault, ``{"fault": "clear", "name": "deny_offboard"}`` the faults of one name.
 """
 
 from __future__ import annotations
@@ -115,8 +115,15 @@ def parse_fault(spec: str) -> Fault:
     return _build(name.strip(), raw, 0.0, f"--fault {spec!r}")
 
 
-def parse_control(payload: bytes | str, now: float) -> Fault | None:
-    """Parse one JSON control command; ``None`` means "clear all faults"; raises FaultError."""
+@dataclass(frozen=True)
+class Clear:
+    """Control command ending the active faults named ``name`` (all faults when None)."""
+
+    name: str | None = None
+
+
+def parse_control(payload: bytes | str, now: float) -> Fault | Clear:
+    """Parse one JSON control command (a Fault, or a Clear); raises FaultError."""
     try:
         obj = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
@@ -125,7 +132,10 @@ def parse_control(payload: bytes | str, now: float) -> Fault | None:
         raise FaultError('control: expected an object like {"fault": "mocap_dropout", ...}')
     name = obj.pop("fault")
     if name == "clear":
-        return None
+        target = obj.pop("name", None)
+        if obj or (target is not None and target not in FAULT_KEYS):
+            raise FaultError(f'control: "clear" takes only "name" (one of {", ".join(FAULT_KEYS)})')
+        return Clear(target)
     return _build(name, obj, now, "control")
 
 
@@ -139,12 +149,14 @@ class FaultSet:
         """Schedule one more fault."""
         self._faults.append(fault)
 
-    def clear(self, t: float) -> None:
-        """End every fault active at ``t`` and drop those not yet started."""
+    def clear(self, t: float, name: str | None = None) -> None:
+        """End the faults ``name`` (all when None) active at ``t``; drop those not started."""
         kept = []
         for f in self._faults:
-            if f.at <= t:
-                kept.append(Fault(f.name, f.at, max(t - f.at, 1e-9), f.values))
+            if name is not None and f.name != name:
+                kept.append(f)
+            elif f.at <= t:
+                kept.append(Fault(f.name, f.at, min(f.duration, max(t - f.at, 1e-9)), f.values))
         self._faults = kept
 
     def active(self, name: str, t: float) -> Fault | None:

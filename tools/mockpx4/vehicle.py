@@ -33,7 +33,7 @@ from .commander import (
     CommanderConfig,
     parse_setpoint,
 )
-from .faults import Fault, FaultError, FaultSet, parse_control
+from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
 from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode, base_mode
@@ -241,6 +241,7 @@ class MockVehicle:
         # A thread waiting for the GIL forces a hand-over after this long (default 5 ms).
         sys.setswitchinterval(0.0005)
         mocap_dt = 1.0 / self.opts.mocap_rate if self.opts.mocap_rate > 0 else math.inf
+        self.t0 = time.monotonic() - self.t  # simulated time runs with the wall clock from here
         next_phys = time.monotonic()
         next_mocap = next_phys
         while not self.stop.is_set():
@@ -364,9 +365,10 @@ class MockVehicle:
         except FaultError as exc:
             log.warning("control command rejected: %s", exc)
             return
-        if fault is None:
-            self.faults.clear(self.t)
-            log.info("t=%.3f control: all faults cleared", self.t)
+        if isinstance(fault, Clear):
+            self.faults.clear(self.t, fault.name)
+            log.info("t=%.3f control: faults cleared: %s", self.t, fault.name or "all")
+            self._faults_tick(self.t)
             return
         self.faults.add(fault)
         log.info("t=%.3f control: fault %s", self.t, fault.describe())
