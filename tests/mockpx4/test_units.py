@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tools.mockpx4.autopilot import Autopilot
+from tools.mockpx4.battery import Battery
 from tools.mockpx4.cli import main as cli_main
 from tools.mockpx4.commander import (
     ACCEPTED,
@@ -32,7 +33,7 @@ from tools.mockpx4.params import (
     decode_value,
     encode_value,
 )
-from tools.mockpx4.telemetry import Battery, Scheduler, telemetry_rates
+from tools.mockpx4.telemetry import Scheduler, telemetry_rates
 from tools.sim import PX4_PARAMS, SimConfig, Simulator
 
 

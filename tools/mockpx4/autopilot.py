@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .battery import Battery
 from .commander import Commander, CommanderConfig
 from .estimator import EV_CTRL_HPOS, EV_CTRL_VPOS, PositionEstimator
-from .telemetry import Battery
 
 GRAVITY = 9.80665
 

@@ -27,6 +27,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from tools.sim import SimConfig
+
 from .commander import CommanderConfig
 from .telemetry import telemetry_rates
 
@@ -45,8 +47,6 @@ class MockConfig:
 
 def parse_config(data: dict) -> MockConfig:
     """Build a MockConfig from a parsed TOML dict; ValueError names a bad table or key."""
-    from tools.sim import SimConfig
-
     for key, value in data.items():
         if key not in SIM_TABLES + OWN_TABLES:
             raise ValueError(

@@ -24,15 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from tools.sim import PX4_PARAMS, SimConfig, Simulator, ned_to_enu, q_ned_frd_to_enu_flu
+
 from .autopilot import Autopilot
-from .commander import (
-    ACCEPTED,
-    DENIED,
-    FAILED,
-    UNSUPPORTED,
-    CommanderConfig,
-    parse_setpoint,
-)
+from .commander import ACCEPTED, UNSUPPORTED, CommanderConfig, parse_setpoint
 from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
 from .mocap import control_key, encode_pose_stamped
@@ -41,8 +36,6 @@ from .params import ParamStore, param_name
 from .telemetry import (
     AUTOPILOT_VERSION,
     DEFAULT_RATES,
-    EXTENDED_SYS_STATE,
-    HOME_POSITION,
     LOCAL_POSITION_NED,
     Scheduler,
 )
@@ -87,14 +80,6 @@ class MockVehicle:
     """The simulated PX4 vehicle (see module docstring). ``run()`` blocks until ``stop``."""
 
     def __init__(self, opts: Options) -> None:
-        from tools.sim import (
-            PX4_PARAMS,
-            SimConfig,
-            Simulator,
-            ned_to_enu,
-            q_ned_frd_to_enu_flu,
-        )
-
         self.opts = opts
         cfg = opts.sim_config if opts.sim_config is not None else SimConfig.from_dict({})
         self.sim_cfg = cfg
@@ -106,7 +91,6 @@ class MockVehicle:
         self.commander = self.ap.commander
         self.estimator = self.ap.estimator
         self.battery = self.ap.battery
-        self._frames = (ned_to_enu, q_ned_frd_to_enu_flu)
         self._gust = np.zeros(3)
         self.faults = FaultSet(opts.faults)
         self._faults_on: set[int] = set()
@@ -134,7 +118,7 @@ class MockVehicle:
     @property
     def t(self) -> float:
         """Simulated time [s]."""
-        return float(self.sim.state.t)
+        return float(self.sim.t)
 
     def _warn_once(self, key: str, text: str, *args) -> None:
         if key not in self._warned:
@@ -571,9 +555,10 @@ class MockVehicle:
         if self.faults.active("mocap_dropout", self.t):
             return
         pose = self.sim.mocap_pose()
-        to_enu, q_to_enu = self._frames
         try:
-            self._pub.put(encode_pose_stamped(pose.t, to_enu(pose.pos), q_to_enu(pose.q)))
+            self._pub.put(
+                encode_pose_stamped(pose.t, ned_to_enu(pose.pos), q_ned_frd_to_enu_flu(pose.q))
+            )
             self.mocap_sent += 1
         except Exception as exc:
             self._warn_once("mocap-put", "mocap publish failed: %s", exc)
@@ -737,6 +722,3 @@ class MockVehicle:
             0x4D4F434B50583401,
             [0] * 18,
         )
-
-
-__all__ = ["DENIED", "EXTENDED_SYS_STATE", "FAILED", "HOME_POSITION", "MockVehicle", "Options"]
