@@ -1,8 +1,10 @@
 """`gcs identify --sim` against mockpx4 over real UDP MAVLink and Zenoh (slow: ~1 min).
 
-Two flights run at the same time on their own free ports: one identifies N and E from
-doublets, the other (another simulator seed, another amplitude) records fresh steps. The
-identified model must predict the fresh steps better than the default model.
+The simulated vehicle is tuned stiffer than PX4's defaults (as a real vehicle may be), so the
+shipped default model (the default-gain closed loop) no longer describes it. Two flights run at
+the same time on their own free ports: one identifies N and E from doublets, the other
+(another simulator seed, another amplitude) records fresh steps. The identified model must
+predict the fresh steps better than the default model.
 """
 
 import os
@@ -26,6 +28,9 @@ max_age_s = 0.5
 timeout = 30.0
 [sim]
 seed = {seed}
+[sim.params]
+MPC_XY_P = 1.6
+MPC_XY_VEL_P_ACC = 3.0
 """
 
 
@@ -54,8 +59,8 @@ def _nrmse(model: mf.ModelFile, experiments, axis: int) -> float:
 @pytest.mark.integration
 @pytest.mark.timeout(300)
 def test_identified_model_predicts_fresh_steps_better_than_the_default(tmp_path: Path) -> None:
-    fit = _identify(tmp_path, "fit", 0, "--doublet", "--hold", "5")
-    fresh = _identify(tmp_path, "fresh", 5, "--amplitude", "0.35", "--hold", "5")
+    fit = _identify(tmp_path, "fit", 0, "--doublet", "--hold", "4")
+    fresh = _identify(tmp_path, "fresh", 5, "--amplitude", "0.35", "--hold", "4")
     outs = {}
     for name, proc in (("fit", fit), ("fresh", fresh)):
         out, err = proc.communicate(timeout=280)
