@@ -55,3 +55,17 @@ def test_hover_thrust_estimator_learns_an_unexpected_mass(mass):
     sim.step(12.0)
     assert sim.controller.thr_hover == pytest.approx(sim.model.hover_throttle, abs=0.01)
     assert abs(sim.state.pos[2] + 1.5) < 0.01
+
+
+def test_thrust_loss_is_absorbed_in_flight():
+    sim = Simulator(SimConfig(), seed=0)
+    sim.arm()
+    sim.set_target(pos=(0.0, 0.0, -1.5))
+    sim.step(8.0)
+    sim.set_thrust_scale(0.85)  # battery sag
+    dips = [sim.step(0.05).pos[2] for _ in range(200)]
+    assert max(dips) > -1.47  # it sinks first ...
+    assert abs(dips[-1] + 1.5) < 0.01  # ... and recovers
+    assert sim.controller.thr_hover > sim.params["MPC_THR_HOVER"] + 0.04
+    with pytest.raises(ValueError, match="scale"):
+        sim.set_thrust_scale(0.1)

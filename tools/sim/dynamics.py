@@ -36,6 +36,7 @@ class Dynamics:
         self.rotors = [tuple(float(c) for c in row) for row in model.rotor_pos]
         self.yaw_km = [float(d) * model.k_m for d in model.yaw_dir]
         self.k_eta = float(model.k_eta)
+        self.thrust_scale = 1.0  # available thrust relative to nominal (e.g. battery sag)
         self.c_d = tuple(float(c) for c in model.c_d)
         self.J = [float(v) for v in self.inertia.ravel()]
         self.Ji = [float(v) for v in self.inv_inertia.ravel()]
@@ -60,7 +61,7 @@ class Dynamics:
         r20 = 2 * (x * z - w * y)
         r21 = 2 * (y * z + w * x)
         r22 = 1 - 2 * (x * x + y * y)
-        k_eta = self.k_eta
+        k_eta = self.k_eta * self.thrust_scale
         fx = fy = fz = mx = my = mz = 0.0
         aero = self.aero
         if aero:

@@ -117,6 +117,7 @@ class Simulator:
         self.rng_est = np.random.default_rng(est_ss)
         self.rng_mocap = np.random.default_rng(mocap_ss)
         self.wind = Wind(self.cfg.wind, self.dt, np.random.default_rng(wind_ss))
+        self.dynamics.thrust_scale = 1.0
         self.t = 0.0
         self._t_req = 0.0  # requested time (the sum of step() durations)
         self._tick = 0
@@ -217,6 +218,14 @@ class Simulator:
         if arr.shape != (3,) or not np.all(np.isfinite(arr)):
             raise ValueError(f"vel: expected 3 finite numbers, got {vel!r}")
         self.wind.extra = arr.copy()
+
+    def set_thrust_scale(self, scale: float = 1.0) -> None:
+        """Scale every rotor's thrust (and torque-producing thrust) by `scale` in [0.3, 1.5],
+        e.g. a sagging battery; the autopilot is not told (its hover estimator adapts)."""
+        v = float(scale)
+        if not 0.3 <= v <= 1.5:
+            raise ValueError(f"scale: {scale!r} outside [0.3, 1.5]")
+        self.dynamics.thrust_scale = v
 
     def set_param(self, name: str, value: float) -> float:
         """Set a PX4 parameter after validating its range; returns the stored value.
