@@ -384,8 +384,11 @@ class _AxisQP:
         self.G_full = G
         self._solver: clarabel.DefaultSolver | None = None
         self._key: tuple = ()
-        self._kkt: tuple | None = None  # (equality structure, LU factor of the KKT matrix)
+        self._kkt: dict[tuple, tuple] = {}  # (structure) -> (LU factor, KKT matrix)
+        self._active: np.ndarray | None = None  # bound rows active at the last optimum
+        self._last_mu = np.zeros(0)
         self._all_rows = np.arange(self.h.size)
+        self.last_path = ""  # how the last solve ended: equality / active_set / interior_point
 
     def solve(
         self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
@@ -418,9 +421,22 @@ class _AxisQP:
         # every inequality row it is the optimum of the full problem, and no interior-point
         # solve is needed. Otherwise Clarabel solves the full problem. (Growing a working set of
         # violated rows was tried: each extra Clarabel call costs about as much as the full one.)
+        # Between iterations the active bounds rarely change, so the rows active at the last
+        # optimum are tried next as equalities (one cached LU solve); the KKT conditions - every
+        # row met, every multiplier >= 0 - prove that guess optimal, else Clarabel runs.
+        tol = 1e-9 * np.maximum(1.0, np.abs(self.h))
         x = self._solve_rows(q, b_eq, eq_rows, eq_key, np.zeros(0, dtype=int), eq_labels, axis_name)
-        if m and np.any(self.h - self.G @ x[:nU] < -1e-9 * np.maximum(1.0, np.abs(self.h))):
-            x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
+        path = "equality"
+        if m and np.any(self.h - self.G @ x[:nU] < -tol):
+            x, path = None, "active_set"
+            if self._active is not None and self._active.size:
+                x = self._primal_dual_active_set(q, b_eq, eq_rows, eq_key, self._active, tol)
+            if x is None:
+                path = "interior_point"
+                x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
+                z = self._last_z
+                self._active = np.flatnonzero(z > 1e-6 * max(float(np.max(z, initial=0.0)), 1e-12))
+        self.last_path = path
         U = x[:nU].reshape(N, nu).copy()
         # equalities are met to solver tolerance; snap them exactly
         for val, k in ((first, 0), (last, N - 1)):
@@ -493,6 +509,7 @@ class _AxisQP:
         x = np.asarray(sol.x, dtype=float)
         if x.shape != (self.nz,) or not np.all(np.isfinite(x)):
             raise LearnerError(f"QP solver returned a non-finite input on {axis_name}")
+        self._last_z = np.asarray(sol.z, dtype=float)[n_eq:]  # multipliers of the W rows
         return x
 
     def _eq_matrix(self, eq_rows: list[int]) -> sparse.csc_matrix:
@@ -502,33 +519,83 @@ class _AxisQP:
         )
 
     def _solve_equality(
-        self, q: np.ndarray, b_eq: np.ndarray, eq_rows: list[int], eq_key: tuple
+        self,
+        q: np.ndarray,
+        b_eq: np.ndarray,
+        eq_rows: list[int],
+        eq_key: tuple,
+        active: np.ndarray | None = None,
     ) -> np.ndarray | None:
-        """Equality-constrained minimiser from the sparse KKT system (LU factor cached), or
-        ``None`` when the KKT matrix is singular (e.g. no W_du and inputs the model ignores)."""
-        if self._kkt is None or self._kkt[0] != eq_key:
-            A = sparse.vstack([self.A_dyn, self._eq_matrix(eq_rows)], format="csc")
+        """Minimiser with the equalities and the inequality rows ``active`` held as equalities,
+        from the sparse KKT system (LU factor cached per structure). Returns ``x`` ``(nz,)``, or
+        ``None`` when the KKT matrix is singular (e.g. no W_du and inputs the model ignores) or,
+        with ``active`` rows, when their multipliers are negative (the guess is not optimal)."""
+        active = np.zeros(0, dtype=int) if active is None else active
+        key = (eq_key, active.tobytes())
+        if key not in self._kkt:
+            A = sparse.vstack(
+                [self.A_dyn, self._eq_matrix(eq_rows), self.G_full[active, :]], format="csc"
+            )
             n_eq = A.shape[0]
-            K = sparse.bmat([[self.P_sym, A.T], [A, sparse.csc_matrix((n_eq, n_eq))]], format="csc")
+            # active bound rows are often dependent (degenerate optimum): a tiny negative
+            # diagonal on their block (a proximal term on their multipliers) keeps K regular
+            reg = np.zeros(n_eq)
+            reg[n_eq - active.size :] = -1e-10
+            K = sparse.bmat([[self.P_sym, A.T], [A, sparse.diags(reg)]], format="csc")
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("error")
                     lu = splinalg.splu(K, permc_spec="MMD_AT_PLUS_A")
             except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
                 lu = None
-            self._kkt = (eq_key, lu)
-            self._kkt_matrix = K
-        lu = self._kkt[1]
+            while len(self._kkt) >= 3:  # equality-only factor(s) and the latest active set
+                self._kkt.pop(next(iter(self._kkt)))
+            self._kkt[key] = (lu, K)
+        lu, K = self._kkt[key]
         if lu is None:
             return None
-        rhs = np.concatenate([-q, b_eq])
+        rhs = np.concatenate([-q, b_eq, self.h[active]])
         sol = lu.solve(rhs)
         if not np.all(np.isfinite(sol)):
             return None
         # a near-singular factor gives a poor solution: then let the interior-point solver work
-        if np.max(np.abs(self._kkt_matrix @ sol - rhs)) > 1e-8 * max(1.0, np.max(np.abs(rhs))):
+        if np.max(np.abs(K @ sol - rhs)) > 1e-8 * max(1.0, np.max(np.abs(rhs))):
             return None
+        self._last_mu = sol[sol.size - active.size :]  # multipliers of the active rows
         return sol[: self.nz]
+
+    def _primal_dual_active_set(
+        self,
+        q: np.ndarray,
+        b_eq: np.ndarray,
+        eq_rows: list[int],
+        eq_key: tuple,
+        active: np.ndarray,
+        tol: np.ndarray,
+        max_iter: int = 8,
+    ) -> np.ndarray | None:
+        """Primal-dual active-set iteration (bounds held as equalities, one sparse LU solve per
+        step) from a guess of the active rows. Returns ``x`` only with a KKT certificate - every
+        row met, every multiplier of an active row >= 0, stationarity to LU precision - else
+        ``None`` (then the interior-point solver runs)."""
+        nU = self.N * self.nu
+        for _ in range(max_iter):
+            x = self._solve_equality(q, b_eq, eq_rows, eq_key, active)
+            if x is None:
+                return None
+            mu = self._last_mu
+            g = self.G @ x[:nU] - self.h  # <= 0 where met
+            keep = active[mu > 0.0]
+            add = np.flatnonzero(g > tol)
+            ok_dual = np.all(mu >= -1e-9 * max(1.0, float(np.max(np.abs(mu), initial=0.0))))
+            if add.size == 0 and ok_dual:
+                self._active = active
+                return x
+            new = np.union1d(keep, add)
+            if np.array_equal(new, active):
+                return None
+            active = new
+        return None
 
     def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
         """Reject a solution that violates a constraint by more than solver tolerance."""

@@ -231,3 +231,40 @@ def test_sparse_and_dense_agree_for_an_exact_fractional_delay_model():
     Us = InputQP(model, Weights(), formulation="sparse").solve(c, Yd, Yd)
     Ud = InputQP(model, Weights(), formulation="dense").solve(c, Yd, Yd)
     np.testing.assert_allclose(Us, Ud, atol=1e-8)
+
+
+def test_active_set_of_the_last_optimum_is_verified_and_reused():
+    N = 150
+    model = nominal_model(N)
+    Yd, c = _problem(N)
+    c = 4 * c + 0.5
+    w = Weights(e=1.0, du=0.3)
+    cons = InputConstraints(u_abs=[1.0, 1.5, 4.0], du_dt=[2.0, 4.0, 1.0], d2u_dt2=10.0)
+    # reference: a fresh interior-point solve to tight tolerances
+    tight = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500)
+
+    def reference(c_):
+        return InputQP(model, w, cons, solver_settings=tight).solve(c_, Yd, Yd)
+
+    def cost(U, c_):
+        return np.sum((model.predict(U) + c_) ** 2) + 0.09 * np.sum((U - Yd) ** 2)
+
+    qp = InputQP(model, w, cons)
+    U1 = qp.solve(c, Yd, Yd)
+    assert [p.last_path for _, p in qp.parts] == ["interior_point"] * 3
+    # same data: the last active rows, checked by the KKT conditions, give the optimum with
+    # sparse LU solves only - closer to it than the default-tolerance interior point
+    U2 = qp.solve(c, Yd, Yd)
+    assert [p.last_path for _, p in qp.parts] == ["active_set"] * 3
+    np.testing.assert_allclose(U2, reference(c), atol=1e-6)
+    assert cost(U2, c) <= cost(U1, c)
+    assert max(constraint_violation(U2, cons, DT).values()) < TOL
+    # changed data: active-set steps correct the guess or the interior point takes over; either
+    # way the optimum (in cost to 1e-7 relative; a default-tolerance interior point lies up to
+    # ~1 mm from the vertex in U)
+    for c_new in (c * 1.02, -c):
+        U = qp.solve(c_new, Yd, Yd)
+        ref = reference(c_new)
+        assert cost(U, c_new) <= cost(ref, c_new) * (1 + 1e-7)
+        np.testing.assert_allclose(U, ref, atol=2e-3)
+        assert max(constraint_violation(U, cons, DT).values()) < TOL
