@@ -374,15 +374,18 @@ def plan_experiments(cfg, start: np.ndarray, axes: str, args: argparse.Namespace
     return plan
 
 
-async def fly_experiments(campaign, plan: list) -> list[Experiment]:
+async def fly_experiments(
+    campaign, plan: list, out: list[Experiment] | None = None
+) -> list[Experiment]:
     """Fly every experiment of ``plan`` with the campaign engine's safety machinery: the
     initial-state gate at the start point before each one, every setpoint checked as it is
     sent, an abort on mocap loss, link loss, a pilot taking over or a deviation of more than
-    the step amplitude plus ``safety.max_deviation`` from the setpoint."""
+    the step amplitude plus ``safety.max_deviation`` from the setpoint. Completed experiments
+    are appended to ``out`` (also when a later one aborts) and returned."""
     from gcs import campaign as gc
 
     cfg = campaign.cfg
-    out = []
+    out = [] if out is None else out
     for k, (axis, series) in enumerate(plan):
         gate_log: list[tuple] = []
         try:
@@ -442,8 +445,11 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
         overrides=parse_overrides(getattr(args, "overrides", None) or []),
     )
     cfg = load_effective_config(options)
-    Campaign(cfg, n_trials=1)  # validates trajectory, grid and learner before anything starts
-    start = None
+    # Everything is checked before anything starts: trajectory, grid, learner, every step.
+    start = np.asarray(Campaign(cfg, n_trials=1).grid.start, dtype=float)
+    plan = plan_experiments(cfg, start, axes, args)
+    record = Path(args.record) if args.record else _default_record_dir(cfg)
+    experiments: list[Experiment] = []
     sim = None
     try:
         if args.sim:
@@ -451,8 +457,6 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
             endpoints = await sim.start()
             cfg = load_effective_config(options, endpoints.config_overrides())
         campaign = Campaign(cfg, n_trials=1)
-        start = np.asarray(campaign.grid.start, dtype=float)
-        plan = plan_experiments(cfg, start, axes, args)
 
         def show(event) -> None:
             if event.level != "info" or event.kind in ("phase", "identify", "preflight"):
@@ -466,7 +470,7 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
         try:
             await campaign.connect()
             await campaign.takeoff()
-            experiments = await fly_experiments(campaign, plan)
+            await fly_experiments(campaign, plan, experiments)
         except CampaignError as exc:
             raise IdentifyError(str(exc)) from exc
         finally:
@@ -474,9 +478,14 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
     finally:
         if sim is not None:
             await sim.stop()
-    record = Path(args.record) if args.record else _default_record_dir(cfg)
-    record.mkdir(parents=True, exist_ok=True)
-    save_steps(record / STEPS_FILE, experiments)
+        if experiments:  # keep what was flown, also after an abort
+            record.mkdir(parents=True, exist_ok=True)
+            save_steps(record / STEPS_FILE, experiments)
+            if len(experiments) < len(plan):
+                print(
+                    f"identify: {len(experiments)} of {len(plan)} experiments kept in {record}",
+                    file=sys.stderr,
+                )
     where = "the simulated vehicle" if args.sim else cfg.vehicle.url
     return experiments, f"steps flown on {where} (recorded in {record})", record
 
