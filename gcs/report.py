@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -531,7 +530,3 @@ def run_report(args: argparse.Namespace) -> int:
     print(table_markdown(learning_rows(data)))
     print(f"report: {len(written['figures'])} figure files, tables and {out / 'report.md'}")
     return 0
-
-
-def _jsonable(rows: Sequence[dict]) -> str:
-    return json.dumps(list(rows))
