@@ -92,6 +92,7 @@ class MockVehicle:
         self.estimator = self.ap.estimator
         self.battery = self.ap.battery
         self._gust = np.zeros(3)
+        self._shown = (self.commander.mode, self.commander.armed)
         self.faults = FaultSet(opts.faults)
         self._faults_on: set[int] = set()
         self.link = MavlinkLink(opts.mavlink_out)
@@ -281,6 +282,10 @@ class MockVehicle:
 
     def _step_once(self) -> None:
         self.ap.step()
+        shown = (self.commander.mode, self.commander.armed)
+        if shown != self._shown:  # report mode and arming changes at once, not at the next 1 Hz
+            self._shown = shown
+            self.link.send(self._heartbeat())
 
     @property
     def est_pos(self) -> np.ndarray:
@@ -510,6 +515,7 @@ class MockVehicle:
                 result, text = cm.cmd_set_mode(FlightMode.from_main_sub(p[1], p[2]))
             if result == ACCEPTED:
                 self._ack(msg, result, text)
+                self._shown = (self.commander.mode, self.commander.armed)
                 self.link.send(self._heartbeat())  # report the mode at once
                 return
         elif c == S.MAV_CMD_REQUEST_MESSAGE:
