@@ -886,17 +886,30 @@ class Campaign:
         """Make the vehicle safe after an abort, according to its cause."""
         self._abort_reason = None
         if reason.startswith("link lost"):
+            # Stop streaming (setpoints into a dead link only confuse PX4's offboard-loss
+            # failsafe when it returns) and command nothing until telemetry flows again.
             await self._stop_pump()
+            self._offboard_confirmed = False
             self._set_phase("link-lost", "link lost: PX4's failsafe acts; waiting for the link")
             try:
-                await self.vehicle.wait_for(lambda s: s.connected, 30.0, "the link to return")
+                await self.vehicle.wait_for(
+                    lambda s: s.connected and _fresh(s.t_position, LINK_FRESH_S),
+                    LINK_RETURN_S, "the link to return",
+                )  # fmt: skip
             except VehicleError:
-                self._warn("link", "the link did not return within 30 s")
+                self._warn("link", f"the link did not return within {LINK_RETURN_S:g} s")
                 return
             with contextlib.suppress(Exception):
-                await self.vehicle.refresh_flight_mode()
-            if self.vehicle.status.in_air:
+                await asyncio.wait_for(self.vehicle.refresh_flight_mode(), 3.0)
+            st = self.vehicle.status
+            self.events.emit(
+                "link", f"MAVLink link restored: telemetry flowing (mode {st.flight_mode})",
+                mode=st.flight_mode,
+            )  # fmt: skip
+            try:  # whatever PX4 chose (Hold, Land), end on the ground (no-op when landed)
                 await self._land("link was lost")
+            except CampaignError as exc:
+                self._warn("failsafe", f"landing after the link loss failed: {exc}")
             return
         if reason.startswith("vehicle left offboard"):
             await self._stop_pump()
@@ -1097,6 +1110,17 @@ class Campaign:
 
 # ------------------------------------------------------------------------------------------
 # helpers
+
+
+LINK_RETURN_S = 30.0
+"""Longest wait for the MAVLink link to return after a loss [s]."""
+LINK_FRESH_S = 0.5
+"""Telemetry younger than this counts as a working link [s]."""
+
+
+def _fresh(t: float, max_age_s: float) -> bool:
+    """`t` (monotonic s, NaN when never) is at most `max_age_s` old."""
+    return math.isfinite(t) and time.monotonic() - t <= max_age_s
 
 
 def _build_learner(cfg, grid, model_text, model=None):

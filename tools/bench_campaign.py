@@ -16,7 +16,7 @@ import argparse
 import asyncio
 import tempfile
 
-from gcs.campaign import final_table
+from gcs.campaign import CampaignError, final_table
 from gcs.runner import FlyOptions, open_campaign, parse_overrides
 
 CONFIGURATIONS = (
@@ -25,12 +25,17 @@ CONFIGURATIONS = (
 )
 
 
-async def campaign(trials: int, overrides: dict, out: str):
-    opts = FlyOptions(sim=True, trials=trials, out=out, overrides=overrides)
+async def campaign(trials: int, overrides: dict, out: str, log: str | None):
+    """The trials flown and the error that stopped the campaign early ("" if none)."""
+    opts = FlyOptions(sim=True, trials=trials, out=out, overrides=overrides, sim_log=log)
+    error = ""
     async with open_campaign(opts) as c:
-        await c.connect()
-        await c.run()
-    return c.results
+        try:
+            await c.connect()
+            await c.run()
+        except CampaignError as exc:
+            error = f"campaign stopped: {exc}"
+    return c.results, error
 
 
 def pct(x) -> str:
@@ -42,6 +47,7 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=3)
     p.add_argument("--seeds", default="0", help="comma-separated sim seeds (default 0)")
     p.add_argument("--set", dest="overrides", action="append", default=[])
+    p.add_argument("--logs", default=None, help="folder for the mocks' logs (default: none)")
     args = p.parse_args()
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     user = parse_overrides(args.overrides)
@@ -50,14 +56,17 @@ def main() -> None:
         for seed in seeds:
             for name, extra in CONFIGURATIONS:
                 overrides = {"sim.seed": seed, **user, **extra}
-                results = asyncio.run(campaign(args.trials, overrides, out))
+                log = f"{args.logs}/mockpx4-{name.split()[0]}-{seed}.log" if args.logs else None
+                results, error = asyncio.run(campaign(args.trials, overrides, out, log))
                 print(f"\n== {name}, seed {seed}\n{final_table(results)}", flush=True)
-                rows.append((name, seed, results))
+                if error:
+                    print(error, flush=True)
+                rows.append((name, seed, results, error))
     js = range(1, args.trials)
     print("\nsummary: e_pos_0 [m] and e_pos_j / e_pos_0 [%], whole trajectory | figure-eight only")
     head = "".join(f"{'j=' + str(j):>7}" for j in js)
     print(f"{'configuration':<18}{'seed':>5}{'e_pos_0':>9}{head}  |{'e_pos_0':>8}{head}  status")
-    for name, seed, res in rows:
+    for name, seed, res, error in rows:
         first = res[0] if res else None
         whole = "".join(f"{pct(res[j].ratio) if len(res) > j else '  -  ':>7}" for j in js)
         win = "".join(f"{pct(res[j].ratio_window) if len(res) > j else '  -  ':>7}" for j in js)
@@ -65,7 +74,7 @@ def main() -> None:
         e0w = f"{first.e_pos_window:.4f}" if first and first.e_pos_window is not None else "-"
         bad = [f"j={r.j}: {r.status}" for r in res if not r.ok]
         notes = [f"j={r.j}: {r.learner_note}" for r in res if r.learner_note]
-        status = "; ".join(bad + notes) or "all ok"
+        status = "; ".join(bad + notes + ([error] if error else [])) or "all ok"
         print(f"{name:<18}{seed:>5}{e0:>9}{whole}  |{e0w:>8}{win}  {status}")
 
 

@@ -3,27 +3,25 @@ GCS over real UDP MAVLink (MAVSDK 4) and real Zenoh, and a short figure-eight.""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 
-# A short figure-eight (about 8 s per trial) that still shows the lag ILC removes.
+# A short figure-eight (about 8 s per trial) that still shows the lag ILC removes; everything
+# else is the shipped defaults.
 SHORT = {
     "trajectory.scale": 0.8,
     "trajectory.omega": 1.2,
     "trajectory.spline_time": 1.5,
-    "vehicle.takeoff_altitude": 1.5,
     "gate.timeout": 20.0,
-    # the tuned learner defaults (see the README), pinned so these tests do not move with them
-    "learner.w_du": 0.1,
-    "learner.first_equality": True,
-    "geofence.max_step": 0.25,
-    # a shared, loaded test machine stalls the mock's mocap now and then for ~0.25 s
-    "mocap.max_age_s": 0.5,
 }
 
 
@@ -60,3 +58,55 @@ def only_session(root: Path) -> Path:
     dirs = [p for p in Path(root).iterdir() if p.is_dir()]
     assert len(dirs) == 1, f"expected one session folder in {root}, found {dirs}"
     return dirs[0]
+
+
+@contextlib.asynccontextmanager
+async def flying(tmp_path, n_trials: int, **overrides):
+    """A connected `gcs fly --sim` campaign on the short figure-eight (the mock's log in
+    `tmp_path / "mockpx4.log"`), shut down (landed unless a pilot has control) on exit."""
+    from gcs.runner import FlyOptions, open_campaign
+
+    opts = FlyOptions(
+        sim=True,
+        trials=n_trials,
+        out=str(tmp_path / "sessions"),
+        overrides=short_overrides(**overrides),
+        sim_log=str(tmp_path / "mockpx4.log"),
+    )
+    async with open_campaign(opts) as campaign:
+        await campaign.connect()
+        yield campaign
+
+
+def phases(campaign) -> list[str]:
+    return [e.data["phase"] for e in campaign.events.history if e.kind == "phase"]
+
+
+def mock_mavlink_port(log_path: Path, timeout: float = 5.0) -> int:
+    """The UDP port the mock's MAVLink socket is bound to (from its start-up log line)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        text = Path(log_path).read_text(errors="replace") if Path(log_path).exists() else ""
+        m = re.search(r"MAVLink from udp [\d.]+:(\d+) to", text)
+        if m:
+            return int(m.group(1))
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no 'MAVLink from udp' line in {log_path}")
+        time.sleep(0.05)
+
+
+def send_set_mode(port: int, main_mode: int, sub_mode: int = 0) -> None:
+    """A second ground station (sysid 200) on its own UDP socket sends MAV_CMD_DO_SET_MODE with
+    a PX4 custom mode (e.g. main 3 = POSCTL) to the autopilot at 127.0.0.1:`port`, as a pilot's
+    ground station or RC switch would change the mode under the GCS's feet."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    enc = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
+    msg = enc.command_long_encode(
+        1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main_mode), float(sub_mode),
+        0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.sendto(msg.pack(enc), ("127.0.0.1", port))

@@ -4,34 +4,13 @@ real Zenoh mocap on loopback, each test on its own free ports. Slow (about 20-50
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 
 import numpy as np
 import pytest
-from fly_helpers import read_summary, short_overrides
+from fly_helpers import flying, phases, read_summary, short_overrides
 
 pytestmark = pytest.mark.integration
-
-
-@contextlib.asynccontextmanager
-async def flying(tmp_path, n_trials: int, **overrides):
-    from gcs.runner import FlyOptions, open_campaign
-
-    opts = FlyOptions(
-        sim=True,
-        trials=n_trials,
-        out=str(tmp_path / "sessions"),
-        overrides=short_overrides(**overrides),
-        sim_log=str(tmp_path / "mockpx4.log"),
-    )
-    async with open_campaign(opts) as campaign:
-        await campaign.connect()
-        yield campaign
-
-
-def phases(campaign) -> list[str]:
-    return [e.data["phase"] for e in campaign.events.history if e.kind == "phase"]
 
 
 @pytest.mark.timeout(150)

@@ -1,0 +1,107 @@
+"""Failsafes of a campaign against a real `mockpx4` process (real UDP MAVLink through MAVSDK 4,
+real Zenoh mocap): the MAVLink link lost mid-trial, and a pilot taking the vehicle out of
+offboard mid-trial. Slow (about 30-40 s each)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+from fly_helpers import flying, mock_mavlink_port, phases, read_summary, send_set_mode
+
+pytestmark = pytest.mark.integration
+
+MAIN_POSCTL = 3  # PX4 main mode "Position" (px4_custom_mode.h)
+
+
+def _after(campaign, kind: str, t0: float):
+    return [e for e in campaign.events.history if e.kind == kind and e.t >= t0]
+
+
+@pytest.mark.timeout(150)
+async def test_link_loss_aborts_lets_px4_act_and_reconnects(tmp_path, zenoh_put):
+    outage_s = 5.0
+    async with flying(tmp_path, 2) as c:
+        ep = c.sim.endpoints
+        loop = asyncio.get_running_loop()
+        cut: list[float] = []
+
+        def cut_link() -> None:
+            cut.append(time.monotonic())
+            zenoh_put(
+                ep.zenoh_endpoint, ep.control_key, {"fault": "mavlink_outage", "duration": outage_s}
+            )
+
+        def on_event(ev) -> None:
+            if ev.kind == "trial_start" and not cut:
+                loop.call_later(2.0, cut_link)
+
+        c.events.add_listener(on_event)
+        results = await c.run()
+        status = c.vehicle.status
+    ph = phases(c)
+    modes = [(e.t, e.data.get("mode")) for e in c.events.history if e.kind == "vehicle"]
+    assert cut, "the trial never started"
+    t_cut = cut[0]
+    assert len(results) == 1, [r.status for r in results]
+    assert results[0].status.startswith("aborted: link lost"), results[0].status
+    lost = [e for e in _after(c, "link", t_cut) if "lost" in e.message]
+    restored = [e for e in _after(c, "link", t_cut) if "restored" in e.message]
+    aborts = _after(c, "abort", t_cut)
+    assert aborts and aborts[0].t - t_cut < 3.0, "the trial was not aborted promptly"
+    # the GCS waited for the link instead of commanding into the void, then saw it return
+    after = ph[ph.index("trial") :]
+    assert "link-lost" in after, after
+    assert lost, "no 'link lost' event"
+    assert restored and restored[0].t >= t_cut + outage_s - 1.0, "the link was not regained"
+    # PX4's failsafe acted on its own during the outage: it left offboard (offboard loss /
+    # vision loss), which the GCS learns once telemetry returns
+    left = [m for t, m in modes if t > t_cut and m is not None and m != "OFFBOARD"]
+    assert left and left[0] in ("HOLD", "LAND", "RETURN_TO_LAUNCH"), modes
+    # it never took offboard back, and the campaign ended on the ground, disarmed
+    assert not [e for e in _after(c, "vehicle", t_cut) if e.message == "offboard control active"]
+    assert ph[-2:] == ["landed", "done"], ph
+    assert not status.armed
+    summary = read_summary(c.session.path)
+    assert summary["trials"][0]["status"].startswith("aborted: link lost")
+
+
+@pytest.mark.timeout(150)
+async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
+    async with flying(tmp_path, 2) as c:
+        port = mock_mavlink_port(tmp_path / "mockpx4.log")
+        loop = asyncio.get_running_loop()
+        taken: list[float] = []
+
+        def take_over() -> None:
+            taken.append(time.monotonic())
+            send_set_mode(port, MAIN_POSCTL)
+
+        def on_event(ev) -> None:
+            if ev.kind == "trial_start" and not taken:
+                loop.call_later(2.0, take_over)
+
+        c.events.add_listener(on_event)
+        results = await c.run()
+        # the pilot flies on: for a while the GCS neither streams nor changes the mode
+        watch = []
+        for _ in range(30):
+            st = c.vehicle.status
+            watch.append((st.flight_mode, st.armed, st.in_air, c._pump_task is None, c.phase))
+            await asyncio.sleep(0.1)
+        state = c.state
+    assert taken, "the trial never started"
+    t0 = taken[0]
+    assert len(results) == 1, [r.status for r in results]
+    assert results[0].status.startswith("aborted: vehicle left offboard (mode POSCTL)")
+    aborts = _after(c, "abort", t0)
+    assert aborts and aborts[0].t - t0 < 3.0, "the trial was not aborted promptly"
+    assert state.pilot_control and c.phase == "pilot"
+    assert all(w == ("POSCTL", True, True, True, "pilot") for w in watch), watch
+    # never fought back: no offboard switch, no hold, no landing after the takeover
+    assert not [e for e in _after(c, "vehicle", t0) if e.message == "offboard control active"]
+    assert not [p for p in phases(c)[phases(c).index("pilot") :] if p in ("land", "hold")]
+    # the run stopped: the operator decides what happens next
+    failsafe = [e for e in _after(c, "failsafe", t0) if "left offboard" in e.message]
+    assert failsafe and failsafe[0].level == "warning"
