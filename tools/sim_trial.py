@@ -146,13 +146,14 @@ class SimRig:
             feedforward=tcfg.feedforward,
             interpolation=tcfg.interpolation,
         )
-        try:
+        try:  # the same checks as the GCS before it streams a series
             check_series(
                 series,
                 self.geofence,
                 self.cfg.geofence.margin,
                 self.cfg.geofence.max_step,
-                max_speed=self.cfg.safety.max_speed if series.vel is not None else None,
+                max_speed=self.cfg.safety.max_speed,
+                start=grid.start,
             )
         except SetpointError as exc:
             return _aborted(f"aborted: setpoints refused: {exc}")

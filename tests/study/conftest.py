@@ -1,4 +1,4 @@
-"""A small simulated learning case shared by the study tests (short eight, N = 144, 2D)."""
+"""A small simulated learning case shared by the study tests (short eight, N = 184, 2D)."""
 
 import pytest
 
@@ -27,11 +27,11 @@ delay = 0.04
 SMALL = {
     "trajectory.scale": 1.0,
     "trajectory.omega": 1.5,
-    "trajectory.spline_time": 1.5,
+    "trajectory.spline_time": 2.5,
     "trajectory.axes": "ne",
     "learner.w_du": 0.1,
     "sim.turbulence": 0.02,
-    "geofence.max_step": 0.3,
+    "geofence.max_step": 0.5,
 }
 
 

@@ -1,5 +1,5 @@
 """In-process learning trials on the simulator: learning, initial-state correction, reuse across
-speeds, identification. Small case (N = 144, 2D); about 1 minute in all (the slow part of the
+speeds, identification. Small case (N = 184, 2D); about 1 minute in all (the slow part of the
 study tests)."""
 
 import numpy as np

@@ -16,7 +16,7 @@ omega = 2.0
 spline_time = 1.0
 axes = "ne"
 [geofence]
-max_step = 0.3
+max_step = 1.0
 [sim]
 turbulence = 0.0
 [study]
