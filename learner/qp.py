@@ -24,8 +24,11 @@ Decoupled per-axis models with diagonal weights separate into one QP per axis.
 
 Solution: the equality-constrained optimum comes first from a sparse LU factorisation of its KKT
 matrix (cached across iterations); when it meets every bound it is the constrained optimum too.
-Otherwise Clarabel solves the whole QP (its setup is reused while the structure is unchanged).
-The result is checked against every constraint and never returned non-finite.
+Otherwise the bounds active at the last optimum seed a few primal-dual active-set steps (bounds
+held as equalities, one LU solve each), accepted only with a KKT certificate (every row met,
+every multiplier >= 0); failing that, Clarabel solves the whole QP (its setup reused while the
+structure is unchanged). The result is checked against every constraint and is never
+non-finite. ``_AxisQP.last_path`` tells which way each axis went.
 
 Feasibility: these constraint sets are feasible exactly when ``first`` and ``last`` lie inside
 ``u_abs`` and ``|last - first| <= (N - 1) du_dt dt`` (the straight line between them then meets

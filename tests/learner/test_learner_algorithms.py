@@ -251,3 +251,27 @@ def test_failed_update_keeps_the_learner_unchanged():
     after = ilc_bad.state_dict()
     for key, value in state.items():
         np.testing.assert_array_equal(after[key], value)
+
+
+def test_binding_constraints_hold_over_a_campaign():
+    N = 200
+    model, plant = nominal_model(N), mismatched_plant(N)
+    Yd, dist = 2.0 * figure_eight(N), repetitive_disturbance(N)
+    cons = InputConstraints(u_abs=1.1, du_dt=0.9, d2u_dt2=2.0, first="keep", last="keep")
+    ilc = KalmanILC(model, Yd, weights=REFERENCE_WEIGHTS, kalman=REFERENCE_KALMAN, constraints=cons)
+    rng = np.random.default_rng(5)
+    U = ilc.initial_input()
+    e, paths = [], []
+    for _ in range(8):
+        Y = plant.predict(U) + dist + rng.normal(0.0, 0.005, Yd.shape)
+        e.append(position_error(Y, Yd))
+        U_next = ilc.update(U, Y)
+        assert max(constraint_violation(U_next, cons, DT, U).values()) < 1e-6
+        paths.append([part.last_path for _, part in ilc.qp.parts])
+        U = U_next
+    # the bounds bind (the path is faster than du_dt allows), later updates reuse the active
+    # bounds, and learning still reduces the error within what the bounds allow
+    assert paths[0] == ["interior_point"] * 3, paths
+    assert any("active_set" in p for p in paths[1:]), paths
+    assert np.max(np.abs(np.diff(U, axis=0))) > 0.9 * DT * (1 - 1e-6)
+    assert np.all(np.diff(e) < 0), e
