@@ -23,6 +23,7 @@ of its own::
     pretrain_iterations = 6          #   time-scaled correction (learn slow, then fly fast)
     transfer = "derivatives"         # "derivatives" | "amplitude" | "time" (learner.corrections)
     library = ""                     # correction library (.npz): read if present, updated after
+    seed = -1                        # simulator/noise/offset seed (-1: the config's sim.seed)
     model = "identify"               # "identify": fit the closed loop on the simulator first (as
                                      #   `gcs identify --sim`); "config": the [model] of the config
 
