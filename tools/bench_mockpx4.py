@@ -5,7 +5,7 @@ timing jitter of mockpx4's LOCAL_POSITION_NED and mocap publication while it fli
 
 Jitter = |inter-arrival time - nominal period| at the receiver: a UDP socket decoded with
 pymavlink (stamped by the kernel on arrival, SO_TIMESTAMPNS) and a Zenoh subscriber (stamped in
-its callback); the receiver runs
+its callback, GIL switch interval 0.5 ms); the receiver runs
 under SCHED_FIFO when permitted so that it measures the sender, not its own scheduling. mockpx4
 runs twice: by default and with ``--realtime`` (SCHED_FIFO when permitted); its own send
 lateness (send time minus deadline) is quoted from its log. The vehicle flies a
@@ -71,6 +71,32 @@ def bench_rtf(seconds: float = 10.0) -> float:
             vel=(math.cos(t), math.cos(2 * t), 0.0),
         )
         sim.step(dt)
+    return seconds / (time.perf_counter() - t0)
+
+
+def bench_autopilot_rtf(seconds: float = 10.0) -> float:
+    """Real-time factor of the mock's flight stack (estimator + commander + battery + sim)."""
+    from tools.mockpx4.autopilot import Autopilot
+    from tools.mockpx4.commander import Setpoint
+    from tools.mockpx4.modes import FlightMode
+    from tools.sim import SimConfig, Simulator
+
+    sim = Simulator(SimConfig.from_dict({"params": {"EKF2_EV_CTRL": 0, "MIS_TAKEOFF_ALT": 1.5}}))
+    ap = Autopilot(sim)
+    ap.commander.cmd_arm(True, False, position_ok=True)
+    ap.commander.cmd_takeoff()
+    for _ in range(int(4.0 / sim.dt)):
+        ap.step()
+    n = int(seconds / sim.dt)
+    t0 = time.perf_counter()
+    for k in range(n):
+        t = sim.t
+        ap.commander.on_setpoint(
+            Setpoint(t, np.array([math.sin(k * sim.dt), 0.0, -1.5]), None, None, 0.0)
+        )
+        if k == 300:
+            ap.commander.cmd_set_mode(FlightMode.OFFBOARD)
+        ap.step()
     return seconds / (time.perf_counter() - t0)
 
 
@@ -254,6 +280,7 @@ def main() -> int:
         help="SCHED_FIFO priority of this measuring process (0: normal)",
     )
     args = ap.parse_args()
+    sys.setswitchinterval(0.0005)  # the receiving threads must not wait 5 ms for the GIL
     receiver = "normal priority"
     if args.receiver_priority > 0:
         try:
@@ -263,9 +290,11 @@ def main() -> int:
             receiver = f"normal priority (SCHED_FIFO denied: {exc})"
 
     rtf = bench_rtf()
+    rtf_ap = bench_autopilot_rtf()
     base50 = baseline_sleep_jitter(3.0, 50.0)
     print(f"receiver (this process): {receiver}")
     print(f"physics+controller real-time factor: {rtf:.2f}x (target >= 4x)")
+    print(f"+ mock flight stack (Autopilot)    : {rtf_ap:.2f}x (ratio {rtf_ap / rtf:.2f})")
     print(f"baseline sleep loop 50 Hz jitter   : p50 {base50[0]:.3f} ms  p99 {base50[1]:.3f} ms")
     ok = rtf >= 4.0
     for realtime in (False, True):
