@@ -782,7 +782,9 @@ class Campaign:
         self._set_phase("learn", f"trial {j}: learning")
         t, pos = trace.t, trace.pos
         try:
-            Y = resample(t, pos, self.grid, max_gap=max(0.25, 5 * self.grid.dt), t0=prog.t0)
+            # a gap the trial tolerated (mocap.max_age_s) is bridged by interpolation
+            max_gap = max(0.25, 5 * self.grid.dt, self.cfg.mocap.max_age_s)
+            Y = resample(t, pos, self.grid, max_gap=max_gap, t0=prog.t0)
         except ValueError as exc:
             return await self._finish_aborted(
                 j, f"mocap did not cover the trial: {exc}", gate_log, trace, prog, gate_wait,
