@@ -576,7 +576,9 @@ def run_identify(args: argparse.Namespace) -> int:
             experiments, axes, structure=args.structure, dt=args.dt, delay_max=args.delay_max
         )
         print(fit_table(fits))
-        text = model_toml(fits, source=source)
+        base_text = _current_model_text(args)
+        print(_compare_current(experiments, fits, base_text, args.dt))
+        text = model_toml(fits, source=source, base_text=base_text)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
@@ -591,6 +593,38 @@ def run_identify(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------------- internals
+
+
+def _current_model_text(args: argparse.Namespace) -> str | None:
+    """The text of the configuration's ``[model] file`` (None: the default model)."""
+    from gcs.runner import FlyOptions, load_effective_config, parse_overrides, read_text
+
+    options = FlyOptions(
+        config=str(args.config) if getattr(args, "config", None) else None,
+        overrides=parse_overrides(getattr(args, "overrides", None) or []),
+    )
+    cfg = load_effective_config(options)
+    return read_text(cfg.model.file, "model.file") if cfg.model.file else None
+
+
+def _compare_current(
+    experiments: Sequence[Experiment],
+    fits: dict[str, idf.TransferFunctionFit],
+    base_text: str | None,
+    dt: float,
+) -> str:
+    """One line: the NRMSE of the current model on the same data, per fitted axis."""
+    from mission import model_file as mf
+
+    base = mf.parse_model(base_text) if base_text else mf.default_model()
+    parts = []
+    for name in fits:
+        ts, us, ys = axis_segments(experiments, AXES.index(name), dt)
+        pred = [
+            idf.predict(base.axes[name].tf, t, u, y[0]) for t, u, y in zip(ts, us, ys, strict=True)
+        ]
+        parts.append(f"{name.upper()} {idf.nrmse(ys, pred):.3f}")
+    return f"current model ({base.meta.get('source', 'model file')}): NRMSE " + ", ".join(parts)
 
 
 def _columns(path: Path, data: dict, topic: str, fields: Sequence[str]) -> np.ndarray:

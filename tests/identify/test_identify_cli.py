@@ -63,9 +63,20 @@ def test_identify_steps_npz_roundtrip_and_partial_axes(tmp_path: Path) -> None:
     assert gid.run_identify(_parse([*argv, "--structure", "first"])) == 0
     model = mf.parse_model(out.read_text())
     assert model.axes["n"].fit["structure"] == "first"
-    # D was not identified: it keeps the default model.
+    # D was not identified: it keeps the default model ...
     assert model.axes["d"].tf == mf.default_model().axes["d"].tf
     assert model.meta["fitted_axes"] == "ne"
+    # ... or the configuration's current model file.
+    current = mf.ModelFile(
+        axes={**mf.default_model().axes, "d": mf.AxisModel((3.0,), (1.0, 3.5, 3.0), 0.07)},
+        meta={"source": "my vehicle"},
+    )
+    (tmp_path / "current.toml").write_text(mf.model_to_toml(current))
+    argv += ["--set", f'model.file="{tmp_path / "current.toml"}"']
+    assert gid.run_identify(_parse(argv)) == 0
+    model = mf.parse_model(out.read_text())
+    assert model.axes["d"].tf == ((3.0,), (1.0, 3.5, 3.0), 0.07)
+    assert model.meta["kept_axes_from"] == "my vehicle"
 
 
 @pytest.mark.parametrize(
