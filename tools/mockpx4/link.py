@@ -2,8 +2,8 @@
 
 Binds an ephemeral UDP port, sends to ``--mavlink-out`` until a GCS sends something, then to
 the address the GCS sends from (as PX4 SITL does with a ``udpin://`` GCS). A receive thread
-parses datagrams and queues messages for the vehicle loop; undecodable bytes are counted and
-logged, never raised.
+queues datagrams; the vehicle loop parses them with ``receive()``; undecodable bytes are counted
+and logged, never raised.
 """
 
 from __future__ import annotations
@@ -39,10 +39,9 @@ def parse_hostport(text: str) -> tuple[str, int]:
 
 
 class MavlinkLink:
-    """UDP socket + pymavlink encoder/decoder; thread-safe ``send``; received messages queued.
+    """UDP socket + pymavlink encoder/decoder; thread-safe ``send``; ``receive()`` parses.
 
-    ``rx`` holds ``(t_monotonic, message)`` tuples. ``outage`` (set by the vehicle loop) drops
-    all traffic both ways while True.
+    ``outage`` (set by the vehicle loop) drops all traffic both ways while True.
     """
 
     def __init__(self, out: tuple[str, int], bind_host: str | None = None) -> None:
@@ -61,7 +60,7 @@ class MavlinkLink:
         self._dec = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._dec.robust_parsing = True
         self._send_lock = threading.Lock()
-        self.rx: queue.SimpleQueue = queue.SimpleQueue()
+        self._raw: queue.SimpleQueue = queue.SimpleQueue()
         self.outage = False
         self.bad_packets = 0
         self.sent = 0
@@ -101,6 +100,8 @@ class MavlinkLink:
                 log.debug("sendto %s failed: %s", self.remote, exc)
 
     def _rx_loop(self) -> None:
+        # Only receive and queue here: the parsing runs in the caller's loop (``receive``), so
+        # that this thread holds the GIL for microseconds, not for a pymavlink parse.
         while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -112,30 +113,40 @@ class MavlinkLink:
                 log.debug("recvfrom failed: %s", exc)  # e.g. ICMP port unreachable
                 time.sleep(0.01)
                 continue
-            if self.outage:
-                continue
-            now = time.monotonic()
+            if not self.outage:
+                self._raw.put((time.monotonic(), data, addr))
+
+    def _bad(self, addr, reason: str) -> None:
+        self.bad_packets += 1
+        if self.bad_packets <= 20 or self.bad_packets % 100 == 0:
+            log.warning("malformed MAVLink from %s (%d so far): %s", addr, self.bad_packets, reason)
+
+    def receive(self) -> list[tuple[float, object]]:
+        """Parse what arrived since the last call: ``[(t_monotonic, message), ...]``.
+
+        Undecodable bytes are counted and logged; the GCS address is taken from good packets.
+        """
+        out = []
+        while True:
+            try:
+                now, data, addr = self._raw.get_nowait()
+            except queue.Empty:
+                return out
             try:
                 msgs = self._dec.parse_buffer(data) or []
             except Exception as exc:
-                self.bad_packets += 1
-                log.warning(
-                    "malformed MAVLink datagram from %s (%d bytes): %s", addr, len(data), exc
-                )
+                self._bad(addr, f"{len(data)} bytes: {exc}")
                 self._dec = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
                 self._dec.robust_parsing = True
                 continue
             good = False
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self.bad_packets += 1
-                    log.warning(
-                        "malformed MAVLink from %s: %s", addr, getattr(m, "reason", "bad data")
-                    )
+                    self._bad(addr, getattr(m, "reason", "bad data"))
                     continue
                 good = True
                 self.received += 1
-                self.rx.put((now, m))
+                out.append((now, m))
             if good and addr != self.remote:
                 log.info("GCS at %s:%d", *addr)
                 self.remote = addr

@@ -86,6 +86,11 @@ class Scheduler:
         s.set_interval(interval, now)
         self.streams[msg_id] = s
 
+    def restart(self, now: float) -> None:
+        """Make every running stream due at ``now`` (the start of the loop)."""
+        for s in self.streams.values():
+            s.set_interval(s.interval, now)
+
     def next_deadline(self) -> float:
         """The earliest deadline of any stream."""
         return min((s.next for s in self.streams.values()), default=math.inf)

@@ -121,6 +121,11 @@ class MockVehicle:
         """Simulated time [s]."""
         return float(self.sim.t)
 
+    def _info_once(self, key: str, text: str, *args) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.info(text, *args)
+
     def _warn_once(self, key: str, text: str, *args) -> None:
         if key not in self._warned:
             self._warned.add(key)
@@ -229,6 +234,7 @@ class MockVehicle:
         self.t0 = time.monotonic() - self.t  # simulated time runs with the wall clock from here
         next_phys = time.monotonic()
         next_mocap = next_phys
+        self.sched.restart(next_phys)
         while not self.stop.is_set():
             next_send = min(next_mocap, self.sched.next_deadline())
             now = time.monotonic()
@@ -338,11 +344,7 @@ class MockVehicle:
             except queue.Empty:
                 break
             self._handle_control(payload)
-        while True:
-            try:
-                t_rx, msg = self.link.rx.get_nowait()
-            except queue.Empty:
-                break
+        for t_rx, msg in self.link.receive():
             try:
                 self._handle(t_rx - self.t0 - self.t_sim_offset, msg)
             except Exception:
@@ -405,8 +407,15 @@ class MockVehicle:
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+        elif kind == "PING":
+            if msg.target_system == 0:  # a ping request: answer it, addressed to the sender
+                self.link.send(
+                    self.link.mav.ping_encode(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                )
         elif kind == "HEARTBEAT":
-            self._warn_once(
+            self._info_once(
                 "gcs-hb",
                 "first HEARTBEAT from the GCS (sys %d comp %d)",
                 msg.get_srcSystem(),
