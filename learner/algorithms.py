@@ -28,6 +28,7 @@ import numpy as np
 from scipy import signal
 
 from learner.checks import as_finite, as_signal, nonnegative
+from learner.errors import LearnerError
 from learner.kalman import IterationKalman, KalmanParams
 from learner.lifted import LiftedModel
 from learner.qp import (
@@ -101,8 +102,6 @@ class _Learner:
 
     def _commit(self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray) -> np.ndarray:
         if U_next.shape != (self.model.n_samples, self.model.nu) or not np.all(np.isfinite(U_next)):
-            from learner.errors import LearnerError
-
             raise LearnerError(f"{self.algorithm}: the update produced a non-finite input")
         self._U_last, self._Y_last = U.copy(), Y.copy()
         self.last_input = U_next.copy()

@@ -10,7 +10,8 @@ a tight-constraint variant in which the bounds bind.
 Timed, in one process and on the same data:
 - ``sparse``: ``KalmanILC.update`` with the sparse QP; ``cold`` = the first update of a fresh
   learner (built outside the timing; the update factorises / sets up its solvers), ``warm`` = a
-  later update of the same learner (factorisation and solver setup reused), on the same data;
+  later update of the same learner on the same data (factorisations, solver setup and the
+  active bounds of the last optimum reused: the steady state of a campaign, at its best);
 - ``dense``: the same update with the dense lifted formulation (capped by ``--dense-max``);
 - ``slsqp``: the same QP (the identical cost and constraint rows) solved by
   ``scipy.optimize.minimize(method="SLSQP")``, the fmincon-like baseline (one run, capped by
