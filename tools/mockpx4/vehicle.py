@@ -30,8 +30,9 @@ from .autopilot import Autopilot
 from .commander import ACCEPTED, UNSUPPORTED, CommanderConfig, parse_setpoint
 from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
+from .messages import Messages
 from .mocap import control_key, encode_pose_stamped
-from .modes import FlightMode, base_mode
+from .modes import FlightMode
 from .params import ParamStore, param_name
 from .telemetry import (
     AUTOPILOT_VERSION,
@@ -42,10 +43,7 @@ from .telemetry import (
 
 log = logging.getLogger("mockpx4")
 
-# A made-up lab origin for HOME_POSITION's geodetic fields (PX4 SITL's default).
-HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
 FORCE_DISARM_MAGIC = 21196
-PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 official
 
 S = mavlink  # MAVLink enums
 
@@ -96,6 +94,7 @@ class MockVehicle:
         self.faults = FaultSet(opts.faults)
         self._faults_on: set[int] = set()
         self.link = MavlinkLink(opts.mavlink_out)
+        self.msgs = Messages(self.link.mav, self.ap, self.boot_ms)
         self.control_rx: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
         self.t0 = time.monotonic()
@@ -146,14 +145,14 @@ class MockVehicle:
         self.link.start()
         now = time.monotonic()
         builders = {
-            "HEARTBEAT": self._heartbeat,
-            "SYS_STATUS": self._sys_status,
-            "ATTITUDE": self._attitude,
-            "ATTITUDE_QUATERNION": self._attitude_quaternion,
-            "LOCAL_POSITION_NED": self._local_position_ned,
-            "BATTERY_STATUS": self._battery_status,
-            "EXTENDED_SYS_STATE": self._extended_sys_state,
-            "HOME_POSITION": self._home_position,
+            "HEARTBEAT": self.msgs.heartbeat,
+            "SYS_STATUS": self.msgs.sys_status,
+            "ATTITUDE": self.msgs.attitude,
+            "ATTITUDE_QUATERNION": self.msgs.attitude_quaternion,
+            "LOCAL_POSITION_NED": self.msgs.local_position_ned,
+            "BATTERY_STATUS": self.msgs.battery_status,
+            "EXTENDED_SYS_STATE": self.msgs.extended_sys_state,
+            "HOME_POSITION": self.msgs.home_position,
         }
         for name, (msg_id, _) in DEFAULT_RATES.items():
             self.sched.add(name, msg_id, self.opts.telemetry[name], builders[name], now)
@@ -291,7 +290,7 @@ class MockVehicle:
         shown = (self.commander.mode, self.commander.armed)
         if shown != self._shown:  # report mode and arming changes at once, not at the next 1 Hz
             self._shown = shown
-            self.link.send(self._heartbeat())
+            self.link.send(self.msgs.heartbeat())
 
     @property
     def est_pos(self) -> np.ndarray:
@@ -525,7 +524,7 @@ class MockVehicle:
             if result == ACCEPTED:
                 self._ack(msg, result, text)
                 self._shown = (self.commander.mode, self.commander.armed)
-                self.link.send(self._heartbeat())  # report the mode at once
+                self.link.send(self.msgs.heartbeat())  # report the mode at once
                 return
         elif c == S.MAV_CMD_REQUEST_MESSAGE:
             build = self._requestable(int(p[0])) if math.isfinite(p[0]) else None
@@ -537,7 +536,7 @@ class MockVehicle:
                 return
         elif c == S.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(msg, ACCEPTED)
-            self.link.send(self._autopilot_version())
+            self.link.send(self.msgs.autopilot_version())
             return
         elif c == S.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = (
@@ -561,7 +560,7 @@ class MockVehicle:
 
     def _requestable(self, msg_id: int):
         if msg_id == AUTOPILOT_VERSION:
-            return self._autopilot_version
+            return self.msgs.autopilot_version
         s = self.sched.streams.get(msg_id)
         return None if s is None else s.build
 
@@ -579,161 +578,3 @@ class MockVehicle:
             self._warn_once("mocap-put", "mocap publish failed: %s", exc)
 
     # --- telemetry builders --------------------------------------------------------------
-    def _heartbeat(self):
-        cm = self.commander
-        status = S.MAV_STATE_ACTIVE if cm.armed else S.MAV_STATE_STANDBY
-        return self.link.mav.heartbeat_encode(
-            S.MAV_TYPE_QUADROTOR,
-            S.MAV_AUTOPILOT_PX4,
-            base_mode(cm.armed),
-            cm.mode.custom_mode,
-            status,
-        )
-
-    def _health_bits(self) -> tuple[int, int, int]:
-        base = (
-            S.MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | S.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | S.MAV_SYS_STATUS_AHRS
-            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | S.MAV_SYS_STATUS_SENSOR_BATTERY
-        )
-        vision = self.ap.vision_required
-        pos_bit = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION if vision else S.MAV_SYS_STATUS_SENSOR_GPS
-        present = base | pos_bit | S.MAV_SYS_STATUS_PREARM_CHECK
-        enabled = present
-        health = base
-        if self.est_valid:
-            health |= pos_bit
-        if (self._position_ok() and not self.commander.armed) or self.commander.armed:
-            health |= S.MAV_SYS_STATUS_PREARM_CHECK
-        return present, enabled, health
-
-    def _sys_status(self):
-        present, enabled, health = self._health_bits()
-        b = self.battery
-        return self.link.mav.sys_status_encode(
-            present,
-            enabled,
-            health,
-            250,
-            int(b.voltage * 1000),
-            int(b.current * 100),
-            round(b.remaining * 100),
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        )
-
-    def _battery_status(self):
-        b = self.battery
-        cell_mv = int(b.voltage / b.cells * 1000)
-        volts = [cell_mv] * b.cells + [65535] * (10 - b.cells)
-        rem = b.remaining
-        state = (
-            S.MAV_BATTERY_CHARGE_STATE_OK
-            if rem > 0.25
-            else S.MAV_BATTERY_CHARGE_STATE_LOW
-            if rem > 0.1
-            else S.MAV_BATTERY_CHARGE_STATE_CRITICAL
-        )
-        return self.link.mav.battery_status_encode(
-            0,
-            S.MAV_BATTERY_FUNCTION_ALL,
-            S.MAV_BATTERY_TYPE_LIPO,
-            2500,
-            volts,
-            int(b.current * 100),
-            int(b.consumed_mah),
-            -1,
-            round(rem * 100),
-            0,
-            state,
-        )
-
-    def _local_position_ned(self):
-        """LOCAL_POSITION_NED of the estimate, None while it is invalid (as PX4: no message
-        without a valid local position; MAVSDK infers local position health from it)."""
-        if not self.est_valid:
-            return None
-        p, v = self.est_pos, self.est_vel
-        return self.link.mav.local_position_ned_encode(
-            self.boot_ms(),
-            float(p[0]),
-            float(p[1]),
-            float(p[2]),
-            float(v[0]),
-            float(v[1]),
-            float(v[2]),
-        )
-
-    def _attitude_quaternion(self):
-        st = self.sim.state
-        q = [float(x) for x in st.q]
-        w = [float(x) for x in st.omega]
-        return self.link.mav.attitude_quaternion_encode(self.boot_ms(), *q, *w)
-
-    def _attitude(self):
-        st = self.sim.state
-        w, x, y, z = (float(v) for v in st.q)
-        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        om = [float(v) for v in st.omega]
-        return self.link.mav.attitude_encode(self.boot_ms(), roll, pitch, yaw, *om)
-
-    def _extended_sys_state(self):
-        return self.link.mav.extended_sys_state_encode(
-            S.MAV_VTOL_STATE_UNDEFINED, self.commander.landed_state
-        )
-
-    def _home_position(self):
-        h = self.commander.home
-        lat = HOME_LAT_DEG + math.degrees(h[0] / 6_378_137.0)
-        lon = HOME_LON_DEG + math.degrees(
-            h[1] / (6_378_137.0 * math.cos(math.radians(HOME_LAT_DEG)))
-        )
-        q = [math.cos(self.commander.home_yaw / 2), 0.0, 0.0, math.sin(self.commander.home_yaw / 2)]
-        return self.link.mav.home_position_encode(
-            int(lat * 1e7),
-            int(lon * 1e7),
-            int((HOME_ALT_M - h[2]) * 1000),
-            float(h[0]),
-            float(h[1]),
-            float(h[2]),
-            q,
-            0.0,
-            0.0,
-            0.0,
-            int(self.t * 1e6),
-        )
-
-    def _autopilot_version(self):
-        caps = (
-            S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        )
-        return self.link.mav.autopilot_version_encode(
-            caps,
-            PX4_VERSION,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            0,
-            0,
-            0x4D4F434B50583401,
-            [0] * 18,
-        )
