@@ -74,7 +74,7 @@ def _check_schedule(name: str, schedule: Schedule) -> None:
     if callable(schedule):
         schedule_value(name, schedule, 0)
         return
-    values = np.atleast_1d(np.asarray(schedule, dtype=float)) if not callable(schedule) else None
+    values = np.atleast_1d(as_finite(name, schedule))
     if values.ndim != 1 or values.size == 0:
         raise ValueError(f"{name}: expected a scalar, a sequence or a callable")
     nonnegative(name, values)
