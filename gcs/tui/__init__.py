@@ -33,11 +33,9 @@ def add_tui_parser(subparsers) -> argparse.ArgumentParser:
 def run_tui(args: argparse.Namespace) -> int:
     """Run the console for parsed `gcs tui` arguments; returns the exit code (0 on a normal
     quit, 3 when some trial aborted, 1 after an engine error)."""
-    import asyncio
-
     from gcs.cli import fly_options
 
     options = fly_options(args)  # validated like `gcs fly`
     from gcs.tui.app import run_console
 
-    return asyncio.run(run_console(options))
+    return run_console(options)

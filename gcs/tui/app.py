@@ -7,19 +7,19 @@ allowed (`CampaignState.commands`), the footer greys out what is not and the sta
 why. The console adds no flight logic: quitting while armed lands through `Campaign.land`, and
 whatever is still flying when the app ends is landed by the engine's shutdown.
 
-`ConsoleApp(campaign)` runs live on a `gcs.campaign.Campaign` (connecting on start);
+`ConsoleApp(link)` runs live on a campaign on its engine thread (`gcs.tui.link.EngineLink`,
+connecting on start): drawing never runs on the loop that streams the setpoints;
 `ConsoleApp(view=ConsoleView(...), events=[...])` renders one fixed snapshot (screenshots,
 snapshot tests).
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 import signal
 import time
-from collections.abc import Awaitable, Callable, Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar
 
 from rich.text import Text
@@ -30,6 +30,7 @@ from textual.reactive import reactive
 from textual.widgets import Footer, Header
 
 from gcs.events import Event
+from gcs.tui.link import EngineLink, collect_full, collect_young, low_latency_runtime
 from gcs.tui.screens import EDITABLE_LEARNER_KEYS, ConfirmScreen, EditLearnerScreen
 from gcs.tui.widgets import (
     COMMANDS,
@@ -68,22 +69,25 @@ class ConsoleApp(App[int]):
         Binding("ctrl+c", "quit", "quit", show=False, priority=True),
     ]
 
-    view: reactive[ConsoleView | None] = reactive(None, init=False, always_update=True)
+    view: reactive[ConsoleView | None] = reactive(
+        None, init=False, always_update=True, repaint=False
+    )
 
     def __init__(
         self,
-        campaign=None,
+        link: EngineLink | None = None,
         *,
         view: ConsoleView | None = None,
         events: Iterable[Event] = (),
         connect: bool = True,
-        refresh_hz: float = 10.0,
-        plot_hz: float = 4.0,
+        refresh_hz: float = 5.0,
+        plot_hz: float = 2.5,
     ):
         super().__init__()
-        if campaign is None and view is None:
-            raise ValueError("campaign: give a Campaign, or a fixed view")
-        self.campaign = campaign
+        if link is None and view is None:
+            raise ValueError("link: give an EngineLink, or a fixed view")
+        self.link = link
+        self.campaign = link.campaign if link is not None else None
         self._fixed_view = view
         self._fixed_events = list(events)
         self._connect = connect
@@ -92,8 +96,8 @@ class ConsoleApp(App[int]):
         self._ticks = 0
         self._plot: dict = {}
         self._commands: dict[str, str | None] = {}
-        self._poll_pending = False
-        self._queue: asyncio.Queue | None = None
+        self._polling = False
+        self._poll_again = False
         self.quitting = False
 
     # ------------------------------------------------------------------ layout
@@ -113,55 +117,73 @@ class ConsoleApp(App[int]):
         yield CommandStatus(id="status")
         yield Footer()
 
-    def on_mount(self) -> None:
+    async def on_mount(self) -> None:
         events = self.query_one(EventLog)
-        if self.campaign is None:
+        if self.link is None:
             for ev in self._fixed_events:
                 events.add(ev)
             self.view = self._fixed_view
             return
         c = self.campaign
+        self._switching = low_latency_runtime()
+        self._switching.__enter__()  # GIL hand-over, GC pauses
         if c.session is not None:
             self.sub_title = f"session {c.session.path}"
-        for ev in list(c.events.history):
+        for ev in await self.link.listen(self._on_event):
             events.add(ev)
-        self._queue = c.events.subscribe()
-        self.run_worker(self._follow_events(self._queue), name="events", group="view")
-        self._poll(plot=True)
+        await self._poll(plot=True)
         self.set_interval(self._refresh_s, self._tick, name="poll")
-        if self._connect and not c.state.vehicle.connected:
+        if self._connect and not self.view.state.vehicle.connected:
             self._run("connect", c.connect)
 
-    def on_unmount(self) -> None:
-        if self.campaign is not None and self._queue is not None:
-            self.campaign.events.unsubscribe(self._queue)
+    async def on_unmount(self) -> None:
+        if self.link is not None:
+            await self.link.unlisten()
+            self._switching.__exit__(None, None, None)
 
     # ------------------------------------------------------------------ engine -> view
-    async def _follow_events(self, queue: asyncio.Queue) -> None:
-        log_widget = self.query_one(EventLog)
-        while True:
-            ev = await queue.get()
-            log_widget.add(ev)
+    def _on_event(self, event: Event) -> None:
+        """An engine event (handed over to this loop): log it and follow the engine now."""
+        with contextlib.suppress(Exception):  # the app may be closing
+            self.query_one(EventLog).add(event)
             self._poll_soon()
 
     def _poll_soon(self) -> None:
-        """Follow the engine now (an event or a key changed something), once per burst."""
-        if not self._poll_pending:
-            self._poll_pending = True
-            self.call_later(self._poll)
+        """Follow the engine now (an event or a key changed something)."""
+        if self.link is not None:
+            self.run_worker(self._poll(), group="poll")
 
-    def _tick(self) -> None:
+    async def _tick(self) -> None:
         self._ticks += 1
-        self._poll(plot=self._ticks % self._plot_every == 0)
+        await self._poll(plot=self._ticks % self._plot_every == 0)
+        per_s = round(1.0 / self._refresh_s)
+        if self._ticks % per_s == 0:  # automatic GC is off while the console runs
+            view = self.view
+            idle = view is not None and not view.state.vehicle.armed
+            if idle and self._ticks % (30 * per_s) == 0:
+                collect_full()
+            else:
+                collect_young()
 
-    def _poll(self, plot: bool = False) -> None:
-        self._poll_pending = False
-        c = self.campaign
-        if c is None:
+    async def _poll(self, plot: bool = False) -> None:
+        """Take a snapshot from the engine into `view`; one at a time (a request arriving
+        meanwhile is served right after)."""
+        if self._polling:
+            self._poll_again = True
             return
-        if plot or not self._plot:
-            self._plot = c.plot_data()
-        self.view = ConsoleView(c.state, self._plot, time.monotonic())
+        self._polling = True
+        try:
+            while True:
+                self._poll_again = False
+                state, arrays = await self.link.snapshot(plot or not self._plot)
+                if arrays is not None:
+                    self._plot = arrays
+                self.view = ConsoleView(state, self._plot, time.monotonic())
+                plot = False
+                if not self._poll_again:
+                    break
+        finally:
+            self._polling = False
 
     def watch_view(self, view: ConsoleView | None) -> None:
         if view is None:
@@ -180,12 +202,6 @@ class ConsoleApp(App[int]):
     # ------------------------------------------------------------------ commands
     def unavailable(self, name: str) -> str | None:
         """Why engine command `name` cannot run now (None: it can)."""
-        if (
-            name == "edit"
-            and self.campaign is not None
-            and not hasattr(self.campaign, "edit_learner")
-        ):
-            return "not supported by this engine"
         view = self.view
         if view is None:
             return "starting"
@@ -211,8 +227,9 @@ class ConsoleApp(App[int]):
                 self.say(Text.assemble((f"{key} {label}", "bold"), f": {why}"))
                 event.stop()
 
-    def _run(self, what: str, command: Callable[[], Awaitable[Any]]) -> None:
-        """Run an engine command in a worker; its failure is reported, never fatal."""
+    def _run(self, what: str, command: Callable[[], Any]) -> None:
+        """Run engine command `command()` on the engine loop from a worker; its failure is
+        reported on the status line, never fatal."""
 
         async def job() -> None:
             from gcs.campaign import CampaignError
@@ -220,7 +237,7 @@ class ConsoleApp(App[int]):
             from mission.config import ConfigError
 
             try:
-                await command()
+                await self.link.call(command)
             except (CampaignError, VehicleError, ConfigError, ValueError) as exc:
                 self.say(f"{what}: {exc}", error=True)
             except Exception as exc:  # keep the console up while the vehicle flies
@@ -261,9 +278,8 @@ class ConsoleApp(App[int]):
 
     def action_pause(self) -> None:
         if self.unavailable("pause") is None:
-            self.campaign.pause()
+            self._run("pause", self.campaign.pause)
             self.say("p pause: the campaign stops after the current trial")
-            self._poll_soon()
 
     def action_hold(self) -> None:
         self._command("hold")
@@ -298,7 +314,8 @@ class ConsoleApp(App[int]):
         values = {k: getattr(c.cfg.learner, k) for k in EDITABLE_LEARNER_KEYS}
 
         async def apply(changes: dict) -> None:
-            c.set_learner_params(changes)  # validates (ConfigError naming the key), records
+            # validated by the engine (ConfigError naming the key) and recorded as an event
+            await self.link.call(c.set_learner_params, changes)
 
         def done(changes: dict | None) -> None:
             if changes:
@@ -310,12 +327,12 @@ class ConsoleApp(App[int]):
 
     async def action_quit(self) -> None:
         """Quit; while armed ask first, then land and disarm before leaving."""
-        if self.campaign is None:
+        if self.link is None or self.view is None:
             self.exit(0)
             return
         if self.quitting:
             return
-        st = self.campaign.state
+        st = self.view.state
         if not st.vehicle.armed:
             self.exit(0)
             return
@@ -334,17 +351,19 @@ class ConsoleApp(App[int]):
             self.quitting = True
             self.say("quitting: landing first")
 
-            async def land_then_exit() -> None:
-                await self.campaign.land()
-                self.exit(0)
+            c = self.campaign
 
-            async def guarded() -> None:
+            async def land_then_exit() -> None:
                 try:
-                    await land_then_exit()
+                    await self.link.call(c.land)
+                except Exception as exc:
+                    self.say(f"quit: landing failed, staying: {exc}", error=True)
+                    return
                 finally:
                     self.quitting = False
+                self.exit(0)
 
-            self._run("quit", guarded)
+            self.run_worker(land_then_exit(), group="commands")
 
         self.push_screen(ConfirmScreen(question, yes="Land and quit", no="Stay"), answered)
 
@@ -365,26 +384,29 @@ def _no_terminal_logging():
             root.addHandler(h)
 
 
-async def run_console(options) -> int:
-    """`gcs tui`: open the campaign of `options` (a `gcs.runner.FlyOptions`), run the console
-    until the operator quits, land and shut down, print the final table. Exit codes as
-    `gcs fly`: 0, 1 error, 3 some trial aborted."""
+def run_console(options) -> int:
+    """`gcs tui`: open the campaign of `options` (a `gcs.runner.FlyOptions`) on the engine
+    thread, run the console until the operator quits, then shut the campaign down (land,
+    disarm, summary) and print the final table. Exit codes as `gcs fly`: 0, 3 some trial
+    aborted."""
     from gcs.campaign import final_table
-    from gcs.runner import open_campaign
 
     with _no_terminal_logging():
-        async with open_campaign(options) as campaign:
-            app = ConsoleApp(campaign)
-            loop = asyncio.get_running_loop()
+        link = EngineLink(options)
+        campaign = link.start()
+        app = ConsoleApp(link)
 
-            def terminate() -> None:  # SIGTERM: stop the trial; shutdown lands
-                campaign.request_stop()
-                app.exit(0)
+        def terminate(signum, frame) -> None:  # SIGTERM: stop the trial; shutdown lands
+            link.call_soon(campaign.request_stop)
+            app.exit(0)
 
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.add_signal_handler(signal.SIGTERM, terminate)
-            await app.run_async()
-            print("landing and closing the session ...", flush=True)
+        previous = signal.signal(signal.SIGTERM, terminate)
+        try:
+            app.run()
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            print("landing (if needed) and closing the session ...", flush=True)
+            link.stop()
     if campaign.session is not None:
         print(f"session: {campaign.session.path}")
     if campaign.results:

@@ -1,7 +1,8 @@
 """The console's widgets. Each renders a `ConsoleView` (the engine's state at one instant);
 none of them decides anything or talks to the engine.
 
-The plots use textual-plotext; tables and logs are Textual's own widgets.
+The plots are drawn with `gcs.tui.canvas` (braille dots, about a millisecond per redraw);
+tables and logs are Textual's own widgets.
 """
 
 from __future__ import annotations
@@ -13,11 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from rich.text import Text
 from textual.reactive import reactive
+from textual.strip import Strip
+from textual.widget import Widget
 from textual.widgets import DataTable, RichLog, Static
-from textual_plotext import PlotextPlot
 
 from gcs.events import Event
 from gcs.state import CampaignState, TrialResult
+from gcs.tui.canvas import Series, plot_strips
 
 __all__ = [
     "COMMANDS",
@@ -48,11 +51,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 """The engine commands the console offers, in footer order (the keys are fixed)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ConsoleView:
     """What every panel renders: the engine's `state`, the N-E plot arrays of
     `Campaign.plot_data()` (`desired`, `input`, `actual`, `previous`; (K, 3) NED m) and `now`,
-    the monotonic time [s] of the snapshot (for "time in phase")."""
+    the monotonic time [s] of the snapshot (for "time in phase"). Compared by identity: each
+    snapshot is new."""
 
     state: CampaignState
     plot: dict[str, np.ndarray] = field(default_factory=dict)
@@ -121,7 +125,7 @@ def format_event(event: Event, t_ref: float) -> Text:
 
 
 class _Panel(Static):
-    """A bordered text panel rendering `view` (a ConsoleView) through `content(view)`."""
+    """A bordered text panel rendering `view` (a ConsoleView) through `describe(view)`."""
 
     view: reactive[ConsoleView | None] = reactive(None, layout=False)
     TITLE = ""
@@ -130,9 +134,9 @@ class _Panel(Static):
         self.border_title = self.TITLE
 
     def watch_view(self, view: ConsoleView | None) -> None:
-        self.update(Text("-", style="dim") if view is None else self.content(view))
+        self.update(Text("-", style="dim") if view is None else self.describe(view), layout=False)
 
-    def content(self, view: ConsoleView) -> Text:  # pragma: no cover - abstract
+    def describe(self, view: ConsoleView) -> Text:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -141,7 +145,7 @@ class LinkPanel(_Panel):
 
     TITLE = "Link & vehicle"
 
-    def content(self, view: ConsoleView) -> Text:
+    def describe(self, view: ConsoleView) -> Text:
         v = view.state.vehicle
         battery = (
             "-"
@@ -177,7 +181,7 @@ class MocapPanel(_Panel):
 
     TITLE = "Mocap"
 
-    def content(self, view: ConsoleView) -> Text:
+    def describe(self, view: ConsoleView) -> Text:
         m = view.state.mocap
         age = "-" if not math.isfinite(m.age_s) else f"{m.age_s * 1e3:.0f} ms"
         pos = m.pos
@@ -213,7 +217,7 @@ class MissionPanel(_Panel):
 
     TITLE = "Mission"
 
-    def content(self, view: ConsoleView) -> Text:
+    def describe(self, view: ConsoleView) -> Text:
         s = view.state
         phase = Text(f" {s.phase.upper()} ", style=_PHASE_STYLE.get(s.phase, "bold"))
         trial = (
@@ -243,7 +247,7 @@ class GatePanel(_Panel):
 
     TITLE = "Initial-state gate"
 
-    def content(self, view: ConsoleView) -> Text:
+    def describe(self, view: ConsoleView) -> Text:
         g = view.state.gate
         if g is None:
             return _rows([("state", Text("not yet", style="dim"))])
@@ -277,73 +281,102 @@ class GatePanel(_Panel):
 # ------------------------------------------------------------------------------ plots
 
 
-def _thin(a: np.ndarray, n_max: int = 600) -> np.ndarray:
+def _thin(a: np.ndarray, n_max: int = 1500) -> np.ndarray:
     a = np.asarray(a, dtype=float).reshape(-1, 3)
     if len(a) > n_max:
         a = a[np.linspace(0, len(a) - 1, n_max).astype(int)]
     return a[np.all(np.isfinite(a), axis=1)]
 
 
-class PathPlot(PlotextPlot):
-    """The N-E plane (east right, north up): desired path, current input U_j, this trial's
-    and the previous trial's measured path."""
+class _Plot(Widget):
+    """A braille plot (gcs.tui.canvas) redrawn only when its data or its size change."""
+
+    DEFAULT_CSS = "_Plot { width: 1fr; height: 1fr; }"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._series: list[Series] = []
+        self._options: dict = {}
+        self._key: tuple | None = None
+        self._strips: list[Strip] = []
+        self._strips_for: tuple | None = None
+
+    def set_series(self, key: tuple, series: list[Series], **options) -> None:
+        if key == self._key:
+            return
+        self._key, self._series, self._options = key, series, options
+        self._strips_for = None
+        self.refresh()
+
+    def render_line(self, y: int) -> Strip:
+        size = (self.size.width, self.size.height)
+        if self._strips_for != size:
+            self._strips = plot_strips(self._series, *size, **self._options)
+            self._strips_for = size
+        return self._strips[y] if y < len(self._strips) else Strip.blank(size[0])
+
+
+class PathPlot(_Plot):
+    """The N-E plane to scale (east right, north up): desired path, current input U_j, this
+    trial's and the previous trial's measured path."""
 
     SERIES = (
-        ("desired", "desired", "gray"),
-        ("input", "input U_j", "blue"),
-        ("previous", "previous", "magenta"),
-        ("actual", "this trial", "green"),
+        ("desired", "desired", "#8a8a8a"),
+        ("input", "input U_j", "#3a96dd"),
+        ("previous", "previous", "#c239b3"),
+        ("actual", "this trial", "#3fd13f"),
     )
 
     def on_mount(self) -> None:
-        super().on_mount()
-        self.border_title = "N-E plane (m): north up, east right"
-        self._key: tuple | None = None
+        self.border_title = "N-E plane (m), north up"
+        self.border_subtitle = "  ".join(
+            f"[{color}]━━[/] {label}" for _, label, color in self.SERIES
+        )
 
     def show(self, plot: dict[str, np.ndarray]) -> None:
         key = tuple(
             (name, len(plot.get(name, ())), id(plot.get(name))) for name, _, _ in self.SERIES
         )
-        if key == self._key:
-            return
-        self._key = key
-        p = self.plt
-        p.clear_data()
-        p.clear_figure()
-        for name, label, color in self.SERIES:
+        series = []
+        for name, _, color in self.SERIES:
             a = _thin(plot.get(name, np.zeros((0, 3))))
-            if len(a) >= 2:
-                p.plot(a[:, 1].tolist(), a[:, 0].tolist(), label=label, color=color,
-                       marker="braille")  # fmt: skip
-        self.refresh()
+            series.append(Series(a[:, 1], a[:, 0], color))
+        desired = _thin(plot.get("desired", np.zeros((0, 3))))
+        limits = None
+        if len(desired) >= 2:  # frame the desired path, not a stray sample
+            e0, e1 = desired[:, 1].min(), desired[:, 1].max()
+            n0, n1 = desired[:, 0].min(), desired[:, 0].max()
+            pe, pn = 0.15 * max(e1 - e0, 0.2), 0.15 * max(n1 - n0, 0.2)
+            limits = (e0 - pe, e1 + pe, n0 - pn, n1 + pn)
+        self.set_series(key, series, limits=limits, equal_aspect=True)
 
 
-class LearningCurve(PlotextPlot):
+class LearningCurve(_Plot):
     """e_pos_j / e_pos_0 over the trials that flew."""
 
     def on_mount(self) -> None:
-        super().on_mount()
         self.border_title = "Learning curve e_pos_j / e_pos_0"
-        self._key: tuple | None = None
 
     def show(self, results: Sequence[TrialResult]) -> None:
         pts = [(r.j, r.ratio) for r in results if r.ok and r.ratio is not None]
         key = tuple(pts)
         if key == self._key:
             return
-        self._key = key
-        p = self.plt
-        p.clear_data()
-        p.clear_figure()
-        p.xlabel("trial j")
         if pts:
-            js, ratios = zip(*pts, strict=True)
-            p.plot(list(js), list(ratios), marker="hd", color="green")
-            p.scatter(list(js), list(ratios), marker="o", color="green")
-            p.xticks(list(js))
-            p.xlim(min(js) - 0.5, max(js) + 0.5)
-            p.ylim(0.0, max(1.05, max(ratios) * 1.05))
-        self.refresh()
+            js = np.array([p[0] for p in pts], float)
+            ratios = np.array([p[1] for p in pts], float)
+            self.border_subtitle = f"j={pts[-1][0]}: {pts[-1][1] * 100:.1f} %"
+        else:
+            js = ratios = np.zeros(0)
+            self.border_subtitle = ""
+        top = max(1.05, float(ratios.max()) * 1.05) if len(ratios) else 1.05
+        last = max(int(js.max()) if len(js) else 0, 1)
+        self.set_series(
+            key,
+            [Series(js, ratios, "#3fd13f", points=True)],
+            limits=(-0.3, last + 0.3, 0.0, top),
+            x_ticks=list(range(0, last + 1, max(1, (last + 1) // 8))),
+        )
 
 
 # ------------------------------------------------------------------------------ table / log
@@ -424,7 +457,9 @@ class CommandStatus(Static):
                     line.append(f" {why}", style="dim")
         line.no_wrap = True
         line.overflow = "ellipsis"
-        self.update(line)
+        if line != getattr(self, "_shown_text", None):
+            self._shown_text = line
+            self.update(line, layout=False)
 
     def watch_view(self, view: ConsoleView | None) -> None:
         self._redraw()

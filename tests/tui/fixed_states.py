@@ -55,10 +55,18 @@ def streaming_view() -> tuple[ConsoleView, list[Event]]:
         n_trials=3,
         completed=1,
         vehicle=VehicleStatus(
-            connected=True, armed=True, flight_mode="OFFBOARD", landed_state="IN_AIR",
-            position=(0.31, 0.12, -1.5), velocity=(0.6, 0.3, 0.0), t_position=204.0,
-            battery_percent=87.0, battery_voltage=15.9, health_all_ok=True, health=HEALTH_OK,
-        ),  # fmt: skip
+            connected=True,
+            armed=True,
+            flight_mode="OFFBOARD",
+            landed_state="IN_AIR",
+            position=(0.31, 0.12, -1.5),
+            velocity=(0.6, 0.3, 0.0),
+            t_position=204.0,
+            battery_percent=87.0,
+            battery_voltage=15.9,
+            health_all_ok=True,
+            health=HEALTH_OK,
+        ),
         mocap=MocapStatus(receiving=True, rate_hz=120.0, age_s=0.006, pos=(0.312, 0.118, -1.502)),
         gate=GateView("PASS", 0.012, 0.018, 0.05, 0.05, 0.0, 2.4),
         results=results,
@@ -67,9 +75,15 @@ def streaming_view() -> tuple[ConsoleView, list[Event]]:
         pilot_control=False,
         session_dir="sessions/20260101-120000",
         commands={
-            "takeoff": "already flying", "trial": "busy: trial", "auto": "busy: trial",
-            "pause": None, "hold": None, "land": None, "kill": None, "edit": "busy: trial",
-        },  # fmt: skip
+            "takeoff": "already flying",
+            "trial": "busy: trial",
+            "auto": "busy: trial",
+            "pause": None,
+            "hold": None,
+            "land": None,
+            "kill": None,
+            "edit": "busy: trial",
+        },
     )
     plot = {
         "desired": desired,
@@ -84,8 +98,13 @@ def streaming_view() -> tuple[ConsoleView, list[Event]]:
             (1.0, "phase", "takeoff", "info", None),
             (9.0, "phase", "hovering at the start point", "info", None),
             (12.0, "gate", "trial 0: gate passed after 2.1 s", "info", 0),
-            (24.0, "trial_result", "j=0   e_pos=0.1432 m  ratio=100.0 %  change=- %  "
-             "update=412 ms  ok", "info", 0),
+            (
+                24.0,
+                "trial_result",
+                "j=0   e_pos=0.1432 m  ratio=100.0 %  change=- %  update=412 ms  ok",
+                "info",
+                0,
+            ),
             (25.0, "mocap", "mocap rate dipped to 88 Hz for 0.3 s", "warning", None),
             (27.5, "gate", "trial 1: gate passed after 2.4 s", "info", 1),
             (27.6, "phase", "trial 1: streaming U_1", "info", 1),
@@ -111,10 +130,18 @@ def finished_view() -> tuple[ConsoleView, list[Event]]:
         n_trials=3,
         completed=3,
         vehicle=VehicleStatus(
-            connected=True, armed=False, flight_mode="LAND", landed_state="ON_GROUND",
-            position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), t_position=304.0,
-            battery_percent=71.0, battery_voltage=15.2, health_all_ok=True, health=HEALTH_OK,
-        ),  # fmt: skip
+            connected=True,
+            armed=False,
+            flight_mode="LAND",
+            landed_state="ON_GROUND",
+            position=(0.0, 0.0, 0.0),
+            velocity=(0.0, 0.0, 0.0),
+            t_position=304.0,
+            battery_percent=71.0,
+            battery_voltage=15.2,
+            health_all_ok=True,
+            health=HEALTH_OK,
+        ),
         mocap=MocapStatus(receiving=True, rate_hz=120.0, age_s=0.004, pos=(0.002, -0.001, 0.0)),
         gate=GateView("PASS", 0.008, 0.011, 0.05, 0.05, 0.0, 1.9),
         results=results,
@@ -123,10 +150,15 @@ def finished_view() -> tuple[ConsoleView, list[Event]]:
         pilot_control=False,
         session_dir="sessions/20260101-120000",
         commands={
-            "takeoff": None, "trial": "all trials flown", "auto": "all trials flown",
-            "pause": "nothing running", "hold": "not flying", "land": "not flying",
-            "kill": "not armed", "edit": None,
-        },  # fmt: skip
+            "takeoff": None,
+            "trial": "all trials flown",
+            "auto": "all trials flown",
+            "pause": "nothing running",
+            "hold": "not flying",
+            "land": "not flying",
+            "kill": "not armed",
+            "edit": None,
+        },
     )
     plot = {
         "desired": desired,
@@ -137,12 +169,27 @@ def finished_view() -> tuple[ConsoleView, list[Event]]:
     events = _events(
         [
             (0.0, "link", "autopilot connected on udpin://0.0.0.0:14540", "info", None),
-            (24.0, "trial_result", "j=0   e_pos=0.1432 m  ratio=100.0 %  change=- %  "
-             "update=412 ms  ok", "info", 0),
-            (40.0, "trial_result", "j=1   e_pos=0.0161 m  ratio=11.2 %  change=-88.8 %  "
-             "update=388 ms  ok", "info", 1),
-            (55.0, "trial_result", "j=2   e_pos=0.0069 m  ratio=4.8 %  change=-57.1 %  "
-             "update=395 ms  ok", "info", 2),
+            (
+                24.0,
+                "trial_result",
+                "j=0   e_pos=0.1432 m  ratio=100.0 %  change=- %  update=412 ms  ok",
+                "info",
+                0,
+            ),
+            (
+                40.0,
+                "trial_result",
+                "j=1   e_pos=0.0161 m  ratio=11.2 %  change=-88.8 %  update=388 ms  ok",
+                "info",
+                1,
+            ),
+            (
+                55.0,
+                "trial_result",
+                "j=2   e_pos=0.0069 m  ratio=4.8 %  change=-57.1 %  update=395 ms  ok",
+                "info",
+                2,
+            ),
             (56.0, "failsafe", "example: a failsafe line is red", "error", None),
             (60.0, "phase", "landed and disarmed", "info", None),
         ]

@@ -1,0 +1,155 @@
+"""The console against a real `mockpx4` process: real UDP MAVLink through MAVSDK 4 and real
+Zenoh mocap on loopback; keys pressed through Textual's Pilot. Slow: about 30-45 s each."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+import pytest
+from console_helpers import SHORT, shown, wait_until
+
+from gcs.runner import FlyOptions
+from gcs.tui.app import ConsoleApp
+from gcs.tui.link import EngineLink
+from gcs.tui.screens import ConfirmScreen
+from gcs.tui.widgets import (
+    CommandStatus,
+    GatePanel,
+    LearningCurve,
+    LinkPanel,
+    MissionPanel,
+    TrialTable,
+)
+
+pytestmark = pytest.mark.integration
+
+
+def options(tmp_path, trials: int) -> FlyOptions:
+    return FlyOptions(
+        sim=True,
+        trials=trials,
+        out=str(tmp_path / "sessions"),
+        overrides=dict(SHORT),
+        sim_log=str(tmp_path / "mockpx4.log"),
+    )
+
+
+@contextlib.asynccontextmanager
+async def console(tmp_path, trials: int):
+    """The campaign on its engine thread (as `gcs tui` runs it) and the console on it."""
+    link = EngineLink(options(tmp_path, trials))
+    await asyncio.to_thread(link.start)
+    try:
+        yield ConsoleApp(link)
+    finally:
+        await asyncio.to_thread(link.stop)
+
+
+def state(app):
+    """The engine's state as the console last showed it."""
+    return app.view.state
+
+
+async def connected(app, pilot) -> None:
+    await wait_until(pilot, lambda: state(app).phase == "ready", 30, "the console to connect")
+    await wait_until(
+        pilot, lambda: "CONNECTED" in shown(app.query_one(LinkPanel)), 2, "the link panel"
+    )
+
+
+async def take_off(app, pilot) -> None:
+    await pilot.press("t")
+    await wait_until(pilot, lambda: state(app).phase == "hover", 60, "take-off to the hover point")
+    await wait_until(pilot, lambda: "ARMED" in shown(app.query_one(LinkPanel)), 2, "ARMED shown")
+
+
+@pytest.mark.timeout(150)
+async def test_take_off_fly_a_trial_and_land_from_the_keyboard(tmp_path):
+    async with console(tmp_path, 2) as app, app.run_test(size=(120, 40)) as pilot:
+        await connected(app, pilot)
+        # on the ground: land makes no sense, the footer greys it and the status says why
+        assert app.check_action("land", ()) is None
+        await pilot.press("l")
+        status = shown(app.query_one(CommandStatus))
+        assert "l land: not flying" in status and "l not flying" in status
+        assert state(app).phase == "ready"
+
+        await take_off(app, pilot)
+        assert app.check_action("takeoff", ()) is None  # already flying
+        assert app.check_action("land", ()) is True
+
+        gate_texts, mission_texts = [], []
+
+        def watching() -> bool:
+            gate_texts.append(shown(app.query_one(GatePanel)))
+            mission_texts.append(shown(app.query_one(MissionPanel)))
+            return len(state(app).results) == 1 and app.query_one(TrialTable).row_count == 1
+
+        await pilot.press("n")
+        await wait_until(pilot, watching, 60, "trial 0 to run and its row to appear")
+        assert any("WAIT" in t for t in gate_texts) or any("PASS" in t for t in gate_texts)
+        assert any("PASS" in t for t in gate_texts), "the gate panel never showed PASS"
+        assert any("TRIAL" in t for t in mission_texts), "the phase never showed TRIAL"
+        r0 = state(app).results[0]
+        assert r0.ok, r0.status
+        table = app.query_one(TrialTable)
+        row = [str(x) for x in table.get_row_at(0)]
+        assert row[0] == "0" and row[1] == f"{r0.e_pos:.4f}" and row[5] == "ok"
+        curve = app.query_one(LearningCurve)
+        await wait_until(pilot, lambda: curve._key == ((0, 1.0),), 2, "the learning curve")
+        # the N-E plot now shows the flown trial as the previous path
+        await wait_until(pilot, lambda: len(app.view.plot["previous"]) > 100, 2, "the N-E plot")
+
+        await pilot.press("l")
+        await wait_until(
+            pilot,
+            lambda: state(app).phase == "landed" and not state(app).vehicle.armed,
+            60,
+            "the vehicle to land and disarm",
+        )
+        await wait_until(
+            pilot, lambda: "LANDED" in shown(app.query_one(MissionPanel)), 2, "LANDED shown"
+        )
+        assert "disarmed" in shown(app.query_one(LinkPanel))
+        assert app.check_action("land", ()) is None
+        assert app.check_action("trial", ()) is True  # one trial left: it takes off first
+
+
+@pytest.mark.timeout(150)
+async def test_kill_asks_and_quitting_while_armed_lands_first(tmp_path):
+    async with console(tmp_path, 1) as app:
+        c = app.campaign
+        async with app.run_test(size=(100, 30)) as pilot:
+            await connected(app, pilot)
+            await take_off(app, pilot)
+
+            await pilot.press("k")  # kill asks; "n" keeps the motors running
+            await wait_until(
+                pilot, lambda: isinstance(app.screen, ConfirmScreen), 2, "the kill question"
+            )
+            await pilot.press("n")
+            await pilot.pause(0.3)
+            assert state(app).vehicle.armed and state(app).phase == "hover"
+
+            await pilot.press("q")  # armed: asks first; "n" stays
+            await wait_until(
+                pilot, lambda: isinstance(app.screen, ConfirmScreen), 2, "the quit question"
+            )
+            await pilot.press("n")
+            await pilot.pause(0.3)
+            assert app.is_running and state(app).vehicle.armed
+
+            await pilot.press("q")
+            await wait_until(
+                pilot, lambda: isinstance(app.screen, ConfirmScreen), 2, "the quit question"
+            )
+            await pilot.press("y")
+            await wait_until(pilot, lambda: not app.is_running, 60, "the console to land and quit")
+        # the app has ended and the engine has not shut down yet: it landed before quitting
+        st, _ = await app.link.snapshot(False)
+        assert not st.vehicle.armed and st.vehicle.on_ground
+        history = await app.link.call(lambda: list(c.events.history))
+        phases = [e.data["phase"] for e in history if e.kind == "phase"]
+        assert phases[-2:] == ["land", "landed"], phases
+        assert app.return_code == 0
