@@ -53,6 +53,13 @@ async def test_offboard_loss_holds_then_lands(tmp_path):
     mp = start_mock(tmp_path, config=NO_VISION)
     try:
         async with Vehicle(mp).connect() as v:
+            texts: list[str] = []
+
+            async def collect():
+                async for st in v.telemetry.subscribe_status_text():
+                    texts.append(st.text)
+
+            task = asyncio.create_task(collect())
             await take_off(v)
             await start_offboard(v)
             # Cut the link both ways for longer than COM_OF_LOSS_T (1 s), shorter than
@@ -61,6 +68,8 @@ async def test_offboard_loss_holds_then_lands(tmp_path):
             await v.wait_mode(FlightMode.HOLD, timeout=6)
             await v.wait_mode(FlightMode.LAND, timeout=6)
             await v.wait_armed(False, timeout=15)
+            task.cancel()
+            assert any(t.startswith("Failsafe") and "LAND" in t for t in texts), texts
     finally:
         log = finish(mp)
     assert "fault start: mavlink_outage" in log

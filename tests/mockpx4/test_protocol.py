@@ -136,6 +136,9 @@ def test_protocol_and_faults(tmp_path):
         ack = gcs.command(31000)
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
         assert (ack.target_system, ack.target_component) == (255, 190)
+        # Bad parameters still get an ACK.
+        assert gcs.command(176, math.nan, 6, 0).result == mavlink.MAV_RESULT_DENIED
+        assert gcs.command(512, math.nan).result == mavlink.MAV_RESULT_UNSUPPORTED
         # Requested messages.
         t = time.monotonic()
         assert gcs.command(512, 148).result == 0

@@ -238,6 +238,8 @@ def test_commander_takeoff_offboard_loss_hold_land_disarm():
     assert p.cm.mode is FlightMode.HOLD
     p.run(2.1)  # failsafe_hold_s = 2 s, then land
     assert p.cm.mode is FlightMode.LAND
+    assert [sev for sev, _ in p.cm.notices] == [2, 2]  # STATUSTEXT CRITICAL: Hold, then Land
+    assert "HOLD" in p.cm.notices[0][1] and "LAND" in p.cm.notices[1][1]
     p.run(4.0)
     assert not p.cm.armed and p.cm.landed_state == LANDED_ON_GROUND
     assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.15)  # landed where it held

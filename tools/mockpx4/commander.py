@@ -38,6 +38,7 @@ MASK_FORCE = 512
 MASK_YAW = 1024
 MASK_YAW_RATE = 2048
 
+SEVERITY_CRITICAL = 2  # MAV_SEVERITY_CRITICAL
 TAKEOFF_BRAKE_ACC = 1.0  # m/s^2, deceleration at the end of the takeoff climb
 
 
@@ -141,6 +142,7 @@ class Commander:
         self.hover_offset = np.zeros(3)
         self.deny_offboard = False
         self.setpoint: Setpoint | None = None
+        self.notices: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) for STATUSTEXT
         self._stream_start: float | None = None
         self._latch = _Latch()
         self._mode_since = 0.0
@@ -163,9 +165,14 @@ class Commander:
         except KeyError:
             return default
 
+    def _notice(self, severity: int, text: str) -> None:
+        self.notices.append((severity, text))
+
     def _set_mode(self, mode: FlightMode, why: str) -> None:
         if mode != self.mode:
             log.info("t=%.3f mode %s -> %s (%s)", self._t, self.mode.name, mode.name, why)
+            if why.startswith("failsafe"):
+                self._notice(SEVERITY_CRITICAL, f"Failsafe: {why[10:]}, {mode.name}")
         self.mode = mode
         self._mode_since = self._t
         self._latch = _Latch(self._pos.copy(), self._yaw)
@@ -219,6 +226,7 @@ class Commander:
             if self.armed:
                 return ACCEPTED, "already armed"
             if not position_ok:
+                self._notice(SEVERITY_CRITICAL, "Arming denied: no local position")
                 return DENIED, "arming denied: no valid local position"
             if self.mode == FlightMode.OFFBOARD and self.stream_age(self._t) <= 0.0:
                 return DENIED, "arming denied: offboard without setpoints"

@@ -27,7 +27,7 @@ import zenoh
 from tools.sim import PX4_PARAMS, SimConfig, Simulator, ned_to_enu, q_ned_frd_to_enu_flu
 
 from .autopilot import Autopilot
-from .commander import ACCEPTED, UNSUPPORTED, CommanderConfig, parse_setpoint
+from .commander import ACCEPTED, DENIED, FAILED, UNSUPPORTED, CommanderConfig, parse_setpoint
 from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
 from .messages import Messages
@@ -287,10 +287,17 @@ class MockVehicle:
 
     def _step_once(self) -> None:
         self.ap.step()
+        self._send_notices()
         shown = (self.commander.mode, self.commander.armed)
         if shown != self._shown:  # report mode and arming changes at once, not at the next 1 Hz
             self._shown = shown
             self.link.send(self.msgs.heartbeat())
+
+    def _send_notices(self) -> None:
+        """The commander's notices (failsafes, arming denials) as STATUSTEXT, as PX4 does."""
+        while self.commander.notices:
+            severity, text = self.commander.notices.pop(0)
+            self.link.send(self.link.mav.statustext_encode(severity, text[:50].encode()))
 
     @property
     def est_pos(self) -> np.ndarray:
@@ -501,6 +508,14 @@ class MockVehicle:
         return bool(self.est_valid)
 
     def _command(self, msg) -> None:
+        """COMMAND_LONG / COMMAND_INT: act and ACK (FAILED if handling raised)."""
+        try:
+            self._command_unsafe(msg)
+        except Exception:
+            log.exception("t=%.3f COMMAND %d failed", self.t, msg.command)
+            self._ack(msg, FAILED, "error")
+
+    def _command_unsafe(self, msg) -> None:
         c = int(msg.command)
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         cm = self.commander
@@ -508,6 +523,7 @@ class MockVehicle:
             arm = p[0] > 0.5
             force = round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False
             result, text = cm.cmd_arm(arm, force, self._position_ok())
+            self._send_notices()
         elif c == S.MAV_CMD_NAV_TAKEOFF:
             result, text = cm.cmd_takeoff()
         elif c == S.MAV_CMD_NAV_LAND:
@@ -517,7 +533,9 @@ class MockVehicle:
         elif c == S.MAV_CMD_DO_FLIGHTTERMINATION:
             result, text = cm.cmd_kill() if p[0] > 0.5 else (ACCEPTED, "termination off")
         elif c == S.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & 1:
+            if not all(math.isfinite(x) for x in p[:3]):
+                result, text = DENIED, "mode parameters not finite"
+            elif not int(p[0]) & 1:
                 result, text = UNSUPPORTED, "only custom modes"
             else:
                 result, text = cm.cmd_set_mode(FlightMode.from_main_sub(p[1], p[2]))
