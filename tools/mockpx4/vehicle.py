@@ -221,7 +221,11 @@ class MockVehicle:
         return True
 
     def run(self) -> None:
-        """The real-time loop; returns when ``self.stop`` is set."""
+        """The real-time loop; returns when ``self.stop`` is set.
+
+        Process-wide settings for a dedicated process: freezes the garbage collector's old
+        objects and shortens the GIL switch interval to 0.5 ms.
+        """
         dt = self.dt
         # Long-lived objects (numpy, rosbags, pymavlink tables) out of the collector's way, so
         # a full collection cannot stall the loop for milliseconds.
