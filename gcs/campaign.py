@@ -23,6 +23,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -426,44 +427,39 @@ class Campaign:
         return None
 
     async def _pump(self) -> None:
-        """Stream setpoints at the stream rate on absolute deadlines until cancelled."""
+        """Stream setpoints at the stream rate on absolute deadlines until cancelled.
+
+        Each tick's setpoint (program sample, monitor, checks) is worked out right after the
+        previous send, for the next deadline, so that at the deadline only the send itself
+        runs; it is worked out again at the deadline only when the pump woke more than half a
+        period late or the program changed (or ended) in between. A monitor therefore sees the
+        state one period before the sample it vets is sent."""
         loop = asyncio.get_running_loop()
         period = 1.0 / self.cfg.trajectory.stream_rate
         nxt = loop.time()
         vehicle = self.vehicle
-        last_send = None
+        direct = getattr(vehicle._offboard, "_plugin", None) is not None
+        last_send: float | None = None
+        plan = self._plan_tick(nxt, period, last_send)
         while True:
             delay = nxt - loop.time()
             if delay > 0:
                 await asyncio.sleep(delay)
             now = loop.time()
-            prog = self._program
-            pos, vel = self._hold_pos, None
-            if prog is not None and not prog.done.done():
-                if prog.t0 is None:
-                    prog.t0 = now
-                k = round((now - prog.t0) / period)
-                if k > len(prog.sent_t):
-                    prog.late_ticks += k - len(prog.sent_t)
-                if k >= len(prog.pos):
-                    prog.finish(None)
-                    pos = prog.pos[-1]
-                else:
-                    reason = prog.monitor(k, now) if prog.monitor is not None else None
-                    if reason is not None:
-                        prog.finish(reason)
-                    else:
-                        pos = prog.pos[k]
-                        vel = prog.vel[k] if prog.vel is not None else None
-            ticks = 1 if last_send is None else max(1, round((now - last_send) / period))
-            why = None if pos is None else self._setpoint_ok(pos, vel, ticks)
-            if why is not None:
-                if prog is not None:
-                    prog.finish(f"setpoint refused: {why}")
-                pos, vel = self._last_sent, None
+            pos, vel, prog = plan
+            if (
+                now - nxt > 0.5 * period
+                or prog is not self._program
+                or (prog is not None and prog.done.done())
+                or (prog is None and pos is not self._hold_pos)
+            ):
+                pos, vel, prog = self._plan_tick(now, period, last_send)
             if pos is not None:
                 try:
-                    await vehicle.set_position(pos, vel)
+                    if direct:
+                        vehicle.send_position_now(pos, vel)
+                    else:
+                        await vehicle.set_position(pos, vel)
                 except VehicleError as exc:
                     self._warn("link", str(exc))
                 self._last_sent = np.asarray(pos, dtype=float)
@@ -479,8 +475,45 @@ class Campaign:
             if nxt < loop.time() - period:  # fell behind by more than a tick: resynchronise
                 self.pump_late_ticks += 1
                 nxt = loop.time() + period
+            plan = self._plan_tick(nxt, period, last_send)
+
+    def _plan_tick(self, t: float, period: float, last_send: float | None):
+        """(pos (3,) | None, vel (3,) | None, program | None) to send at loop time `t`: the
+        running program's sample due then (after its monitor and the setpoint checks), else
+        the hold point. Finishes the program when it ends, its monitor aborts or a sample is
+        refused."""
+        prog = self._program
+        pos, vel = self._hold_pos, None
+        if prog is not None and not prog.done.done():
+            if prog.t0 is None:
+                prog.t0 = t
+            k = round((t - prog.t0) / period)
+            if k > len(prog.sent_t):
+                prog.late_ticks += k - len(prog.sent_t)
+            if k >= len(prog.pos):
+                prog.finish(None)
+                pos = prog.pos[-1]
+            else:
+                reason = prog.monitor(k, t) if prog.monitor is not None else None
+                if reason is not None:
+                    prog.finish(reason)
+                else:
+                    pos = prog.pos[k]
+                    vel = prog.vel[k] if prog.vel is not None else None
+        ticks = 1 if last_send is None else max(1, round((t - last_send) / period))
+        why = None if pos is None else self._setpoint_ok(pos, vel, ticks)
+        if why is not None:
+            if prog is not None:
+                prog.finish(f"setpoint refused: {why}")
+            pos, vel = self._last_sent, None
+        return pos, vel, prog
 
     async def _start_pump(self, hold: np.ndarray) -> None:
+        # The pump must get the interpreter within a millisecond of its deadline, not after
+        # the default 5 ms switch interval of a thread (mocap decoding, MAVSDK callbacks)
+        # holding it: that alone is the whole p99 jitter budget.
+        if sys.getswitchinterval() > PUMP_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(PUMP_SWITCH_INTERVAL_S)
         self._hold_pos = np.asarray(hold, dtype=float)
         self._last_sent = None
         if self._pump_task is None or self._pump_task.done():
@@ -1114,6 +1147,8 @@ class Campaign:
 # helpers
 
 
+PUMP_SWITCH_INTERVAL_S = 0.001
+"""Interpreter thread switch interval while streaming [s] (Python's default is 0.005)."""
 LINK_RETURN_S = 30.0
 """Longest wait for the MAVLink link to return after a loss [s]."""
 LINK_FRESH_S = 0.5

@@ -352,6 +352,23 @@ class Vehicle:
         except MavsdkError as exc:
             raise VehicleError(f"offboard setpoint failed: {exc}") from exc
 
+    def send_position_now(self, pos: np.ndarray, vel: np.ndarray | None = None) -> None:
+        """`set_position` without leaving the calling thread: the MAVSDK C call that packs and
+        sends the SET_POSITION_TARGET_LOCAL_NED (microseconds; ctypes releases the GIL) is made
+        directly instead of through the default executor, whose thread hop (shared with every
+        other MAVSDK call) shows as interval jitter at the vehicle. For the setpoint streamer."""
+        plugin = getattr(self._offboard, "_plugin", None)
+        if plugin is None:  # another MAVSDK build: no synchronous plugin underneath
+            raise VehicleError("offboard: no synchronous plugin (use set_position)")
+        try:
+            if vel is None:
+                plugin.set_position_ned(self._pos(pos))
+            else:
+                v = VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), self.yaw_deg)
+                plugin.set_position_velocity_ned(self._pos(pos), v)
+        except Exception as exc:  # OffboardError, or a plugin already released
+            raise VehicleError(f"offboard setpoint failed: {exc}") from exc
+
     async def start_offboard(self, pos: np.ndarray) -> None:
         """Set a first setpoint at `pos` and switch to offboard (raises VehicleError).
 
@@ -420,7 +437,11 @@ class Vehicle:
                 quality_percent=100,
             )
             try:
-                await self._mocap.set_odometry(odom)
+                plugin = getattr(self._mocap, "_plugin", None)
+                if plugin is not None:  # the C call directly: no executor hop at 100+ Hz
+                    plugin.set_odometry(odom)
+                else:
+                    await self._mocap.set_odometry(odom)
                 self.forwarded += 1
             except MavsdkError as exc:
                 self.forward_errors += 1

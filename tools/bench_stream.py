@@ -1,26 +1,29 @@
 """Streaming benchmark: offboard setpoint interval jitter at the mock's receive side.
 
 One trial of `gcs fly --sim` (default figure-eight unless `--set` says otherwise) with a
-transparent UDP relay in the MAVLink path, on the mock's side of the loopback: the relay owns
-the port mockpx4 sends to, forwards every datagram both ways, and timestamps each
-SET_POSITION_TARGET_LOCAL_NED from the GCS as it arrives (`time.monotonic()`, parsed with
+transparent UDP relay in the MAVLink path, on the mock's side of the loopback: the relay, a
+process of its own (so it never waits for the GCS's interpreter), owns the port mockpx4 sends
+to, forwards every datagram both ways, and timestamps each SET_POSITION_TARGET_LOCAL_NED from
+the GCS as it arrives (`time.monotonic()`, the system-wide monotonic clock, parsed with
 pymavlink), i.e. when the mock would receive it. Jitter = |interval - 1/stream_rate| over the
-trial's stream. Baseline in the same run: the same intervals at the GCS's send side (the
-pump's own send times). Target: p99 <= 5 ms at 50 Hz.
+trial's stream. Baselines in the same run: the same intervals at the GCS's send side (the
+pump's own send times), and the machine's floor: an idle asyncio loop in a process of its own
+sleeping to the same deadlines during the trials (what any Python streamer gets from the OS at
+the current load). Target: p99 <= 5 ms at 50 Hz.
 
-    python tools/bench_stream.py [--set KEY=VALUE ...]
+    python tools/bench_stream.py [--trials 1] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import multiprocessing as mp
+import os
 import socket
-import threading
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.campaign import Campaign
 from gcs.runner import parse_overrides
@@ -28,47 +31,89 @@ from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
 
 
-class Relay(threading.Thread):
-    """UDP relay on `port`: datagrams from the mock go to the GCS at `gcs_port`, datagrams from
-    the GCS go back to the mock; setpoints from the GCS are timestamped on arrival."""
+def relay_main(port: int, gcs_port: int, ready, stop, out) -> None:
+    """UDP relay on `port` (runs in its own process): datagrams from the mock go to the GCS at
+    `gcs_port`, datagrams from the GCS go back to the mock; the arrival times of the GCS's
+    setpoints are sent through the pipe `out` once `stop` is set."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
 
-    def __init__(self, port: int, gcs_port: int):
-        super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.2)
-        self.gcs = ("127.0.0.1", gcs_port)
-        self.mock = None
-        self.setpoint_t: list[float] = []
-        self.running = True
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
-
-    def run(self) -> None:
-        while self.running:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            now = time.monotonic()
-            if addr == self.gcs:
-                if self.mock is not None:
-                    self.sock.sendto(data, self.mock)
-                for msg in self.parser.parse_buffer(data) or []:
-                    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                        self.setpoint_t.append(now)
-            else:
-                self.mock = addr
-                self.sock.sendto(data, self.gcs)
-
-    def stop(self) -> None:
-        self.running = False
-        self.join(1.0)
-        self.sock.close()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(0.1)
+    gcs = ("127.0.0.1", gcs_port)
+    mock = None
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    times: list[float] = []
+    ready.set()
+    while not stop.is_set():
+        try:
+            data, addr = sock.recvfrom(65535)
+        except TimeoutError:
+            continue
+        now = time.monotonic()
+        if addr == gcs:
+            if mock is not None:
+                sock.sendto(data, mock)
+            for msg in parser.parse_buffer(data) or []:
+                if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                    times.append(now)
+        else:
+            mock = addr
+            sock.sendto(data, gcs)
+    sock.close()
+    out.send(times)
+    out.close()
 
 
-def jitter_stats(t: np.ndarray, period: float) -> dict[str, float]:
-    dt = np.diff(np.asarray(t, dtype=float))
+def floor_main(period: float, ready, stop, out) -> None:
+    """The machine's floor (runs in its own process): an otherwise idle asyncio loop sleeping to
+    absolute deadlines `period` s apart until `stop` is set; its wake-up times go to `out`."""
+
+    async def ticks() -> list[float]:
+        loop = asyncio.get_running_loop()
+        nxt, times = loop.time(), []
+        ready.set()
+        while not stop.is_set():
+            delay = nxt - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            times.append(time.monotonic())
+            nxt += period
+        return times
+
+    out.send(asyncio.run(ticks()))
+    out.close()
+
+
+class Helper:
+    """A helper process running `target(*args, ready, stop, pipe)`: `start()`, then `stop()`
+    returns what it sent back."""
+
+    def __init__(self, target, *args):
+        ctx = mp.get_context("spawn")
+        self.ready, self.stopping = ctx.Event(), ctx.Event()
+        self.rx, tx = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(
+            target=target, args=(*args, self.ready, self.stopping, tx), daemon=True
+        )
+
+    def start(self) -> None:
+        self.proc.start()
+        if not self.ready.wait(20.0):
+            raise RuntimeError("a helper process did not start")
+
+    def stop(self) -> list[float]:
+        self.stopping.set()
+        times = self.rx.recv() if self.rx.poll(10.0) else []
+        self.proc.join(5.0)
+        return times
+
+
+def jitter_stats(intervals: list[np.ndarray], period: float) -> dict[str, float]:
+    """Interval statistics over trials (a list of interval arrays [s]); jitter in ms."""
+    dt = np.concatenate([np.asarray(d, dtype=float) for d in intervals])
     jit = np.abs(dt - period) * 1e3
     return {
         "n": float(dt.size),
@@ -79,12 +124,12 @@ def jitter_stats(t: np.ndarray, period: float) -> dict[str, float]:
     }
 
 
-async def run(overrides: dict) -> tuple[dict, dict, float]:
+async def run(overrides: dict, trials: int) -> tuple[dict, dict, dict, float]:
     cfg0 = load_config(None, overrides)
     async with SimProcess(config_to_dict(cfg0)["sim"]) as ep:
         mock_port = int(ep.mavlink_url.rsplit(":", 1)[1])
         gcs_port = free_udp_port()
-        relay = Relay(mock_port, gcs_port)
+        relay = Helper(relay_main, mock_port, gcs_port)
         relay.start()
         cfg = load_config(
             None,
@@ -95,54 +140,83 @@ async def run(overrides: dict) -> tuple[dict, dict, float]:
                 "mocap.key": ep.mocap_key,
             },
         )
-        c = Campaign(cfg, n_trials=1)
-        sent: list[float] = []
-        window: list[float] = []
+        c = Campaign(cfg, n_trials=trials)
+        windows: list[list[float]] = []
 
         def on_event(ev) -> None:
-            if ev.kind == "trial_start" or (
-                ev.kind == "phase" and ev.data.get("phase") == "return"
-            ):
-                window.append(ev.t)
+            if ev.kind == "trial_start":
+                windows.append([ev.t])
+            elif ev.kind == "phase" and ev.data.get("phase") == "return" and windows:
+                windows[-1].append(ev.t)
 
         c.events.add_listener(on_event)
+        progs = []
+        orig = c._run_program
+
+        async def spy(prog):
+            progs.append(prog)
+            return await orig(prog)
+
+        c._run_program = spy
+        recv_t: list[float] = []
+        floor_t: list[float] = []
+        # started before anything flies: starting blocks (the pump must not stall mid-flight)
+        floor = Helper(floor_main, 1.0 / cfg.trajectory.stream_rate)
+        floor.start()
         try:
             await c.connect()
             await c.takeoff()
-            progs = []
-            orig = c._run_program
-
-            async def spy(prog):
-                progs.append(prog)
-                return await orig(prog)
-
-            c._run_program = spy
-            await c.run_trial()
-            sent = next((list(p.sent_t) for p in progs if p.record), [])
+            for _ in range(trials):
+                await c.run_trial()
         finally:
             await c.shutdown()
-            relay.stop()
+            floor_t = floor.stop()
+            recv_t = relay.stop()
     period = 1.0 / cfg.trajectory.stream_rate
-    t0, t1 = window[0], window[-1]
-    recv = np.asarray([t for t in relay.setpoint_t if t0 <= t <= t1])
-    return jitter_stats(recv, period), jitter_stats(np.asarray(sent), period), period
+    recv_all = np.asarray(recv_t)
+    recv_d, sent_d = [], []
+    for w, prog in zip(windows, [p for p in progs if p.record], strict=False):
+        if len(w) < 2:
+            continue
+        recv = recv_all[(recv_all >= w[0]) & (recv_all <= w[1])]
+        recv_d.append(np.diff(recv))
+        sent_d.append(np.diff(np.asarray(prog.sent_t)))
+    floor_all = np.asarray(floor_t)
+    floor_d = [
+        np.diff(floor_all[(floor_all >= w[0]) & (floor_all <= w[1])]) for w in windows if len(w) > 1
+    ]
+    return (
+        jitter_stats(recv_d, period),
+        jitter_stats(sent_d, period),
+        jitter_stats(floor_d, period),
+        period,
+    )
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trials", type=int, default=1)
     p.add_argument("--set", dest="overrides", action="append", default=[])
     args = p.parse_args()
-    recv, sent, period = asyncio.run(run(parse_overrides(args.overrides)))
-    print(f"stream rate {1 / period:g} Hz (period {period * 1e3:.1f} ms), one trial")
-    print(f"{'side':<22}{'n':>6}{'mean [ms]':>11}{'p50 [ms]':>10}{'p99 [ms]':>10}{'max [ms]':>10}")
-    for name, s in (("GCS send (baseline)", sent), ("mock receive", recv)):
+    recv, sent, floor, period = asyncio.run(run(parse_overrides(args.overrides), args.trials))
+    load = os.getloadavg()[0]
+    print(f"stream rate {1 / period:g} Hz (period {period * 1e3:.1f} ms), {args.trials} trial(s), "
+          f"load average {load:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
+    print(f"{'side':<30}{'n':>6}{'mean [ms]':>11}{'p50 [ms]':>10}{'p99 [ms]':>10}{'max [ms]':>10}")
+    for name, s in (
+        ("idle asyncio loop (floor)", floor),
+        ("GCS send", sent),
+        ("mock receive", recv),
+    ):
         print(
-            f"{name:<22}{s['n']:>6.0f}{s['mean_interval_ms']:>11.2f}{s['p50_ms']:>10.2f}"
+            f"{name:<30}{s['n']:>6.0f}{s['mean_interval_ms']:>11.2f}{s['p50_ms']:>10.2f}"
             f"{s['p99_ms']:>10.2f}{s['max_ms']:>10.2f}"
         )
-    ratio = recv["p99_ms"] / sent["p99_ms"] if sent["p99_ms"] > 0 else float("nan")
+    for name, base in (("GCS send", sent), ("floor", floor)):
+        ratio = recv["p99_ms"] / base["p99_ms"] if base["p99_ms"] > 0 else float("nan")
+        print(f"p99 mock receive / {name}: {ratio:.2f}")
     verdict = "meets" if recv["p99_ms"] <= 5.0 else "misses"
-    print(f"p99 receive/send ratio {ratio:.2f}; target p99 <= 5 ms: {verdict}")
+    print(f"target p99 <= 5 ms at the mock's receive side: {verdict}")
 
 
 if __name__ == "__main__":
