@@ -26,11 +26,12 @@ from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.reactive import reactive
 from textual.widgets import Footer, Header
 
 from gcs.events import Event
-from gcs.tui.link import EngineLink, collect_full, collect_young, low_latency_runtime
+from gcs.tui.link import EngineLink, collect_full, low_latency_runtime
 from gcs.tui.screens import EDITABLE_LEARNER_KEYS, ConfirmScreen, EditLearnerScreen
 from gcs.tui.widgets import (
     COMMANDS,
@@ -156,14 +157,11 @@ class ConsoleApp(App[int]):
     async def _tick(self) -> None:
         self._ticks += 1
         await self._poll(plot=self._ticks % self._plot_every == 0)
-        per_s = round(1.0 / self._refresh_s)
-        if self._ticks % per_s == 0:  # automatic GC is off while the console runs
+        every_30_s = 30 * round(1.0 / self._refresh_s)
+        if self._ticks % every_30_s == 0:  # full GC passes only while nothing flies
             view = self.view
-            idle = view is not None and not view.state.vehicle.armed
-            if idle and self._ticks % (30 * per_s) == 0:
+            if view is not None and not view.state.vehicle.armed:
                 collect_full()
-            else:
-                collect_young()
 
     async def _poll(self, plot: bool = False) -> None:
         """Take a snapshot from the engine into `view`; one at a time (a request arriving
@@ -186,8 +184,12 @@ class ConsoleApp(App[int]):
             self._polling = False
 
     def watch_view(self, view: ConsoleView | None) -> None:
-        if view is None:
+        if view is None or not self.screen.is_attached:
             return
+        with contextlib.suppress(NoMatches):  # a snapshot arriving while the app closes
+            self._show(view)
+
+    def _show(self, view: ConsoleView) -> None:
         for panel in (LinkPanel, MocapPanel, MissionPanel, GatePanel):
             self.query_one(panel).view = view
         self.query_one(CommandStatus).view = view

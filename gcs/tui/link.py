@@ -25,19 +25,23 @@ from typing import Any
 from gcs.events import Event
 from gcs.state import CampaignState
 
-__all__ = ["EngineLink", "collect_full", "collect_young", "low_latency_runtime"]
+__all__ = ["EngineLink", "collect_full", "low_latency_runtime"]
 
 
 class EngineLink:
-    """`open_campaign(options)` on an engine thread.
+    """`open_campaign(options)` on an engine thread (or `opener()`, any async context manager
+    yielding a Campaign: benchmarks).
 
     `start()` opens the campaign (raising what opening raised: ConfigError, SimError, ...),
     `stop()` leaves it (the engine's shutdown lands, disarms and writes the summary) and joins
     the thread. `campaign` is for reading its fixed configuration (`cfg`, `n_trials`,
     `session`); everything live goes through `call`, `snapshot` and `listen`."""
 
-    def __init__(self, options):
+    def __init__(self, options=None, *, opener=None):
+        if (options is None) == (opener is None):
+            raise ValueError("options: give FlyOptions or an opener, not both")
         self.options = options
+        self._opener = opener
         self.campaign = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -83,7 +87,8 @@ class EngineLink:
 
         self.loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        async with open_campaign(self.options) as campaign:
+        opened = open_campaign(self.options) if self._opener is None else self._opener()
+        async with opened as campaign:
             self.campaign = campaign
             self._ready.set()
             await self._stop.wait()
@@ -141,29 +146,23 @@ def low_latency_runtime(switch_interval_s: float = 0.0005) -> Iterator[None]:
 
     Two stalls matter: the GIL switch interval (a thread woken by the network waits up to
     5 ms by default behind a thread that is drawing; shortened here) and the cyclic garbage
-    collector, whose older-generation passes scan the whole heap (Textual, MAVSDK, Zenoh,
-    numpy) and hold the GIL for 100-400 ms on a loaded machine, longer than the autopilot's
-    vision timeout allows. Inside this context the heap alive now is frozen (`gc.freeze`) and
-    automatic collection is off; the caller collects with `collect_young()` (a few ms) and,
-    while nothing flies, `collect_full()`."""
+    collector, whose full passes scan the whole heap (Textual, MAVSDK, Zenoh, numpy) and hold
+    the GIL for 100-400 ms on a loaded machine, longer than the autopilot's vision timeout
+    allows. Inside this context the heap alive now is frozen (`gc.freeze`) and only the young
+    generations are collected automatically (well under a millisecond each); the caller runs
+    `collect_full()` while nothing flies."""
     old_interval = sys.getswitchinterval()
-    was_enabled = gc.isenabled()
+    old_threshold = gc.get_threshold()
     gc.collect()
     gc.freeze()
-    gc.disable()
+    gc.set_threshold(old_threshold[0] or 700, old_threshold[1] or 10, 1_000_000)
     sys.setswitchinterval(switch_interval_s)
     try:
         yield
     finally:
         sys.setswitchinterval(old_interval)
+        gc.set_threshold(*old_threshold)
         gc.unfreeze()
-        if was_enabled:
-            gc.enable()
-
-
-def collect_young() -> None:
-    """Collect the young generations only (cheap: the console's recent allocations)."""
-    gc.collect(1)
 
 
 def collect_full() -> None:
