@@ -7,7 +7,11 @@ async commands (`connect`, `preflight`, `takeoff`, `run_trial`, `run`, `hold`, `
 Timing: a single setpoint pump streams offboard setpoints at `trajectory.stream_rate` on
 absolute deadlines of the event loop's monotonic clock (the clock every mocap sample carries),
 so nothing drifts; during a trial it sends the checked series of U_j sample by sample, between
-trials it holds the hover point. The learner update runs in a worker thread.
+trials it holds the hover point. Each tick's sample is prepared right after the previous send
+and sent by a direct MAVSDK C call, so the deadline only costs the send
+(`tools/bench_stream.py` measures the jitter at the vehicle). Nothing may block the event loop
+while flying: a stalled pump or stalled mocap forwarding trips PX4's failsafes. The learner
+update runs in a worker thread.
 
 Early abort by deviation: with position-only setpoints a PX4 with default gains lags a fast
 figure-eight by up to about a metre, so the deviation that aborts a trial is measured against

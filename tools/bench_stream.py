@@ -12,6 +12,10 @@ sleeping to the same deadlines during the trials (what any Python streamer gets 
 the current load). Target: p99 <= 5 ms at 50 Hz.
 
     python tools/bench_stream.py [--trials 1] [--set KEY=VALUE ...]
+
+Measured (2 trials of the default figure-eight, 2 CPUs at load average ~2): mock receive p50
+0.45-0.51 ms, p99 3.3-3.5 ms (GCS send p99 1.8-2.2 ms, idle-loop floor p99 1.6-2.6 ms). At load
+average ~9 the idle loop alone has p99 ~6 ms, and the mock receive side ~7-9 ms.
 """
 
 from __future__ import annotations

@@ -84,12 +84,15 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
 
         c.events.add_listener(on_event)
         results = await c.run()
-        # the pilot flies on: for a while the GCS neither streams nor changes the mode
+        # the pilot flies on: for a while the GCS neither streams nor changes the mode, but
+        # keeps forwarding mocap (the pilot's position mode needs it indoors)
         watch = []
+        forwarded = c.vehicle.forwarded
         for _ in range(30):
             st = c.vehicle.status
             watch.append((st.flight_mode, st.armed, st.in_air, c._pump_task is None, c.phase))
             await asyncio.sleep(0.1)
+        forwarded = c.vehicle.forwarded - forwarded
         state = c.state
     assert taken, "the trial never started"
     t0 = taken[0]
@@ -99,6 +102,7 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
     assert aborts and aborts[0].t - t0 < 3.0, "the trial was not aborted promptly"
     assert state.pilot_control and c.phase == "pilot"
     assert all(w == ("POSCTL", True, True, True, "pilot") for w in watch), watch
+    assert forwarded > 30 * 0.1 * c.cfg.safety.min_mocap_rate * 0.5, forwarded
     # never fought back: no offboard switch, no hold, no landing after the takeover
     assert not [e for e in _after(c, "vehicle", t0) if e.message == "offboard control active"]
     assert not [p for p in phases(c)[phases(c).index("pilot") :] if p in ("land", "hold")]
