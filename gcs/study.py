@@ -15,7 +15,7 @@ of its own::
     jobs = 2                         # runs flown in parallel (processes)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
     initial_state_correction = true  # remove the free response of the measured start
-    floor_trials = 3                 # fly the final input again: the non-repetitive floor
+    floor_trials = 6                 # fly the final input again: the non-repetitive floor
     sigma_schedule = "exponential"   # "constant" | "exponential": sigma_j of the Kalman filter
     sigma_final = 0.001              # m^2: sigma_j -> sigma_final (exponential schedule)
     sigma_decay = 0.5                # factor per iteration of (sigma_j - sigma_final)
@@ -60,7 +60,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "jobs": 2,
     "initial_offset": 0.0,
     "initial_state_correction": True,
-    "floor_trials": 3,
+    "floor_trials": 6,
     "sigma_schedule": "exponential",
     "sigma_final": 0.001,
     "sigma_decay": 0.5,
