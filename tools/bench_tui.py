@@ -266,26 +266,32 @@ def main() -> None:
     if args.screenshot:
         asyncio.run(screenshot(args.screenshot, overrides))
         return
-    head, cons = [], []
-    for _ in range(args.repeats):
-        head.append(asyncio.run(headless_run(overrides)))
-        cons.append(asyncio.run(console_run(overrides)))
-    period = head[0]["period"]
-    print(f"stream rate {1 / period:g} Hz, {args.repeats} trial(s) per mode")
+    runs: dict[str, list[dict]] = {
+        "headless (gcs fly)": [],
+        "console, watching": [],
+        "console, keys 6/s": [],
+    }
+    for _ in range(args.repeats):  # interleaved, so the machine's load hits all alike
+        runs["headless (gcs fly)"].append(asyncio.run(headless_run(overrides)))
+        runs["console, watching"].append(asyncio.run(console_run(overrides, keys=False)))
+        runs["console, keys 6/s"].append(asyncio.run(console_run(overrides, keys=True)))
+    period = runs["headless (gcs fly)"][0]["period"]
+    print(f"stream rate {1 / period:g} Hz, {args.repeats} trial(s) per mode, medians over trials")
     print(f"{'offboard jitter (mock side)':<30}{'n':>6}{'p50 [ms]':>10}{'p99 [ms]':>10}"
           f"{'max [ms]':>10}  status")  # fmt: skip
     stats = {}
-    for name, runs in (("headless (gcs fly)", head), ("console (gcs tui)", cons)):
-        t = [trial_stream(r) for r in runs]
-        js = [jitter(x, period) for x in t]
+    for name, rs in runs.items():
+        js = [jitter(trial_stream(r), period) for r in rs]
         s = {k: float(np.median([j[k] for j in js])) for k in ("n", "p50", "p99", "max")}
         stats[name] = s
-        status = ", ".join(r["status"] for r in runs)
+        status = ", ".join(r["status"] for r in rs)
         print(f"{name:<30}{s['n']:>6.0f}{s['p50']:>10.2f}{s['p99']:>10.2f}{s['max']:>10.2f}"
               f"  {status}")  # fmt: skip
-    h, c = stats["headless (gcs fly)"], stats["console (gcs tui)"]
-    ratio = c["p99"] / h["p99"] if h["p99"] > 0 else float("nan")
-    print(f"p99 jitter console/headless ratio {ratio:.2f}")
+    h = stats["headless (gcs fly)"]["p99"]
+    for name in ("console, watching", "console, keys 6/s"):
+        c = stats[name]["p99"]
+        print(f"p99 jitter ratio {name} / headless: {c / h if h > 0 else float('nan'):.2f}")
+    cons = runs["console, keys 6/s"]
     lat = np.concatenate([r["latency"] for r in cons]) * 1e3
     if lat.size:
         print(

@@ -210,6 +210,8 @@ class ConsoleApp(App[int]):
         return view.state.commands.get(name, "unknown command")
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if (action in COMMANDS or action == "quit") and self.screen.is_modal:
+            return None  # a dialog is open: it answers first
         if action in COMMANDS:
             return True if self.unavailable(action) is None else None
         return True
@@ -222,7 +224,7 @@ class ConsoleApp(App[int]):
 
     def on_key(self, event) -> None:
         name = _KEY_TO_COMMAND.get(event.key)
-        if name is not None:
+        if name is not None and not self.screen.is_modal:
             why = self.unavailable(name)
             if why is not None:
                 key, label = COMMANDS[name]

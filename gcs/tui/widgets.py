@@ -424,8 +424,6 @@ class EventLog(RichLog):
         self.t_ref: float | None = None
 
     def add(self, event: Event) -> None:
-        if event.kind == "phase" and event.data.get("phase") in ("trial", "gate"):
-            pass  # phase changes are frequent but short: keep them
         if self.t_ref is None:
             self.t_ref = event.t
         self.write(format_event(event, self.t_ref))

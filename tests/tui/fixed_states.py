@@ -1,5 +1,6 @@
-"""Fixed, deterministic console states (no flight): the snapshot tests and the README
-screenshot's layout checks render these."""
+"""Fixed, deterministic console states (no flight) for the snapshot and screen tests: the
+engine's `CampaignState` at two moments of a campaign, synthetic N-E paths (seeded) and
+events with fixed times."""
 
 from __future__ import annotations
 
