@@ -443,7 +443,7 @@ class Vehicle:
                 else:
                     await self._mocap.set_odometry(odom)
                 self.forwarded += 1
-            except MavsdkError as exc:
+            except Exception as exc:  # MavsdkError or anything else: forwarding must not die
                 self.forward_errors += 1
                 if self.forward_errors in (1, 10, 100, 1000):
                     log.warning(

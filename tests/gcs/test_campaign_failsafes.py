@@ -40,6 +40,10 @@ async def test_link_loss_aborts_lets_px4_act_and_reconnects(tmp_path, zenoh_put)
         c.events.add_listener(on_event)
         results = await c.run()
         status = c.vehicle.status
+        # reconnected: mocap flows to the vehicle again
+        forwarded = c.vehicle.forwarded
+        await asyncio.sleep(1.0)
+        forwarded = c.vehicle.forwarded - forwarded
     ph = phases(c)
     modes = [(e.t, e.data.get("mode")) for e in c.events.history if e.kind == "vehicle"]
     assert cut, "the trial never started"
@@ -63,6 +67,7 @@ async def test_link_loss_aborts_lets_px4_act_and_reconnects(tmp_path, zenoh_put)
     assert not [e for e in _after(c, "vehicle", t_cut) if e.message == "offboard control active"]
     assert ph[-2:] == ["landed", "done"], ph
     assert not status.armed
+    assert forwarded > 0.5 * c.cfg.safety.min_mocap_rate, forwarded
     summary = read_summary(c.session.path)
     assert summary["trials"][0]["status"].startswith("aborted: link lost")
 
