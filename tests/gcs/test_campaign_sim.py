@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from fly_helpers import flying, phases, read_summary, short_overrides
 
+from gcs.campaign import CampaignError
+
 pytestmark = pytest.mark.integration
 
 
@@ -118,3 +120,32 @@ async def test_setpoint_series_is_refused_before_anything_connects(tmp_path):
     bad[len(bad) // 2, 0] += 1.0  # a 1 m jump in the middle of the series
     with pytest.raises(SetpointError, match="step"):
         c._checked_series(bad)
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.xfail(
+    strict=True,
+    raises=CampaignError,
+    reason="mockpx4 disarms a re-armed vehicle at once after a landing (its auto-disarm "
+    "ground timer is not reset on arming), so the second take-off is denied",
+)
+async def test_land_between_trials_flies_each_trial_from_take_off_to_landing(tmp_path):
+    from gcs.runner import FlyOptions, open_campaign
+
+    opts = FlyOptions(
+        sim=True, trials=2, out=str(tmp_path / "sessions"), overrides=short_overrides(),
+        land_between_trials=True, sim_log=str(tmp_path / "mockpx4.log"),
+    )  # fmt: skip
+    async with open_campaign(opts) as c:
+        await c.connect()
+        results = await c.run()
+    assert [r.status for r in results] == ["ok", "ok"], [r.status for r in results]
+    assert results[1].ratio is not None and results[1].ratio <= 0.5, results[1].ratio
+    ph = phases(c)
+    # take-off, trial, landing, twice; the second trial learned from the first
+    assert ph.count("takeoff") == 2 and ph.count("trial") == 2, ph
+    first_landing = ph.index("landed")
+    assert ph.index("trial") < first_landing < ph.index("takeoff", ph.index("takeoff") + 1), ph
+    assert ph[-2:] == ["landed", "done"], ph
+    disarms = [e for e in c.events.history if e.message == "disarmed"]
+    assert len(disarms) >= 2, "each trial should end on the ground, disarmed"
