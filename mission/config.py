@@ -12,7 +12,7 @@ Learner presets: `learner.preset` supplies the keys of `PRESET_KEYS`; a key set 
 user text or the overrides wins over the preset. `"reference"` is Table 3.1 of the reference
 exactly; `"default"` is Table 3.1 with w_du = 0.1 instead of 0.6 (with the shipped identified
 model and the equality constraints on, it learns the default figure-eight on the simulated vehicle
-to about 6 % of e_pos_0 at j = 1 and 1 % at j = 2, where Table 3.1 gives about 40 % and 20 %;
+to about 5 % of e_pos_0 at j = 1 and 1-3 % at j = 2, where Table 3.1 gives about 38 % and 19 %;
 `tools/bench_campaign.py` measures both).
 """
 
