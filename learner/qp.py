@@ -44,12 +44,16 @@ from typing import Any
 
 import clarabel
 import numpy as np
-from scipy import signal, sparse
+from scipy import linalg, signal, sparse
 from scipy.sparse import linalg as splinalg
 
 from learner.checks import as_finite, broadcast_weight
 from learner.errors import LearnerError
 from learner.lifted import LiftedModel
+
+MAX_ACTIVE_SET_ROUNDS = 30
+"""Default cap on the primal-dual active-set rounds of one solve before the interior-point
+solver takes over (a round costs a few sparse triangular solves, far less than Clarabel)."""
 
 
 @dataclass(frozen=True)
@@ -351,8 +355,10 @@ class _AxisQP:
         formulation: str,
         axis0: int,
         solver_settings: dict[str, Any] | None = None,
+        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         self.settings = _settings(solver_settings)
+        self.active_set_rounds = active_set_rounds
         self.model, self.N, self.nu, self.ny = model, N, nu, ny
         self.we2, self.bounds, self.axis0 = we2, bounds, axis0
         self.formulation = formulation
@@ -387,11 +393,22 @@ class _AxisQP:
         self.G_full = G
         self._solver: clarabel.DefaultSolver | None = None
         self._key: tuple = ()
-        self._kkt: dict[tuple, tuple] = {}  # (structure) -> (LU factor, KKT matrix)
+        # factor of the equality-only KKT matrix K0, its equality rows, and the cached
+        # Schur-complement columns K0^-1 g_r (U part) of inequality rows r
+        self._kkt: tuple = (None, None)
+        self._kkt_key: tuple | None = None
+        self._columns: dict[int, np.ndarray] = {}
+        self._max_rows_cap = max(256, (N * nu) // 8)  # largest active set tried by step 2
+        self._eq_exact = False
         self._active: np.ndarray | None = None  # bound rows active at the last optimum
-        self._last_mu = np.zeros(0)
+        self._n_factor, self._max_fill, self._n_columns = 0, 0.0, 0  # of one solve
         self._all_rows = np.arange(self.h.size)
+        # each two-sided bound is a "+" block of rows followed by its "-" block (same stencil)
+        self._opposite = np.arange(self.h.size)
+        for (_, _, r0, r1), (_, _, s0, s1) in zip(self.labels[::2], self.labels[1::2], strict=True):
+            self._opposite[r0:r1], self._opposite[s0:s1] = np.arange(s0, s1), np.arange(r0, r1)
         self.last_path = ""  # how the last solve ended: equality / active_set / interior_point
+        self.last_stats: dict[str, Any] = {}  # counts of the last solve (see ``solve``)
 
     def solve(
         self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
@@ -420,26 +437,45 @@ class _AxisQP:
         b_eq = np.concatenate([np.zeros(self.n_dyn), np.array(eq_b, dtype=float)])
         eq_key = tuple(eq_rows)
         m = self.h.size
-        # First the equality-constrained optimum (one cached sparse LU solve): when it meets
-        # every inequality row it is the optimum of the full problem, and no interior-point
-        # solve is needed. Otherwise Clarabel solves the full problem. (Growing a working set of
-        # violated rows was tried: each extra Clarabel call costs about as much as the full one.)
-        # Between iterations the active bounds rarely change, so the rows active at the last
-        # optimum are tried next as equalities (one cached LU solve); the KKT conditions - every
-        # row met, every multiplier >= 0 - prove that guess optimal, else Clarabel runs.
+        # 1. the equality-constrained optimum (one cached sparse LU solve): when it meets every
+        #    inequality row it is the optimum of the full problem;
+        # 2. else primal-dual active-set rounds from the rows active at the last optimum plus
+        #    the rows step 1 violates (one sparse LU solve each, at most `max_rounds`), accepted
+        #    only with a KKT certificate - every row met, every multiplier >= 0;
+        # 3. else Clarabel on the whole QP; its active rows seed step 2 next time.
+        # (Growing a working set of violated rows for Clarabel was tried: each extra Clarabel
+        # call costs about as much as the full one.)
         tol = 1e-9 * np.maximum(1.0, np.abs(self.h))
+        self._n_factor, self._max_fill, self._n_columns, rounds = 0, 0.0, 0, 0
         x = self._solve_rows(q, b_eq, eq_rows, eq_key, np.zeros(0, dtype=int), eq_labels, axis_name)
         path = "equality"
-        if m and np.any(self.h - self.G @ x[:nU] < -tol):
-            x, path = None, "active_set"
-            if self._active is not None and self._active.size:
-                x = self._primal_dual_active_set(q, b_eq, eq_rows, eq_key, self._active, tol)
-            if x is None:
+        violated = np.flatnonzero(self.G @ x[:nU] - self.h > tol) if m else np.zeros(0, int)
+        if violated.size:
+            path = "active_set"
+            x_U = None
+            if self._eq_exact and self.active_set_rounds > 0:
+                max_rows = min(nU - len(eq_rows), self._max_rows_cap)
+                guess = violated if self._active is None else np.union1d(self._active, violated)
+                if guess.size > max_rows and self._active is not None and self._active.size:
+                    guess = self._active  # too many violated rows: start from the last optimum
+                x_U, rounds = self._primal_dual_active_set(x, guess, violated, tol, max_rows)
+            if x_U is None:
                 path = "interior_point"
                 x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
-                z = self._last_z
-                self._active = np.flatnonzero(z > 1e-6 * max(float(np.max(z, initial=0.0)), 1e-12))
+                self._active = self._identify_active(x, self._last_z)
+            else:
+                x = x_U
+        else:
+            self._active = np.zeros(0, dtype=int)
         self.last_path = path
+        self.last_stats = {
+            "path": path,
+            "active_set_rounds": rounds,  # KKT solves of step 2
+            "factorizations": self._n_factor,  # sparse LU factorisations (cache misses)
+            "border_solves": self._n_columns,  # LU solves for Schur-complement columns
+            "max_fill": self._max_fill,  # largest nnz(L + U) / nnz(K) of those
+            "active_rows": int(self._active.size),  # bound rows active at the optimum
+        }
         U = x[:nU].reshape(N, nu).copy()
         # equalities are met to solver tolerance; snap them exactly
         for val, k in ((first, 0), (last, N - 1)):
@@ -463,6 +499,7 @@ class _AxisQP:
         m = self.h.size
         if W.size == 0:
             x = self._solve_equality(q, b_eq, eq_rows, eq_key)
+            self._eq_exact = x is not None  # the LU solution (step 2 builds on it)
             if x is not None:
                 return x
         key = (eq_key, W.size)
@@ -522,83 +559,146 @@ class _AxisQP:
         )
 
     def _solve_equality(
-        self,
-        q: np.ndarray,
-        b_eq: np.ndarray,
-        eq_rows: list[int],
-        eq_key: tuple,
-        active: np.ndarray | None = None,
+        self, q: np.ndarray, b_eq: np.ndarray, eq_rows: list[int], eq_key: tuple
     ) -> np.ndarray | None:
-        """Minimiser with the equalities and the inequality rows ``active`` held as equalities,
-        from the sparse KKT system (LU factor cached per structure). Returns ``x`` ``(nz,)``, or
-        ``None`` when the KKT matrix is singular (e.g. no W_du and inputs the model ignores) or,
-        with ``active`` rows, when their multipliers are negative (the guess is not optimal)."""
-        active = np.zeros(0, dtype=int) if active is None else active
-        key = (eq_key, active.tobytes())
-        if key not in self._kkt:
-            A = sparse.vstack(
-                [self.A_dyn, self._eq_matrix(eq_rows), self.G_full[active, :]], format="csc"
-            )
-            n_eq = A.shape[0]
-            # active bound rows are often dependent (degenerate optimum): a tiny negative
-            # diagonal on their block (a proximal term on their multipliers) keeps K regular
-            reg = np.zeros(n_eq)
-            reg[n_eq - active.size :] = -1e-10
-            K = sparse.bmat([[self.P_sym, A.T], [A, sparse.diags(reg)]], format="csc")
+        """Minimiser with the equalities only, from the sparse KKT system ``K0`` (LU factor
+        cached per set of equality rows). Returns ``x`` ``(nz,)``, or ``None`` when ``K0`` is
+        singular (e.g. no W_du and inputs the model ignores)."""
+        if self._kkt_key != eq_key:
+            A = sparse.vstack([self.A_dyn, self._eq_matrix(eq_rows)], format="csc")
+            K = sparse.bmat([[self.P_sym, A.T], [A, None]], format="csc")
+            # COLAMD: a column order whose fill bound holds for any row pivoting. K is a saddle
+            # point (zero diagonal on the multiplier block), so SuperLU must pivot off the
+            # diagonal, which can wreck an order made for symmetric pivoting (MMD_AT_PLUS_A)
+            self._n_factor += 1
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("error")
-                    lu = splinalg.splu(K, permc_spec="MMD_AT_PLUS_A")
+                    lu = splinalg.splu(K, permc_spec="COLAMD")
+                self._max_fill = max(self._max_fill, (lu.L.nnz + lu.U.nnz) / K.nnz)
             except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
                 lu = None
-            while len(self._kkt) >= 3:  # equality-only factor(s) and the latest active set
-                self._kkt.pop(next(iter(self._kkt)))
-            self._kkt[key] = (lu, K)
-        lu, K = self._kkt[key]
+            self._kkt, self._kkt_key, self._columns = (lu, K), eq_key, {}
+        lu, K = self._kkt
         if lu is None:
             return None
-        rhs = np.concatenate([-q, b_eq, self.h[active]])
+        rhs = np.concatenate([-q, b_eq])
         sol = lu.solve(rhs)
-        if not np.all(np.isfinite(sol)):
-            return None
         # a near-singular factor gives a poor solution: then let the interior-point solver work
-        if np.max(np.abs(K @ sol - rhs)) > 1e-8 * max(1.0, np.max(np.abs(rhs))):
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > 1e-8 * max(
+            1.0, np.max(np.abs(rhs))
+        ):
             return None
-        self._last_mu = sol[sol.size - active.size :]  # multipliers of the active rows
         return sol[: self.nz]
+
+    def _border_columns(self, rows: np.ndarray) -> np.ndarray | None:
+        """``Z`` ``(nU, len(rows))``: the U part of ``K0^-1 g_r`` for the inequality rows ``g_r``
+        (each computed once per factor of ``K0`` and cached), or ``None`` if inaccurate."""
+        nU = self.N * self.nu
+        lu, K = self._kkt
+        new = [int(r) for r in rows if int(r) not in self._columns]
+        if new:
+            if len(self._columns) + len(new) > 2 * self._max_rows_cap:
+                # keep memory bounded: forget the columns of rows not asked for now
+                self._columns = {
+                    int(r): self._columns[int(r)] for r in rows if int(r) in self._columns
+                }
+            E = np.zeros((K.shape[0], len(new)))
+            E[: self.nz] = self.G_full[new].T.toarray()
+            sol = lu.solve(E)
+            res = np.max(np.abs(K @ sol - E), initial=0.0)
+            if not (np.all(np.isfinite(sol)) and res <= 1e-8):
+                return None
+            self._n_columns += len(new)
+            for j, r in enumerate(new):
+                self._columns[r] = sol[:nU, j].copy()
+        if rows.size == 0:
+            return np.zeros((nU, 0))
+        return np.column_stack([self._columns[int(r)] for r in rows])
 
     def _primal_dual_active_set(
         self,
-        q: np.ndarray,
-        b_eq: np.ndarray,
-        eq_rows: list[int],
-        eq_key: tuple,
+        x_eq: np.ndarray,
         active: np.ndarray,
+        violated: np.ndarray,
         tol: np.ndarray,
-        max_iter: int = 8,
-    ) -> np.ndarray | None:
-        """Primal-dual active-set iteration (bounds held as equalities, one sparse LU solve per
-        step) from a guess of the active rows. Returns ``x`` only with a KKT certificate - every
-        row met, every multiplier of an active row >= 0, stationarity to LU precision - else
-        ``None`` (then the interior-point solver runs)."""
+        max_rows: int,
+    ) -> tuple[np.ndarray | None, int]:
+        """Primal-dual active-set rounds from the equality-only optimum ``x_eq``: hold the rows
+        of ``active`` as equalities, drop those with negative multipliers, add the violated
+        ones, repeat. A round solves the bordered KKT system by its Schur complement on the
+        cached factor of ``K0`` (``U = U_eq - Z mu``, ``(G_W Z) mu = G_W U_eq - h_W``): no new
+        factorisation, one LU solve per row ever added. Returns ``(U, rounds)``, ``U`` ``(nU,)``
+        only with a KKT certificate - every row met, active rows held, every multiplier >= 0 -
+        else ``None`` (then the interior-point solver runs): after ``active_set_rounds``
+        rounds, on a cycle, or when the guess holds more rows than ``max_rows``."""
         nU = self.N * self.nu
-        for _ in range(max_iter):
-            x = self._solve_equality(q, b_eq, eq_rows, eq_key, active)
-            if x is None:
-                return None
-            mu = self._last_mu
-            g = self.G @ x[:nU] - self.h  # <= 0 where met
-            keep = active[mu > 0.0]
+        U_eq = x_eq[:nU]
+        active = self._one_side(active, violated)
+        seen: set[bytes] = set()
+        for rounds in range(1, self.active_set_rounds + 1):
+            if active.size > max_rows:
+                return None, rounds - 1
+            seen.add(active.tobytes())
+            Z = self._border_columns(active)
+            if Z is None:
+                return None, rounds
+            G_W = self.G[active]
+            M = G_W @ Z  # PSD: the rows seen through the reduced Hessian's inverse
+            r = G_W @ U_eq - self.h[active]
+            # a tiny proximal term keeps M regular when active rows are dependent (degenerate)
+            reg = 1e-12 * max(1.0, float(np.max(np.abs(np.diag(M)), initial=0.0)))
+            try:
+                mu = linalg.solve(M + reg * np.eye(active.size), r, assume_a="pos")
+            except (linalg.LinAlgError, ValueError):
+                return None, rounds
+            U = U_eq - Z @ mu
+            if not np.all(np.isfinite(U)):
+                return None, rounds
+            drop = mu < -1e-9 * max(1.0, float(np.max(np.abs(mu), initial=0.0)))
+            g = self.G @ U - self.h
             add = np.flatnonzero(g > tol)
-            ok_dual = np.all(mu >= -1e-9 * max(1.0, float(np.max(np.abs(mu), initial=0.0))))
-            if add.size == 0 and ok_dual:
-                self._active = active
-                return x
-            new = np.union1d(keep, add)
-            if np.array_equal(new, active):
-                return None
-            active = new
-        return None
+            if add.size == 0 and not np.any(drop):
+                if np.all(np.abs(g[active]) <= tol[active]):
+                    self._active = active
+                    return U, rounds
+                return None, rounds  # the regularised system does not hold the rows
+            active = self._one_side(np.union1d(active[~drop], add), add)
+            if active.tobytes() in seen:  # cycling
+                return None, rounds
+        return None, self.active_set_rounds
+
+    def _one_side(self, rows: np.ndarray, prefer: np.ndarray) -> np.ndarray:
+        """``rows`` (sorted) with at most one side of each two-sided bound ``|g u| <= h``,
+        ``h > 0`` (both sides cannot be active): the side in ``prefer`` stays, else the first."""
+        inset = np.zeros(self.h.size, dtype=bool)
+        inset[rows] = True
+        opp = self._opposite[rows]
+        clash = inset[opp] & (self.h[rows] > 0)
+        if not np.any(clash):
+            return rows
+        pref = np.zeros(self.h.size, dtype=bool)
+        pref[prefer] = True
+        # of a clashing pair drop the side not preferred (or the later one if neither/both are)
+        drop = clash & (~pref[rows] & pref[opp] | ((pref[rows] == pref[opp]) & (rows > opp)))
+        return rows[~drop]
+
+    def _identify_active(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Rows active at an interior-point optimum ``x`` with multipliers ``z`` (sorted): those
+        whose multiplier exceeds their slack, one side per bound (the larger multiplier). A
+        threshold relative to ``max(z)`` instead marks nearly every row once the bounds barely
+        bind (small ``z``) - both sides of each bound included - and its KKT system fills in."""
+        slack = self.h - self.G @ x[: self.N * self.nu]
+        rows = np.flatnonzero(z > np.maximum(slack, 0.0))
+        opp = self._opposite[rows]
+        inset = np.zeros(self.h.size, dtype=bool)
+        inset[rows] = True
+        drop = (
+            inset[opp]
+            & (self.h[rows] > 0)
+            & ((z[rows] < z[opp]) | ((z[rows] == z[opp]) & (rows > opp)))
+        )
+        return rows[~drop]
 
     def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
         """Reject a solution that violates a constraint by more than solver tolerance."""
@@ -621,6 +721,8 @@ class InputQP:
     ``formulation``: ``"auto"`` (sparse when a state space exists, else dense), ``"sparse"`` or
     ``"dense"``. ``solver_settings``: Clarabel settings to override (e.g. ``{"max_iter": 50}``).
     ``threads``: solve the per-axis QPs of a decoupled model on this many threads.
+    ``active_set_rounds``: cap on the active-set rounds before Clarabel (0: Clarabel whenever a
+    bound binds). ``parts[k][1].last_stats`` counts the work of the last solve per part.
     ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
     """
 
@@ -632,9 +734,14 @@ class InputQP:
         formulation: str = "auto",
         solver_settings: dict[str, Any] | None = None,
         threads: int = 1,
+        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         if not (isinstance(threads, int) and threads >= 1):
             raise ValueError(f"threads: must be a positive integer, got {threads!r}")
+        if not (isinstance(active_set_rounds, int) and active_set_rounds >= 0):
+            raise ValueError(
+                f"active_set_rounds: must be a non-negative integer, got {active_set_rounds!r}"
+            )
         self.threads = threads
         self._pool: ThreadPoolExecutor | None = None
         weights = weights or Weights()
@@ -674,6 +781,7 @@ class InputQP:
                         formulation,
                         i,
                         solver_settings,
+                        active_set_rounds,
                     ),
                 )
                 for i, b in enumerate(model.blocks)
@@ -693,6 +801,7 @@ class InputQP:
                         formulation,
                         0,
                         solver_settings,
+                        active_set_rounds,
                     ),
                 )
             ]

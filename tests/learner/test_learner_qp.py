@@ -176,7 +176,13 @@ def test_solver_failure_raises_learner_error():
     N = 50
     model = nominal_model(N)
     Yd, c = _problem(N)
-    qp = InputQP(model, Weights(), InputConstraints(u_abs=0.3), solver_settings={"max_iter": 1})
+    qp = InputQP(
+        model,
+        Weights(),
+        InputConstraints(u_abs=0.3),
+        solver_settings={"max_iter": 1},
+        active_set_rounds=0,  # straight to Clarabel when a bound binds
+    )
     with pytest.raises(LearnerError, match="solver"):
         qp.solve(c, Yd, Yd)
 
