@@ -7,8 +7,9 @@ allowed (`CampaignState.commands`), the footer greys out what is not and the sta
 why. The console adds no flight logic: quitting while armed lands through `Campaign.land`, and
 whatever is still flying when the app ends is landed by the engine's shutdown.
 
-`ConsoleApp(link)` runs live on a campaign on its engine thread (`gcs.tui.link.EngineLink`,
-connecting on start): drawing never runs on the loop that streams the setpoints;
+`ConsoleApp(link)` runs live on a campaign in its engine process (`gcs.tui.link.EngineLink`,
+connecting on start): drawing never shares an interpreter with the loop that streams the
+setpoints;
 `ConsoleApp(view=ConsoleView(...), events=[...])` renders one fixed snapshot (screenshots,
 snapshot tests).
 """
@@ -19,8 +20,8 @@ import contextlib
 import logging
 import signal
 import time
-from collections.abc import Callable, Iterable
-from typing import Any, ClassVar
+from collections.abc import Iterable
+from typing import ClassVar
 
 from rich.text import Text
 from textual.app import App, ComposeResult
@@ -31,7 +32,7 @@ from textual.reactive import reactive
 from textual.widgets import Footer, Header
 
 from gcs.events import Event
-from gcs.tui.link import EngineLink, collect_full, low_latency_runtime
+from gcs.tui.link import EngineGone, EngineLink, RemoteCommand
 from gcs.tui.screens import EDITABLE_LEARNER_KEYS, ConfirmScreen, EditLearnerScreen
 from gcs.tui.widgets import (
     COMMANDS,
@@ -55,8 +56,9 @@ _KEY_TO_COMMAND = {key: name for name, (key, _) in COMMANDS.items()}
 
 
 class ConsoleApp(App[int]):
-    """The console. `campaign`: a live `Campaign` (None with a fixed `view`); `connect`:
-    connect to the vehicle on start when not connected; `refresh_hz` / `plot_hz`: how often the
+    """The console. `link`: the `EngineLink` of a started campaign (`campaign` is then its
+    `EngineProxy`; both None with a fixed `view`); `connect`: connect to the vehicle on start
+    when not connected; `refresh_hz` / `plot_hz`: how often the
     panels / the N-E plot follow the engine."""
 
     CSS_PATH = "console.tcss"
@@ -126,8 +128,6 @@ class ConsoleApp(App[int]):
             self.view = self._fixed_view
             return
         c = self.campaign
-        self._switching = low_latency_runtime()
-        self._switching.__enter__()  # GIL hand-over, GC pauses
         if c.session is not None:
             self.sub_title = f"session {c.session.path}"
         for ev in await self.link.listen(self._on_event):
@@ -140,7 +140,6 @@ class ConsoleApp(App[int]):
     async def on_unmount(self) -> None:
         if self.link is not None:
             await self.link.unlisten()
-            self._switching.__exit__(None, None, None)
 
     # ------------------------------------------------------------------ engine -> view
     def _on_event(self, event: Event) -> None:
@@ -157,11 +156,6 @@ class ConsoleApp(App[int]):
     async def _tick(self) -> None:
         self._ticks += 1
         await self._poll(plot=self._ticks % self._plot_every == 0)
-        every_30_s = 30 * round(1.0 / self._refresh_s)
-        if self._ticks % every_30_s == 0:  # full GC passes only while nothing flies
-            view = self.view
-            if view is not None and not view.state.vehicle.armed:
-                collect_full()
 
     async def _poll(self, plot: bool = False) -> None:
         """Take a snapshot from the engine into `view`; one at a time (a request arriving
@@ -231,7 +225,7 @@ class ConsoleApp(App[int]):
                 self.say(Text.assemble((f"{key} {label}", "bold"), f": {why}"))
                 event.stop()
 
-    def _run(self, what: str, command: Callable[[], Any]) -> None:
+    def _run(self, what: str, command: RemoteCommand) -> None:
         """Run engine command `command()` on the engine loop from a worker; its failure is
         reported on the status line, never fatal."""
 
@@ -242,7 +236,7 @@ class ConsoleApp(App[int]):
 
             try:
                 await self.link.call(command)
-            except (CampaignError, VehicleError, ConfigError, ValueError) as exc:
+            except (CampaignError, VehicleError, ConfigError, ValueError, EngineGone) as exc:
                 self.say(f"{what}: {exc}", error=True)
             except Exception as exc:  # keep the console up while the vehicle flies
                 log.exception("%s failed", what)
@@ -388,11 +382,22 @@ def _no_terminal_logging():
             root.addHandler(h)
 
 
+def _stop_engine(link: EngineLink) -> bool:
+    """`link.stop()`; True when Ctrl-C ended the wait (the engine process lands regardless)."""
+    try:
+        link.stop()
+    except KeyboardInterrupt:
+        pid = link.process.pid if link.process is not None else "?"
+        print(f"interrupted: the engine (process {pid}) goes on landing", flush=True)
+        return True
+    return False
+
+
 def run_console(options) -> int:
-    """`gcs tui`: open the campaign of `options` (a `gcs.runner.FlyOptions`) on the engine
-    thread, run the console until the operator quits, then shut the campaign down (land,
+    """`gcs tui`: open the campaign of `options` (a `gcs.runner.FlyOptions`) in the engine
+    process, run the console until the operator quits, then shut the campaign down (land,
     disarm, summary) and print the final table. Exit codes as `gcs fly`: 0, 3 some trial
-    aborted."""
+    aborted, 130 interrupted while the engine was still landing (it lands regardless)."""
     from gcs.campaign import final_table
 
     with _no_terminal_logging():
@@ -410,7 +415,9 @@ def run_console(options) -> int:
         finally:
             signal.signal(signal.SIGTERM, previous)
             print("landing (if needed) and closing the session ...", flush=True)
-            link.stop()
+            interrupted = _stop_engine(link)
+    if interrupted:
+        return 130
     if campaign.session is not None:
         print(f"session: {campaign.session.path}")
     if campaign.results:

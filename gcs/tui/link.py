@@ -1,13 +1,17 @@
-"""The campaign engine on its own thread and event loop, and the console's handle on it.
+"""The console's handle on the campaign engine, which runs in a process of its own.
 
-Drawing a terminal screen costs tens of milliseconds of Python; on the engine's event loop
-that would delay the offboard setpoint stream by as much. So the console runs the engine
-(`gcs.runner.open_campaign`, the same as `gcs fly`) on a dedicated thread with its own asyncio
-loop and reaches it only through this handle: commands and state snapshots are submitted to
-the engine loop (`asyncio.run_coroutine_threadsafe`) and awaited from the console's loop,
-events are handed over with `call_soon_threadsafe`. The engine never waits for the console.
-While the console runs, `low_latency_runtime` keeps the interpreter itself (GIL hand-over,
-garbage collection) from stalling the engine thread.
+`EngineLink` starts `gcs.tui.engine_proc.engine_main` in a child process ('spawn': a fresh
+interpreter sharing no GIL, no garbage collector and no imported state with the console), so
+drawing the screen can never delay the offboard setpoint stream. Commands go by name
+(`EngineProxy.takeoff` is a `RemoteCommand`, `await link.call(proxy.takeoff)` runs it on the
+engine loop and returns its result or raises its exception); state snapshots and plot arrays
+are answered on request; events and log records are streamed back as they happen. A sender
+thread on each side owns the pipe it writes, so neither loop ever waits on a pipe, and a
+receiver thread here hands every answer to the loop that asked (`call_soon_threadsafe`).
+
+Whatever ends the console, the engine lands first: `stop()` asks it to shut down (land,
+disarm, summary) and waits; if the console process dies, the engine sees end-of-file on its
+command pipe and does the same; SIGINT / SIGTERM reaching the engine process do the same.
 """
 
 from __future__ import annotations
@@ -15,157 +19,287 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import contextvars
-import gc
-import inspect
-import sys
+import itertools
+import logging
+import multiprocessing as mp
+import queue
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from gcs.events import Event
 from gcs.state import CampaignState
+from gcs.tui.engine_proc import COMMANDS, EngineGone, engine_main, unpack_error
 
-__all__ = ["EngineLink", "collect_full", "low_latency_runtime"]
+__all__ = ["EngineGone", "EngineLink", "EngineProxy", "RemoteCommand", "SessionRef"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RemoteCommand:
+    """The campaign command `name` of the engine process; pass it to `EngineLink.call` or
+    `EngineLink.call_soon` (calling it directly is an error: it does not run here)."""
+
+    name: str
+
+    def __call__(self, *args: Any) -> Any:
+        raise TypeError(f"{self.name}: a command of the engine process; use EngineLink.call")
+
+
+@dataclass(frozen=True)
+class SessionRef:
+    """Where the engine records the campaign (the session folder)."""
+
+    path: Path
+
+
+class EventMirror:
+    """The engine's event history as received so far (`history`, oldest first)."""
+
+    def __init__(self, history: list[Event]):
+        self.history: list[Event] = list(history)
+
+
+class EngineProxy:
+    """The console's view of the `Campaign` in the engine process: its fixed configuration
+    (`cfg`, kept current after `set_learner_params`; `n_trials`; `session`), the state of the
+    last snapshot (`state`, `results`, `next_j`), the events received (`events.history`) and
+    each command of `gcs.tui.engine_proc.COMMANDS` as a `RemoteCommand` attribute."""
+
+    def __init__(self, info: dict):
+        self.cfg = info["cfg"]
+        self.n_trials: int = info["n_trials"]
+        self.session = SessionRef(Path(info["session"])) if info["session"] else None
+        self.events = EventMirror(info["history"])
+        self.state: CampaignState = info["state"]
+
+    @property
+    def results(self) -> list:
+        return list(self.state.results)
+
+    @property
+    def next_j(self) -> int:
+        return self.state.j
+
+    def __getattr__(self, name: str) -> RemoteCommand:
+        if name in COMMANDS:
+            return RemoteCommand(name)
+        raise AttributeError(name)
 
 
 class EngineLink:
-    """`open_campaign(options)` on an engine thread (or `opener()`, any async context manager
-    yielding a Campaign: benchmarks).
+    """`open_campaign(options)` in an engine process (or `opener()`: a picklable callable
+    returning an async context manager that yields a Campaign; benchmarks).
 
-    `start()` opens the campaign (raising what opening raised: ConfigError, SimError, ...),
-    `stop()` leaves it (the engine's shutdown lands, disarms and writes the summary) and joins
-    the thread. `campaign` is for reading its fixed configuration (`cfg`, `n_trials`,
-    `session`); everything live goes through `call`, `snapshot` and `listen`."""
+    `start()` opens the campaign (raising what opening raised: ConfigError, SimError, ...) and
+    returns its `EngineProxy` (also `campaign`); `stop()` leaves it (the engine's shutdown
+    lands, disarms and writes the summary) and waits for the process to end. Everything live
+    goes through `call`, `call_soon`, `get`, `snapshot` and `listen`."""
 
     def __init__(self, options=None, *, opener=None):
         if (options is None) == (opener is None):
             raise ValueError("options: give FlyOptions or an opener, not both")
         self.options = options
         self._opener = opener
-        self.campaign = None
-        self.loop: asyncio.AbstractEventLoop | None = None
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
-        self._stop: asyncio.Event | None = None
-        self._error: BaseException | None = None
+        self.campaign: EngineProxy | None = None
+        self.process: mp.process.BaseProcess | None = None
         self.shutdown_error: BaseException | None = None
+        self._error: BaseException | None = None
+        self._ready = threading.Event()
+        self._closed = threading.Event()
+        self._gone = False
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._pending: dict[int, tuple[asyncio.Future, asyncio.AbstractEventLoop]] = {}
+        self._listeners: list[tuple[Callable, asyncio.AbstractEventLoop, Any]] = []
+        self._out: queue.SimpleQueue = queue.SimpleQueue()
+        self._commands = None
+        self._replies = None
 
     # ------------------------------------------------------------------ lifetime
-    def start(self, timeout: float = 60.0):
-        """Open the campaign on the engine thread; returns it once it is ready."""
-        self._thread = threading.Thread(target=self._main, name="gcs-engine", daemon=True)
-        self._thread.start()
+    def start(self, timeout: float = 90.0) -> EngineProxy:
+        """Start the engine process and open the campaign there; returns its proxy once it
+        is ready."""
+        ctx = mp.get_context("spawn")
+        cmd_rx, self._commands = ctx.Pipe(duplex=False)
+        self._replies, rep_tx = ctx.Pipe(duplex=False)
+        levels = {"": logging.getLogger().level}
+        for name in ("gcs", "gcs.events", "mission", "learner"):
+            levels[name] = logging.getLogger(name).level
+        self.process = ctx.Process(
+            target=engine_main,
+            args=(cmd_rx, rep_tx, self.options, self._opener, levels),
+            name="gcs-engine",
+            daemon=False,  # never killed with the console: it lands the vehicle first
+        )
+        self.process.start()
+        cmd_rx.close()  # only the engine holds these ends: end-of-file reaches the other side
+        rep_tx.close()
+        threading.Thread(target=self._receive_all, name="engine-receiver", daemon=True).start()
+        threading.Thread(target=self._send_all, name="engine-commands", daemon=True).start()
         if not self._ready.wait(timeout):
             raise TimeoutError(f"the campaign did not open within {timeout:.0f} s")
         if self._error is not None:
-            self._thread.join(5.0)
+            self.process.join(10.0)
             raise self._error
         return self.campaign
 
     def stop(self, timeout: float = 120.0) -> None:
-        """Shut the campaign down (land, disarm, summary, close) and end the thread."""
-        if self._thread is None:
+        """Shut the campaign down (land, disarm, summary, close) and end the process."""
+        if self.process is None:
             return
-        if self.loop is not None and self._stop is not None and self._thread.is_alive():
-            self.loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(timeout)
-        if self._thread.is_alive():
+        self._out.put(("stop",))
+        self._out.put(None)  # then close the command pipe
+        self.process.join(timeout)
+        if self.process.is_alive():
             raise TimeoutError(f"the campaign did not shut down within {timeout:.0f} s")
+        self._closed.wait(5.0)
 
-    def _main(self) -> None:
+    @property
+    def alive(self) -> bool:
+        """The engine process is running and answering."""
+        return self.process is not None and self.process.is_alive() and not self._gone
+
+    # ------------------------------------------------------------------ pipe threads
+    def _send_all(self) -> None:
+        while True:
+            message = self._out.get()
+            if message is None:
+                break
+            try:
+                self._commands.send(message)
+            except (BrokenPipeError, ConnectionError, EOFError, OSError):
+                break
+            except Exception as exc:  # an argument that does not pickle
+                if len(message) > 1 and message[1] is not None:
+                    self._resolve(message[1], False, TypeError(f"{message[2]}: {exc}"))
+        with contextlib.suppress(Exception):
+            self._commands.close()
+
+    def _receive_all(self) -> None:
         try:
-            asyncio.run(self._serve())
-        except BaseException as exc:  # reported by start() / kept for the caller
+            while True:
+                try:
+                    message = self._replies.recv()
+                except (EOFError, OSError):
+                    break
+                except Exception:
+                    log.exception("a message from the engine did not unpickle")
+                    continue
+                self._dispatch(message)
+        finally:
+            with self._lock:
+                self._gone = True
+                pending = list(self._pending)
+            for rid in pending:
+                self._resolve(rid, False, EngineGone("the engine process has ended"))
             if not self._ready.is_set():
-                self._error = exc
+                self._error = EngineGone("the engine process ended before the campaign opened")
                 self._ready.set()
-            else:
-                self.shutdown_error = exc
+            self._closed.set()
 
-    async def _serve(self) -> None:
-        from gcs.runner import open_campaign
-
-        self.loop = asyncio.get_running_loop()
-        self._stop = asyncio.Event()
-        opened = open_campaign(self.options) if self._opener is None else self._opener()
-        async with opened as campaign:
-            self.campaign = campaign
+    def _dispatch(self, message: tuple) -> None:
+        kind = message[0]
+        if kind == "event":
+            with self._lock:
+                if self.campaign is not None:
+                    self.campaign.events.history.append(message[1])
+                listeners = list(self._listeners)
+            for callback, loop, context in listeners:
+                with contextlib.suppress(RuntimeError):  # that loop has closed
+                    loop.call_soon_threadsafe(callback, message[1], context=context)
+        elif kind == "reply":
+            _, rid, ok, value = message
+            if ok and isinstance(value, tuple) and value and isinstance(value[0], CampaignState):
+                self.campaign.state = value[0]
+            self._resolve(rid, ok, value if ok else unpack_error(value))
+        elif kind == "log":
+            record = message[1]
+            logging.getLogger(record.name).handle(record)
+        elif kind == "cfg":
+            self.campaign.cfg = message[1]
+        elif kind == "ready":
+            self.campaign = EngineProxy(message[1])
             self._ready.set()
-            await self._stop.wait()
+        elif kind == "error":
+            self._error = unpack_error(message[1])
+            self._ready.set()
+        elif kind == "closed":
+            _, error, state = message
+            if error is not None:
+                self.shutdown_error = unpack_error(error)
+            if state is not None and self.campaign is not None:
+                self.campaign.state = state
+            self._closed.set()
+
+    def _resolve(self, rid: int, ok: bool, value: Any) -> None:
+        with self._lock:
+            entry = self._pending.pop(rid, None)
+        if entry is None:
+            return
+        future, loop = entry
+
+        def settle() -> None:
+            if future.done():
+                return
+            if ok:
+                future.set_result(value)
+            else:
+                future.set_exception(value)
+
+        with contextlib.suppress(RuntimeError):  # that loop has closed
+            loop.call_soon_threadsafe(settle)
 
     # ------------------------------------------------------------------ calls
-    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run `fn(*args)` on the engine loop (awaiting it there if it returns an awaitable)
-        and return its result to the calling loop; exceptions propagate."""
+    async def _request(self, kind: str, *payload: Any) -> Any:
+        loop = asyncio.get_running_loop()
+        future = loop.create_future()
+        with self._lock:
+            if self._gone or self.process is None:
+                raise EngineGone("the engine process has ended")
+            rid = next(self._ids)
+            self._pending[rid] = (future, loop)
+        self._out.put((kind, rid, *payload))
+        return await future
 
-        async def run() -> Any:
-            out = fn(*args)
-            if inspect.isawaitable(out):
-                out = await out
-            return out
+    async def call(self, command: RemoteCommand, *args: Any) -> Any:
+        """Run campaign command `command(*args)` (an `EngineProxy` attribute) on the engine
+        loop, awaiting it there; returns its result here; its exception propagates."""
+        if not isinstance(command, RemoteCommand):
+            raise TypeError(f"command: an EngineProxy command, got {command!r}")
+        return await self._request("call", command.name, args)
 
-        return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(run(), self.loop))
+    def call_soon(self, command: RemoteCommand, *args: Any) -> None:
+        """Fire and forget `command(*args)` on the engine loop (from any thread, also from a
+        signal handler)."""
+        if not isinstance(command, RemoteCommand):
+            raise TypeError(f"command: an EngineProxy command, got {command!r}")
+        if self.process is not None and not self._gone:
+            self._out.put(("call", None, command.name, args))
 
-    def call_soon(self, fn: Callable[..., Any], *args: Any) -> None:
-        """Fire and forget `fn(*args)` on the engine loop (thread-safe, also from signals)."""
-        if self.loop is not None and not self.loop.is_closed():
-            self.loop.call_soon_threadsafe(fn, *args)
+    async def get(self, name: str) -> Any:
+        """The value of the campaign's public attribute `name` now (e.g. "pump_late_ticks")."""
+        return await self._request("get", name)
 
     async def snapshot(self, plot: bool) -> tuple[CampaignState, dict | None]:
         """The engine's state now and, when `plot`, its N-E plot arrays (built on the engine
         loop, so they are consistent with the engine's own view)."""
-        c = self.campaign
-        return await self.call(lambda: (c.state, c.plot_data() if plot else None))
+        return await self._request("snapshot", bool(plot))
 
     async def listen(self, callback: Callable[[Event], None]) -> list[Event]:
         """Have `callback(event)` called on the calling loop for every later event; returns
         the history so far (no event is missed or repeated between the two)."""
         loop = asyncio.get_running_loop()
         context = contextvars.copy_context()  # e.g. Textual's active app
-
-        def forward(event: Event) -> None:
-            with contextlib.suppress(RuntimeError):  # the console's loop has closed
-                loop.call_soon_threadsafe(callback, event, context=context)
-
-        def subscribe() -> list[Event]:
-            self.campaign.events.add_listener(forward)
+        with self._lock:
+            self._listeners.append((callback, loop, context))
             return list(self.campaign.events.history)
 
-        self._forward = forward
-        return await self.call(subscribe)
-
     async def unlisten(self) -> None:
-        forward = getattr(self, "_forward", None)
-        if forward is not None and self.loop is not None and not self.loop.is_closed():
-            self.call_soon(self.campaign.events.remove_listener, forward)
-
-
-@contextlib.contextmanager
-def low_latency_runtime(switch_interval_s: float = 0.0005) -> Iterator[None]:
-    """Keep the interpreter from stalling the engine thread while the console draws.
-
-    Two stalls matter: the GIL switch interval (a thread woken by the network waits up to
-    5 ms by default behind a thread that is drawing; shortened here) and the cyclic garbage
-    collector, whose full passes scan the whole heap (Textual, MAVSDK, Zenoh, numpy) and hold
-    the GIL for 100-400 ms on a loaded machine, longer than the autopilot's vision timeout
-    allows. Inside this context the heap alive now is frozen (`gc.freeze`) and only the young
-    generations are collected automatically (well under a millisecond each); the caller runs
-    `collect_full()` while nothing flies."""
-    old_interval = sys.getswitchinterval()
-    old_threshold = gc.get_threshold()
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(old_threshold[0] or 700, old_threshold[1] or 10, 1_000_000)
-    sys.setswitchinterval(switch_interval_s)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(old_interval)
-        gc.set_threshold(*old_threshold)
-        gc.unfreeze()
-
-
-def collect_full() -> None:
-    """A full collection, then freeze what survived (only while the vehicle is not flying)."""
-    gc.collect()
-    gc.freeze()
+        """Stop calling the callbacks registered from the calling loop."""
+        loop = asyncio.get_running_loop()
+        with self._lock:
+            self._listeners = [x for x in self._listeners if x[1] is not loop]

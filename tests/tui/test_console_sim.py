@@ -37,7 +37,7 @@ def options(tmp_path, trials: int) -> FlyOptions:
 
 @contextlib.asynccontextmanager
 async def console(tmp_path, trials: int):
-    """The campaign on its engine thread (as `gcs tui` runs it) and the console on it."""
+    """The campaign in its engine process (as `gcs tui` runs it) and the console on it."""
     link = EngineLink(options(tmp_path, trials))
     await asyncio.to_thread(link.start)
     try:
@@ -149,7 +149,6 @@ async def test_kill_asks_and_quitting_while_armed_lands_first(tmp_path):
         # the app has ended and the engine has not shut down yet: it landed before quitting
         st, _ = await app.link.snapshot(False)
         assert not st.vehicle.armed and st.vehicle.on_ground
-        history = await app.link.call(lambda: list(c.events.history))
-        phases = [e.data["phase"] for e in history if e.kind == "phase"]
+        phases = [e.data["phase"] for e in c.events.history if e.kind == "phase"]
         assert phases[-2:] == ["land", "landed"], phases
         assert app.return_code == 0
