@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 from fly_helpers import flying, phases, read_summary, short_overrides
 
-from gcs.campaign import CampaignError
-
 pytestmark = pytest.mark.integration
 
 
@@ -123,12 +121,6 @@ async def test_setpoint_series_is_refused_before_anything_connects(tmp_path):
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.xfail(
-    strict=True,
-    raises=CampaignError,
-    reason="mockpx4 disarms a re-armed vehicle at once after a landing (its auto-disarm "
-    "ground timer is not reset on arming), so the second take-off is denied",
-)
 async def test_land_between_trials_flies_each_trial_from_take_off_to_landing(tmp_path):
     from gcs.runner import FlyOptions, open_campaign
 

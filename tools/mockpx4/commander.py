@@ -187,6 +187,7 @@ class Commander:
             log.info("t=%.3f disarmed (%s)", self._t, why)
         self.armed = False
         self._took_off = False
+        self._ground_since = None
         self.plant.disarm()
 
     @property
@@ -233,6 +234,7 @@ class Commander:
             self.armed = True
             self._armed_since = self._t
             self._took_off = False
+            self._ground_since = None
             self.home = self._pos.copy()
             self.home_yaw = self._yaw
             self.plant.arm()
@@ -344,7 +346,7 @@ class Commander:
         if not on_ground:
             self._ground_since = None
             return
-        if self._took_off or self.mode == FlightMode.LAND:
+        if self._took_off:  # as PX4: COM_DISARM_LAND after a flight, COM_DISARM_PRFLT before one
             self._ground_since = t if self._ground_since is None else self._ground_since
             if t - self._ground_since >= self.cfg.land_disarm_s:
                 self._disarm("landed")
