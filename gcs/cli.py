@@ -124,6 +124,16 @@ def fly_options(args: argparse.Namespace):
 
 
 async def fly(args: argparse.Namespace) -> int:
+    """`gcs fly` under `gcs.runtime.flight_runtime` (frozen heap, young-generation garbage
+    collection only, short GIL switch interval): no full collection stalls the setpoint stream
+    or the mocap forwarding while the vehicle flies."""
+    from gcs.runtime import flight_runtime
+
+    with flight_runtime():
+        return await _fly(args)
+
+
+async def _fly(args: argparse.Namespace) -> int:
     from gcs.campaign import CampaignError, final_table
     from gcs.runner import open_campaign
 

@@ -23,6 +23,7 @@ import tempfile
 
 from gcs.campaign import CampaignError, final_table
 from gcs.runner import FlyOptions, open_campaign, parse_overrides
+from gcs.runtime import flight_runtime
 
 CONFIGURATIONS = (
     ("shipped defaults", {}),
@@ -33,6 +34,11 @@ CONFIGURATIONS = (
 async def campaign(trials: int, overrides: dict, out: str, log: str | None):
     """The trials flown and the error that stopped the campaign early ("" if none)."""
     opts = FlyOptions(sim=True, trials=trials, out=out, overrides=overrides, sim_log=log)
+    with flight_runtime():  # as `gcs fly` runs
+        return await _campaign(opts)
+
+
+async def _campaign(opts: FlyOptions):
     error = ""
     async with open_campaign(opts) as c:
         try:

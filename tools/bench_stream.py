@@ -31,6 +31,7 @@ import numpy as np
 
 from gcs.campaign import Campaign
 from gcs.runner import parse_overrides
+from gcs.runtime import flight_runtime
 from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
 
@@ -202,7 +203,8 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=1)
     p.add_argument("--set", dest="overrides", action="append", default=[])
     args = p.parse_args()
-    recv, sent, floor, period = asyncio.run(run(parse_overrides(args.overrides), args.trials))
+    with flight_runtime():  # as `gcs fly` runs
+        recv, sent, floor, period = asyncio.run(run(parse_overrides(args.overrides), args.trials))
     load = os.getloadavg()[0]
     print(f"stream rate {1 / period:g} Hz (period {period * 1e3:.1f} ms), {args.trials} trial(s), "
           f"load average {load:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
