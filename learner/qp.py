@@ -410,6 +410,11 @@ class _AxisQP:
         self.last_path = ""  # how the last solve ended: equality / active_set / interior_point
         self.last_stats: dict[str, Any] = {}  # counts of the last solve (see ``solve``)
 
+    @property
+    def active_rows(self) -> np.ndarray:
+        """Indices of the rows of ``G`` active at the last optimum (sorted; empty before)."""
+        return np.zeros(0, dtype=int) if self._active is None else self._active.copy()
+
     def solve(
         self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
     ) -> np.ndarray:
@@ -631,14 +636,16 @@ class _AxisQP:
         factorisation, one LU solve per row ever added. Returns ``(U, rounds)``, ``U`` ``(nU,)``
         only with a KKT certificate - every row met, active rows held, every multiplier >= 0 -
         else ``None`` (then the interior-point solver runs): after ``active_set_rounds``
-        rounds, on a cycle, or when the guess holds more rows than ``max_rows``."""
+        rounds, on a cycle, when a round from the third on still changes more than a quarter of
+        the rows (wandering), or when the guess, or the rows solved for, exceed ``max_rows``."""
         nU = self.N * self.nu
         U_eq = x_eq[:nU]
         active = self._one_side(active, violated)
         seen: set[bytes] = set()
         for rounds in range(1, self.active_set_rounds + 1):
-            if active.size > max_rows:
-                return None, rounds - 1
+            n_new = sum(int(r) not in self._columns for r in active)
+            if active.size > max_rows or self._n_columns + n_new > max_rows:
+                return None, rounds - 1  # too large for Schur-complement rounds to pay
             seen.add(active.tobytes())
             Z = self._border_columns(active)
             if Z is None:
@@ -663,6 +670,8 @@ class _AxisQP:
                     self._active = active
                     return U, rounds
                 return None, rounds  # the regularised system does not hold the rows
+            if rounds >= 3 and add.size + np.count_nonzero(drop) > max(8, active.size // 4):
+                return None, rounds  # still changing many rows: wandering, not converging
             active = self._one_side(np.union1d(active[~drop], add), add)
             if active.tobytes() in seen:  # cycling
                 return None, rounds

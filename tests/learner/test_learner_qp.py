@@ -274,3 +274,44 @@ def test_active_set_of_the_last_optimum_is_verified_and_reused():
         assert cost(U, c_new) <= cost(ref, c_new) * (1 + 1e-7)
         np.testing.assert_allclose(U, ref, atol=2e-3)
         assert max(constraint_violation(U, cons, DT).values()) < TOL
+
+
+def _both_sides(part, rows) -> bool:
+    """Whether ``rows`` hold both sides of a two-sided bound (its "+" and "-" row blocks)."""
+    for (_, _, r0, r1), (_, _, s0, _) in zip(part.labels[::2], part.labels[1::2], strict=True):
+        plus = rows[(rows >= r0) & (rows < r1)] - r0
+        minus = rows[(rows >= s0) & (rows < s0 + r1 - r0)] - s0
+        if np.intersect1d(plus, minus).size:
+            return True
+    return False
+
+
+def test_interior_point_active_rows_are_the_tight_ones_when_bounds_barely_bind():
+    # bounds 0.1 % inside the unconstrained peak: tiny multipliers. Marking rows by a threshold
+    # relative to max(z) took hundreds of slack rows (both sides of each bound) as "active",
+    # and the KKT system of that guess took seconds to factorise at N = 3000
+    N = 300
+    model = nominal_model(N)
+    Yd, c = _problem(N)
+    w = Weights(e=1.0, du=0.3)
+    peak = np.max(np.abs(InputQP(model, w).solve(c, Yd, Yd)), axis=0)
+    cons = InputConstraints(u_abs=0.999 * peak)
+    ip = InputQP(model, w, cons, active_set_rounds=0)  # Clarabel whenever a bound binds
+    U_ip = ip.solve(c, Yd, Yd)
+    exact = InputQP(model, w, cons)  # active-set rounds from the equality optimum
+    U_ex = exact.solve(c, Yd, Yd)
+    for (axes, p_ip), (_, p_ex) in zip(ip.parts, exact.parts, strict=True):
+        assert p_ip.last_path == "interior_point"
+        assert p_ex.last_path == "active_set" and p_ex.last_stats["active_set_rounds"] <= 3
+        assert p_ex.last_stats["factorizations"] == 1  # the equality KKT matrix only
+        rows = p_ip.active_rows
+        slack = p_ip.h - p_ip.G @ U_ip[:, axes[0]]
+        assert np.all(slack[rows] <= 1e-3), slack[rows]  # tight to interior-point accuracy
+        assert rows.size <= 2 * p_ex.active_rows.size + 2, (rows.size, p_ex.active_rows.size)
+        assert not _both_sides(p_ip, rows)
+        certified = p_ex.active_rows
+        np.testing.assert_allclose(
+            p_ex.G[certified] @ U_ex[:, axes[0]], p_ex.h[certified], atol=1e-9
+        )
+    assert max(constraint_violation(U_ex, cons, DT).values()) < 1e-9
+    np.testing.assert_allclose(U_ex, U_ip, atol=2e-3)  # interior point: ~1 mm off the vertex
