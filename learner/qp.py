@@ -397,7 +397,9 @@ class _AxisQP:
         # Schur-complement columns K0^-1 g_r (U part) of inequality rows r
         self._kkt: tuple = (None, None)
         self._kkt_key: tuple | None = None
-        self._columns: dict[int, np.ndarray] = {}
+        self._col_store = np.empty((0, N * nu))  # row k: a cached column of Z (transposed)
+        self._col_slot = np.full(self.h.size, -1)  # inequality row -> its row in the store
+        self._col_used = 0
         self._max_rows_cap = max(256, (N * nu) // 8)  # largest active set tried by step 2
         self._eq_exact = False
         self._active: np.ndarray | None = None  # bound rows active at the last optimum
@@ -583,7 +585,8 @@ class _AxisQP:
                 self._max_fill = max(self._max_fill, (lu.L.nnz + lu.U.nnz) / K.nnz)
             except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
                 lu = None
-            self._kkt, self._kkt_key, self._columns = (lu, K), eq_key, {}
+            self._kkt, self._kkt_key = (lu, K), eq_key
+            self._col_slot[:], self._col_used = -1, 0  # columns of the old factor
         lu, K = self._kkt
         if lu is None:
             return None
@@ -597,29 +600,37 @@ class _AxisQP:
         return sol[: self.nz]
 
     def _border_columns(self, rows: np.ndarray) -> np.ndarray | None:
-        """``Z`` ``(nU, len(rows))``: the U part of ``K0^-1 g_r`` for the inequality rows ``g_r``
-        (each computed once per factor of ``K0`` and cached), or ``None`` if inaccurate."""
+        """``Z^T`` ``(len(rows), nU)``: the U part of ``K0^-1 g_r`` for the inequality rows
+        ``g_r`` (each solved for once per factor of ``K0``, then cached), or ``None`` if
+        inaccurate."""
         nU = self.N * self.nu
         lu, K = self._kkt
-        new = [int(r) for r in rows if int(r) not in self._columns]
-        if new:
-            if len(self._columns) + len(new) > 2 * self._max_rows_cap:
-                # keep memory bounded: forget the columns of rows not asked for now
-                self._columns = {
-                    int(r): self._columns[int(r)] for r in rows if int(r) in self._columns
-                }
-            E = np.zeros((K.shape[0], len(new)))
+        new = rows[self._col_slot[rows] < 0]
+        if new.size:
+            if self._col_used + new.size > 2 * self._max_rows_cap:
+                # keep memory bounded: keep only the columns of the rows asked for now
+                old = rows[self._col_slot[rows] >= 0]
+                kept = self._col_store[self._col_slot[old]]
+                self._col_slot[:] = -1
+                self._col_store[: old.size] = kept
+                self._col_slot[old] = np.arange(old.size)
+                self._col_used = old.size
+            need = self._col_used + new.size
+            if need > self._col_store.shape[0]:
+                grown = np.empty((min(max(2 * need, 32), 2 * self._max_rows_cap), nU))
+                grown[: self._col_used] = self._col_store[: self._col_used]
+                self._col_store = grown
+            E = np.zeros((K.shape[0], new.size))
             E[: self.nz] = self.G_full[new].T.toarray()
             sol = lu.solve(E)
             res = np.max(np.abs(K @ sol - E), initial=0.0)
             if not (np.all(np.isfinite(sol)) and res <= 1e-8):
                 return None
-            self._n_columns += len(new)
-            for j, r in enumerate(new):
-                self._columns[r] = sol[:nU, j].copy()
-        if rows.size == 0:
-            return np.zeros((nU, 0))
-        return np.column_stack([self._columns[int(r)] for r in rows])
+            self._n_columns += new.size
+            self._col_store[self._col_used : need] = sol[:nU].T
+            self._col_slot[new] = np.arange(self._col_used, need)
+            self._col_used = need
+        return self._col_store[self._col_slot[rows]]
 
     def _primal_dual_active_set(
         self,
@@ -637,29 +648,38 @@ class _AxisQP:
         only with a KKT certificate - every row met, active rows held, every multiplier >= 0 -
         else ``None`` (then the interior-point solver runs): after ``active_set_rounds``
         rounds, on a cycle, when a round from the third on still changes more than a quarter of
-        the rows (wandering), or when the guess, or the rows solved for, exceed ``max_rows``."""
+        the rows (wandering), when the guess or the rows solved for exceed ``max_rows``, or
+        when the rows held summed over the rounds exceed four times the cap on them (the work
+        of a round grows with the rows held; the interior point is cheaper past that)."""
         nU = self.N * self.nu
         U_eq = x_eq[:nU]
         active = self._one_side(active, violated)
         seen: set[bytes] = set()
+        held = 0  # rows held over the rounds so far: the work, O(held nU)
         for rounds in range(1, self.active_set_rounds + 1):
-            n_new = sum(int(r) not in self._columns for r in active)
-            if active.size > max_rows or self._n_columns + n_new > max_rows:
+            n_new = int(np.count_nonzero(self._col_slot[active] < 0))
+            held += active.size
+            if (
+                active.size > max_rows
+                or self._n_columns + n_new > max_rows
+                or held > 4 * self._max_rows_cap
+            ):
                 return None, rounds - 1  # too large for Schur-complement rounds to pay
             seen.add(active.tobytes())
-            Z = self._border_columns(active)
-            if Z is None:
+            Zt = self._border_columns(active)
+            if Zt is None:
                 return None, rounds
             G_W = self.G[active]
-            M = G_W @ Z  # PSD: the rows seen through the reduced Hessian's inverse
+            M = G_W @ Zt.T  # PSD: the rows seen through the reduced Hessian's inverse
             r = G_W @ U_eq - self.h[active]
             # a tiny proximal term keeps M regular when active rows are dependent (degenerate)
             reg = 1e-12 * max(1.0, float(np.max(np.abs(np.diag(M)), initial=0.0)))
+            M[np.diag_indices_from(M)] += reg
             try:
-                mu = linalg.solve(M + reg * np.eye(active.size), r, assume_a="pos")
+                mu = linalg.cho_solve(linalg.cho_factor(M, check_finite=False), r)
             except (linalg.LinAlgError, ValueError):
                 return None, rounds
-            U = U_eq - Z @ mu
+            U = U_eq - Zt.T @ mu
             if not np.all(np.isfinite(U)):
                 return None, rounds
             drop = mu < -1e-9 * max(1.0, float(np.max(np.abs(mu), initial=0.0)))
