@@ -21,12 +21,26 @@ Timed, in one process and on the same data:
 Prints medians [ms], ratios to the sparse cold update, the growth exponent of the sparse update
 time in N (least-squares slope of log t against log N) and the targets of issue 2.
 
-Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--repeats 5] [--threads 1]``
+Sequential updates with binding bounds (``--sequential``, on by default): a K-ILC campaign of
+``--iterations`` updates on the mismatched plant (each trial flies the last input), as `gcs`
+runs one, with bounds that bind: ``pinned`` - U(0) and U(N-1) pinned to the start and end
+of the path as `gcs` pins them, |d2u/dt2| <= 1 m/s^2 binding over tens to a hundred samples per
+axis; ``tight`` - the tight set above, binding over most samples. Timed per update, on the same
+data: ``seq`` - the campaign's one learner (factor, cached columns and the last active rows
+reused); ``fresh`` - a new learner loaded from the same state; ``ip`` - the same with
+``active_set_rounds=0`` (Clarabel whenever a bound binds: the baseline without the active-set
+step). Columns: the first update, median and max of the later ones, ratios to ``seq``, the
+largest input difference from ``ip`` (solver tolerance) and how the per-axis QPs ended
+(e = equality optimum, a = active-set rounds, i = interior point) with the most rounds taken.
+
+Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--repeats 5] [--threads 1]
+[--iterations 6] [--no-sequential]``
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -74,7 +88,7 @@ def problem(N: int, seed: int = 0) -> tuple[LiftedModel, np.ndarray, np.ndarray,
     return model, Yd, U0, Y0
 
 
-def kilc(model, Yd, cons, formulation="auto", threads=1) -> KalmanILC:
+def kilc(model, Yd, cons, formulation="auto", threads=1, **kw) -> KalmanILC:
     return KalmanILC(
         model,
         Yd,
@@ -83,6 +97,7 @@ def kilc(model, Yd, cons, formulation="auto", threads=1) -> KalmanILC:
         constraints=cons,
         formulation=formulation,
         threads=threads,
+        **kw,
     )
 
 
@@ -160,6 +175,95 @@ def bench_size(N: int, cons: InputConstraints, args, slsqp_max: int) -> tuple:
     return t_cold, t_warm, t_dense, t_sl, d_de, d_sl
 
 
+SEQUENTIAL = {
+    "pinned": InputConstraints(u_abs=4.0, du_dt=25.0, d2u_dt2=1.0),  # + first/last per N
+    "tight": CONSTRAINTS["tight"],
+}
+
+
+def sequential_size(N: int, cname: str, iterations: int, threads: int) -> dict:
+    """Times [s] and agreement of the updates of one campaign (see the module docstring)."""
+    model, Yd, U0, _ = problem(N)
+    plant = LiftedModel.from_transfer_functions(
+        [loop(1 / 1.3**2, 1.2, 0.10), loop(1 / 0.7**2, 0.8, 0.10), loop(1 / 0.7**2, 1.1, 0.15)],
+        dt=DT,
+        n_samples=N,
+    )
+    t = (np.arange(N) + 1) * DT
+    dist = np.column_stack([0.1 * np.sin(0.3 * t), 0.05 * np.sin(0.7 * t), 0.03 * np.cos(t)])
+    cons = SEQUENTIAL[cname]
+    if cname == "pinned":
+        cons = dataclasses.replace(cons, first=Yd[0], last=Yd[-1])
+    x0 = plant.equilibrium_state(U0[0])
+    rng = np.random.default_rng(1)
+    seq = kilc(model, Yd, cons, threads=threads)
+    kilc(model, Yd, cons).update(U0, plant.predict(U0, x0=x0))  # warm-up (imports, caches)
+    out = {"seq": [], "fresh": [], "ip": [], "dU": 0.0, "paths": "", "rounds": 0}
+    U = seq.initial_input()
+    for j in range(iterations):
+        Y = plant.predict(U, x0=x0) + dist + rng.normal(0.0, 0.003, (N, 3))
+        state = seq.state_dict()
+        t0 = time.perf_counter()
+        U_next = seq.update(U, Y)
+        out["seq"].append(time.perf_counter() - t0)
+        if j:
+            out["paths"] += "".join(p.last_path[0] for _, p in seq.qp.parts) + " "
+            out["rounds"] = max(
+                [out["rounds"]] + [p.last_stats["active_set_rounds"] for _, p in seq.qp.parts]
+            )
+        viol = max(constraint_violation(U_next, cons, DT, U).values())
+        if viol > 1e-6:
+            raise SystemExit(f"constraint violated by {viol:g} at N={N}, update {j}")
+        for name, kw in (("fresh", {}), ("ip", {"active_set_rounds": 0})):
+            other = kilc(model, Yd, cons, threads=threads, **kw)
+            other.load_state_dict(state)
+            t0 = time.perf_counter()
+            U_other = other.update(U, Y)
+            out[name].append(time.perf_counter() - t0)
+            if name == "ip":
+                out["dU"] = max(out["dU"], float(np.max(np.abs(U_other - U_next))))
+        U = U_next
+    return out
+
+
+def sequential_table(args) -> None:
+    print(
+        f"\nsequential updates with binding bounds: {args.iterations} updates of one campaign; "
+        "first / median / max of the later ones [ms]"
+    )
+    for cname in args.sequential_cases:
+        print(
+            f"\nconstraints: {cname} {SEQUENTIAL[cname]}" + (" + first/last" * (cname == "pinned"))
+        )
+        print(
+            f"{'N/axis':>7} {'first':>8} {'seq med':>8} {'seq max':>8} {'fresh':>8} {'ip':>8} "
+            f"{'fresh/seq':>9} {'ip/seq':>7} {'|dU| ip':>8} {'rounds':>6}  paths (updates 1..)"
+        )
+        med = {}
+        worst = {}
+        for N in args.sizes:
+            r = sequential_size(N, cname, args.iterations, args.threads)
+            later = r["seq"][1:]
+            m_seq = statistics.median(later)
+            m_fr = statistics.median(r["fresh"][1:])
+            m_ip = statistics.median(r["ip"][1:])
+            med[N], worst[N] = m_seq, max(r["seq"])
+            print(
+                f"{N:>7} {1e3 * r['seq'][0]:>8.1f} {1e3 * m_seq:>8.1f} {1e3 * max(later):>8.1f} "
+                f"{1e3 * m_fr:>8.1f} {1e3 * m_ip:>8.1f} {m_fr / m_seq:>9.2f} {m_ip / m_seq:>7.2f} "
+                f"{r['dU']:>8.1e} {r['rounds']:>6}  {r['paths'].strip()}",
+                flush=True,
+            )
+        if len(med) >= 2:
+            ns = np.array(sorted(med))
+            slope = np.polyfit(np.log(ns), np.log([med[n] for n in ns]), 1)[0]
+            print(f"growth exponent (seq median, log t vs log N): {slope:.2f}")
+        big = [n for n in worst if n >= 3000]
+        for n in big:
+            ok = "ok" if worst[n] < 1.0 else "MISS"
+            print(f"  every update at N={n}x3 < 1000 ms: slowest {1e3 * worst[n]:.1f} ms  {ok}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[300, 1000, 3000])
@@ -175,7 +279,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--constraints", choices=sorted(CONSTRAINTS), nargs="+", default=["table3.1", "tight"]
     )
+    ap.add_argument("--iterations", type=int, default=6, help="updates of a sequential campaign")
+    ap.add_argument(
+        "--no-sequential", dest="sequential", action="store_false", help="skip the campaigns"
+    )
+    ap.add_argument(
+        "--sequential-cases", choices=sorted(SEQUENTIAL), nargs="+", default=["pinned", "tight"]
+    )
     args = ap.parse_args(argv)
+    if args.iterations < 2:
+        ap.error("--iterations: need at least 2 updates")
 
     print("one K-ILC update, 3 axes, |u|, du/dt, d2u/dt2 bounds; times are medians [ms]")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -231,6 +344,8 @@ def main(argv: list[str] | None = None) -> int:
         r = summary.get("table3.1:slsqp_ratio", {}).get(300)
         if r is not None:
             print(f"  >= 100x SLSQP at N=300x3: {r:.0f}x  {'ok' if r >= 100 else 'MISS'}")
+    if args.sequential:
+        sequential_table(args)
     return 0
 
 
