@@ -22,13 +22,31 @@ states ``x(1..N)`` with ``x(k+1) = A(k) x(k) + B(k) u(k)`` otherwise - so the KK
 and the cost grows about linearly in N; ``"dense"`` uses the dense lifted ``F`` (Markov models).
 Decoupled per-axis models with diagonal weights separate into one QP per axis.
 
-Solution: the equality-constrained optimum comes first from a sparse LU factorisation of its KKT
-matrix (cached across iterations); when it meets every bound it is the constrained optimum too.
-Otherwise the bounds active at the last optimum seed a few primal-dual active-set steps (bounds
-held as equalities, one LU solve each), accepted only with a KKT certificate (every row met,
-every multiplier >= 0); failing that, Clarabel solves the whole QP (its setup reused while the
-structure is unchanged). The result is checked against every constraint and is never
-non-finite. ``_AxisQP.last_path`` tells which way each axis went.
+Solution, per part (``_AxisQP.solve``):
+
+1. The equality-constrained optimum from a sparse LU factorisation of its KKT matrix ``K0``
+   (COLAMD order, cached while the equality rows stay the same); when it meets every bound it
+   is the constrained optimum too.
+2. Otherwise primal-dual active-set rounds, seeded by the rows active at the last optimum plus
+   the rows step 1 violates: the bounds held as equalities, the bordered KKT system solved by
+   its Schur complement on the cached ``K0`` factor (one LU solve per row ever held, cached
+   across iterations; no new factorisation), rows with negative multipliers dropped, violated
+   rows added. A result is accepted only with a KKT certificate (every row met, active rows
+   held, every multiplier >= 0), so it is the exact optimum. The rounds stop (see
+   ``_primal_dual_active_set``) after ``active_set_rounds``, on a cycle, when they wander, or
+   when the rows held grow past what pays against step 3.
+3. Failing that, Clarabel solves the whole QP (its setup reused while the structure is
+   unchanged); its active rows - multiplier above slack, one side per bound - seed step 2 of
+   the next iteration.
+
+Steps 1-2 cost a few sparse triangular solves: far less than one interior-point solve when
+few rows bind, as in a campaign whose bounds bind near the pinned ends. (Formerly each round
+factorised a KKT matrix with the held rows, and the rows were marked from Clarabel's
+multipliers by a threshold relative to their maximum: with barely binding bounds nearly every
+row, both sides of each bound, was held, SuperLU's pivoting filled the factor ~350x and one
+sequential update took a minute at N = 3136 x 3.) The result is checked against every
+constraint and is never non-finite. ``_AxisQP.last_path`` tells which way each part went,
+``_AxisQP.last_stats`` counts the work (rounds, factorisations, LU solves, fill).
 
 Feasibility: these constraint sets are feasible exactly when ``first`` and ``last`` lie inside
 ``u_abs`` and ``|last - first| <= (N - 1) du_dt dt`` (the straight line between them then meets

@@ -315,3 +315,43 @@ def test_interior_point_active_rows_are_the_tight_ones_when_bounds_barely_bind()
         )
     assert max(constraint_violation(U_ex, cons, DT).values()) < 1e-9
     np.testing.assert_allclose(U_ex, U_ip, atol=2e-3)  # interior point: ~1 mm off the vertex
+
+
+def test_active_set_results_are_optimal_on_random_problems():
+    # random bounds (some free axes), pinned ends on some axes, drifting data: every input the
+    # active-set rounds return is certified optimal, so no worse in cost than a tight
+    # interior-point solve, and meets every row to 1e-9
+    N = 80
+    model = nominal_model(N)
+    Yd = figure_eight(N)
+    tight = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500)
+    n_active = 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        w = Weights(e=1.0, du=rng.uniform(0.05, 1.0))
+        cons = InputConstraints(
+            u_abs=rng.uniform(0.3, 2.0, 3),
+            du_dt=rng.uniform(0.5, 5.0, 3),
+            d2u_dt2=rng.choice([rng.uniform(0.5, 10.0), np.inf], 3),
+            first=rng.choice([0.0, np.nan], 3),
+            last=rng.choice([0.0, np.nan], 3),
+        )
+        qp = InputQP(model, w, cons)
+        ref = InputQP(model, w, cons, solver_settings=tight, active_set_rounds=0)
+        c = 2.0 * (-Yd + 0.1 * rng.normal(size=Yd.shape))
+        for _ in range(3):
+            c = c * rng.uniform(0.9, 1.1) + 0.02 * rng.normal(size=c.shape)
+            U, U_ref = qp.solve(c, Yd, Yd), ref.solve(c, Yd, Yd)
+            for axes, part in qp.parts:
+                if part.last_path != "active_set":
+                    continue
+                n_active += 1
+                i = axes[0]
+                F = model.axis_F(i)
+                cost = [
+                    np.sum((F @ u + c[:, i]) ** 2) + w.du**2 * np.sum((u - Yd[:, i]) ** 2)
+                    for u in (U[:, i], U_ref[:, i])
+                ]
+                assert cost[0] <= cost[1] * (1 + 1e-9) + 1e-12, cost
+            assert max(constraint_violation(U, cons, DT).values()) < 1e-9
+    assert n_active >= 10, n_active
