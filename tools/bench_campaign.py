@@ -9,10 +9,11 @@ j = 1, <= 5 % at j = 2; the reference's own flight (Table 4.5): 100 / 14.8 / 7.3
 About 1 minute per campaign (two per seed). Prints each campaign's Table-4.5-like table, then a
 summary: e_pos_0 and the ratios per trial, whole trajectory and figure-eight only.
 
-Measured with seeds 0, 1, 2 (e_pos_0 [m], then j=1, j=2 in % of it; whole | figure-eight only):
+Measured, two runs of seeds 0, 1, 2 (e_pos_0 [m], then j=1, j=2 in % of it; whole trajectory |
+figure-eight only):
 
-    shipped defaults   0.726 / 4.9-5.1 / 0.7-3.0   |   0.909 / 4.8-5.0 / 0.4-1.2
-    reference preset   0.726 / 38.3-38.4 / 18.6-20.1 | 0.909 / 38.7-38.9 / 19.4-21.8
+    shipped defaults   0.726 / 4.7-5.3 / 0.7-3.0     | 0.910 / 4.6-5.2 / 0.4-1.3
+    reference preset   0.726 / 38.0-38.4 / 18.6-20.1 | 0.909 / 38.5-38.9 / 19.4-21.8
 """
 
 from __future__ import annotations
