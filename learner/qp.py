@@ -27,24 +27,27 @@ Solution, per part (``_AxisQP.solve``):
 1. The equality-constrained optimum from a sparse LU factorisation of its KKT matrix ``K0``
    (COLAMD order, cached while the equality rows stay the same); when it meets every bound it
    is the constrained optimum too.
-2. Otherwise primal-dual active-set rounds, seeded by the rows active at the last optimum plus
-   the rows step 1 violates: the bounds held as equalities, the bordered KKT system solved by
-   its Schur complement on the cached ``K0`` factor (one LU solve per row ever held, cached
-   across iterations; no new factorisation), rows with negative multipliers dropped, violated
-   rows added. A result is accepted only with a KKT certificate (every row met, active rows
-   held, every multiplier >= 0), so it is the exact optimum. The rounds stop (see
-   ``_primal_dual_active_set``) after ``active_set_rounds``, on a cycle, when they wander, or
-   when the rows held grow past what pays against step 3.
+2. Otherwise dual active-set rounds on a growing set ``S`` of candidate rows, first the rows
+   active at the last optimum plus the rows step 1 violates: the QP restricted to ``S`` is
+   solved exactly through its dual - a nonnegative least-squares problem of size ``|S|`` on
+   the Schur complement of the cached ``K0`` factor (one LU solve per row ever in ``S``,
+   cached across iterations; no new factorisation) - and the rows its solution violates join
+   ``S``. A result is accepted only with a KKT certificate (every row met, rows with positive
+   multipliers held, every multiplier >= 0), so it is the exact optimum. The rounds stop (see
+   ``_dual_active_set``) after ``active_set_rounds``, when ``S`` stops growing, or when it
+   grows past what pays against step 3.
 3. Failing that, Clarabel solves the whole QP (its setup reused while the structure is
    unchanged); its active rows - multiplier above slack, one side per bound - seed step 2 of
    the next iteration.
 
 Steps 1-2 cost a few sparse triangular solves: far less than one interior-point solve when
-few rows bind, as in a campaign whose bounds bind near the pinned ends. (Formerly each round
+few rows bind, as in a campaign whose bounds bind near the pinned ends. (Formerly primal-dual rounds
 factorised a KKT matrix with the held rows, and the rows were marked from Clarabel's
 multipliers by a threshold relative to their maximum: with barely binding bounds nearly every
 row, both sides of each bound, was held, SuperLU's pivoting filled the factor ~350x and one
-sequential update took a minute at N = 3136 x 3.) The result is checked against every
+sequential update took a minute at N = 3136 x 3. Primal-dual rounds - drop negative
+multipliers, add violated rows - also oscillate on these rows once tens bind; the dual rounds
+only add rows, and each solves its restricted problem exactly.) The result is checked against every
 constraint and is never non-finite. ``_AxisQP.last_path`` tells which way each part went,
 ``_AxisQP.last_stats`` counts the work (rounds, factorisations, LU solves, fill).
 
@@ -62,7 +65,7 @@ from typing import Any
 
 import clarabel
 import numpy as np
-from scipy import linalg, signal, sparse
+from scipy import linalg, optimize, signal, sparse
 from scipy.sparse import linalg as splinalg
 
 from learner.checks import as_finite, broadcast_weight
@@ -70,8 +73,8 @@ from learner.errors import LearnerError
 from learner.lifted import LiftedModel
 
 MAX_ACTIVE_SET_ROUNDS = 30
-"""Default cap on the primal-dual active-set rounds of one solve before the interior-point
-solver takes over (a round costs a few sparse triangular solves, far less than Clarabel)."""
+"""Default cap on the dual active-set rounds of one solve before the interior-point solver
+takes over (a round costs a small dense solve and a few sparse triangular solves)."""
 
 
 @dataclass(frozen=True)
@@ -464,9 +467,8 @@ class _AxisQP:
         m = self.h.size
         # 1. the equality-constrained optimum (one cached sparse LU solve): when it meets every
         #    inequality row it is the optimum of the full problem;
-        # 2. else primal-dual active-set rounds from the rows active at the last optimum plus
-        #    the rows step 1 violates (one sparse LU solve each, at most `max_rounds`), accepted
-        #    only with a KKT certificate - every row met, every multiplier >= 0;
+        # 2. else dual active-set rounds from the rows active at the last optimum plus the rows
+        #    step 1 violates, accepted only with a KKT certificate;
         # 3. else Clarabel on the whole QP; its active rows seed step 2 next time.
         # (Growing a working set of violated rows for Clarabel was tried: each extra Clarabel
         # call costs about as much as the full one.)
@@ -483,7 +485,7 @@ class _AxisQP:
                 guess = violated if self._active is None else np.union1d(self._active, violated)
                 if guess.size > max_rows and self._active is not None and self._active.size:
                     guess = self._active  # too many violated rows: start from the last optimum
-                x_U, rounds = self._primal_dual_active_set(x, guess, violated, tol, max_rows)
+                x_U, rounds = self._dual_active_set(x, guess, violated, tol, max_rows)
             if x_U is None:
                 path = "interior_point"
                 x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
@@ -650,69 +652,68 @@ class _AxisQP:
             self._col_used = need
         return self._col_store[self._col_slot[rows]]
 
-    def _primal_dual_active_set(
+    def _dual_active_set(
         self,
         x_eq: np.ndarray,
-        active: np.ndarray,
+        rows: np.ndarray,
         violated: np.ndarray,
         tol: np.ndarray,
         max_rows: int,
     ) -> tuple[np.ndarray | None, int]:
-        """Primal-dual active-set rounds from the equality-only optimum ``x_eq``: hold the rows
-        of ``active`` as equalities, drop those with negative multipliers, add the violated
-        ones, repeat. A round solves the bordered KKT system by its Schur complement on the
-        cached factor of ``K0`` (``U = U_eq - Z mu``, ``(G_W Z) mu = G_W U_eq - h_W``): no new
-        factorisation, one LU solve per row ever added. Returns ``(U, rounds)``, ``U`` ``(nU,)``
-        only with a KKT certificate - every row met, active rows held, every multiplier >= 0 -
-        else ``None`` (then the interior-point solver runs): after ``active_set_rounds``
-        rounds, on a cycle, when a round from the third on still changes more than a quarter of
-        the rows (wandering), when the guess or the rows solved for exceed ``max_rows``, or
-        when the rows held summed over the rounds exceed four times the cap on them (the work
-        of a round grows with the rows held; the interior point is cheaper past that)."""
+        """Dual active-set rounds from the equality-only optimum ``x_eq`` on a growing set ``S``
+        of candidate rows (first ``rows``). A round solves the QP restricted to ``S`` exactly
+        through its dual on the cached factor of ``K0``: with ``Z = K0^-1 G_S^T`` (U part),
+        ``U = U_eq - Z mu`` and ``M = G_S Z`` (PSD), ``mu = argmin 1/2 mu' M mu - r' mu`` over
+        ``mu >= 0``, ``r = G_S U_eq - h_S`` - a nonnegative least-squares problem of size
+        ``|S|`` (``M = L L'``: ``min |L' mu - L^-1 r|``, Lawson-Hanson ``scipy.optimize.nnls``).
+        Rows outside ``S`` that ``U`` violates join ``S``; when none does, ``U`` is optimal for
+        the whole QP. Returns ``(U, rounds)``, ``U`` ``(nU,)`` only with a KKT certificate -
+        every row met, rows with ``mu > 0`` held, ``mu >= 0`` - else ``None`` (then the
+        interior-point solver runs): after ``active_set_rounds`` rounds, when ``S`` stops
+        growing, or when ``S``, the rows solved for, or ``S`` summed over the rounds (the work
+        of a round grows with it) exceed ``max_rows``, resp. four times the cap on it."""
         nU = self.N * self.nu
         U_eq = x_eq[:nU]
-        active = self._one_side(active, violated)
-        seen: set[bytes] = set()
-        held = 0  # rows held over the rounds so far: the work, O(held nU)
+        S = self._one_side(rows, violated)
+        held = 0
         for rounds in range(1, self.active_set_rounds + 1):
-            n_new = int(np.count_nonzero(self._col_slot[active] < 0))
-            held += active.size
+            n_new = int(np.count_nonzero(self._col_slot[S] < 0))
+            held += S.size
             if (
-                active.size > max_rows
+                S.size > max_rows
                 or self._n_columns + n_new > max_rows
                 or held > 4 * self._max_rows_cap
             ):
-                return None, rounds - 1  # too large for Schur-complement rounds to pay
-            seen.add(active.tobytes())
-            Zt = self._border_columns(active)
+                return None, rounds - 1  # too large for these rounds to pay
+            Zt = self._border_columns(S)
             if Zt is None:
                 return None, rounds
-            G_W = self.G[active]
-            M = G_W @ Zt.T  # PSD: the rows seen through the reduced Hessian's inverse
-            r = G_W @ U_eq - self.h[active]
-            # a tiny proximal term keeps M regular when active rows are dependent (degenerate)
-            reg = 1e-12 * max(1.0, float(np.max(np.abs(np.diag(M)), initial=0.0)))
-            M[np.diag_indices_from(M)] += reg
+            G_S = self.G[S]
+            M = G_S @ Zt.T
+            r = G_S @ U_eq - self.h[S]
+            # a tiny proximal term keeps M regular when rows of S are dependent (degenerate)
+            M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.max(np.diag(M), initial=0)))
             try:
-                mu = linalg.cho_solve(linalg.cho_factor(M, check_finite=False), r)
-            except (linalg.LinAlgError, ValueError):
+                L = linalg.cholesky(M, lower=True, check_finite=False)
+                b = linalg.solve_triangular(L, r, lower=True, check_finite=False)
+                mu, _ = optimize.nnls(L.T, b, maxiter=10 * S.size + 50)
+            except (linalg.LinAlgError, ValueError, RuntimeError):
                 return None, rounds
             U = U_eq - Zt.T @ mu
             if not np.all(np.isfinite(U)):
                 return None, rounds
-            drop = mu < -1e-9 * max(1.0, float(np.max(np.abs(mu), initial=0.0)))
-            g = self.G @ U - self.h
+            g = self.G @ U - self.h  # <= 0 where met
             add = np.flatnonzero(g > tol)
-            if add.size == 0 and not np.any(drop):
+            if add.size == 0:
+                active = S[mu > 0]
                 if np.all(np.abs(g[active]) <= tol[active]):
                     self._active = active
                     return U, rounds
-                return None, rounds  # the regularised system does not hold the rows
-            if rounds >= 3 and add.size + np.count_nonzero(drop) > max(8, active.size // 4):
-                return None, rounds  # still changing many rows: wandering, not converging
-            active = self._one_side(np.union1d(active[~drop], add), add)
-            if active.tobytes() in seen:  # cycling
+                return None, rounds  # the regularised dual does not hold the rows
+            grown = self._one_side(np.union1d(S, add), add)
+            if np.array_equal(grown, S):
                 return None, rounds
+            S = grown
         return None, self.active_set_rounds
 
     def _one_side(self, rows: np.ndarray, prefer: np.ndarray) -> np.ndarray:

@@ -271,7 +271,7 @@ def test_binding_constraints_hold_over_a_campaign():
         U = U_next
     # the bounds bind (the path is faster than du_dt allows), later updates reuse the active
     # bounds, and learning still reduces the error within what the bounds allow
-    assert paths[0] == ["interior_point"] * 3, paths
+    assert "equality" not in paths[0], paths
     assert any("active_set" in p for p in paths[1:]), paths
     assert np.max(np.abs(np.diff(U, axis=0))) > 0.9 * DT * (1 - 1e-6)
     assert np.all(np.diff(e) < 0), e

@@ -256,14 +256,19 @@ def test_active_set_of_the_last_optimum_is_verified_and_reused():
         return np.sum((model.predict(U) + c_) ** 2) + 0.09 * np.sum((U - Yd) ** 2)
 
     qp = InputQP(model, w, cons)
-    U1 = qp.solve(c, Yd, Yd)
-    assert [p.last_path for _, p in qp.parts] == ["interior_point"] * 3
-    # same data: the last active rows, checked by the KKT conditions, give the optimum with
-    # sparse LU solves only - closer to it than the default-tolerance interior point
+    qp.solve(c, Yd, Yd)
+    assert all(p.last_path != "equality" for _, p in qp.parts)  # the bounds bind
+    U_ip = InputQP(model, w, cons, active_set_rounds=0).solve(c, Yd, Yd)
+    # same data: the rows active at the last optimum, checked by the KKT conditions, give the
+    # optimum in a round or two without a new factorisation - closer to it than the
+    # default-tolerance interior point
     U2 = qp.solve(c, Yd, Yd)
-    assert [p.last_path for _, p in qp.parts] == ["active_set"] * 3
+    for _, p in qp.parts:
+        assert p.last_path == "active_set", p.last_stats
+        assert p.last_stats["active_set_rounds"] <= 3, p.last_stats
+        assert p.last_stats["factorizations"] == 0, p.last_stats
     np.testing.assert_allclose(U2, reference(c), atol=1e-6)
-    assert cost(U2, c) <= cost(U1, c)
+    assert cost(U2, c) <= cost(U_ip, c)
     assert max(constraint_violation(U2, cons, DT).values()) < TOL
     # changed data: active-set steps correct the guess or the interior point takes over; either
     # way the optimum (in cost to 1e-7 relative; a default-tolerance interior point lies up to
