@@ -670,19 +670,20 @@ class _AxisQP:
         the whole QP. Returns ``(U, rounds)``, ``U`` ``(nU,)`` only with a KKT certificate -
         every row met, rows with ``mu > 0`` held, ``mu >= 0`` - else ``None`` (then the
         interior-point solver runs): after ``active_set_rounds`` rounds, when ``S`` stops
-        growing, or when ``S``, the rows solved for, or ``S`` summed over the rounds (the work
-        of a round grows with it) exceed ``max_rows``, resp. four times the cap on it."""
+        growing, when ``S`` or the rows solved for exceed ``max_rows``, or when the work of
+        the rounds (about ``|S| nU + |S|^3 / 8`` flops each) passes ``3000 nU``, roughly
+        that of an interior-point solve."""
         nU = self.N * self.nu
         U_eq = x_eq[:nU]
         S = self._one_side(rows, violated)
-        held = 0
+        work = 0.0  # ~flops of the rounds so far: copies/products O(|S| nU), dense O(|S|^3)
         for rounds in range(1, self.active_set_rounds + 1):
             n_new = int(np.count_nonzero(self._col_slot[S] < 0))
-            held += S.size
+            work += S.size * nU + S.size**3 / 8
             if (
                 S.size > max_rows
                 or self._n_columns + n_new > max_rows
-                or held > 4 * self._max_rows_cap
+                or work > 3000 * nU  # past this an interior-point solve is cheaper
             ):
                 return None, rounds - 1  # too large for these rounds to pay
             Zt = self._border_columns(S)
