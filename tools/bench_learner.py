@@ -35,6 +35,19 @@ largest input difference from ``ip`` (solver tolerance) and how the per-axis QPs
 
 Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--repeats 5] [--threads 1]
 [--iterations 6] [--no-sequential]``
+
+Measured (2 cores, other work running, load average 1.2-1.7; medians [ms] at N = 300 / 1000 /
+3000 per axis, two runs):
+
+    table3.1 cold        8 / 11-15 / 24-29   exponent 0.48-0.57; SLSQP at 300: 786-923x slower
+    tight cold          67-72 / 61-124 / 192-261
+    sequential pinned   seq 24-57 / 52-98 / 75-108, slowest update at 3000: 218-229;
+                        ip (Clarabel only) / seq = 0.8-1.1 / 1.4-1.8 / 2.8-3.8
+    sequential tight    seq 23-63 / 55-59 / 171-179, slowest at 3000: 224-272;
+                        ip / seq = 0.7-1.4 / 1.5-1.7 / 1.6-1.8
+
+Before the dual active-set rounds (same script and machine): tight warm at 3000 27.7 s (held
+rows of a relative multiplier threshold: SuperLU fill ~350x), tight cold 621 ms.
 """
 
 from __future__ import annotations
