@@ -40,16 +40,17 @@ Solution, per part (``_AxisQP.solve``):
    unchanged); its active rows - multiplier above slack, one side per bound - seed step 2 of
    the next iteration.
 
-Steps 1-2 cost a few sparse triangular solves: far less than one interior-point solve when
-few rows bind, as in a campaign whose bounds bind near the pinned ends. (Formerly primal-dual rounds
-factorised a KKT matrix with the held rows, and the rows were marked from Clarabel's
-multipliers by a threshold relative to their maximum: with barely binding bounds nearly every
-row, both sides of each bound, was held, SuperLU's pivoting filled the factor ~350x and one
-sequential update took a minute at N = 3136 x 3. Primal-dual rounds - drop negative
-multipliers, add violated rows - also oscillate on these rows once tens bind; the dual rounds
-only add rows, and each solves its restricted problem exactly.) The result is checked against every
-constraint and is never non-finite. ``_AxisQP.last_path`` tells which way each part went,
-``_AxisQP.last_stats`` counts the work (rounds, factorisations, LU solves, fill).
+Steps 1-2 cost a few sparse triangular solves and small dense ones: far less than one
+interior-point solve when tens of rows bind, as in a campaign whose bounds bind near the pinned
+ends. (Formerly primal-dual rounds factorised a KKT matrix with the held rows, and the rows
+were marked from Clarabel's multipliers by a threshold relative to their maximum: with barely
+binding bounds nearly every row, both sides of each bound, was held, SuperLU's pivoting filled
+the factor ~350x, and one sequential update took a minute at N = 3136 x 3. Primal-dual rounds -
+drop negative multipliers, add violated rows - also oscillate on these rows once tens bind; the
+dual rounds only add rows, and each solves its restricted problem exactly.) The result is
+checked against every constraint and is never non-finite. ``_AxisQP.last_path`` tells which
+way each part went, ``_AxisQP.last_stats`` counts the work (rounds, factorisations, LU solves,
+fill of the factor).
 
 Feasibility: these constraint sets are feasible exactly when ``first`` and ``last`` lie inside
 ``u_abs`` and ``|last - first| <= (N - 1) du_dt dt`` (the straight line between them then meets
@@ -497,10 +498,10 @@ class _AxisQP:
         self.last_path = path
         self.last_stats = {
             "path": path,
-            "active_set_rounds": rounds,  # KKT solves of step 2
+            "active_set_rounds": rounds,  # rounds of step 2
             "factorizations": self._n_factor,  # sparse LU factorisations (cache misses)
             "border_solves": self._n_columns,  # LU solves for Schur-complement columns
-            "max_fill": self._max_fill,  # largest nnz(L + U) / nnz(K) of those
+            "max_fill": self._max_fill,  # nnz(L + U) / nnz(K0) of that factorisation
             "active_rows": int(self._active.size),  # bound rows active at the optimum
         }
         U = x[:nU].reshape(N, nu).copy()
