@@ -812,6 +812,16 @@ class Campaign:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
+    def _x0(self, trace, prog) -> np.ndarray | None:
+        """The model state at the start of the trial from the mocap pose at u(0) (for
+        `learner.initial_state_correction`), None when the correction is off."""
+        if not self.cfg.learner.initial_state_correction or len(trace.t) == 0:
+            return None
+        from mission.learning import initial_state
+
+        start = [np.interp(prog.t0, trace.t, trace.pos[:, i]) for i in range(3)]
+        return initial_state(self.model, self.grid, np.asarray(start))
+
     async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max) -> TrialResult:
         from learner import metrics
         from mission.grid import resample
@@ -835,7 +845,7 @@ class Campaign:
         note = ""
         t_upd = time.perf_counter()
         try:
-            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y)
+            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=self._x0(trace, prog))
             update_ms = (time.perf_counter() - t_upd) * 1e3
             U_next = np.asarray(U_next, dtype=float)
             series_next = self._checked_series(U_next)

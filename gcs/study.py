@@ -14,11 +14,7 @@ of its own::
     iterations = 25                  # trials after j = 0
     jobs = 2                         # runs flown in parallel (processes)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
-    initial_state_correction = true  # remove the free response of the measured start
     floor_trials = 6                 # fly the final input again: the non-repetitive floor
-    sigma_schedule = "exponential"   # "constant" | "exponential": sigma_j of the Kalman filter
-    sigma_final = 0.001              # m^2: sigma_j -> sigma_final (exponential schedule)
-    sigma_decay = 0.5                # factor per iteration of (sigma_j - sigma_final)
     pretrain_omega = 0.0             # rad/s > 0: learn first at this speed, start from its
     pretrain_iterations = 6          #   time-scaled correction (learn slow, then fly fast)
     transfer = "derivatives"         # "derivatives" | "amplitude" | "time" (learner.corrections)
@@ -59,11 +55,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "iterations": 25,
     "jobs": 2,
     "initial_offset": 0.0,
-    "initial_state_correction": True,
     "floor_trials": 6,
-    "sigma_schedule": "exponential",
-    "sigma_final": 0.001,
-    "sigma_decay": 0.5,
     "pretrain_omega": 0.0,
     "pretrain_iterations": 6,
     "transfer": "derivatives",
@@ -74,7 +66,6 @@ STUDY_DEFAULTS: dict[str, Any] = {
 """`[study]` keys and defaults (seed -1: the config's `sim.seed`)."""
 
 STUDY_CHOICES = {
-    "sigma_schedule": ("constant", "exponential"),
     "transfer": ("derivatives", "amplitude", "time"),
     "model": ("identify", "config"),
 }
@@ -161,10 +152,6 @@ def study_options(values: dict[str, Any]) -> dict[str, Any]:
         raise StudyError(f"study.floor_trials: must be in [0, 10], got {out['floor_trials']}")
     if not 0.0 <= out["initial_offset"] <= 1.0:
         raise StudyError(f"study.initial_offset: must be in [0, 1] m, got {out['initial_offset']}")
-    if out["sigma_final"] < 0:
-        raise StudyError(f"study.sigma_final: must be >= 0, got {out['sigma_final']}")
-    if not 0.0 <= out["sigma_decay"] < 1.0:
-        raise StudyError(f"study.sigma_decay: must be in [0, 1), got {out['sigma_decay']}")
     if not 0.0 <= out["pretrain_omega"] <= 10.0:
         raise StudyError(f"study.pretrain_omega: must be in [0, 10], got {out['pretrain_omega']}")
     return out
@@ -286,18 +273,7 @@ def with_models(runs: list[RunSpec]) -> list[RunSpec]:
     return out
 
 
-def sigma_schedule(sigma: float, options: dict[str, Any], n: int) -> float | tuple[float, ...]:
-    """sigma_j for j = 0..n-1: constant, or ``sigma_final + (sigma - sigma_final) decay^j``
-    (large early while the input changes much, small late so converged learning averages the
-    non-repetitive noise instead of copying it: section 2.4.2 of the reference)."""
-    if options["sigma_schedule"] == "constant":
-        return float(sigma)
-    lo, decay = float(options["sigma_final"]), float(options["sigma_decay"])
-    lo = min(lo, float(sigma))
-    return tuple(lo + (float(sigma) - lo) * decay**j for j in range(max(n, 1)))
-
-
-def _build(cfg: Any, options: dict[str, Any], n_iter: int, model_toml: str | None):
+def _build(cfg: Any, model_toml: str | None):
     """Trajectory, grid, model and learner of a config, as `gcs fly` builds them."""
     from mission.learning import build_learner, build_model
     from mission.plan import build_grid
@@ -307,10 +283,7 @@ def _build(cfg: Any, options: dict[str, Any], n_iter: int, model_toml: str | Non
         csv_text = Path(cfg.trajectory.file).read_text(encoding="utf-8")
     traj, grid = build_grid(cfg, csv_text)
     model = build_model(cfg.model, grid, model_text=model_toml)
-    lcfg = cfg.learner
-    if lcfg.algorithm == "kilc":
-        lcfg = dataclasses.replace(lcfg, sigma=sigma_schedule(lcfg.sigma, options, n_iter + 1))
-    learner = build_learner(lcfg, model, grid)
+    learner = build_learner(cfg.learner, model, grid)
     return traj, grid, model, learner
 
 
@@ -349,9 +322,7 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
     pre_trials: list[Any] = []
     if opts["pretrain_omega"] > 0:
         slow = load_config(config_to_toml(cfg), {"trajectory.omega": float(opts["pretrain_omega"])})
-        straj, sgrid, smodel, slearner = _build(
-            slow, opts, opts["pretrain_iterations"], spec.model_toml
-        )
+        straj, sgrid, smodel, slearner = _build(slow, spec.model_toml)
         pre_trials = run_campaign(
             slow,
             sgrid,
@@ -362,7 +333,6 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
                 floor_trials=0,
                 seed=seed,
                 initial_offset=opts["initial_offset"],
-                initial_state_correction=opts["initial_state_correction"],
             ),
         )
         last = [t for t in pre_trials if t.U_next is not None][-1]
@@ -378,7 +348,7 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
                 e_pos=last.e_pos,
             )
         )
-    traj, grid, model, learner = _build(cfg, opts, opts["iterations"], spec.model_toml)
+    traj, grid, model, learner = _build(cfg, spec.model_toml)
     U0 = None
     if opts["pretrain_omega"] > 0 or lib_path is not None:
         U0 = library.initial_input(
@@ -398,7 +368,6 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
         CampaignOptions(
             iterations=opts["iterations"],
             initial_offset=opts["initial_offset"],
-            initial_state_correction=opts["initial_state_correction"],
             floor_trials=opts["floor_trials"],
             U0=U0,
             seed=seed,

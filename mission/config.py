@@ -249,6 +249,10 @@ class LearnerConfig:
     initial_input: str = _c("desired", "nominal")
     first_equality: bool = _b()
     last_equality: bool = _b()
+    sigma_schedule: str = _c("constant", "exponential")
+    sigma_final: float = _f(0.0, 1e3)
+    sigma_decay: float = _f(0.0, 1.0)
+    initial_state_correction: bool = _b()
     ptype_gain: float = _f(0.0, 2.0, lo_open=True)
     ptype_shift: int = _i(-1, 20)
     ptype_cutoff: float = _f(0.0, 50.0)
@@ -345,7 +349,10 @@ TABLES: dict[str, type] = {
     "session": SessionConfig,
 }
 
-PRESET_KEYS = ("p0", "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "u_abs", "du_dt", "d2u_dt2")
+PRESET_KEYS = (
+    "p0", "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "u_abs", "du_dt", "d2u_dt2",
+    "sigma_schedule", "initial_state_correction",
+)  # fmt: skip
 REFERENCE_PRESET = {
     "sigma": 0.1,
     "eta": 0.01,
@@ -357,13 +364,23 @@ REFERENCE_PRESET = {
     "u_abs": 4.0,
     "du_dt": 25.0,
     "d2u_dt2": 20.0,
+    "sigma_schedule": "constant",
+    "initial_state_correction": False,
 }
-"""Table 3.1 (and 4.3) of the reference; w_u = w_v = 0 as there (the table lists no such term)."""
-PRESETS: dict[str, dict[str, float]] = {
+"""Table 3.1 (and 4.3) of the reference; w_u = w_v = 0 as there (the table lists no such term);
+a constant sigma and no initial-state correction, as the reference flew."""
+PRESETS: dict[str, dict[str, Any]] = {
     "reference": REFERENCE_PRESET,
-    "default": {**REFERENCE_PRESET, "w_du": 0.1},
+    "default": {
+        **REFERENCE_PRESET,
+        "w_du": 0.1,
+        "sigma_schedule": "exponential",
+        "initial_state_correction": True,
+    },
 }
-"""`default`: Table 3.1 except w_du (see the module docstring)."""
+"""`default`: Table 3.1 except w_du (see the module docstring), with the iteration-varying
+sigma_j and the initial-state correction that `gcs study` shows are better (README, "Learning
+beyond the reference")."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -9,6 +9,8 @@ offset never enters a prediction; P-type uses the model only for its default tim
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -129,8 +131,7 @@ def build_learner(
     if lcfg.algorithm == "qilc":
         return QuadraticILC(model, y_desired, weights=weights, **common)
     if lcfg.algorithm == "kilc":
-        sigma = lcfg.sigma if np.ndim(lcfg.sigma) == 0 else tuple(lcfg.sigma)
-        kalman = KalmanParams(p0=lcfg.p0, sigma=sigma, eta=lcfg.eta)
+        kalman = KalmanParams(p0=lcfg.p0, sigma=sigma_schedule(lcfg), eta=lcfg.eta)
         return KalmanILC(model, y_desired, weights=weights, kalman=kalman, **common)
     raise ValueError(f"cfg.algorithm: unknown algorithm {lcfg.algorithm!r}")
 
@@ -158,3 +159,34 @@ def nominal_input(model: LiftedModel, grid: IlcGrid, smoothing: float = 1e-2) ->
         rhs = F.T @ (grid.y_desired[:, i] - free[:, i])
         out[:, i] = linalg.solve(F.T @ F + R, rhs, assume_a="pos")
     return out
+
+
+def sigma_schedule(lcfg: LearnerConfig) -> float | tuple[float, ...] | Callable[[int], float]:
+    """Kalman sigma_j of `lcfg` (m^2): `lcfg.sigma` itself (a constant, or a per-trial sequence)
+    for ``sigma_schedule = "constant"``; for ``"exponential"`` the function
+    ``j -> sigma_final + (sigma - sigma_final) * sigma_decay**j`` (sigma_final capped at sigma).
+
+    The reference suggests a larger sigma early, while U_j and hence D_j change much, and a
+    smaller one late (section 2.4.2) but flew a constant one; `gcs study` measures both."""
+    if np.ndim(lcfg.sigma) != 0:
+        return tuple(float(v) for v in lcfg.sigma)
+    sigma = float(lcfg.sigma)
+    if lcfg.sigma_schedule == "constant":
+        return sigma
+    lo, decay = min(float(lcfg.sigma_final), sigma), float(lcfg.sigma_decay)
+    return functools.partial(_exponential, lo, sigma - lo, decay)
+
+
+def _exponential(lo: float, span: float, decay: float, j: int) -> float:
+    return lo + span * decay**j
+
+
+def initial_state(model: LiftedModel, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
+    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) when a trial
+    starts, relative to the nominal start (at rest at the start point): the equilibrium of the
+    model held at the offset on the learning axes. The gate guarantees the start is at rest
+    (speed below `gate.speed`), so the velocity part is negligible. Passed as ``x0`` to
+    ``update`` it removes the offset's free response from the error (eqs. 2.10-2.14)."""
+    axes = list(grid.axes)
+    offset = np.asarray(measured_start, dtype=float)[axes] - np.asarray(grid.start, float)[axes]
+    return model.equilibrium_state(offset)

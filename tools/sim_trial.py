@@ -25,6 +25,7 @@ from learner import metrics
 from mission.config import Config
 from mission.gate import InitialStateGate
 from mission.grid import IlcGrid, resample
+from mission.learning import initial_state
 from mission.setpoints import Geofence, SetpointError, check_series, stream_series
 from tools.sim import SimConfig, Simulator
 
@@ -215,8 +216,6 @@ class CampaignOptions:
         initial_offset: largest random initial offset from the start point [m] (0: none). Each
             trial's offset is uniform in direction, radius uniform in [0, initial_offset], on
             the learning axes only.
-        initial_state_correction: pass the measured initial state to the update, so the free
-            response of an off-target start is removed before the Kalman update.
         floor_trials: after learning, fly the final input this many more times without
             updating (2: the non-repetitive floor of "flying the same input twice").
         U0: initial input (N, ny) [m] instead of the learner's `initial_input()` (e.g. a
@@ -226,7 +225,6 @@ class CampaignOptions:
 
     iterations: int = 25
     initial_offset: float = 0.0
-    initial_state_correction: bool = True
     floor_trials: int = 2
     U0: np.ndarray | None = field(default=None, repr=False)
     seed: int | None = None
@@ -249,18 +247,6 @@ class TrialOutcome:
     learner_state: dict[str, np.ndarray]
     U_next: np.ndarray | None
     floor: bool = False
-
-
-def initial_state(model: Any, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
-    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) when the
-    trial starts, relative to the nominal start (at rest at the start point): the equilibrium of
-    the model held at the offset on the learning axes. The start of a trial is at rest by the
-    gate (speed below `gate.speed`), so the velocity part is negligible."""
-    offset = (
-        np.asarray(measured_start, dtype=float)[list(grid.axes)]
-        - np.asarray(grid.start, dtype=float)[list(grid.axes)]
-    )
-    return model.equilibrium_state(offset)
 
 
 def run_campaign(
@@ -297,7 +283,7 @@ def run_campaign(
         U_next: np.ndarray | None = None
         ms = 0.0
         if learning and flight.Y is not None:
-            if options.initial_state_correction:
+            if cfg.learner.initial_state_correction:
                 x0 = initial_state(model, grid, flight.start_pos)
             t0 = time.perf_counter()
             U_next = learner.update(U, flight.Y, x0=x0)

@@ -5,9 +5,11 @@ import itertools
 import numpy as np
 import pytest
 
-from gcs.study import STUDY_DEFAULTS, StudyError, sigma_schedule, study_options
+from gcs.study import STUDY_DEFAULTS, StudyError, study_options
 from learner import KalmanILC, KalmanParams, LiftedModel, Weights
 from learner.metrics import position_error
+from mission.config import ConfigError, load_config
+from mission.learning import sigma_schedule
 
 
 def _campaign(sigma, n_iter=20, seed=0):
@@ -32,22 +34,24 @@ def _campaign(sigma, n_iter=20, seed=0):
 
 
 def test_schedule_learns_as_fast_and_converges_lower():
-    opts = study_options({})
-    sched = sigma_schedule(0.1, opts, 25)
-    assert sched[0] == pytest.approx(0.1) and sched[-1] == pytest.approx(opts["sigma_final"], 1e-3)
+    lcfg = load_config().learner  # the shipped default: the exponential schedule
+    f = sigma_schedule(lcfg)
+    sched = [f(j) for j in range(25)]
+    assert sched[0] == pytest.approx(0.1) and sched[-1] == pytest.approx(lcfg.sigma_final, 1e-3)
     assert all(a >= b for a, b in itertools.pairwise(sched))
     const = np.mean([_campaign(0.1, seed=s) for s in range(3)], axis=0)
-    varying = np.mean([_campaign(sched, seed=s) for s in range(3)], axis=0)
+    varying = np.mean([_campaign(f, seed=s) for s in range(3)], axis=0)
     assert varying[2] < 1.2 * const[2]  # early learning as fast
     assert varying[-8:].mean() < 0.85 * const[-8:].mean()  # converged noise level lower
 
 
 def test_constant_schedule_and_option_checks():
-    assert sigma_schedule(0.1, study_options({"sigma_schedule": "constant"}), 5) == 0.1
-    with pytest.raises(StudyError, match=r"study\.sigma_decay"):
-        study_options({"sigma_decay": 1.5})
+    assert sigma_schedule(load_config(None, {"learner.sigma_schedule": "constant"}).learner) == 0.1
+    assert sigma_schedule(load_config(None, {"learner.preset": "reference"}).learner) == 0.1
+    with pytest.raises(ConfigError, match=r"learner\.sigma_decay"):
+        load_config(None, {"learner.sigma_decay": 1.5})
+    with pytest.raises(ConfigError, match=r"learner\.sigma_schedule"):
+        load_config(None, {"learner.sigma_schedule": "linear"})
     with pytest.raises(StudyError, match=r"study\.bogus"):
         study_options({"bogus": 1})
-    with pytest.raises(StudyError, match=r"study\.sigma_schedule"):
-        study_options({"sigma_schedule": "linear"})
     assert set(STUDY_DEFAULTS) >= {"iterations", "initial_offset", "pretrain_omega"}

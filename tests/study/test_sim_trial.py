@@ -38,19 +38,13 @@ def test_initial_state_correction_keeps_random_offsets_from_corrupting_learning(
     the start point afterwards) is better than without it."""
     final = {}
     for corr in (True, False):
-        cfg, _, grid, model, ilc = case()
+        cfg, _, grid, model, ilc = case(**{"learner.initial_state_correction": corr})
         trials = run_campaign(
             cfg,
             grid,
             model,
             ilc,
-            CampaignOptions(
-                iterations=4,
-                initial_offset=0.2,
-                initial_state_correction=corr,
-                floor_trials=1,
-                seed=3,
-            ),
+            CampaignOptions(iterations=4, initial_offset=0.2, floor_trials=1, seed=3),
         )
         assert any(np.linalg.norm(t.offset) > 0.05 for t in trials[:-1])
         assert np.linalg.norm(trials[-1].offset) == 0.0  # the floor trial starts on target
