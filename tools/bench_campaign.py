@@ -14,6 +14,11 @@ figure-eight only):
 
     shipped defaults   0.726 / 4.7-5.3 / 0.7-3.0     | 0.910 / 4.6-5.2 / 0.4-1.3
     reference preset   0.726 / 38.0-38.4 / 18.6-20.1 | 0.909 / 38.5-38.9 / 19.4-21.8
+
+On a busy computer the mock falls behind the wall clock now and then ("physics ... behind the
+wall clock: skipping" in its log): a trial flown through such a stall carries a one-off error
+(e_pos_0 above ~0.73 m gives it away) that the learner partly learns, e.g. 10-15 % at j = 1 in
+a run at load average ~6 on 2 CPUs. Pass `--logs DIR` and check the logs before quoting figures.
 """
 
 from __future__ import annotations
