@@ -8,8 +8,8 @@ the MAVLink path and timestamps every SET_POSITION_TARGET_LOCAL_NED as it arrive
 1/stream_rate| over the trial's stream.
 
 - headless: the campaign on the main thread's event loop, as `gcs fly` runs it;
-- console: the campaign on its engine thread (as `gcs tui` runs it) and the console
-  (`gcs.tui.app.ConsoleApp`, 120 x 40, Textual's headless driver) on the main thread. While
+- console: the campaign in its engine process (as `gcs tui` runs it: `gcs.tui.link.EngineLink`)
+  and the console (`gcs.tui.app.ConsoleApp`, 120 x 40, Textual's headless driver) here. While
   the trial streams, keys arrive every 150 ms (t and n, both refused then: the status line
   says why); key-to-screen latency is the time from the key event to the first screen update
   (serialised to the escape sequences a terminal would receive) that carries the answer.
@@ -67,60 +67,70 @@ def jitter(t: np.ndarray, period: float) -> dict[str, float]:
 
 # ----------------------------------------------------------------------------- one flight
 @contextlib.asynccontextmanager
-async def relayed_campaign(overrides: dict, n_trials: int, record: dict):
-    """A Campaign against a fresh mockpx4 with the relay in the MAVLink path; on exit the
-    relay's setpoint arrival times are in `record["recv"]`."""
-    from gcs.campaign import Campaign
+async def relayed_world(overrides: dict, record: dict):
+    """A fresh mockpx4 with the relay in its MAVLink path (both processes of their own);
+    yields the overrides that point a GCS at them. On exit the relay's setpoint arrival times
+    are in `record["recv"]`."""
     from gcs.simproc import SimProcess, free_udp_port
     from mission.config import config_to_dict, load_config
 
     cfg0 = load_config(None, overrides)
+    record["period"] = 1.0 / cfg0.trajectory.stream_rate
     async with SimProcess(config_to_dict(cfg0)["sim"]) as ep:
         mock_port = int(ep.mavlink_url.rsplit(":", 1)[1])
         gcs_port = free_udp_port()
         relay = RelayProcess(mock_port, gcs_port)
         relay.start()
-        cfg = load_config(
-            None,
-            {
+        try:
+            yield {
                 **overrides,
                 "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
                 "mocap.endpoints": [ep.zenoh_endpoint],
                 "mocap.key": ep.mocap_key,
-            },
-        )
-        c = Campaign(cfg, n_trials=n_trials)
-        window: list[float] = []
-
-        def on_event(ev) -> None:
-            if ev.kind == "trial_start" or (
-                ev.kind == "phase" and ev.data.get("phase") == "return"
-            ):
-                window.append(ev.t)
-
-        c.events.add_listener(on_event)
-        record["window"] = window
-        record["period"] = 1.0 / cfg.trajectory.stream_rate
-        try:
-            yield c
+            }
         finally:
-            with contextlib.suppress(Exception):
-                await c.shutdown()
             record["recv"] = relay.stop()
 
 
+@contextlib.asynccontextmanager
+async def bench_campaign(overrides: dict, n_trials: int):
+    """The campaign both modes fly (no session on disk); shut down on exit. Module level and
+    picklable (with `functools.partial`) for the console's engine process."""
+    from gcs.campaign import Campaign
+    from mission.config import load_config
+
+    c = Campaign(load_config(None, overrides), n_trials=n_trials)
+    try:
+        yield c
+    finally:
+        with contextlib.suppress(Exception):
+            await c.shutdown()
+
+
+def stream_window(history) -> tuple[float, float]:
+    """(start, end) monotonic s of the trial's stream: trial_start to the return phase."""
+    marks = [
+        ev.t
+        for ev in history
+        if ev.kind == "trial_start" or (ev.kind == "phase" and ev.data.get("phase") == "return")
+    ]
+    return marks[0], marks[-1]
+
+
 def trial_stream(record: dict) -> np.ndarray:
-    t0, t1 = record["window"][0], record["window"][-1]
+    t0, t1 = record["window"]
     recv = record["recv"]
     return recv[(recv >= t0) & (recv <= t1)]
 
 
 async def headless_run(overrides: dict) -> dict:
+    """The campaign on this process's event loop, as `gcs fly` runs it."""
     record: dict = {}
-    async with relayed_campaign(overrides, 1, record) as c:
+    async with relayed_world(overrides, record) as o, bench_campaign(o, 1) as c:
         await c.connect()
         await c.takeoff()
         result = await c.run_trial()
+        record["window"] = stream_window(c.events.history)
     record["status"] = result.status
     return record
 
@@ -167,47 +177,54 @@ def send_key(app, key: str) -> None:
 
 
 async def console_run(overrides: dict, size=(120, 40), keys: bool = True) -> dict:
+    """The campaign in its engine process (as `gcs tui` runs it), the console here."""
+    from functools import partial
+
     from gcs.tui.app import ConsoleApp
     from gcs.tui.link import EngineLink
 
     record: dict = {}
     latencies: list[float] = []
-    link = EngineLink(opener=lambda: relayed_campaign(overrides, 1, record))
-    await asyncio.to_thread(link.start)
-    try:
-        c = link.campaign
-        app = ConsoleApp(link)
-        async with app.run_test(size=size) as pilot:
-            watch = _ScreenWatch(app)
-            while app.view is None or app.view.state.phase != "ready":
-                await pilot.pause(0.05)
-            await pilot.press("t")
-            while app.view.state.phase != "hover":
-                await pilot.pause(0.05)
-            await pilot.press("n")
-            while app.view.state.phase != "trial":
-                await pilot.pause(0.01)
-            presses = [("t", "t take off: already flying"), ("n", "n next trial: busy: trial")]
-            i = 0
-            while app.view.state.phase == "trial" and not keys:
-                await pilot.pause(0.05)
-            while app.view.state.phase == "trial":
-                key, marker = presses[i % 2]
-                i += 1
-                watch.arm(marker)
-                send_key(app, key)
-                deadline = time.perf_counter() + 1.0
-                while watch.seen_at is None and time.perf_counter() < deadline:
-                    await asyncio.sleep(0.001)
-                if watch.seen_at is not None:
-                    latencies.append(watch.seen_at - watch.armed_at)
-                await pilot.pause(0.15)
-            while len(app.view.state.results) < 1:
-                await pilot.pause(0.05)
-            record["status"] = app.view.state.results[0].status
-            record["pump_late"] = await link.call(lambda: c.pump_late_ticks)
-    finally:
-        await asyncio.to_thread(link.stop)
+    async with relayed_world(overrides, record) as gcs_overrides:
+        link = EngineLink(opener=partial(bench_campaign, gcs_overrides, 1))
+        await asyncio.to_thread(link.start)
+        try:
+            app = ConsoleApp(link)
+            async with app.run_test(size=size) as pilot:
+                watch = _ScreenWatch(app)
+                while app.view is None or app.view.state.phase != "ready":
+                    await pilot.pause(0.05)
+                await pilot.press("t")
+                while app.view.state.phase != "hover":
+                    await pilot.pause(0.05)
+                await pilot.press("n")
+                while app.view.state.phase != "trial":
+                    await pilot.pause(0.01)
+                presses = [
+                    ("t", "t take off: already flying"),
+                    ("n", "n next trial: busy: trial"),
+                ]
+                i = 0
+                while app.view.state.phase == "trial" and not keys:
+                    await pilot.pause(0.05)
+                while app.view.state.phase == "trial":
+                    key, marker = presses[i % 2]
+                    i += 1
+                    watch.arm(marker)
+                    send_key(app, key)
+                    deadline = time.perf_counter() + 1.0
+                    while watch.seen_at is None and time.perf_counter() < deadline:
+                        await asyncio.sleep(0.001)
+                    if watch.seen_at is not None:
+                        latencies.append(watch.seen_at - watch.armed_at)
+                    await pilot.pause(0.15)
+                while len(app.view.state.results) < 1:
+                    await pilot.pause(0.05)
+                record["status"] = app.view.state.results[0].status
+                record["pump_late"] = await link.get("pump_late_ticks")
+        finally:
+            await asyncio.to_thread(link.stop)
+        record["window"] = stream_window(link.campaign.events.history)
     record["latency"] = np.asarray(latencies)
     return record
 

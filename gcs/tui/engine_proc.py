@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import importlib
 import inspect
 import logging
@@ -207,6 +208,8 @@ class _Engine:
                 opened = opener()
             async with opened as c:
                 self.campaign = c
+                gc.collect()
+                gc.freeze()  # see _run: full collections never scan the libraries' heap
                 c.events.add_listener(self._forward_event)
                 self._cfg_sent = c.cfg
                 session = c.session.path if c.session is not None else None
@@ -289,6 +292,10 @@ class _Engine:
                 self.put(("reply", rid, False, pack_error(exc)))
 
     async def _run(self, rid: int | None, fn, args) -> None:
+        """Run command `fn(*args)` and reply. The heap alive once the campaign is open and
+        once it has connected (libraries, MAVSDK, Zenoh) is frozen (`gc.freeze`): the
+        snapshots this process answers make garbage, and a full collection that scanned that
+        heap would hold the interpreter for tens of milliseconds while the setpoints stream."""
         try:
             out = fn(*args)
             if inspect.isawaitable(out):
@@ -301,6 +308,8 @@ class _Engine:
                 logging.getLogger(__name__).warning("%s failed: %s", fn.__name__, exc)
             return
         self._send_cfg()
+        if fn.__name__ == "connect":
+            gc.freeze()
         if rid is not None:
             self.put(("reply", rid, True, out))
 

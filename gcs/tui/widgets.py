@@ -134,7 +134,10 @@ class _Panel(Static):
         self.border_title = self.TITLE
 
     def watch_view(self, view: ConsoleView | None) -> None:
-        self.update(Text("-", style="dim") if view is None else self.describe(view), layout=False)
+        text = Text("-", style="dim") if view is None else self.describe(view)
+        if text != getattr(self, "_shown_text", None):  # repaint only what changed
+            self._shown_text = text
+            self.update(text, layout=False)
 
     def describe(self, view: ConsoleView) -> Text:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -397,7 +400,7 @@ class TrialTable(DataTable):
 
     def show(self, results: Sequence[TrialResult]) -> None:
         results = tuple(results)
-        if results == self._shown:
+        if tuple(map(repr, results)) == tuple(map(repr, self._shown)):  # NaN-safe, by value
             return
         self.clear()
         for r in results:
