@@ -47,25 +47,19 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
         help="override one key, e.g. learner.sigma=0.2",
     )
     for name in EXTRA_COMMANDS if extras else ():
-        add = _extra(name, "add_{}_parser")
-        if add is not None:
-            add(sub)
+        _extra(name, "add_{}_parser")(sub)
     return parser
 
 
 EXTRA_COMMANDS = ("tui", "identify", "report", "study")
 """Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
-`run_<name>(args) -> int`; a module that is not installed is simply not offered."""
+`run_<name>(args) -> int`."""
 
 
 def _extra(name: str, pattern: str):
     import importlib
 
-    try:
-        module = importlib.import_module(f"gcs.{name}")
-    except ImportError:
-        return None
-    return getattr(module, pattern.format(name), None)
+    return getattr(importlib.import_module(f"gcs.{name}"), pattern.format(name))
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
@@ -213,9 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             return asyncio.run(fly(args))
         if args.command == "config":
             return config_show(args)
-        run = _extra(args.command, "run_{}")
-        if run is not None:
-            return int(run(args) or 0)
+        if args.command in EXTRA_COMMANDS:
+            return int(_extra(args.command, "run_{}")(args) or 0)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
         return 2
