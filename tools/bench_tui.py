@@ -1,15 +1,16 @@
 """Console benchmark: key-to-screen latency while a trial streams, and the offboard stream's
-jitter with the console running against the headless engine (`gcs fly`'s way), same process.
+jitter with the console running against the headless engine (`gcs fly`'s way).
 
-Each run flies one trial of the embedded simulator (mockpx4 on free loopback ports, real UDP
-MAVLink and Zenoh). A transparent UDP relay in a separate process sits on the mock's side of
-the MAVLink path and timestamps every SET_POSITION_TARGET_LOCAL_NED as it arrives
-(`tools.bench_stream.relay_main`, i.e. when the mock would receive it); jitter = |interval -
-1/stream_rate| over the trial's stream.
+Each flight runs in a fresh interpreter (modes interleaved) and flies one trial of the
+embedded simulator (mockpx4 on free loopback ports, real UDP MAVLink and Zenoh). A transparent
+UDP relay in a separate process sits on the mock's side of the MAVLink path and timestamps
+every SET_POSITION_TARGET_LOCAL_NED as it arrives (`tools.bench_stream.relay_main`, i.e. when
+the mock would receive it); jitter = |interval - 1/stream_rate| over the trial's stream.
 
 - headless: the campaign on the main thread's event loop, as `gcs fly` runs it;
-- console: the campaign in its engine process (as `gcs tui` runs it: `gcs.tui.link.EngineLink`)
-  and the console (`gcs.tui.app.ConsoleApp`, 120 x 40, Textual's headless driver) here. While
+- console: the campaign in its engine process (as `gcs tui` runs it: `gcs.tui.link.EngineLink`,
+  the console's process then at a lower priority) and the console (`gcs.tui.app.ConsoleApp`,
+  120 x 40, Textual's headless driver) in the flight's process. While
   the trial streams, keys arrive every 150 ms (t and n, both refused then: the status line
   says why); key-to-screen latency is the time from the key event to the first screen update
   (serialised to the escape sequences a terminal would receive) that carries the answer.
@@ -26,6 +27,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -181,13 +185,14 @@ async def console_run(overrides: dict, size=(120, 40), keys: bool = True) -> dic
     from functools import partial
 
     from gcs.tui.app import ConsoleApp
-    from gcs.tui.link import EngineLink
+    from gcs.tui.link import EngineLink, lower_console_priority
 
     record: dict = {}
     latencies: list[float] = []
     async with relayed_world(overrides, record) as gcs_overrides:
         link = EngineLink(opener=partial(bench_campaign, gcs_overrides, 1))
         await asyncio.to_thread(link.start)
+        lower_console_priority()  # as `gcs tui` does
         try:
             app = ConsoleApp(link)
             async with app.run_test(size=size) as pilot:
@@ -271,6 +276,34 @@ async def screenshot(path: str, overrides: dict, trials: int = 3) -> None:
 
 
 # ----------------------------------------------------------------------------- main
+MODES = ("headless (gcs fly)", "console, watching", "console, keys 6/s")
+
+
+async def fly_one(mode: str, overrides: dict) -> dict:
+    """One flight in `mode`: its jitter statistics, status and key-to-screen latencies [s]."""
+    if mode == MODES[0]:
+        r = await headless_run(overrides)
+    else:
+        r = await console_run(overrides, keys=mode == MODES[2])
+    return {
+        "jitter": jitter(trial_stream(r), r["period"]),
+        "period": r["period"],
+        "status": r["status"],
+        "latency": [float(x) for x in r.get("latency", ())],
+    }
+
+
+def fly_in_child(mode: str, sets: list[str]) -> dict:
+    """`fly_one` in a fresh interpreter (the console lowers its own priority for good)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--one", mode]
+    for item in sets:
+        cmd += ["--set", item]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
+    if out.returncode != 0:
+        raise RuntimeError(f"{mode}: flight failed\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     from gcs.runner import parse_overrides
 
@@ -278,38 +311,40 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=1, help="flights per mode (default 1)")
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--screenshot", metavar="SVG", help="save a finished 3-trial campaign")
+    p.add_argument("--one", choices=MODES, help=argparse.SUPPRESS)  # one flight, JSON out
     args = p.parse_args()
     overrides = parse_overrides(args.overrides)
     if args.screenshot:
         asyncio.run(screenshot(args.screenshot, overrides))
         return
-    runs: dict[str, list[dict]] = {
-        "headless (gcs fly)": [],
-        "console, watching": [],
-        "console, keys 6/s": [],
-    }
+    if args.one:
+        print(json.dumps(asyncio.run(fly_one(args.one, overrides))))
+        return
+    load0 = os.getloadavg()[0]
+    runs: dict[str, list[dict]] = {name: [] for name in MODES}
     for _ in range(args.repeats):  # interleaved, so the machine's load hits all alike
-        runs["headless (gcs fly)"].append(asyncio.run(headless_run(overrides)))
-        runs["console, watching"].append(asyncio.run(console_run(overrides, keys=False)))
-        runs["console, keys 6/s"].append(asyncio.run(console_run(overrides, keys=True)))
-    period = runs["headless (gcs fly)"][0]["period"]
-    print(f"stream rate {1 / period:g} Hz, {args.repeats} trial(s) per mode, medians over trials")
+        for name in MODES:
+            runs[name].append(fly_in_child(name, args.overrides))
+    period = runs[MODES[0]][0]["period"]
+    print(
+        f"stream rate {1 / period:g} Hz, {args.repeats} trial(s) per mode (each in a fresh "
+        f"process), medians over trials; load average {load0:.2f} -> {os.getloadavg()[0]:.2f}"
+    )
     print(f"{'offboard jitter (mock side)':<30}{'n':>6}{'p50 [ms]':>10}{'p99 [ms]':>10}"
           f"{'max [ms]':>10}  status")  # fmt: skip
     stats = {}
     for name, rs in runs.items():
-        js = [jitter(trial_stream(r), period) for r in rs]
-        s = {k: float(np.median([j[k] for j in js])) for k in ("n", "p50", "p99", "max")}
-        stats[name] = s
+        js = [r["jitter"] for r in rs]
+        st = {k: float(np.median([j[k] for j in js])) for k in ("n", "p50", "p99", "max")}
+        stats[name] = st
         status = ", ".join(r["status"] for r in rs)
-        print(f"{name:<30}{s['n']:>6.0f}{s['p50']:>10.2f}{s['p99']:>10.2f}{s['max']:>10.2f}"
+        print(f"{name:<30}{st['n']:>6.0f}{st['p50']:>10.2f}{st['p99']:>10.2f}{st['max']:>10.2f}"
               f"  {status}")  # fmt: skip
-    h = stats["headless (gcs fly)"]["p99"]
-    for name in ("console, watching", "console, keys 6/s"):
+    h = stats[MODES[0]]["p99"]
+    for name in MODES[1:]:
         c = stats[name]["p99"]
         print(f"p99 jitter ratio {name} / headless: {c / h if h > 0 else float('nan'):.2f}")
-    cons = runs["console, keys 6/s"]
-    lat = np.concatenate([r["latency"] for r in cons]) * 1e3
+    lat = np.asarray([x for r in runs[MODES[2]] for x in r["latency"]]) * 1e3
     if lat.size:
         print(
             f"key-to-screen while streaming: n={lat.size} median {np.median(lat):.1f} ms  "

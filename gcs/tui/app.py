@@ -32,7 +32,7 @@ from textual.reactive import reactive
 from textual.widgets import Footer, Header
 
 from gcs.events import Event
-from gcs.tui.link import EngineGone, EngineLink, RemoteCommand
+from gcs.tui.link import EngineGone, EngineLink, RemoteCommand, lower_console_priority
 from gcs.tui.screens import EDITABLE_LEARNER_KEYS, ConfirmScreen, EditLearnerScreen
 from gcs.tui.widgets import (
     COMMANDS,
@@ -403,6 +403,7 @@ def run_console(options) -> int:
     with _no_terminal_logging():
         link = EngineLink(options)
         campaign = link.start()
+        lower_console_priority()  # the drawing yields the CPU to the engine
         app = ConsoleApp(link)
 
         def terminate(signum, frame) -> None:  # SIGTERM: stop the trial; shutdown lands

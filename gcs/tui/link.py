@@ -22,6 +22,7 @@ import contextvars
 import itertools
 import logging
 import multiprocessing as mp
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -33,7 +34,18 @@ from gcs.events import Event
 from gcs.state import CampaignState
 from gcs.tui.engine_proc import COMMANDS, EngineGone, engine_main, unpack_error
 
-__all__ = ["EngineGone", "EngineLink", "EngineProxy", "RemoteCommand", "SessionRef"]
+__all__ = [
+    "CONSOLE_NICE",
+    "EngineGone",
+    "EngineLink",
+    "EngineProxy",
+    "RemoteCommand",
+    "SessionRef",
+    "lower_console_priority",
+]
+
+CONSOLE_NICE = 10
+"""How much lower than the engine the console process runs (a nice increment)."""
 
 log = logging.getLogger(__name__)
 
@@ -303,3 +315,27 @@ class EngineLink:
         loop = asyncio.get_running_loop()
         with self._lock:
             self._listeners = [x for x in self._listeners if x[1] is not loop]
+
+
+def lower_console_priority(increment: int = CONSOLE_NICE) -> None:
+    """Let the engine have the CPU first: raise the nice value of every thread of this process
+    by `increment` (on Linux nice is per thread; threads started later inherit it).
+
+    Two CPUs shared with other work leave the engine waiting for a CPU whenever the console
+    draws; at a lower priority the console yields to the engine's 50 Hz wake-ups instead (the
+    console still gets whatever the engine does not use). An unprivileged process cannot undo
+    this: call it only in a process that exists for the console, after `EngineLink.start()`
+    (the engine process, and the simulator it starts, keep their priority)."""
+    if increment <= 0:
+        return
+    tasks = "/proc/self/task"
+    if not os.path.isdir(tasks):
+        with contextlib.suppress(OSError):
+            os.nice(increment)
+        return
+    for tid in os.listdir(tasks):
+        with contextlib.suppress(OSError, ValueError):
+            tid_i = int(tid)
+            os.setpriority(
+                os.PRIO_PROCESS, tid_i, os.getpriority(os.PRIO_PROCESS, tid_i) + increment
+            )
