@@ -1,5 +1,5 @@
 """The console against a real `mockpx4` process: real UDP MAVLink through MAVSDK 4 and real
-Zenoh mocap on loopback; keys pressed through Textual's Pilot. Slow: about 30-45 s each."""
+Zenoh mocap on loopback; keys pressed through Textual's Pilot. Slow: about 10-30 s each."""
 
 from __future__ import annotations
 
@@ -25,20 +25,21 @@ from gcs.tui.widgets import (
 pytestmark = pytest.mark.integration
 
 
-def options(tmp_path, trials: int) -> FlyOptions:
+def options(tmp_path, trials: int, resume: str | None = None) -> FlyOptions:
     return FlyOptions(
         sim=True,
         trials=trials,
         out=str(tmp_path / "sessions"),
+        resume=resume,
         overrides=dict(SHORT),
         sim_log=str(tmp_path / "mockpx4.log"),
     )
 
 
 @contextlib.asynccontextmanager
-async def console(tmp_path, trials: int):
+async def console(tmp_path, trials: int, resume: str | None = None):
     """The campaign in its engine process (as `gcs tui` runs it) and the console on it."""
-    link = EngineLink(options(tmp_path, trials))
+    link = EngineLink(options(tmp_path, trials, resume))
     await asyncio.to_thread(link.start)
     try:
         yield ConsoleApp(link)
@@ -64,8 +65,8 @@ async def take_off(app, pilot) -> None:
     await wait_until(pilot, lambda: "ARMED" in shown(app.query_one(LinkPanel)), 2, "ARMED shown")
 
 
-@pytest.mark.timeout(150)
-async def test_take_off_fly_a_trial_and_land_from_the_keyboard(tmp_path):
+@pytest.mark.timeout(200)
+async def test_take_off_fly_a_trial_and_land_from_the_keyboard_then_resume(tmp_path):
     async with console(tmp_path, 2) as app, app.run_test(size=(120, 40)) as pilot:
         await connected(app, pilot)
         # on the ground: land makes no sense, the footer greys it and the status says why
@@ -114,6 +115,26 @@ async def test_take_off_fly_a_trial_and_land_from_the_keyboard(tmp_path):
         assert "disarmed" in shown(app.query_one(LinkPanel))
         assert app.check_action("land", ()) is None
         assert app.check_action("trial", ()) is True  # one trial left: it takes off first
+        session_dir = state(app).session_dir
+    assert session_dir is not None
+
+    # `gcs tui --resume`: the console shows the recorded trial and goes on with the next one
+    async with (
+        console(tmp_path, 2, resume=session_dir) as app,
+        app.run_test(size=(120, 40)) as pilot,
+    ):
+        await connected(app, pilot)
+        st = state(app)
+        assert st.session_dir == session_dir
+        assert (st.completed, st.j, st.n_trials) == (1, 1, 2)
+        assert [r.j for r in st.results] == [0] and st.results[0].e_pos == r0.e_pos
+        await wait_until(pilot, lambda: app.query_one(TrialTable).row_count == 1, 2, "the row")
+        row = [str(x) for x in app.query_one(TrialTable).get_row_at(0)]
+        assert row[0] == "0" and row[1] == f"{r0.e_pos:.4f}"
+        mission = shown(app.query_one(MissionPanel))
+        assert "2 of 2 (j=1)" in mission and "done     1 of 2" in mission, mission
+        assert any("resuming" in e.message for e in app.campaign.events.history)
+        assert app.check_action("trial", ()) is True
 
 
 @pytest.mark.timeout(150)
@@ -152,3 +173,69 @@ async def test_kill_asks_and_quitting_while_armed_lands_first(tmp_path):
         phases = [e.data["phase"] for e in c.events.history if e.kind == "phase"]
         assert phases[-2:] == ["land", "landed"], phases
         assert app.return_code == 0
+
+
+_CRASHING_CONSOLE = """
+import asyncio, json, os, signal, sys
+from gcs.runner import FlyOptions
+from gcs.tui.link import EngineLink
+
+async def main():
+    link = EngineLink(FlyOptions(**json.loads(sys.argv[1])))
+    c = await asyncio.to_thread(link.start)
+    await link.call(c.connect)
+    await link.call(c.takeoff)
+    st, _ = await link.snapshot(False)
+    print(json.dumps({"session": st.session_dir, "armed": st.vehicle.armed,
+                      "engine": link.process.pid}), flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)  # the console dies without a word
+
+asyncio.run(main())
+"""
+
+
+@pytest.mark.timeout(150)
+def test_a_dead_console_leaves_the_engine_landing_the_vehicle(tmp_path):
+    """SIGKILL the console process while the vehicle hovers: the engine process sees its
+    command pipe close, lands, disarms, closes the session and ends."""
+    import json
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    opts = options(tmp_path, 2)
+    spec = {k: getattr(opts, k) for k in ("sim", "trials", "out", "overrides", "sim_log")}
+    out = subprocess.run(
+        [sys.executable, "-c", _CRASHING_CONSOLE, json.dumps(spec)],
+        capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[2],
+    )  # fmt: skip
+    assert out.returncode == -9, out.stderr[-2000:]
+    info = json.loads(out.stdout.strip().splitlines()[-1])
+    assert info["armed"], info
+    events = Path(info["session"]) / "events.jsonl"
+
+    def phases() -> list[str]:
+        lines = events.read_text().splitlines() if events.exists() else []
+        rows = [json.loads(x) for x in lines if x.strip()]
+        return [e["data"]["phase"] for e in rows if e["kind"] == "phase"], rows
+
+    deadline = time.monotonic() + 90
+    while "done" not in phases()[0]:
+        assert time.monotonic() < deadline, phases()[0]
+        time.sleep(0.5)
+    seen, rows = phases()
+    assert seen[-3:] == ["land", "landed", "done"], seen
+    assert any("console has gone" in e["message"] for e in rows)
+
+    def running(pid: int) -> bool:  # an orphan that has ended may linger as a zombie
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            return False
+        return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+    deadline = time.monotonic() + 20  # and the engine process ends
+    while running(info["engine"]):
+        assert time.monotonic() < deadline, "the engine process is still running"
+        time.sleep(0.2)
