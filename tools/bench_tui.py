@@ -20,6 +20,11 @@ the mock would receive it); jitter = |interval - 1/stream_rate| over the trial's
 
 Targets: key-to-screen well under 100 ms; p99 jitter with the console within the headless p99
 (ratio about 1) and <= 5 ms.
+
+Measured (`--repeats 2`, 2 CPUs shared with other work, load average ~1.5): p99 headless
+2.75 ms, console watching 2.36 ms, console with keys 3.83 ms (max 5.4 ms against the headless
+run's 32 ms outlier); key-to-screen median 25 ms, p90 35 ms, max 48 ms. With the engine on a
+thread of the console's process (before) at load ~3: p99 6.75 / 15.5 / 11.3 ms.
 """
 
 from __future__ import annotations
