@@ -149,6 +149,7 @@ class SimProcess:
             "--zenoh-listen", endpoint,
             "--mocap-key", self.mocap_key,
             "--config", str(cfg_path),
+            "--exit-with-parent",  # a GCS killed outright takes its simulator with it
         ]  # fmt: skip
         if "seed" in self.sim:
             args += ["--seed", str(int(self.sim["seed"]))]

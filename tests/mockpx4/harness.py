@@ -102,6 +102,7 @@ def start_mock(
         key,
         "--seed",
         str(seed),
+        "--exit-with-parent",
         *extra,
     ]
     if config:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
+import threading
 
 from .config import load_config
 from .faults import FaultError, parse_fault
@@ -58,8 +60,26 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run under SCHED_FIFO priority 10 when permitted (falls back to normal priority)",
     )
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one ends (for an embedded simulator)",
+    )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
+
+
+def _watch_parent(stop: threading.Event, period_s: float = 0.5) -> None:
+    """Set `stop` once this process is orphaned (its parent ended, even by SIGKILL)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(period_s):
+            if os.getppid() != parent:
+                logging.getLogger("mockpx4").info("parent process %d ended: stopping", parent)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if args.exit_with_parent:
+        _watch_parent(vehicle.stop)
     print(ready, flush=True)
     try:
         vehicle.run()
