@@ -30,26 +30,38 @@ Sweep keys are dotted config keys (`learner.sigma`, `trajectory.omega`, `study.i
 ...), short names (`w_du`, `sigma`, `eta`, `p0`, `f_ilc`, `algorithm`, `omega`/`speed`) or
 `sigma_eta` (sets sigma = value * eta). Output: DIR is the session of a single run; with a sweep
 every run is a session DIR/<run>/ and DIR holds `comparison.md` / `comparison.csv` (with a
-Table 3.3 per run) and `learning_curves.png/.svg`, `error_curves.png/.svg` (like Figs 3.23/3.24).
+Table 3.3 per run) and `learning_curves.png/.svg`, `error_curves.png/.svg` (like Figs 3.23/3.24)
+(`gcs.study_output`).
+
+Where runs fly (`gcs.executors`, `gcs.sweep`): `--executor local` (this process, or a pool of
+`--jobs` processes) or `--executor dask --scheduler ADDRESS` (a dask.distributed cluster, one
+task per run; the optional extra ``kilc-gcs[cluster]``). Either way a run is a `RunSpec` of
+plain data carrying its seed and every file it needs, flown by `fly_run` without touching a
+file, and its `RunResult` comes back to this process, which writes the session: workers need
+no shared filesystem, and both executors give the same numbers. A run that fails is reported
+with its configuration and traceback while the others go on; `--resume DIR` skips the runs
+whose sessions are complete.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import itertools
 import json
 import math
+import os
 import sys
 import time
 import tomllib
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tomli_w
+
+from gcs.executors import CLUSTER_EXTRA
 
 STUDY_DEFAULTS: dict[str, Any] = {
     "iterations": 25,
@@ -64,6 +76,9 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "seed": -1,
 }
 """`[study]` keys and defaults (seed -1: the config's `sim.seed`)."""
+
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+"""Environment variable naming the Dask scheduler when `--scheduler` is not given."""
 
 STUDY_CHOICES = {
     "transfer": ("derivatives", "amplitude", "time"),
@@ -168,15 +183,33 @@ def _merge(base: dict[str, dict[str, Any]], over: dict[str, dict[str, Any]]) -> 
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """One run of a study: its name, the mission tables (TOML text), the `[study]` options,
-    the swept values that distinguish it, and its output folder."""
+    """One run of a study, as data that a worker needs no file to fly: its name, the mission
+    tables (TOML text), the `[study]` options, the swept values that distinguish it, its output
+    folder (on the client), the seed of its simulator, noise and offsets (`study.seed`, else
+    `sim.seed`), and what `with_inputs` reads on the client: the model-file TOML, the
+    trajectory CSV text (`trajectory.shape = "csv"`) and the `study.library` arrays."""
 
     name: str
     config_toml: str
     options: dict[str, Any]
     swept: dict[str, Any]
     out: str
+    seed: int
     model_toml: str | None = None
+    trajectory_csv: str | None = None
+    library: dict[str, np.ndarray] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """A flown run, as data: its summary (`summarize`), one session record per trial
+    (`gcs.session.TrialRecord`, learning trials then floor trials) and the corrections it
+    learned for `study.library` (`learner.corrections.Correction`; empty without a library)."""
+
+    name: str
+    summary: dict[str, Any]
+    records: list[Any]
+    corrections: list[Any]
 
 
 def plan_runs(
@@ -233,7 +266,8 @@ def plan_runs(
             raise StudyError(str(exc)) from None
         name = run_name(swept) if keys else "run"
         folder = out / name if keys else out
-        runs.append(RunSpec(name, config_to_toml(cfg), options, swept, str(folder)))
+        seed = cfg.sim.seed if options["seed"] < 0 else int(options["seed"])
+        runs.append(RunSpec(name, config_to_toml(cfg), options, swept, str(folder), seed))
     return runs
 
 
@@ -247,15 +281,25 @@ def run_name(swept: dict[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------- one run
-def with_models(runs: list[RunSpec]) -> list[RunSpec]:
-    """Runs with `study.model = "identify"` get the model identified on the simulator (once per
-    distinct `[sim]` table and trajectory altitude) as model-file TOML; others read
-    `[model] file` if set."""
+def _read(path: str, key: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise StudyError(f"{key}: cannot read {path}: {exc.strerror or exc}") from None
+
+
+def with_inputs(runs: list[RunSpec]) -> list[RunSpec]:
+    """The runs with the files they need read here, on the client, so that workers need none:
+    the model (`study.model = "identify"`: identified on the simulator once per distinct
+    `[sim]` table and trajectory altitude; else `[model] file` if set) as model-file TOML, the
+    trajectory CSV (`trajectory.file`) and the `study.library` arrays (when the file exists).
+    Raises StudyError naming the key of a file that cannot be read."""
     from mission.config import config_to_dict, load_config
     from mission.model_file import model_to_toml
     from tools.sim_trial import identify_model
 
     cache: dict[str, str] = {}
+    libraries: dict[str, dict[str, np.ndarray] | None] = {}
     out = []
     for spec in runs:
         cfg = load_config(spec.config_toml)
@@ -264,23 +308,49 @@ def with_models(runs: list[RunSpec]) -> list[RunSpec]:
             d = config_to_dict(cfg)
             key = json.dumps([d["sim"], cfg.trajectory.altitude, list(cfg.trajectory.hover_ne)])
             if key not in cache:
-                seed = None if spec.options["seed"] < 0 else int(spec.options["seed"])
-                cache[key] = model_to_toml(identify_model(cfg, seed=seed))
+                cache[key] = model_to_toml(identify_model(cfg, seed=spec.seed))
             text = cache[key]
         elif cfg.model.file:
-            text = Path(cfg.model.file).read_text(encoding="utf-8")
-        out.append(dataclasses.replace(spec, model_toml=text))
+            text = _read(cfg.model.file, "model.file")
+        csv_text = None
+        if cfg.trajectory.shape == "csv":
+            csv_text = _read(cfg.trajectory.file, "trajectory.file")
+        lib = spec.options["library"]
+        if lib and lib not in libraries:
+            libraries[lib] = None
+            if Path(lib).exists():
+                try:
+                    with np.load(lib) as data:
+                        libraries[lib] = dict(data)
+                except (OSError, ValueError) as exc:
+                    raise StudyError(f"study.library: cannot read {lib}: {exc}") from None
+        out.append(
+            dataclasses.replace(
+                spec,
+                model_toml=text,
+                trajectory_csv=csv_text,
+                library=libraries.get(lib) if lib else None,
+            )
+        )
     return out
 
 
-def _build(cfg: Any, model_toml: str | None):
+def save_library(path: str, arrays: dict[str, np.ndarray] | None, corrections: list[Any]) -> None:
+    """Add `corrections` (in order) to the library `arrays` (None: empty) and save it."""
+    from learner.corrections import CorrectionLibrary
+
+    library = CorrectionLibrary.from_arrays(arrays) if arrays else CorrectionLibrary()
+    for correction in corrections:
+        library.add(correction)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **library.to_arrays())
+
+
+def _build(cfg: Any, model_toml: str | None, csv_text: str | None):
     """Trajectory, grid, model and learner of a config, as `gcs fly` builds them."""
     from mission.learning import build_learner, build_model
     from mission.plan import build_grid
 
-    csv_text = None
-    if cfg.trajectory.shape == "csv":
-        csv_text = Path(cfg.trajectory.file).read_text(encoding="utf-8")
     traj, grid = build_grid(cfg, csv_text)
     model = build_model(cfg.model, grid, model_text=model_toml)
     learner = build_learner(cfg.learner, model, grid)
@@ -302,9 +372,11 @@ def _key_of(cfg: Any) -> str:
     )
 
 
-def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
-    """Fly one run (optionally after a pre-training run at another speed), write its session,
-    return its summary (see `summarize`)."""
+def fly_run(spec: RunSpec, on_trial: Callable[[Any], None] | None = None) -> RunResult:
+    """Fly one run (optionally after a pre-training run at another speed) with the seed it
+    carries and return it as data (`RunResult`). Reads and writes no file, so it runs the same
+    in this process, a local pool or on a cluster worker; the client writes the session
+    (`gcs.study_output.write_run`). `on_trial` gets each trial's record as it completes."""
     from learner.corrections import Correction, CorrectionLibrary, knots_of
     from mission.config import config_to_toml, load_config
     from tools.sim_trial import CampaignOptions, run_campaign
@@ -312,17 +384,15 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
     wall0 = time.perf_counter()
     cfg = load_config(spec.config_toml)
     opts = spec.options
-    seed = None if opts["seed"] < 0 else int(opts["seed"])
-    library = CorrectionLibrary()
-    lib_path = Path(opts["library"]) if opts["library"] else None
-    if lib_path is not None and lib_path.exists():
-        with np.load(lib_path) as data:
-            library = CorrectionLibrary.from_arrays(dict(data))
+    seed = spec.seed
+    library = CorrectionLibrary.from_arrays(spec.library) if spec.library else CorrectionLibrary()
+    uses_library = bool(opts["library"])
+    learned: list[Any] = []  # corrections added to the library by this run
     key = _key_of(cfg)
     pre_trials: list[Any] = []
     if opts["pretrain_omega"] > 0:
         slow = load_config(config_to_toml(cfg), {"trajectory.omega": float(opts["pretrain_omega"])})
-        straj, sgrid, smodel, slearner = _build(slow, spec.model_toml)
+        straj, sgrid, smodel, slearner = _build(slow, spec.model_toml, spec.trajectory_csv)
         pre_trials = run_campaign(
             slow,
             sgrid,
@@ -336,7 +406,7 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
             ),
         )
         last = [t for t in pre_trials if t.U_next is not None][-1]
-        library.add(
+        learned.append(
             Correction.from_learning(
                 key,
                 slow.trajectory.omega,
@@ -348,9 +418,10 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
                 e_pos=last.e_pos,
             )
         )
-    traj, grid, model, learner = _build(cfg, spec.model_toml)
+        library.add(learned[-1])
+    traj, grid, model, learner = _build(cfg, spec.model_toml, spec.trajectory_csv)
     U0 = None
-    if opts["pretrain_omega"] > 0 or lib_path is not None:
+    if opts["pretrain_omega"] > 0 or uses_library:
         U0 = library.initial_input(
             key,
             cfg.trajectory.omega,
@@ -359,7 +430,7 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
             grid.y_desired,
             method=opts["transfer"],
         )
-    writer = SessionWriter(Path(spec.out), cfg, grid, spec.model_toml, quiet=quiet)
+    recorder = TrialRecorder(grid, on_trial)
     trials = run_campaign(
         cfg,
         grid,
@@ -372,12 +443,12 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
             U0=U0,
             seed=seed,
         ),
-        on_trial=writer.write,
+        on_trial=recorder.add,
     )
-    if lib_path is not None:
+    if uses_library:
         final = [t for t in trials if t.U_next is not None]
         if final:
-            library.add(
+            learned.append(
                 Correction.from_learning(
                     key,
                     cfg.trajectory.omega,
@@ -389,11 +460,8 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
                     e_pos=final[-1].e_pos,
                 )
             )
-            lib_path.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(lib_path, **library.to_arrays())
     summary = summarize(spec, grid, trials, pre_trials, time.perf_counter() - wall0)
-    writer.finish(summary)
-    return summary
+    return RunResult(spec.name, summary, recorder.records, learned if uses_library else [])
 
 
 def summarize(
@@ -426,6 +494,7 @@ def summarize(
         "name": spec.name,
         "swept": spec.swept,
         "options": spec.options,
+        "seed": spec.seed,
         "N": int(grid.n_samples),
         "ny": int(grid.ny),
         "e_pos": e,
@@ -444,36 +513,22 @@ def summarize(
     }
 
 
-# ---------------------------------------------------------------------- sessions
-class SessionWriter:
-    """Writes each trial of a run into a session folder (`gcs.session`) as it completes.
+class TrialRecorder:
+    """Turns each trial of a run (`tools.sim_trial.TrialOutcome`) into its session record
+    (`gcs.session.TrialRecord`) as it completes, kept in `records` and passed to `on_trial`.
 
-    `out` becomes the session folder itself. Learning trials get the usual summary row
-    (ratio and change against the learning trials); the floor trials (the final input flown
-    again without learning) are stored after them with ``meta.floor = true``."""
+    Learning trials get the usual summary row (ratio and change against the learning
+    trials); the floor trials (the final input flown again without learning) follow them with
+    ``meta.floor = true``."""
 
-    def __init__(
-        self, out: Path, cfg: Any, grid: Any, model_toml: str | None, quiet: bool = True
-    ) -> None:
-        from gcs.session import Session
-        from mission.config import config_to_toml
-        from mission.model_file import default_model, model_to_toml
-
-        if model_toml is None:
-            model_toml = model_to_toml(default_model())
-        self.session = Session.create(
-            out.parent, config_to_toml(cfg), model_toml, name=out.name or "study"
-        )
+    def __init__(self, grid: Any, on_trial: Callable[[Any], None] | None = None) -> None:
         self.grid = grid
-        self.quiet = quiet
+        self.on_trial = on_trial
+        self.records: list[Any] = []
         self.e: list[float] = []
         self.axes = tuple("ned"[i] for i in grid.axes)
 
-    @property
-    def path(self) -> Path:
-        return Path(self.session.path)
-
-    def write(self, t: Any) -> None:
+    def add(self, t: Any) -> None:
         from gcs.session import TrialRecord
 
         ok = t.flight.Y is not None and math.isfinite(t.e_pos)
@@ -485,7 +540,6 @@ class SessionWriter:
             self.e.append(t.e_pos if ok else float("nan"))
         state = {k: np.asarray(v) for k, v in t.learner_state.items()}
         f = t.flight
-        n_m = f.t_mocap.size
         rec = TrialRecord(
             j=t.j,
             status=f.status,
@@ -505,7 +559,7 @@ class SessionWriter:
             axes=self.axes,
             learner_state=state,
             mocap={"t": f.t_mocap, "pos": f.pos_mocap, "q": f.q_mocap, "t_source": f.t_mocap}
-            if n_m
+            if f.t_mocap.size
             else None,
             setpoints={"t": f.t_sp, "pos": f.pos_sp, "vel": f.vel_sp} if f.t_sp.size else None,
             meta={
@@ -518,145 +572,9 @@ class SessionWriter:
                 "simulated": True,
             },
         )
-        self.session.write_trial(rec)
-        if not self.quiet:
-            tag = " (floor)" if t.floor else ""
-            print(
-                f"j={t.j:<3d} e_pos={_fmt(t.e_pos, 1e3, 2)} mm  "
-                f"ratio={_fmt(ratio, 100, 2)} %  update={_fmt(t.update_ms, 1, 0)} ms  "
-                f"{f.status}{tag}",
-                flush=True,
-            )
-
-    def finish(self, summary: dict[str, Any]) -> None:
-        self.session.set_final(
-            {k: v for k, v in summary.items() if k not in ("options",)} | {"study": True}
-        )
-        (self.path / "study.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
-
-
-# ---------------------------------------------------------------------- tables and plots
-def iterations_to(e_pos: list[float], threshold: float) -> int | None:
-    """First j with e_pos_j <= threshold [m] (None if never)."""
-    return next((j for j, x in enumerate(e_pos) if math.isfinite(x) and x <= threshold), None)
-
-
-def _fmt(x: Any, scale: float = 1.0, digits: int = 1) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float) and not math.isfinite(x):
-        return "-"
-    return f"{x * scale:.{digits}f}"
-
-
-def comparison_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per run: swept values and the headline numbers."""
-    rows = []
-    for r in results:
-        ratio = r["ratio"]
-
-        def at(j: int, ratio=ratio) -> float:
-            return ratio[j] if j < len(ratio) else float("nan")
-
-        row = {"run": r["name"]}
-        row.update({k.rpartition(".")[2]: v for k, v in r["swept"].items()})
-        row.update(
-            {
-                "N": r["N"],
-                "e_pos_0_mm": _fmt(r["e_pos"][0] if r["e_pos"] else None, 1e3),
-                "ratio_1_%": _fmt(at(1), 100),
-                "ratio_2_%": _fmt(at(2), 100),
-                "ratio_5_%": _fmt(at(5), 100),
-                "ratio_last_%": _fmt(ratio[-1] if ratio else None, 100),
-                "j_2%": "-" if r["j_2pct"] is None else r["j_2pct"],
-                "converged_mm": _fmt(r["converged"], 1e3, 2),
-                "floor_mm": _fmt(r["floor"], 1e3, 2),
-                "conv/floor": _fmt(r["converged_over_floor"], 1, 2),
-                "update_ms": _fmt(r["update_ms_median"], 1, 1),
-                "wall_s": _fmt(r["wall_s"], 1, 0),
-            }
-        )
-        rows.append(row)
-    return rows
-
-
-def learning_table(r: dict[str, Any]) -> list[dict[str, str]]:
-    """Table 3.3 of a run: j, e_pos_j / e_pos_0 [%], relative change [%]."""
-    from learner import metrics
-
-    out = []
-    for row in metrics.learning_table(r["e_pos"]):
-        change = row.get("change")
-        out.append(
-            {
-                "j": str(row["j"]),
-                "e_pos_mm": _fmt(row["e_pos"], 1e3, 2),
-                "ratio_%": _fmt(row["ratio"], 100, 1),
-                "change_%": "-" if change is None else _fmt(change, 100, 1),
-            }
-        )
-    return out
-
-
-def markdown_table(rows: list[dict[str, Any]]) -> str:
-    if not rows:
-        return ""
-    cols = list(rows[0])
-    for row in rows[1:]:
-        cols += [c for c in row if c not in cols]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for row in rows:
-        lines.append("| " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_comparison(out: Path, results: list[dict[str, Any]]) -> None:
-    """comparison.md / .csv / .json and the learning-curve figures in `out`."""
-    rows = comparison_rows(results)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "comparison.csv", "w", newline="", encoding="utf-8") as f:
-        cols = list(dict.fromkeys(c for row in rows for c in row))
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
-    parts = ["# Study comparison\n", markdown_table(rows)]
-    for r in results:
-        parts.append(f"\n## {r['name']}: learning performance (like Table 3.3)\n\n")
-        parts.append(markdown_table(learning_table(r)))
-    parts.append("\n![learning curves](learning_curves.png)\n\n![errors](error_curves.png)\n")
-    (out / "comparison.md").write_text("".join(parts), encoding="utf-8")
-    (out / "comparison.json").write_text(json.dumps(results, indent=1, default=str))
-    plot_curves(out, results)
-
-
-def plot_curves(out: Path, results: list[dict[str, Any]]) -> None:
-    """Figures 3.23/3.24-style: e_pos_j / e_pos_0 [%] and e_pos_j [mm] over j, one line per
-    run (log scale), with each run's non-repetitive floor dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    for fname, key, scale, label in (
-        ("learning_curves", "ratio", 100.0, "e_pos,j / e_pos,0 [%]"),
-        ("error_curves", "e_pos", 1e3, "e_pos,j [mm]"),
-    ):
-        fig, ax = plt.subplots(figsize=(7, 4.2))
-        for i, r in enumerate(results):
-            y = np.asarray(r[key], dtype=float) * scale
-            line = ax.semilogy(np.arange(y.size), y, marker="o", ms=3, label=r["name"])[0]
-            if key == "e_pos" and math.isfinite(r["floor"]):
-                ax.axhline(r["floor"] * scale, ls="--", lw=0.8, color=line.get_color())
-            del i
-        ax.set_xlabel("iteration j")
-        ax.set_ylabel(label)
-        ax.set_title("Overall tracking 'average' position error (eq. 3.2)")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        for ext in ("png", "svg"):
-            fig.savefig(out / f"{fname}.{ext}", dpi=120)
-        plt.close(fig)
+        self.records.append(rec)
+        if self.on_trial is not None:
+            self.on_trial(rec)
 
 
 # ---------------------------------------------------------------------- command line
@@ -666,11 +584,21 @@ def add_study_parser(subparsers: Any) -> argparse.ArgumentParser:
         "study",
         help="learning studies on the in-process simulated vehicle (no MAVLink)",
         description="Fly learning campaigns in-process, faster than real time, with parameter "
-        "sweeps; writes sessions (gcs report works on them) and a comparison.",
+        "sweeps, on this machine or a Dask cluster; writes sessions (gcs report works on them) "
+        "and a comparison.",
+        epilog="Exit codes: 0 every run flown, 1 a run failed, 2 bad input or set-up (nothing "
+        "flown), 130 interrupted (--resume DIR flies the rest).",
     )
     p.add_argument("--config", metavar="FILE", help="TOML: mission tables, [study], [sweep]")
     p.add_argument("--iterations", type=int, metavar="N", help="trials after j = 0 (default 25)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", metavar="DIR", help="output folder (must not hold these runs)")
+    where.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the study in DIR: give the same --config/--sweep/--set; runs whose "
+        "sessions are complete are skipped, the others flown",
+    )
     p.add_argument(
         "--sweep",
         action="append",
@@ -685,7 +613,21 @@ def add_study_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="set a key for every run, e.g. study.initial_offset=0.2 or trajectory.axes=ne",
     )
-    p.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default 2)")
+    p.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        default="local",
+        help="where runs are flown: local processes (default) or a Dask cluster, one task per "
+        f"run (pip install '{CLUSTER_EXTRA}')",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help=f"Dask scheduler, e.g. tcp://10.0.0.5:8786 (default ${SCHEDULER_ENV})",
+    )
+    p.add_argument(
+        "--jobs", type=int, metavar="N", help="local runs in parallel (default study.jobs, 2)"
+    )
     p.add_argument("--quiet", action="store_true", help="no per-trial lines")
     p.set_defaults(func=run_study)
     return p
@@ -698,70 +640,128 @@ def _split_assignment(arg: str, what: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
-def run_study(args: argparse.Namespace) -> int:
-    """Run `gcs study`; returns the exit code (0 ok, 2 bad input, 1 a run failed)."""
-    try:
-        text = Path(args.config).read_text(encoding="utf-8") if args.config else None
-        sweeps = {}
-        for arg in args.sweep:
-            key, value = _split_assignment(arg, "sweep")
-            sweeps[key] = [parse_value(v.strip()) for v in value.split(",") if v.strip()]
-        sets = dict(parse_value_pair(_split_assignment(a, "set")) for a in args.set)
-        if args.iterations is not None and args.iterations < 0:
-            raise StudyError(f"--iterations: must be >= 0, got {args.iterations}")
-        out = Path(args.out)
-        runs = plan_runs(text, sets, sweeps, args.iterations, out)
-    except (OSError, StudyError, tomllib.TOMLDecodeError) as exc:
-        print(f"gcs study: {exc}", file=sys.stderr)
-        return 2
-    try:
-        runs = with_models(runs)
-    except Exception as exc:
-        print(f"gcs study: identification failed: {exc}", file=sys.stderr)
-        return 1
-    jobs = args.jobs or runs[0].options["jobs"]
-    quiet = args.quiet or len(runs) > 1
-    print(f"gcs study: {len(runs)} run(s) -> {out}", flush=True)
-    results: list[dict[str, Any]] = []
-    failed = False
-    if jobs > 1 and len(runs) > 1:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(runs))) as pool:
-            futures = [pool.submit(fly_run, spec, True) for spec in runs]
-            for spec, fut in zip(runs, futures, strict=True):
-                try:
-                    results.append(fut.result())
-                    _print_result(results[-1])
-                except Exception as exc:  # a run failing must not lose the others
-                    failed = True
-                    print(f"gcs study: run {spec.name} failed: {exc}", file=sys.stderr)
-    else:
-        for spec in runs:
-            try:
-                results.append(fly_run(spec, quiet))
-                _print_result(results[-1])
-            except Exception as exc:
-                failed = True
-                print(f"gcs study: run {spec.name} failed: {exc}", file=sys.stderr)
-    if results:
-        if len(runs) > 1:
-            write_comparison(out, results)
-            print(markdown_table(comparison_rows(results)), end="")
-        else:
-            plot_curves(out, results)
-    return 1 if failed else 0
-
-
 def parse_value_pair(kv: tuple[str, str]) -> tuple[str, Any]:
     return kv[0], parse_value(kv[1])
 
 
-def _print_result(r: dict[str, Any]) -> None:
-    row = comparison_rows([r])[0]
-    print(
-        f"{r['name']}: N={r['N']}x{r['ny']} e_pos_0={row['e_pos_0_mm']} mm "
-        f"j1={row['ratio_1_%']}% j2={row['ratio_2_%']}% j5={row['ratio_5_%']}% "
-        f"last={row['ratio_last_%']}% converged={row['converged_mm']} mm "
-        f"floor={row['floor_mm']} mm ({row['conv/floor']}x) update={row['update_ms']} ms "
-        f"wall={row['wall_s']} s",
-        flush=True,
+def _plan(args: argparse.Namespace) -> tuple[Path, list[RunSpec]]:
+    """The output folder and the runs of the command line."""
+    text = Path(args.config).read_text(encoding="utf-8") if args.config else None
+    sweeps = {}
+    for arg in args.sweep:
+        key, value = _split_assignment(arg, "sweep")
+        sweeps[key] = [parse_value(v.strip()) for v in value.split(",") if v.strip()]
+    sets = dict(parse_value_pair(_split_assignment(a, "set")) for a in args.set)
+    if args.iterations is not None and args.iterations < 0:
+        raise StudyError(f"--iterations: must be >= 0, got {args.iterations}")
+    out = Path(args.resume or args.out)
+    return out, plan_runs(text, sets, sweeps, args.iterations, out)
+
+
+def make_executor(args: argparse.Namespace, runs: list[RunSpec]) -> Any:
+    """The executor of the command line (`gcs.executors`); StudyError for a bad combination,
+    ExecutorError when it cannot run."""
+    from gcs.executors import DaskExecutor, LocalExecutor
+
+    if args.jobs is not None and args.jobs < 1:
+        raise StudyError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.executor == "local":
+        if args.scheduler:
+            raise StudyError("--scheduler: only with --executor dask")
+        return LocalExecutor(args.jobs or runs[0].options["jobs"])
+    if args.jobs is not None:
+        raise StudyError(
+            "--jobs: only with --executor local (a Dask cluster flies as many runs at once as "
+            "its workers have threads)"
+        )
+    address = args.scheduler or os.environ.get(SCHEDULER_ENV, "").strip()
+    if not address:
+        raise StudyError(
+            f"--executor dask: no scheduler: give --scheduler ADDRESS or set {SCHEDULER_ENV} "
+            "(start one with: dask scheduler)"
+        )
+    return DaskExecutor(address)
+
+
+def _with_inputs(todo: list[RunSpec]) -> list[RunSpec] | None:
+    """`with_inputs`, None (reported) when identification fails; StudyError passes."""
+    try:
+        return with_inputs(todo)
+    except StudyError:
+        raise
+    except Exception as exc:
+        print(f"gcs study: identification failed: {exc}", file=sys.stderr)
+        return None
+
+
+def run_study(args: argparse.Namespace) -> int:
+    """Run `gcs study`; returns the exit code (0 ok, 1 a run failed, 2 bad input or set-up,
+    130 interrupted)."""
+    from gcs import sweep
+    from gcs.executors import ExecutorError
+    from gcs.study_output import (
+        RecordError,
+        comparison_rows,
+        markdown_table,
+        plot_curves,
+        write_comparison,
     )
+
+    try:
+        out, runs = _plan(args)
+        report = sweep.recorded(runs, bool(args.resume), out)
+    except (OSError, StudyError, RecordError, tomllib.TOMLDecodeError) as exc:
+        print(f"gcs study: {exc}", file=sys.stderr)
+        return 2
+    todo = [spec for i, spec in enumerate(runs) if i not in report.results]
+    print(f"gcs study: {len(runs)} run(s) -> {out}", flush=True)
+    if report.skipped:
+        print(f"gcs study: {report.skipped} complete run(s) skipped, {len(todo)} to fly")
+    executor = None
+    try:
+        if todo:
+            executor = make_executor(args, runs)
+            todo = _with_inputs(todo)
+            if todo is None:
+                return 1
+            flown = iter(todo)  # with_inputs keeps the order of the runs to fly
+            runs = [spec if i in report.results else next(flown) for i, spec in enumerate(runs)]
+            lines = not args.quiet and len(runs) == 1
+            sweep.fly(runs, report, executor, fly_run, trial_lines=lines)
+    except (StudyError, ExecutorError) as exc:
+        print(f"gcs study: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if executor is not None:
+            executor.close()
+    _save_libraries(runs, report)
+    results = report.ordered()
+    failed = {runs[i].name: why for i, why in sorted(report.failed.items())}
+    if len(runs) > 1:
+        if results or failed:
+            write_comparison(out, results, failed)
+        print(markdown_table(comparison_rows(results)), end="")
+    elif results:
+        plot_curves(out, results)
+    if report.failed:
+        print(f"gcs study: {len(report.failed)} of {len(runs)} run(s) failed", file=sys.stderr)
+    if report.interrupted:
+        print(
+            f"gcs study: interrupted: {len(results)} of {len(runs)} run(s) complete; "
+            f"--resume {out} flies the rest",
+            file=sys.stderr,
+        )
+        return 130
+    return 1 if report.failed else 0
+
+
+def _save_libraries(runs: list[RunSpec], report: Any) -> None:
+    """Add the corrections the flown runs learned to their `study.library`, in plan order."""
+    by_path: dict[str, tuple[Any, list[Any]]] = {}
+    for i in sorted(report.corrections):
+        if report.corrections[i]:
+            spec = runs[i]  # the library arrays it was given, read before the sweep
+            entry = by_path.setdefault(spec.options["library"], (spec.library, []))
+            entry[1].extend(report.corrections[i])
+    for path, (arrays, corrections) in by_path.items():
+        save_library(path, arrays, corrections)
