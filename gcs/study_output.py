@@ -85,7 +85,7 @@ def recorded_result(spec: RunSpec) -> dict[str, Any] | None:
         session = Session.open(out)
         summary = json.loads((out / SUMMARY_FILE).read_text(encoding="utf-8"))
         same = (
-            tomllib.loads(session.config_toml) == tomllib.loads(spec.config_toml)
+            tomllib.loads(session.config_toml()) == tomllib.loads(spec.config_toml)
             and summary.get("options") == spec.options
             and summary.get("seed") == spec.seed
         )
@@ -243,7 +243,8 @@ def write_comparison(
     parts.append("\n![learning curves](learning_curves.png)\n\n![errors](error_curves.png)\n")
     (out / "comparison.md").write_text("".join(parts), encoding="utf-8")
     (out / "comparison.json").write_text(json.dumps(results, indent=1, default=str))
-    plot_curves(out, results)
+    if results:
+        plot_curves(out, results)
 
 
 def plot_curves(out: Path, results: list[dict[str, Any]]) -> None:

@@ -1,4 +1,4 @@
-"""Benchmark of `gcs study`: the learning figures of issue 7, each from one `gcs study` run.
+"""Benchmark of `gcs study`: the learning figures of the README, each from one `gcs study` run.
 
 Runs `gcs study` (a subprocess per experiment, like a user) and prints, per experiment, the
 comparison table it wrote and the headline numbers:
@@ -13,17 +13,27 @@ comparison table it wrote and the headline numbers:
   iterations to reach 1.2x the converged error against starting from scratch;
 - long trajectory (24 eights, N >= 3000 per axis): update time.
 
-Usage: python tools/bench_study.py [--out DIR] [--only NAME ...] [--quick]
+With ``--sweep``: one sweep of 8 runs (the reference case, `SWEEP_ARGS`) flown by
+`gcs study --executor local --jobs 1`, `--executor local --jobs 2` and `--executor dask` on a
+2-worker `dask.distributed.LocalCluster` (processes, 1 thread each, on loopback; started
+before the timing, as a running cluster would be), printing the wall times, the speed-ups over
+`--jobs 1`, whether the three gave identical numbers, and the load average.
+
+Usage: python tools/bench_study.py [--out DIR] [--only NAME ...] [--quick] [--sweep]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
 
 EXPERIMENTS: dict[str, list[str]] = {
     "reference": [],
@@ -37,6 +47,59 @@ EXPERIMENTS: dict[str, list[str]] = {
     "long": ["--iterations", "3", "--set", "trajectory.loops=24", "--set",
              "study.floor_trials=0", "--jobs", "1"],
 }  # fmt: skip
+
+
+SWEEP_ARGS = ["--iterations", "4", "--set", "study.floor_trials=2", "--quiet",
+              "--sweep", "w_du=0.1,0.6", "--sweep", "study.seed=1,2,3,4"]  # fmt: skip
+"""8 runs of the reference case: 4 iterations + 2 floor trials each."""
+TIMING = ("wall_s", "update_ms_median", "update_ms_max")
+
+
+def study(out: Path, args: list[str]) -> float:
+    """Wall time [s] of one `gcs study` process writing to `out`."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "gcs", "study", "--out", str(out), *args]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def numbers(out: Path) -> list[dict]:
+    results = json.loads((out / "comparison.json").read_text())
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in results]
+
+
+def bench_sweep(out: Path) -> int:
+    if str(REPO) not in sys.path:  # the cluster's workers import this checkout's gcs
+        sys.path.insert(0, str(REPO))
+    from dask.distributed import LocalCluster
+
+    load0 = os.getloadavg()[0]
+    walls: dict[str, float] = {}
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:  # fmt: skip
+        cases = {
+            "local --jobs 1": ["--jobs", "1"],
+            "local --jobs 2": ["--jobs", "2"],
+            "dask, 2 workers": ["--executor", "dask", "--scheduler", cluster.scheduler_address],
+        }
+        for name, args in cases.items():
+            target = out / name.replace(" ", "_").replace(",", "").replace("-", "")
+            walls[name] = study(target, [*SWEEP_ARGS, *args])
+            same = numbers(target) == numbers(out / "local_jobs_1")
+            print(
+                f"  {name:<16} {walls[name]:6.1f} s  speed-up "
+                f"{walls['local --jobs 1'] / walls[name]:4.2f}x  "
+                f"numbers {'identical to' if same else 'DIFFER from'} local --jobs 1",
+                flush=True,
+            )
+    print(
+        f"8 runs (4 iterations + 2 floor trials each, the reference case) on {os.cpu_count()} "
+        f"CPUs; load average {load0:.2f} -> {os.getloadavg()[0]:.2f}"
+    )
+    return 0
 
 
 def run(name: str, out: Path, extra: list[str]) -> tuple[float, list[dict]]:
@@ -63,8 +126,11 @@ def main() -> int:
     ap.add_argument("--out", default="bench-study", help="output folder")
     ap.add_argument("--only", nargs="*", choices=sorted(EXPERIMENTS), help="experiments to run")
     ap.add_argument("--quick", action="store_true", help="5 iterations everywhere")
+    ap.add_argument("--sweep", action="store_true", help="8 runs: local pool vs Dask cluster")
     args = ap.parse_args()
     out = Path(args.out)
+    if args.sweep:
+        return bench_sweep(out / "sweep")
     extra = ["--iterations", "5"] if args.quick else []
     for name in args.only or list(EXPERIMENTS):
         wall, results = run(name, out, extra)

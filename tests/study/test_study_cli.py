@@ -1,36 +1,14 @@
 """`gcs study` end to end on a tiny case: sweep, sessions, comparison, errors naming the key."""
 
-import argparse
 import json
 
 import numpy as np
 import pytest
+from study_helpers import TINY
+from study_helpers import run_study_cli as _run
 
 from gcs.session import Session
-from gcs.study import StudyError, add_study_parser, plan_runs
-
-TINY = """
-[trajectory]
-scale = 1.0
-omega = 2.0
-spline_time = 1.0
-axes = "ne"
-[geofence]
-max_step = 1.0
-[sim]
-turbulence = 0.0
-[study]
-model = "config"
-floor_trials = 2
-jobs = 2
-"""
-
-
-def _run(argv):
-    p = argparse.ArgumentParser(prog="gcs")
-    add_study_parser(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(["study", *argv])
-    return args.func(args)
+from gcs.study import StudyError, plan_runs
 
 
 def test_sweep_writes_sessions_comparison_and_figures(tmp_path, capsys):
