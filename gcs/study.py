@@ -658,17 +658,15 @@ def _plan(args: argparse.Namespace) -> tuple[Path, list[RunSpec]]:
     return out, plan_runs(text, sets, sweeps, args.iterations, out)
 
 
-def make_executor(args: argparse.Namespace, runs: list[RunSpec]) -> Any:
-    """The executor of the command line (`gcs.executors`); StudyError for a bad combination,
-    ExecutorError when it cannot run."""
-    from gcs.executors import DaskExecutor, LocalExecutor
-
+def executor_options(args: argparse.Namespace, runs: list[RunSpec]) -> tuple[str, Any]:
+    """("local", jobs) or ("dask", scheduler address) of the command line; StudyError for a
+    bad combination."""
     if args.jobs is not None and args.jobs < 1:
         raise StudyError(f"--jobs: must be >= 1, got {args.jobs}")
     if args.executor == "local":
         if args.scheduler:
             raise StudyError("--scheduler: only with --executor dask")
-        return LocalExecutor(args.jobs or runs[0].options["jobs"])
+        return "local", args.jobs or runs[0].options["jobs"]
     if args.jobs is not None:
         raise StudyError(
             "--jobs: only with --executor local (a Dask cluster flies as many runs at once as "
@@ -680,7 +678,14 @@ def make_executor(args: argparse.Namespace, runs: list[RunSpec]) -> Any:
             f"--executor dask: no scheduler: give --scheduler ADDRESS or set {SCHEDULER_ENV} "
             "(start one with: dask scheduler)"
         )
-    return DaskExecutor(address)
+    return "dask", address
+
+
+def make_executor(kind: str, where: Any) -> Any:
+    """The executor (`gcs.executors`) of `executor_options`; ExecutorError if it cannot run."""
+    from gcs.executors import DaskExecutor, LocalExecutor
+
+    return LocalExecutor(where) if kind == "local" else DaskExecutor(where)
 
 
 def _with_inputs(todo: list[RunSpec]) -> list[RunSpec] | None:
@@ -709,6 +714,7 @@ def run_study(args: argparse.Namespace) -> int:
 
     try:
         out, runs = _plan(args)
+        kind, where = executor_options(args, runs)
         report = sweep.recorded(runs, bool(args.resume), out)
     except (OSError, StudyError, RecordError, tomllib.TOMLDecodeError) as exc:
         print(f"gcs study: {exc}", file=sys.stderr)
@@ -720,7 +726,7 @@ def run_study(args: argparse.Namespace) -> int:
     executor = None
     try:
         if todo:
-            executor = make_executor(args, runs)
+            executor = make_executor(kind, where)
             todo = _with_inputs(todo)
             if todo is None:
                 return 1
@@ -728,7 +734,7 @@ def run_study(args: argparse.Namespace) -> int:
             runs = [spec if i in report.results else next(flown) for i, spec in enumerate(runs)]
             lines = not args.quiet and len(runs) == 1
             sweep.fly(runs, report, executor, fly_run, trial_lines=lines)
-    except (StudyError, ExecutorError) as exc:
+    except (StudyError, ExecutorError) as exc:  # a file of a run, the cluster
         print(f"gcs study: {exc}", file=sys.stderr)
         return 2
     finally:
