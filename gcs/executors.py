@@ -203,9 +203,11 @@ class DaskExecutor:
         try:
             for fut in self._distributed.as_completed(futures, loop=self.client.loop):
                 try:
-                    yield fut.result()
+                    outcome = fut.result()
                 except Exception as exc:  # the worker died (KilledWorker) or could not load it
-                    yield _lost(index[fut.key], exc, f"dask {self.address}", fut.traceback())
+                    outcome = _lost(index[fut.key], exc, f"dask {self.address}", fut.traceback())
+                fut.release()  # the cluster forgets the result once it is here
+                yield outcome
         finally:
             self.client.cancel([f for f in futures if not f.done()])
 
