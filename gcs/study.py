@@ -12,7 +12,7 @@ of its own::
 
     [study]
     iterations = 25                  # trials after j = 0
-    jobs = 2                         # runs flown in parallel (processes)
+    jobs = 2                         # runs flown in parallel (processes; --executor local)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
     floor_trials = 6                 # fly the final input again: the non-repetitive floor
     pretrain_omega = 0.0             # rad/s > 0: learn first at this speed, start from its
