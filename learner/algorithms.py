@@ -32,7 +32,6 @@ from learner.errors import LearnerError
 from learner.kalman import IterationKalman, KalmanParams
 from learner.lifted import LiftedModel
 from learner.qp import (
-    MAX_ACTIVE_SET_ROUNDS,
     InputConstraints,
     InputQP,
     Weights,
@@ -186,7 +185,6 @@ class _NormOptimal(_Learner):
         initial: str = "desired",
         formulation: str = "auto",
         threads: int = 1,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         super().__init__(model, y_desired, constraints=constraints, u_nom=u_nom, initial=initial)
         self.weights = weights or Weights()
@@ -196,7 +194,6 @@ class _NormOptimal(_Learner):
             constraints,
             formulation=formulation,
             threads=threads,
-            active_set_rounds=active_set_rounds,
         )
         self._F_unom = model.predict(self.u_nom)
 
@@ -211,9 +208,7 @@ class KalmanILC(_NormOptimal):
     natural choice for unit-gain position loops; the disturbance absorbs ``F U_nom - Y_d``);
     ``initial``: ``"desired"`` or ``"nominal"``; ``d0``: initial disturbance estimate (zeros);
     ``formulation``: QP formulation (``"auto"``, ``"sparse"``, ``"dense"``); ``threads``: solve
-    the per-axis QPs of a decoupled model in parallel on this many threads;
-    ``active_set_rounds``: cap on the QP's active-set rounds before Clarabel (0: Clarabel
-    whenever a bound binds; see :class:`~learner.qp.InputQP`).
+    the per-axis QPs of a decoupled model in parallel on this many threads.
     """
 
     algorithm = "kilc"
@@ -231,7 +226,6 @@ class KalmanILC(_NormOptimal):
         d0: Any = None,
         formulation: str = "auto",
         threads: int = 1,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         super().__init__(
             model,
@@ -242,7 +236,6 @@ class KalmanILC(_NormOptimal):
             initial=initial,
             formulation=formulation,
             threads=threads,
-            active_set_rounds=active_set_rounds,
         )
         kalman = kalman or KalmanParams()
         if not isinstance(kalman, KalmanParams):

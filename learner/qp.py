@@ -1,4 +1,4 @@
-"""Constrained input-update QP of norm-optimal ILC (eqs. 2.58-2.66, 2.72-2.82), solved by Clarabel.
+"""Constrained input-update QP of norm-optimal ILC (eqs. 2.58-2.66, 2.72-2.82).
 
 Cost (eq. 2.60 with p = a = 2), for the predicted next-trial error ``E_hat(U) = F U + c``::
 
@@ -7,54 +7,32 @@ Cost (eq. 2.60 with p = a = 2), for the predicted next-trial error ``E_hat(U) = 
 K-ILC uses ``c = D_hat - F U_nom`` (so ``E_hat = F V + D_hat``, eq. 2.61), Q-ILC
 ``c = E_j - F U_j`` (eq. 2.83). The ``W`` are the weighting matrices of eq. 2.60 - diagonal here:
 scalars, per axis ``(n_axes,)`` or per sample ``(N, n_axes)`` - so the cost uses their squares
-``W~ = W^T W`` (eqs. 2.63-2.65). Note: the reference writes ``W~_u`` in the expansion of
-``J^(V)`` and in eq. 2.65 where ``W~_v`` is meant; here the ``V`` term uses ``W~_v``.
+``W~ = W^T W`` (eqs. 2.63-2.65). Eq. 2.65 has the ``V`` term right (``-2 U_nom^T W~_v``); the
+unnumbered expansion of ``J^(V)`` before it writes ``W~_u`` where ``W~_v`` is meant.
 
 Constraints (each optional, each per axis; ``inf`` disables an axis): ``|u(k)| <= u_abs``;
 ``|u(k+1) - u(k)| <= du_dt dt`` (forward differences, k = 0..N-2); ``|u(k+2) - 2u(k+1) + u(k)| <=
 d2u_dt2 dt^2`` (k = 0..N-3); equalities ``u(0) = first``, ``u(N-1) = last``. The reference's
 backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}`` rows of 2.81)
-repeat forward-difference rows already present, so they are not added twice.
+repeat forward-difference rows already present, so they are not added twice. These sets are
+feasible exactly when ``first`` and ``last`` lie inside ``u_abs`` and ``|last - first| <= (N - 1)
+du_dt dt`` (the straight line between them meets every bound); that is checked before solving.
 
-Formulations: ``"sparse"`` (needs a state space) keeps model variables beside U with the model
-as equality rows - the output samples and the difference equation for low-order SISO axes, the
-states ``x(1..N)`` with ``x(k+1) = A(k) x(k) + B(k) u(k)`` otherwise - so the KKT system is banded
-and the cost grows about linearly in N; ``"dense"`` uses the dense lifted ``F`` (Markov models).
-Decoupled per-axis models with diagonal weights separate into one QP per axis.
+Formulation (``_AxisQP.__init__``), over ``x = (U, w)``: ``min 1/2 x^T P x + q^T x`` subject to
+``A x = b`` (model rows, equalities) and ``G x <= h`` (bounds). ``"sparse"`` (needs a state
+space) keeps model variables ``w`` beside U with the model as equality rows - the output
+samples and the difference equation for low-order SISO axes, the states ``x(1..N)`` otherwise -
+so the KKT matrix is banded and the cost grows about linearly in N; ``"dense"`` uses the lifted
+``F`` (Markov models). Decoupled per-axis models with diagonal weights separate into one QP per
+axis.
 
-Solution, per part (``_AxisQP.solve``):
-
-1. The equality-constrained optimum from a sparse LU factorisation of its KKT matrix ``K0``
-   (COLAMD order, cached while the equality rows stay the same); when it meets every bound it
-   is the constrained optimum too.
-2. Otherwise dual active-set rounds on a growing set ``S`` of candidate rows, first the rows
-   active at the last optimum plus the rows step 1 violates: the QP restricted to ``S`` is
-   solved exactly through its dual - a nonnegative least-squares problem of size ``|S|`` on
-   the Schur complement of the cached ``K0`` factor (one LU solve per row ever in ``S``,
-   cached across iterations; no new factorisation) - and the rows its solution violates join
-   ``S``. A result is accepted only with a KKT certificate (every row met, rows with positive
-   multipliers held, every multiplier >= 0), so it is the exact optimum. The rounds stop (see
-   ``_dual_active_set``) after ``active_set_rounds``, when ``S`` stops growing, or when it
-   grows past what pays against step 3.
-3. Failing that, Clarabel solves the whole QP (its setup reused while the structure is
-   unchanged); its active rows - multiplier above slack, one side per bound - seed step 2 of
-   the next iteration.
-
-Steps 1-2 cost a few sparse triangular solves and small dense ones: far less than one
-interior-point solve when tens of rows bind, as in a campaign whose bounds bind near the pinned
-ends. (Formerly primal-dual rounds factorised a KKT matrix with the held rows, and the rows
-were marked from Clarabel's multipliers by a threshold relative to their maximum: with barely
-binding bounds nearly every row, both sides of each bound, was held, SuperLU's pivoting filled
-the factor ~350x, and one sequential update took a minute at N = 3136 x 3. Primal-dual rounds -
-drop negative multipliers, add violated rows - also oscillate on these rows once tens bind; the
-dual rounds only add rows, and each solves its restricted problem exactly.) The result is
-checked against every constraint and is never non-finite. ``_AxisQP.last_path`` tells which
-way each part went, ``_AxisQP.last_stats`` counts the work (rounds, factorisations, LU solves,
-fill of the factor).
-
-Feasibility: these constraint sets are feasible exactly when ``first`` and ``last`` lie inside
-``u_abs`` and ``|last - first| <= (N - 1) du_dt dt`` (the straight line between them then meets
-every bound), so those checks run before solving and name the constraint that fails.
+Solution (``_AxisQP.solve``), each exact to the same accuracy: the optimum with the equality
+rows only, from one sparse LU factorisation of its KKT matrix (factorised once); when it meets
+every bound it is the optimum. Otherwise one persistent Clarabel solver per part (set up once,
+``q`` and ``b`` updated between trials) solves the whole QP to tight tolerances
+(``SOLVER_SETTINGS``). Its answer is taken when Clarabel reports ``Solved`` or when its KKT
+residuals (``kkt_residuals``) pass ``KKT_TOL``; otherwise the update raises ``LearnerError``
+naming the status and the residuals, and the caller keeps the previous input.
 """
 
 from __future__ import annotations
@@ -66,16 +44,26 @@ from typing import Any
 
 import clarabel
 import numpy as np
-from scipy import linalg, optimize, signal, sparse
+from scipy import signal, sparse
 from scipy.sparse import linalg as splinalg
 
 from learner.checks import as_finite, broadcast_weight
 from learner.errors import LearnerError
 from learner.lifted import LiftedModel
 
-MAX_ACTIVE_SET_ROUNDS = 30
-"""Default cap on the dual active-set rounds of one solve before the interior-point solver
-takes over (a round costs a small dense solve and a few sparse triangular solves)."""
+SOLVER_SETTINGS: dict[str, Any] = {
+    "verbose": False,
+    "max_iter": 100,
+    "tol_gap_abs": 1e-13,
+    "tol_gap_rel": 1e-13,
+    "tol_feas": 1e-12,
+    "tol_ktratio": 1e-10,
+}
+"""Clarabel settings of the input QP (tight: the answer is exact for practical purposes)."""
+
+KKT_TOL = 1e-9
+"""Largest accepted KKT residual of an answer Clarabel did not report ``Solved`` (relative, see
+``kkt_residuals``)."""
 
 
 @dataclass(frozen=True)
@@ -124,16 +112,17 @@ class _Bounds:
     last: np.ndarray | str
 
     def axis(self, i: int) -> _Bounds:
-        def pick(v):
-            return v if isinstance(v, str) else v[i : i + 1]
+        """The bounds of axis ``i`` alone."""
+        f, la = (v if isinstance(v, str) else v[i : i + 1] for v in (self.first, self.last))
+        return _Bounds(self.u_abs[i : i + 1], self.du[i : i + 1], self.d2[i : i + 1], f, la)
 
-        return _Bounds(
-            self.u_abs[i : i + 1],
-            self.du[i : i + 1],
-            self.d2[i : i + 1],
-            pick(self.first),
-            pick(self.last),
-        )
+
+def _per_axis(name: str, arr: np.ndarray, nu: int) -> np.ndarray:
+    if arr.ndim == 0:
+        return np.full(nu, float(arr))
+    if arr.shape != (nu,):
+        raise ValueError(f"constraints.{name}: expected a scalar or ({nu},), got shape {arr.shape}")
+    return arr.copy()
 
 
 def _per_axis_bound(name: str, value: Any, nu: int) -> np.ndarray:
@@ -144,11 +133,7 @@ def _per_axis_bound(name: str, value: Any, nu: int) -> np.ndarray:
         raise ValueError(f"constraints.{name}: NaN (use inf to leave an axis free)")
     if np.any(arr < 0):
         raise ValueError(f"constraints.{name}: must be >= 0, got {arr}")
-    if arr.ndim == 0:
-        return np.full(nu, float(arr))
-    if arr.shape != (nu,):
-        raise ValueError(f"constraints.{name}: expected a scalar or ({nu},), got shape {arr.shape}")
-    return arr.copy()
+    return _per_axis(name, arr, nu)
 
 
 def _per_axis_equality(name: str, value: Any, nu: int) -> np.ndarray | str:
@@ -161,11 +146,7 @@ def _per_axis_equality(name: str, value: Any, nu: int) -> np.ndarray | str:
     arr = np.asarray(value, dtype=float)
     if np.any(np.isinf(arr)):
         raise ValueError(f"constraints.{name}: inf is not a valid value (use NaN for a free axis)")
-    if arr.ndim == 0:
-        return np.full(nu, float(arr))
-    if arr.shape != (nu,):
-        raise ValueError(f"constraints.{name}: expected a scalar or ({nu},), got shape {arr.shape}")
-    return arr.copy()
+    return _per_axis(name, arr, nu)
 
 
 def resolve_constraints(
@@ -288,9 +269,7 @@ def constraint_violation(
 
 def _settings(overrides: dict[str, Any] | None = None) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
-    s.verbose = False
-    s.max_iter = 200
-    for key, value in (overrides or {}).items():
+    for key, value in {**SOLVER_SETTINGS, **(overrides or {})}.items():
         if not hasattr(s, key):
             raise ValueError(f"solver_settings: Clarabel has no setting {key!r}")
         setattr(s, key, value)
@@ -362,9 +341,32 @@ def _sparse_model_rows(
     return Gy, (A_u, A_w)
 
 
-class _AxisQP:
-    """One QP (all axes of a coupled model, or one axis of a decoupled one); matrices cached."""
+def kkt_residuals(P, q, A, b, G, h, x, y, z) -> dict[str, float]:
+    """Relative KKT residuals of ``x`` ``(n,)`` with multipliers ``y`` of ``A x = b`` and ``z``
+    of ``G x <= h`` for ``min 1/2 x^T P x + q^T x`` (``P`` symmetric, sparse or dense):
+    ``stationarity`` (``P x + q + A^T y + G^T z``), ``feasibility`` (of both row sets),
+    ``sign`` (``z >= 0``) and ``complementarity`` (``z_i (h - G x)_i``), each dimensionless."""
 
+    def inf(v: np.ndarray) -> float:
+        return float(np.max(np.abs(v), initial=0.0))
+
+    Px, slack = P @ x, h - G @ x
+    return {
+        "stationarity": inf(Px + q + A.T @ y + G.T @ z) / (1.0 + max(inf(Px), inf(q))),
+        "feasibility": max(inf(A @ x - b), float(np.max(-slack, initial=0.0)))
+        / (1.0 + max(inf(b), inf(h))),
+        "sign": float(np.max(-z, initial=0.0)) / (1.0 + inf(z)),
+        "complementarity": inf(z * slack) / ((1.0 + inf(z)) * (1.0 + inf(h))),
+    }
+
+
+class _AxisQP:
+    """One QP (all axes of a coupled model, or one axis of a decoupled one); see the module
+    docstring. ``we2`` ``(N, ny)`` and ``wd2`` ``(N, nu)``: squared weights of the error and of
+    U (``W~_du + W~_u + W~_v``); ``model`` ``None``: no error term (a least-squares projection).
+    """
+
+    # ---------------------------------------------------------------- formulation
     def __init__(
         self,
         model: LiftedModel | None,
@@ -377,403 +379,157 @@ class _AxisQP:
         formulation: str,
         axis0: int,
         solver_settings: dict[str, Any] | None = None,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         self.settings = _settings(solver_settings)
-        self.active_set_rounds = active_set_rounds
-        self.model, self.N, self.nu, self.ny = model, N, nu, ny
-        self.we2, self.bounds, self.axis0 = we2, bounds, axis0
-        self.formulation = formulation
+        self.N, self.nu, self.ny, self.we2, self.bounds, self.axis0 = N, nu, ny, we2, bounds, axis0
         nU = N * nu
-        self.G, self.h, self.labels = _inequality_rows(bounds, N, nu)
-        P_U = sparse.diags(2.0 * wd2.reshape(nU))
-        if model is None or not np.any(we2):
-            self.nz, self.nx = nU, 0
-            P = P_U
-            A_dyn = sparse.csc_matrix((0, nU))
-        elif formulation == "sparse":
-            Gy, A_aux = _sparse_model_rows(model, N, nu, ny)
-            self.nx = Gy.shape[1] // N
-            self.nz = nU + Gy.shape[1]
-            self.Gy = Gy
-            P_X = 2.0 * (Gy.T @ sparse.diags(we2.reshape(N * ny)) @ Gy)
-            P = sparse.block_diag([P_U, P_X], format="csc")
-            A_dyn = sparse.hstack([A_aux[0], A_aux[1]], format="csc")
-        else:
-            self.nz, self.nx = nU, 0
-            F = model.F
-            self.F = F
-            P = P_U + sparse.csc_matrix(2.0 * (F.T @ (we2.reshape(N * ny)[:, None] * F)))
-            A_dyn = sparse.csc_matrix((0, nU))
-        self.P = sparse.triu(P, format="csc")
-        self.P_sym = sparse.csc_matrix(P)
-        self.A_dyn = A_dyn
-        self.n_dyn = A_dyn.shape[0]
-        G = self.G
-        if self.nz > nU:
-            G = sparse.hstack([G, sparse.csc_matrix((G.shape[0], self.nz - nU))], format="csc")
-        self.G_full = G
+        self.Gy = self.F = None  # error term: E_hat = Gy w + c (sparse) or F U + c (dense)
+        P = sparse.diags(2.0 * wd2.reshape(nU))
+        A_model = sparse.csc_matrix((0, nU))
+        if model is not None and np.any(we2):
+            if formulation == "sparse":
+                self.Gy, (A_u, A_w) = _sparse_model_rows(model, N, nu, ny)
+                P_w = 2.0 * (self.Gy.T @ sparse.diags(we2.reshape(N * ny)) @ self.Gy)
+                P = sparse.block_diag([P, P_w])
+                A_model = sparse.hstack([A_u, A_w])
+            else:
+                self.F = model.F
+                P = P + sparse.csc_matrix(2.0 * (self.F.T @ (we2.reshape(-1)[:, None] * self.F)))
+        self.P = sparse.csc_matrix(P)
+        self.nz = nz = self.P.shape[0]
+        # equality rows on U: (name, axis, sample); on one sample 'last' repeats 'first'
+        first, last = bounds.first, bounds.last
+        free = np.zeros(nu, bool) if isinstance(first, str) else np.isnan(first)
+        self.eq = [("first", i, 0) for i in range(nu) if isinstance(first, str) or ~free[i]]
+        self.eq += [
+            ("last", i, N - 1)
+            for i in range(nu)
+            if (isinstance(last, str) or np.isfinite(last[i])) and (N > 1 or free[i])
+        ]
+        cols = [k * nu + i for _, i, k in self.eq]
+        E = sparse.csc_matrix((np.ones(len(cols)), (np.arange(len(cols)), cols)), (len(cols), nz))
+        self.A = sparse.vstack([A_model, E], format="csc")  # A_model has nz columns
+        G, self.h, self.labels = _inequality_rows(bounds, N, nu)
+        self.G = sparse.hstack([G, sparse.csc_matrix((G.shape[0], nz - nU))], format="csc")
+        self._lu: Any = None  # LU factor of the equality-only KKT matrix (False: singular)
         self._solver: clarabel.DefaultSolver | None = None
-        self._key: tuple = ()
-        # factor of the equality-only KKT matrix K0, its equality rows, and the cached
-        # Schur-complement columns K0^-1 g_r (U part) of inequality rows r
-        self._kkt: tuple = (None, None)
-        self._kkt_key: tuple | None = None
-        self._col_store = np.empty((0, N * nu))  # row k: a cached column of Z (transposed)
-        self._col_slot = np.full(self.h.size, -1)  # inequality row -> its row in the store
-        self._col_used = 0
-        self._max_rows_cap = max(256, (N * nu) // 8)  # largest active set tried by step 2
-        self._eq_exact = False
-        self._active: np.ndarray | None = None  # bound rows active at the last optimum
-        self._n_factor, self._max_fill, self._n_columns = 0, 0.0, 0  # of one solve
-        self._all_rows = np.arange(self.h.size)
-        # each two-sided bound is a "+" block of rows followed by its "-" block (same stencil)
-        self._opposite = np.arange(self.h.size)
-        for (_, _, r0, r1), (_, _, s0, s1) in zip(self.labels[::2], self.labels[1::2], strict=True):
-            self._opposite[r0:r1], self._opposite[s0:s1] = np.arange(s0, s1), np.arange(r0, r1)
-        self.last_path = ""  # how the last solve ended: equality / active_set / interior_point
-        self.last_stats: dict[str, Any] = {}  # counts of the last solve (see ``solve``)
 
-    @property
-    def active_rows(self) -> np.ndarray:
-        """Indices of the rows of ``G`` active at the last optimum (sorted; empty before)."""
-        return np.zeros(0, dtype=int) if self._active is None else self._active.copy()
-
+    # ---------------------------------------------------------------- solving
     def solve(
         self, c: np.ndarray, U_ref: np.ndarray, lin_U: np.ndarray, axis_name: str
     ) -> np.ndarray:
-        """Minimise with linear term ``lin_U`` on U (the -2 W~ U_ref - 2 W~_v U_nom part) and the
-        error term from ``c``; returns U ``(N, nu)``."""
+        """Minimiser U ``(N, nu)`` for the error offset ``c`` ``(N, ny)`` and the linear term
+        ``lin_U`` ``(N, nu)`` on U (``-2 W~_du U_j - 2 W~_v U_nom``); ``U_ref`` is ``U_j``."""
         N, nu, nU = self.N, self.nu, self.N * self.nu
         first, last = _equality_values(self.bounds, U_ref)
         _precheck(self.bounds, first, last, N, self.axis0)
         q = np.zeros(self.nz)
         q[:nU] = lin_U.reshape(nU)
-        if self.model is not None and np.any(self.we2):
-            wc = (self.we2 * c).reshape(N * self.ny)
-            if self.formulation == "sparse":
-                q[nU:] = 2.0 * (self.Gy.T @ wc)
-            else:
-                q[:nU] += 2.0 * (self.F.T @ wc)
-        eq_rows, eq_b, eq_labels = [], [], []
-        for name, val, k in (("first", first, 0), ("last", last, N - 1)):
-            for i in np.flatnonzero(np.isfinite(val)):
-                if name == "last" and N == 1 and np.isfinite(first[i]):
-                    continue
-                eq_rows.append(k * nu + i)
-                eq_b.append(val[i])
-                eq_labels.append(name)
-        b_eq = np.concatenate([np.zeros(self.n_dyn), np.array(eq_b, dtype=float)])
-        eq_key = tuple(eq_rows)
-        m = self.h.size
-        # 1. the equality-constrained optimum (one cached sparse LU solve): when it meets every
-        #    inequality row it is the optimum of the full problem;
-        # 2. else dual active-set rounds from the rows active at the last optimum plus the rows
-        #    step 1 violates, accepted only with a KKT certificate;
-        # 3. else Clarabel on the whole QP; its active rows seed step 2 next time.
-        # (Growing a working set of violated rows for Clarabel was tried: each extra Clarabel
-        # call costs about as much as the full one.)
+        wc = 2.0 * (self.we2 * c).reshape(-1)
+        if self.Gy is not None:
+            q[nU:] = self.Gy.T @ wc
+        elif self.F is not None:
+            q[:nU] += self.F.T @ wc
+        values = {"first": first, "last": last}
+        b = np.zeros(self.A.shape[0])
+        b[b.size - len(self.eq) :] = [values[name][i] for name, i, _ in self.eq]
+        x = self._equality_optimum(q, b)
         tol = 1e-9 * np.maximum(1.0, np.abs(self.h))
-        self._n_factor, self._max_fill, self._n_columns, rounds = 0, 0.0, 0, 0
-        x = self._solve_rows(q, b_eq, eq_rows, eq_key, np.zeros(0, dtype=int), eq_labels, axis_name)
-        path = "equality"
-        violated = np.flatnonzero(self.G @ x[:nU] - self.h > tol) if m else np.zeros(0, int)
-        if violated.size:
-            path = "active_set"
-            x_U = None
-            if self._eq_exact and self.active_set_rounds > 0:
-                max_rows = min(nU - len(eq_rows), self._max_rows_cap)
-                guess = violated if self._active is None else np.union1d(self._active, violated)
-                if guess.size > max_rows and self._active is not None and self._active.size:
-                    guess = self._active  # too many violated rows: start from the last optimum
-                x_U, rounds = self._dual_active_set(x, guess, violated, tol, max_rows)
-            if x_U is None:
-                path = "interior_point"
-                x = self._solve_rows(q, b_eq, eq_rows, eq_key, self._all_rows, eq_labels, axis_name)
-                self._active = self._identify_active(x, self._last_z)
-            else:
-                x = x_U
-        else:
-            self._active = np.zeros(0, dtype=int)
-        self.last_path = path
-        self.last_stats = {
-            "path": path,
-            "active_set_rounds": rounds,  # rounds of step 2
-            "factorizations": self._n_factor,  # sparse LU factorisations (cache misses)
-            "border_solves": self._n_columns,  # LU solves for Schur-complement columns
-            "max_fill": self._max_fill,  # nnz(L + U) / nnz(K0) of that factorisation
-            "active_rows": int(self._active.size),  # bound rows active at the optimum
-        }
+        if x is None or np.any(self.G @ x - self.h > tol):
+            x = self._interior_point(q, b, axis_name)
         U = x[:nU].reshape(N, nu).copy()
-        # equalities are met to solver tolerance; snap them exactly
-        for val, k in ((first, 0), (last, N - 1)):
-            fixed = np.isfinite(val)
-            U[k, fixed] = val[fixed]
-        self._check(U, first, last, axis_name)
+        for name, i, k in self.eq:  # met to solver tolerance: snap them exactly
+            U[k, i] = values[name][i]
+        slack = self.h - self.G[:, :nU] @ U.reshape(-1)
+        bad = np.flatnonzero(slack < -1e-6 * np.maximum(1.0, np.abs(self.h)))
+        if bad.size:
+            name = next(lab[0] for lab in self.labels if lab[2] <= bad[0] < lab[3])
+            raise LearnerError(
+                f"QP solution violates '{name}' on {axis_name} by {-slack[bad[0]]:.3g}",
+                constraint=name,
+            )
         return U
 
-    def _solve_rows(
-        self,
-        q: np.ndarray,
-        b_eq: np.ndarray,
-        eq_rows: list[int],
-        eq_key: tuple,
-        W: np.ndarray,
-        eq_labels: list[str],
-        axis_name: str,
-    ) -> np.ndarray:
-        """Minimiser with the equalities and the inequality rows ``W``; ``x`` ``(nz,)``."""
-        n_eq = self.n_dyn + len(eq_rows)
-        m = self.h.size
-        if W.size == 0:
-            x = self._solve_equality(q, b_eq, eq_rows, eq_key)
-            self._eq_exact = x is not None  # the LU solution (step 2 builds on it)
-            if x is not None:
-                return x
-        key = (eq_key, W.size)
-        b = np.concatenate([b_eq, self.h[W]])
+    def _equality_optimum(self, q: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """The minimiser with the equality rows only (``x`` ``(nz,)``) from the sparse KKT system,
+        or ``None`` when that is singular (e.g. no U weight and inputs the model ignores)."""
+        if self._lu is None:
+            K = sparse.bmat([[self.P, self.A.T], [self.A, None]], format="csc")
+            try:  # COLAMD: a column order whose fill bound holds for any row pivoting
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error")
+                    self._lu = (splinalg.splu(K, permc_spec="COLAMD"), K)
+            except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
+                self._lu = False
+        if self._lu is False:
+            return None
+        lu, K = self._lu
+        rhs = np.concatenate([-q, b])
+        sol = lu.solve(rhs)
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > 1e-9 * max(
+            1.0, np.max(np.abs(rhs))
+        ):
+            return None  # a near-singular factor: let the interior-point solver answer
+        return sol[: self.nz]
+
+    def _interior_point(self, q: np.ndarray, b_eq: np.ndarray, axis_name: str) -> np.ndarray:
+        """The whole QP by the persistent Clarabel solver; raises LearnerError when the answer
+        is neither ``Solved`` nor passes the KKT check."""
+        n_eq, m = self.A.shape[0], self.h.size
+        b = np.concatenate([b_eq, self.h])
         try:
-            if self._solver is not None and self._key == key:
-                # same structure as last time: only q and b change, reuse the solver's setup
-                self._solver.update(q=q, b=b)
-                solver = self._solver
-            else:
-                self._solver = None
-                A = sparse.vstack(
-                    [
-                        self.A_dyn,
-                        self._eq_matrix(eq_rows),
-                        self.G_full if W.size == m else self.G_full[W],
-                    ],
-                    format="csc",
+            if self._solver is None:
+                cones = [clarabel.ZeroConeT(n_eq)] if n_eq else []
+                cones += [clarabel.NonnegativeConeT(m)] if m else []
+                solver = clarabel.DefaultSolver(
+                    sparse.triu(self.P, format="csc"),
+                    q,
+                    sparse.vstack([self.A, self.G], format="csc"),
+                    b,
+                    cones,
+                    self.settings,
                 )
-                cones = []
-                if n_eq:
-                    cones.append(clarabel.ZeroConeT(n_eq))
-                if W.size:
-                    cones.append(clarabel.NonnegativeConeT(W.size))
-                solver = clarabel.DefaultSolver(self.P, q, A, b, cones, self.settings)
-                if solver.is_data_update_allowed():
-                    self._solver, self._key = solver, key
+                self._solver = solver if solver.is_data_update_allowed() else None
+            else:
+                solver = self._solver
+                solver.update(q=q, b=b)
             sol = solver.solve()
         except Exception as exc:  # the binding raises on malformed data or internal errors
             self._solver = None
             raise LearnerError(f"QP solver failed on {axis_name}: {exc}") from exc
         status = sol.status
-        if status != clarabel.SolverStatus.Solved:
-            self._solver = None  # start afresh next time
         if status in (
             clarabel.SolverStatus.PrimalInfeasible,
             clarabel.SolverStatus.AlmostPrimalInfeasible,
         ):
-            active = sorted({lab[0] for lab in self.labels} | set(eq_labels))
+            names = sorted({lab[0] for lab in self.labels} | {name for name, _, _ in self.eq})
             raise LearnerError(
                 f"constraints infeasible on {axis_name} (solver status {status}); active "
-                f"constraints: {', '.join(active)}",
-                constraint=",".join(active),
+                f"constraints: {', '.join(names)}",
+                constraint=",".join(names),
             )
-        if status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
-            raise LearnerError(f"QP solver failed on {axis_name}: status {status}")
-        x = np.asarray(sol.x, dtype=float)
-        if x.shape != (self.nz,) or not np.all(np.isfinite(x)):
-            raise LearnerError(f"QP solver returned a non-finite input on {axis_name}")
-        self._last_z = np.asarray(sol.z, dtype=float)[n_eq:]  # multipliers of the W rows
-        return x
-
-    def _eq_matrix(self, eq_rows: list[int]) -> sparse.csc_matrix:
-        n = len(eq_rows)
-        return sparse.csc_matrix(
-            (np.ones(n), (np.arange(n), np.array(eq_rows, dtype=int))), shape=(n, self.nz)
+        x, zs = np.asarray(sol.x, dtype=float), np.asarray(sol.z, dtype=float)
+        if x.shape != (self.nz,) or not np.all(np.isfinite(x)) or not np.all(np.isfinite(zs)):
+            raise LearnerError(f"QP solver returned a non-finite answer on {axis_name} ({status})")
+        if status == clarabel.SolverStatus.Solved:
+            return x
+        res = kkt_residuals(self.P, q, self.A, b_eq, self.G, self.h, x, zs[:n_eq], zs[n_eq:])
+        if max(res.values()) <= KKT_TOL:
+            return x
+        worst = ", ".join(f"{k} {v:.1e}" for k, v in res.items())
+        raise LearnerError(
+            f"QP solver failed on {axis_name}: status {status} after {sol.iterations} "
+            f"iterations and the KKT check does not pass ({worst}; limit {KKT_TOL:g})"
         )
-
-    def _solve_equality(
-        self, q: np.ndarray, b_eq: np.ndarray, eq_rows: list[int], eq_key: tuple
-    ) -> np.ndarray | None:
-        """Minimiser with the equalities only, from the sparse KKT system ``K0`` (LU factor
-        cached per set of equality rows). Returns ``x`` ``(nz,)``, or ``None`` when ``K0`` is
-        singular (e.g. no W_du and inputs the model ignores)."""
-        if self._kkt_key != eq_key:
-            A = sparse.vstack([self.A_dyn, self._eq_matrix(eq_rows)], format="csc")
-            K = sparse.bmat([[self.P_sym, A.T], [A, None]], format="csc")
-            # COLAMD: a column order whose fill bound holds for any row pivoting. K is a saddle
-            # point (zero diagonal on the multiplier block), so SuperLU must pivot off the
-            # diagonal, which can wreck an order made for symmetric pivoting (MMD_AT_PLUS_A)
-            self._n_factor += 1
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("error")
-                    lu = splinalg.splu(K, permc_spec="COLAMD")
-                self._max_fill = max(self._max_fill, (lu.L.nnz + lu.U.nnz) / K.nnz)
-            except (RuntimeError, splinalg.MatrixRankWarning, RuntimeWarning):
-                lu = None
-            self._kkt, self._kkt_key = (lu, K), eq_key
-            self._col_slot[:], self._col_used = -1, 0  # columns of the old factor
-        lu, K = self._kkt
-        if lu is None:
-            return None
-        rhs = np.concatenate([-q, b_eq])
-        sol = lu.solve(rhs)
-        # a near-singular factor gives a poor solution: then let the interior-point solver work
-        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > 1e-8 * max(
-            1.0, np.max(np.abs(rhs))
-        ):
-            return None
-        return sol[: self.nz]
-
-    def _border_columns(self, rows: np.ndarray) -> np.ndarray | None:
-        """``Z^T`` ``(len(rows), nU)``: the U part of ``K0^-1 g_r`` for the inequality rows
-        ``g_r`` (each solved for once per factor of ``K0``, then cached), or ``None`` if
-        inaccurate."""
-        nU = self.N * self.nu
-        lu, K = self._kkt
-        new = rows[self._col_slot[rows] < 0]
-        if new.size:
-            if self._col_used + new.size > 2 * self._max_rows_cap:
-                # keep memory bounded: keep only the columns of the rows asked for now
-                old = rows[self._col_slot[rows] >= 0]
-                kept = self._col_store[self._col_slot[old]]
-                self._col_slot[:] = -1
-                self._col_store[: old.size] = kept
-                self._col_slot[old] = np.arange(old.size)
-                self._col_used = old.size
-            need = self._col_used + new.size
-            if need > self._col_store.shape[0]:
-                grown = np.empty((min(max(2 * need, 32), 2 * self._max_rows_cap), nU))
-                grown[: self._col_used] = self._col_store[: self._col_used]
-                self._col_store = grown
-            E = np.zeros((K.shape[0], new.size))
-            E[: self.nz] = self.G_full[new].T.toarray()
-            sol = lu.solve(E)
-            res = np.max(np.abs(K @ sol - E), initial=0.0)
-            if not (np.all(np.isfinite(sol)) and res <= 1e-8):
-                return None
-            self._n_columns += new.size
-            self._col_store[self._col_used : need] = sol[:nU].T
-            self._col_slot[new] = np.arange(self._col_used, need)
-            self._col_used = need
-        return self._col_store[self._col_slot[rows]]
-
-    def _dual_active_set(
-        self,
-        x_eq: np.ndarray,
-        rows: np.ndarray,
-        violated: np.ndarray,
-        tol: np.ndarray,
-        max_rows: int,
-    ) -> tuple[np.ndarray | None, int]:
-        """Dual active-set rounds from the equality-only optimum ``x_eq`` on a growing set ``S``
-        of candidate rows (first ``rows``). A round solves the QP restricted to ``S`` exactly
-        through its dual on the cached factor of ``K0``: with ``Z = K0^-1 G_S^T`` (U part),
-        ``U = U_eq - Z mu`` and ``M = G_S Z`` (PSD), ``mu = argmin 1/2 mu' M mu - r' mu`` over
-        ``mu >= 0``, ``r = G_S U_eq - h_S`` - a nonnegative least-squares problem of size
-        ``|S|`` (``M = L L'``: ``min |L' mu - L^-1 r|``, Lawson-Hanson ``scipy.optimize.nnls``).
-        Rows outside ``S`` that ``U`` violates join ``S``; when none does, ``U`` is optimal for
-        the whole QP. Returns ``(U, rounds)``, ``U`` ``(nU,)`` only with a KKT certificate -
-        every row met, rows with ``mu > 0`` held, ``mu >= 0`` - else ``None`` (then the
-        interior-point solver runs): after ``active_set_rounds`` rounds, when ``S`` stops
-        growing, when ``S`` or the rows solved for exceed ``max_rows``, or when the work of
-        the rounds (about ``|S| nU + |S|^3 / 8`` flops each) passes ``3000 nU``, roughly
-        that of an interior-point solve."""
-        nU = self.N * self.nu
-        U_eq = x_eq[:nU]
-        S = self._one_side(rows, violated)
-        work = 0.0  # ~flops of the rounds so far: copies/products O(|S| nU), dense O(|S|^3)
-        for rounds in range(1, self.active_set_rounds + 1):
-            n_new = int(np.count_nonzero(self._col_slot[S] < 0))
-            work += S.size * nU + S.size**3 / 8
-            if (
-                S.size > max_rows
-                or self._n_columns + n_new > max_rows
-                or work > 3000 * nU  # past this an interior-point solve is cheaper
-            ):
-                return None, rounds - 1  # too large for these rounds to pay
-            Zt = self._border_columns(S)
-            if Zt is None:
-                return None, rounds
-            G_S = self.G[S]
-            M = G_S @ Zt.T
-            r = G_S @ U_eq - self.h[S]
-            # a tiny proximal term keeps M regular when rows of S are dependent (degenerate)
-            M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.max(np.diag(M), initial=0)))
-            try:
-                L = linalg.cholesky(M, lower=True, check_finite=False)
-                b = linalg.solve_triangular(L, r, lower=True, check_finite=False)
-                mu, _ = optimize.nnls(L.T, b, maxiter=10 * S.size + 50)
-            except (linalg.LinAlgError, ValueError, RuntimeError):
-                return None, rounds
-            U = U_eq - Zt.T @ mu
-            if not np.all(np.isfinite(U)):
-                return None, rounds
-            g = self.G @ U - self.h  # <= 0 where met
-            add = np.flatnonzero(g > tol)
-            if add.size == 0:
-                active = S[mu > 0]
-                if np.all(np.abs(g[active]) <= tol[active]):
-                    self._active = active
-                    return U, rounds
-                return None, rounds  # the regularised dual does not hold the rows
-            grown = self._one_side(np.union1d(S, add), add)
-            if np.array_equal(grown, S):
-                return None, rounds
-            S = grown
-        return None, self.active_set_rounds
-
-    def _one_side(self, rows: np.ndarray, prefer: np.ndarray) -> np.ndarray:
-        """``rows`` (sorted) with at most one side of each two-sided bound ``|g u| <= h``,
-        ``h > 0`` (both sides cannot be active): the side in ``prefer`` stays, else the first."""
-        inset = np.zeros(self.h.size, dtype=bool)
-        inset[rows] = True
-        opp = self._opposite[rows]
-        clash = inset[opp] & (self.h[rows] > 0)
-        if not np.any(clash):
-            return rows
-        pref = np.zeros(self.h.size, dtype=bool)
-        pref[prefer] = True
-        # of a clashing pair drop the side not preferred (or the later one if neither/both are)
-        drop = clash & (~pref[rows] & pref[opp] | ((pref[rows] == pref[opp]) & (rows > opp)))
-        return rows[~drop]
-
-    def _identify_active(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Rows active at an interior-point optimum ``x`` with multipliers ``z`` (sorted): those
-        whose multiplier exceeds their slack, one side per bound (the larger multiplier). A
-        threshold relative to ``max(z)`` instead marks nearly every row once the bounds barely
-        bind (small ``z``) - both sides of each bound included - and its KKT system fills in."""
-        slack = self.h - self.G @ x[: self.N * self.nu]
-        rows = np.flatnonzero(z > np.maximum(slack, 0.0))
-        opp = self._opposite[rows]
-        inset = np.zeros(self.h.size, dtype=bool)
-        inset[rows] = True
-        drop = (
-            inset[opp]
-            & (self.h[rows] > 0)
-            & ((z[rows] < z[opp]) | ((z[rows] == z[opp]) & (rows > opp)))
-        )
-        return rows[~drop]
-
-    def _check(self, U: np.ndarray, first: np.ndarray, last: np.ndarray, axis_name: str) -> None:
-        """Reject a solution that violates a constraint by more than solver tolerance."""
-        if self.h.size == 0:
-            return
-        slack = self.h - self.G @ U.reshape(-1)
-        tol = 1e-6 * np.maximum(1.0, np.abs(self.h))
-        bad = slack < -tol
-        if np.any(bad):
-            r = int(np.flatnonzero(bad)[0])
-            name = next(lab[0] for lab in self.labels if lab[2] <= r < lab[3])
-            raise LearnerError(
-                f"QP solution violates '{name}' on {axis_name} by {-slack[r]:.3g}", constraint=name
-            )
 
 
 class InputQP:
     """The input-update QP for one model, weights and constraints; reusable across iterations.
 
     ``formulation``: ``"auto"`` (sparse when a state space exists, else dense), ``"sparse"`` or
-    ``"dense"``. ``solver_settings``: Clarabel settings to override (e.g. ``{"max_iter": 50}``).
-    ``threads``: solve the per-axis QPs of a decoupled model on this many threads.
-    ``active_set_rounds``: cap on the active-set rounds before Clarabel (0: Clarabel whenever a
-    bound binds). ``parts[k][1].last_stats`` counts the work of the last solve per part.
-    ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
+    ``"dense"``. ``solver_settings``: Clarabel settings over ``SOLVER_SETTINGS`` (e.g.
+    ``{"max_iter": 50}``). ``threads``: solve the per-axis QPs of a decoupled model on this many
+    threads. ``solve(c, U_ref, U_nom)`` returns ``argmin J`` as ``(N, nu)``.
     """
 
     def __init__(
@@ -784,22 +540,14 @@ class InputQP:
         formulation: str = "auto",
         solver_settings: dict[str, Any] | None = None,
         threads: int = 1,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         if not (isinstance(threads, int) and threads >= 1):
             raise ValueError(f"threads: must be a positive integer, got {threads!r}")
-        if not (isinstance(active_set_rounds, int) and active_set_rounds >= 0):
-            raise ValueError(
-                f"active_set_rounds: must be a non-negative integer, got {active_set_rounds!r}"
-            )
-        self.threads = threads
-        self._pool: ThreadPoolExecutor | None = None
         weights = weights or Weights()
         if not isinstance(weights, Weights):
             raise ValueError(f"weights: expected Weights, got {type(weights).__name__}")
         N, nu, ny = model.n_samples, model.nu, model.ny
-        self.model = model
-        self.N, self.nu, self.ny = N, nu, ny
+        self.model, self.N, self.nu, self.ny, self.threads = model, N, nu, ny, threads
         self.we2 = broadcast_weight("weights.e", weights.e, N, ny) ** 2
         self.wdu2 = broadcast_weight("weights.du", weights.du, N, nu) ** 2
         self.wu2 = broadcast_weight("weights.u", weights.u, N, nu) ** 2
@@ -818,43 +566,15 @@ class InputQP:
         wd2 = self.wdu2 + self.wu2 + self.wv2
         if model.blocks is not None:
             self.parts = [
-                (
-                    [i],
-                    _AxisQP(
-                        b,
-                        N,
-                        1,
-                        1,
-                        self.we2[:, i : i + 1],
-                        wd2[:, i : i + 1],
-                        self.bounds.axis(i),
-                        formulation,
-                        i,
-                        solver_settings,
-                        active_set_rounds,
-                    ),
-                )
+                ([i], _AxisQP(b, N, 1, 1, self.we2[:, [i]], wd2[:, [i]], self.bounds.axis(i),
+                              formulation, i, solver_settings))
                 for i, b in enumerate(model.blocks)
-            ]
+            ]  # fmt: skip
         else:
-            self.parts = [
-                (
-                    list(range(nu)),
-                    _AxisQP(
-                        model,
-                        N,
-                        nu,
-                        ny,
-                        self.we2,
-                        wd2,
-                        self.bounds,
-                        formulation,
-                        0,
-                        solver_settings,
-                        active_set_rounds,
-                    ),
-                )
-            ]
+            part = _AxisQP(model, N, nu, ny, self.we2, wd2, self.bounds, formulation, 0,
+                           solver_settings)  # fmt: skip
+            self.parts = [(list(range(nu)), part)]
+        self._pool: ThreadPoolExecutor | None = None
 
     def solve(self, c: Any, U_ref: Any, U_nom: Any) -> np.ndarray:
         """``c`` ``(N, ny)``: the error offset in ``E_hat = F U + c``; ``U_ref`` ``(N, nu)``: the
@@ -864,22 +584,20 @@ class InputQP:
         U_ref = as_finite("U", U_ref, (N, nu))
         U_nom = as_finite("U_nom", U_nom, (N, nu))
         lin_U = -2.0 * (self.wdu2 * U_ref + self.wv2 * U_nom)
-        out = np.empty((N, nu))
+        split = len(self.parts) > 1
 
         def run(item: tuple[list[int], _AxisQP]) -> np.ndarray:
             axes, part = item
-            name = f"axis {axes[0]}" if len(self.parts) > 1 else "all axes"
-            return part.solve(
-                c[:, axes] if len(self.parts) > 1 else c, U_ref[:, axes], lin_U[:, axes], name
-            )
+            name = f"axis {axes[0]}" if split else "all axes"
+            return part.solve(c[:, axes] if split else c, U_ref[:, axes], lin_U[:, axes], name)
 
-        if self.threads > 1 and len(self.parts) > 1:
-            # Clarabel releases the GIL while solving, so per-axis QPs run in parallel
+        if self.threads > 1 and split:  # Clarabel releases the GIL while solving
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(max_workers=self.threads)
             results = list(self._pool.map(run, self.parts))
         else:
             results = [run(item) for item in self.parts]
+        out = np.empty((N, nu))
         for (axes, _), U_part in zip(self.parts, results, strict=True):
             out[:, axes] = U_part
         return out
@@ -888,7 +606,8 @@ class InputQP:
 def project_onto_constraints(
     U: Any, constraints: InputConstraints | None, dt: float | None, U_ref: Any = None
 ) -> np.ndarray:
-    """Closest input to ``U`` ``(N, nu)`` (least squares) that meets ``constraints``."""
+    """Closest input to ``U`` ``(N, nu)`` (least squares) that meets ``constraints``; ``"keep"``
+    equalities hold the samples of ``U_ref`` (default ``U``)."""
     U = as_finite("U", U)
     if U.ndim != 2:
         raise ValueError(f"U: expected shape (N, nu), got {U.shape}")
@@ -897,13 +616,9 @@ def project_onto_constraints(
     bounds = resolve_constraints(constraints, nu, dt)
     out = np.empty_like(U)
     for i in range(nu):
-        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), bounds.axis(i), "dense", i)
-        # "keep" equalities refer to U_ref; the least-squares target is U
-        first, last = _equality_values(bounds.axis(i), U_ref[:, i : i + 1])
-        qp.bounds = _Bounds(qp.bounds.u_abs, qp.bounds.du, qp.bounds.d2, first, last)
-        out[:, i : i + 1] = qp.solve(
-            np.zeros((N, 1)), U_ref[:, i : i + 1], -2.0 * U[:, i : i + 1], f"axis {i}"
-        )
+        b = bounds.axis(i)
+        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), b, "dense", i)
+        out[:, [i]] = qp.solve(np.zeros((N, 1)), U_ref[:, [i]], -2.0 * U[:, [i]], f"axis {i}")
     return out
 
 
@@ -912,6 +627,7 @@ __all__ = [
     "InputQP",
     "Weights",
     "constraint_violation",
+    "kkt_residuals",
     "project_onto_constraints",
     "resolve_constraints",
 ]

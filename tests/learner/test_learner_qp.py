@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from dense_reference import dense_qp, kkt_certificate, solve_reference
 from learner_cases import DT, figure_eight, nominal_model
 
 from learner import InputConstraints, InputQP, LearnerError, LiftedModel, Weights
@@ -65,7 +66,7 @@ def test_equality_constraints_only_match_the_kkt_closed_form():
 
 
 def test_w_v_pulls_to_u_nom_and_w_u_pulls_to_zero():
-    # guards the fix of eq. 2.65: the V term uses W_v (the reference wrote W_u there)
+    # the V term uses W~_v as eq. 2.65 does (the unnumbered expansion of J^(V) writes W~_u)
     N = 60
     model = nominal_model(N, 1)
     Yd, c = _problem(N)
@@ -94,9 +95,8 @@ def test_sparse_and_dense_formulations_agree(constrained):
     markov = LiftedModel.from_markov(model.markov, dt=DT)  # no state space: dense path only
     Um = InputQP(markov, w, cons).solve(c, Yd, Yd)
     if constrained:
-        # the constrained optimum is met to solver tolerance in cost; inputs agree to ~1e-5 m
-        np.testing.assert_allclose(Us, Ud, atol=1e-4)
-        np.testing.assert_allclose(Um, Ud, atol=1e-4)
+        np.testing.assert_allclose(Us, Ud, atol=1e-5)
+        np.testing.assert_allclose(Um, Ud, atol=1e-5)
         for U in (Us, Ud, Um):
             assert max(constraint_violation(U, cons, DT, Yd).values()) < TOL
     else:
@@ -113,7 +113,7 @@ def test_state_variable_form_matches_output_form_and_coupled_mimo():
     cons = InputConstraints(u_abs=0.5, du_dt=3.0)
     U_out = InputQP(siso, Weights(), cons).solve(c, Yd, Yd)  # difference-equation form
     U_state = InputQP(ltv, Weights(), cons).solve(c, Yd, Yd)  # states as variables
-    np.testing.assert_allclose(U_out, U_state, atol=1e-4)
+    np.testing.assert_allclose(U_out, U_state, atol=1e-5)
     # coupled MIMO state space: sparse (states) vs dense
     A = np.array([[0.9, 0.1], [0.0, 0.8]])
     B = np.array([[0.1, 0.0], [0.05, 0.1]])
@@ -172,21 +172,6 @@ def test_obviously_infeasible_constraints_name_the_constraint():
         keep.solve(c, np.full((N, 3), 0.5), Yd)
 
 
-def test_solver_failure_raises_learner_error():
-    N = 50
-    model = nominal_model(N)
-    Yd, c = _problem(N)
-    qp = InputQP(
-        model,
-        Weights(),
-        InputConstraints(u_abs=0.3),
-        solver_settings={"max_iter": 1},
-        active_set_rounds=0,  # straight to Clarabel when a bound binds
-    )
-    with pytest.raises(LearnerError, match="solver"):
-        qp.solve(c, Yd, Yd)
-
-
 def test_bad_weights_and_constraints_raise_value_error_naming_them():
     model = nominal_model(20)
     for kwargs, name in (
@@ -212,7 +197,7 @@ def test_bad_weights_and_constraints_raise_value_error_naming_them():
         qp.solve(np.full((20, 3), np.nan), np.zeros((20, 3)), np.zeros((20, 3)))
 
 
-def test_singular_equality_system_falls_back_to_the_interior_point_solver():
+def test_singular_equality_system_still_gives_the_least_error():
     # no input weights and a delayed model: the last inputs move no output, the KKT matrix of
     # the equality-only problem is singular; the minimum error is still found
     N = 60
@@ -239,124 +224,124 @@ def test_sparse_and_dense_agree_for_an_exact_fractional_delay_model():
     np.testing.assert_allclose(Us, Ud, atol=1e-8)
 
 
-def test_active_set_of_the_last_optimum_is_verified_and_reused():
-    N = 150
+def test_solver_failure_raises_learner_error_with_the_reason():
+    # one interior-point iteration: neither Solved nor a passing KKT check, so no input
+    N = 50
     model = nominal_model(N)
     Yd, c = _problem(N)
-    c = 4 * c + 0.5
-    w = Weights(e=1.0, du=0.3)
-    cons = InputConstraints(u_abs=[1.0, 1.5, 4.0], du_dt=[2.0, 4.0, 1.0], d2u_dt2=10.0)
-    # reference: a fresh interior-point solve to tight tolerances
-    tight = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500)
-
-    def reference(c_):
-        return InputQP(model, w, cons, solver_settings=tight).solve(c_, Yd, Yd)
-
-    def cost(U, c_):
-        return np.sum((model.predict(U) + c_) ** 2) + 0.09 * np.sum((U - Yd) ** 2)
-
-    qp = InputQP(model, w, cons)
-    qp.solve(c, Yd, Yd)
-    assert all(p.last_path != "equality" for _, p in qp.parts)  # the bounds bind
-    U_ip = InputQP(model, w, cons, active_set_rounds=0).solve(c, Yd, Yd)
-    # same data: the rows active at the last optimum, checked by the KKT conditions, give the
-    # optimum in a round or two without a new factorisation - closer to it than the
-    # default-tolerance interior point
-    U2 = qp.solve(c, Yd, Yd)
-    for _, p in qp.parts:
-        assert p.last_path == "active_set", p.last_stats
-        assert p.last_stats["active_set_rounds"] <= 3, p.last_stats
-        assert p.last_stats["factorizations"] == 0, p.last_stats
-    np.testing.assert_allclose(U2, reference(c), atol=1e-6)
-    assert cost(U2, c) <= cost(U_ip, c)
-    assert max(constraint_violation(U2, cons, DT).values()) < TOL
-    # changed data: active-set steps correct the guess or the interior point takes over; either
-    # way the optimum (in cost to 1e-7 relative; a default-tolerance interior point lies up to
-    # ~1 mm from the vertex in U)
-    for c_new in (c * 1.02, -c):
-        U = qp.solve(c_new, Yd, Yd)
-        ref = reference(c_new)
-        assert cost(U, c_new) <= cost(ref, c_new) * (1 + 1e-7)
-        np.testing.assert_allclose(U, ref, atol=2e-3)
-        assert max(constraint_violation(U, cons, DT).values()) < TOL
+    qp = InputQP(model, Weights(), InputConstraints(u_abs=0.3), solver_settings={"max_iter": 1})
+    with pytest.raises(LearnerError, match=r"status MaxIterations.*KKT check does not pass"):
+        qp.solve(c, Yd, Yd)
 
 
-def _both_sides(part, rows) -> bool:
-    """Whether ``rows`` hold both sides of a two-sided bound (its "+" and "-" row blocks)."""
-    for (_, _, r0, r1), (_, _, s0, _) in zip(part.labels[::2], part.labels[1::2], strict=True):
-        plus = rows[(rows >= r0) & (rows < r1)] - r0
-        minus = rows[(rows >= s0) & (rows < s0 + r1 - r0)] - s0
-        if np.intersect1d(plus, minus).size:
-            return True
-    return False
+# ------------------------------------------------------------------ against the dense reference
+REL_COST, ABS_U = 1e-6, 1e-5  # relative cost [-], input [m]
 
 
-def test_interior_point_active_rows_are_the_tight_ones_when_bounds_barely_bind():
-    # bounds 0.1 % inside the unconstrained peak: tiny multipliers. Marking rows by a threshold
-    # relative to max(z) took hundreds of slack rows (both sides of each bound) as "active",
-    # and the KKT system of that guess took seconds to factorise at N = 3000
-    N = 300
-    model = nominal_model(N)
-    Yd, c = _problem(N)
-    w = Weights(e=1.0, du=0.3)
-    peak = np.max(np.abs(InputQP(model, w).solve(c, Yd, Yd)), axis=0)
-    cons = InputConstraints(u_abs=0.999 * peak)
-    ip = InputQP(model, w, cons, active_set_rounds=0)  # Clarabel whenever a bound binds
-    U_ip = ip.solve(c, Yd, Yd)
-    exact = InputQP(model, w, cons)  # active-set rounds from the equality optimum
-    U_ex = exact.solve(c, Yd, Yd)
-    for (axes, p_ip), (_, p_ex) in zip(ip.parts, exact.parts, strict=True):
-        assert p_ip.last_path == "interior_point"
-        assert p_ex.last_path == "active_set" and p_ex.last_stats["active_set_rounds"] <= 3
-        assert p_ex.last_stats["factorizations"] == 1  # the equality KKT matrix only
-        rows = p_ip.active_rows
-        slack = p_ip.h - p_ip.G @ U_ip[:, axes[0]]
-        assert np.all(slack[rows] <= 1e-3), slack[rows]  # tight to interior-point accuracy
-        assert rows.size <= 2 * p_ex.active_rows.size + 2, (rows.size, p_ex.active_rows.size)
-        assert not _both_sides(p_ip, rows)
-        certified = p_ex.active_rows
-        np.testing.assert_allclose(
-            p_ex.G[certified] @ U_ex[:, axes[0]], p_ex.h[certified], atol=1e-9
-        )
-    assert max(constraint_violation(U_ex, cons, DT).values()) < 1e-9
-    np.testing.assert_allclose(U_ex, U_ip, atol=2e-3)  # interior point: ~1 mm off the vertex
+def _check_against_reference(model, w, cons, c, U_ref, U_nom, U):
+    """The shipped answer ``U`` against the dense QP built here from ``F`` and np.diff rows and
+    solved by quadprog: cost, input and the KKT certificate. Returns the binding rows."""
+    N, nu = U.shape
+    sq = lambda v, n: np.broadcast_to(np.asarray(v, float), (N, n)) ** 2  # noqa: E731
+    b = {
+        k: np.broadcast_to(np.asarray(v, float), (nu,))
+        for k, v in vars(cons).items()
+        if k != "dt" and v is not None and not isinstance(v, str)
+    }
+    first = U_ref[0] if isinstance(cons.first, str) else b.get("first", np.full(nu, np.nan))
+    last = U_ref[-1] if isinstance(cons.last, str) else b.get("last", np.full(nu, np.nan))
+    inf = np.full(nu, np.inf)
+    qp = dense_qp(
+        model.F, c, U_ref, U_nom, sq(w.e, model.ny), sq(w.du, nu), sq(w.u, nu), sq(w.v, nu),
+        b.get("u_abs", inf), b.get("du_dt", inf) * DT, b.get("d2u_dt2", inf) * DT**2,
+        first, last,
+    )  # fmt: skip
+    u_ref = solve_reference(qp)
+    cert_ref = kkt_certificate(qp, u_ref)
+    assert cert_ref["stationarity"] < 1e-7 and cert_ref["feasibility"] < 1e-8, cert_ref
+    cert = kkt_certificate(qp, U)
+    assert cert["stationarity"] < 1e-7, cert
+    assert cert["feasibility"] < 1e-9, cert
+    assert cert["min_multiplier"] >= 0.0 and cert["complementarity"] < 1e-9, cert
+    J, J_ref = qp.cost(U), qp.cost(u_ref)
+    assert J_ref + REL_COST * abs(J_ref) >= J, (J, J_ref)
+    assert abs(J - J_ref) <= REL_COST * abs(J_ref), (J, J_ref)
+    assert np.max(np.abs(U.reshape(-1) - u_ref)) <= ABS_U
+    return cert["binding"]
 
 
-def test_active_set_results_are_optimal_on_random_problems():
-    # random bounds (some free axes), pinned ends on some axes, drifting data: every input the
-    # active-set rounds return is certified optimal, so no worse in cost than a tight
-    # interior-point solve, and meets every row to 1e-9
-    N = 80
+def _random_case(rng, N, nu):
+    w = Weights(
+        e=rng.uniform(0.5, 2.0, (N, nu)),
+        du=rng.uniform(0.1, 1.0, nu),
+        u=rng.choice([0.0, 0.05]),
+        v=rng.choice([0.0, 0.1]),
+    )
+    cons = InputConstraints(
+        u_abs=rng.choice([rng.uniform(0.4, 1.5), np.inf], nu),
+        du_dt=rng.uniform(0.5, 3.0, nu),
+        d2u_dt2=rng.choice([rng.uniform(1.0, 10.0), np.inf], nu),
+        first=rng.choice([0.0, np.nan], nu),
+        last=rng.choice(["keep", None]),
+    )
+    return w, cons
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_problems_match_the_dense_reference_over_sequential_updates(seed):
+    # one InputQP reused for several updates on drifting data, as in a campaign
+    rng = np.random.default_rng(seed)
+    N = 90
     model = nominal_model(N)
     Yd = figure_eight(N)
-    tight = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=500)
-    n_active = 0
-    for seed in range(8):
-        rng = np.random.default_rng(seed)
-        w = Weights(e=1.0, du=rng.uniform(0.05, 1.0))
-        cons = InputConstraints(
-            u_abs=rng.uniform(0.3, 2.0, 3),
-            du_dt=rng.uniform(0.5, 5.0, 3),
-            d2u_dt2=rng.choice([rng.uniform(0.5, 10.0), np.inf], 3),
-            first=rng.choice([0.0, np.nan], 3),
-            last=rng.choice([0.0, np.nan], 3),
-        )
-        qp = InputQP(model, w, cons)
-        ref = InputQP(model, w, cons, solver_settings=tight, active_set_rounds=0)
-        c = 2.0 * (-Yd + 0.1 * rng.normal(size=Yd.shape))
-        for _ in range(3):
-            c = c * rng.uniform(0.9, 1.1) + 0.02 * rng.normal(size=c.shape)
-            U, U_ref = qp.solve(c, Yd, Yd), ref.solve(c, Yd, Yd)
-            for axes, part in qp.parts:
-                if part.last_path != "active_set":
-                    continue
-                n_active += 1
-                i = axes[0]
-                F = model.axis_F(i)
-                cost = [
-                    np.sum((F @ u + c[:, i]) ** 2) + w.du**2 * np.sum((u - Yd[:, i]) ** 2)
-                    for u in (U[:, i], U_ref[:, i])
-                ]
-                assert cost[0] <= cost[1] * (1 + 1e-9) + 1e-12, cost
-            assert max(constraint_violation(U, cons, DT).values()) < 1e-9
-    assert n_active >= 10, n_active
+    w, cons = _random_case(rng, N, 3)
+    qp = InputQP(model, w, cons)
+    c = 2.0 * (-Yd + 0.1 * rng.normal(size=Yd.shape))
+    U_ref, U_nom = Yd.copy(), Yd + 0.05 * rng.normal(size=Yd.shape)
+    binding = 0
+    for _ in range(3):
+        c = c * rng.uniform(0.9, 1.1) + 0.02 * rng.normal(size=c.shape)
+        U = qp.solve(c, U_ref, U_nom)
+        binding += _check_against_reference(model, w, cons, c, U_ref, U_nom, U)
+        U_ref = U
+    assert binding > 0
+
+
+@pytest.mark.parametrize("formulation", ["sparse", "dense"])
+def test_binding_campaign_matches_the_dense_reference(formulation):
+    # the gcs set-up: U(0) and U(N-1) pinned, a second-difference bound that binds over tens
+    # of samples and a first-difference bound over a few; K-ILC-like drifting offsets
+    N = 120
+    model = nominal_model(N)
+    Yd = 1.5 * figure_eight(N)
+    rng = np.random.default_rng(11)
+    w = Weights(e=1.0, du=0.1)
+    cons = InputConstraints(u_abs=4.0, du_dt=2.0, d2u_dt2=1.0, first=Yd[0], last=Yd[-1])
+    qp = InputQP(model, w, cons, formulation=formulation)
+    U = Yd.copy()
+    c = -Yd - 0.05
+    for j in range(3):
+        c = c + 0.01 * rng.normal(size=c.shape)
+        U_next = qp.solve(c, U, Yd)
+        binding = _check_against_reference(model, w, cons, c, U, Yd, U_next)
+        assert binding >= 10, (j, binding)
+        U = U_next
+
+
+def test_coupled_mimo_state_form_matches_the_dense_reference():
+    # a coupled 2x2 state space: the sparse QP keeps the states as variables
+    N = 70
+    A = np.array([[0.9, 0.1], [0.0, 0.8]])
+    B = np.array([[0.1, 0.0], [0.05, 0.1]])
+    model = LiftedModel.from_state_space(A, B, np.eye(2), n_samples=N, dt=DT)
+    rng = np.random.default_rng(4)
+    w = Weights(e=[1.0, 2.0], du=0.3, v=0.1)
+    cons = InputConstraints(u_abs=[0.6, 0.8], du_dt=[2.0, 1.0], first=0.0)
+    qp = InputQP(model, w, cons)
+    assert qp.formulation == "sparse" and len(qp.parts) == 1
+    U_ref = np.zeros((N, 2))
+    for _ in range(2):
+        c = rng.normal(size=(N, 2))
+        U = qp.solve(c, U_ref, U_ref)
+        assert _check_against_reference(model, w, cons, c, U_ref, U_ref, U) > 0
+        U_ref = U
