@@ -184,7 +184,11 @@ class IterationKalman:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         D = as_finite("state['D_hat']", state["D_hat"], (self.n_samples, self.ny))
-        P = nonnegative("state['P']", state["P"])
+        P = as_finite("state['P']", state["P"])
+        # a full P is a covariance matrix: symmetric with a non-negative diagonal
+        nonnegative("state['P'] (diagonal)", np.diagonal(P) if P.ndim == 2 else P)
+        if P.ndim == 2 and not np.allclose(P, P.T, rtol=0.0, atol=1e-12 * np.max(np.abs(P))):
+            raise ValueError("state['P']: a full covariance must be symmetric")
         valid = {(self.n, self.n)} if self.full else {(), (self.n,)}
         if P.shape not in valid:
             raise ValueError(

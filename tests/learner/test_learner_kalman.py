@@ -80,3 +80,28 @@ def test_state_round_trip_and_bad_arguments():
         IterationKalman(4, 2, KalmanParams()).update(np.full((4, 2), np.nan))
     with pytest.raises(ValueError, match="S_E"):
         IterationKalman(4, 2, KalmanParams(S_E=np.ones(3)))
+
+
+def test_full_matrix_path_with_non_commuting_P_and_H_follows_eqs_2_48_to_2_50():
+    # P and H that do not commute: a gain applied transposed ((P + H)^-1 P instead of
+    # P (P + H)^-1) gives different numbers here (with P = p I it would not)
+    N, ny = 6, 2
+    n = N * ny
+    rng = np.random.default_rng(2)
+    S_H = np.eye(n) + 0.3 * rng.normal(size=(n, n))
+    S_E = np.eye(n) + 0.2 * rng.normal(size=(n, n))
+    kf = IterationKalman(N, ny, KalmanParams(p0=1.0, sigma=0.05, eta=0.2, S_E=S_E, S_H=S_H))
+    L = rng.normal(size=(n, n))
+    P, D = L @ L.T + 0.5 * np.eye(n), rng.normal(size=n)
+    kf.load_state_dict({"D_hat": D.reshape(N, ny), "P": P, "j": np.array(0)})
+    H, Sigma = 0.2 * S_H @ S_H.T, 0.05 * S_E @ S_E.T
+    assert np.max(np.abs(P @ H - H @ P)) > 0.1
+    for _ in range(3):
+        z = rng.normal(size=n)
+        K = P @ np.linalg.inv(P + H)  # eq. 2.48
+        assert np.max(np.abs(K - np.linalg.inv(P + H) @ P)) > 0.05  # the transposed gain
+        D = D + K @ (z - D)  # eq. 2.49
+        P = (np.eye(n) - K) @ P + Sigma  # eq. 2.50
+        kf.update(z.reshape(N, ny))
+        np.testing.assert_allclose(kf.D.reshape(n), D, atol=1e-10)
+        np.testing.assert_allclose(kf.P, 0.5 * (P + P.T), atol=1e-10)
