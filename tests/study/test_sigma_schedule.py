@@ -39,10 +39,21 @@ def test_schedule_learns_as_fast_and_converges_lower():
     sched = [f(j) for j in range(25)]
     assert sched[0] == pytest.approx(0.1) and sched[-1] == pytest.approx(lcfg.sigma_final, 1e-3)
     assert all(a >= b for a, b in itertools.pairwise(sched))
-    const = np.mean([_campaign(0.1, seed=s) for s in range(3)], axis=0)
-    varying = np.mean([_campaign(f, seed=s) for s in range(3)], axis=0)
-    assert varying[2] < 1.2 * const[2]  # early learning as fast
+
+    def mean_curve(schedule):
+        return np.mean([_campaign(schedule, seed=s) for s in range(3)], axis=0)
+
+    const, varying = mean_curve(0.1), mean_curve(f)
+    # sigma_j enters P_{j+1}, so the two first differ in the gain of update 2: e_pos_3 on
+    early = slice(3, 6)
+    assert np.any(varying[early] != const[early])
+    assert varying[early].mean() < 1.2 * const[early].mean()  # early learning as fast
     assert varying[-8:].mean() < 0.85 * const[-8:].mean()  # converged noise level lower
+    # the early criterion tells a schedule that drops too soon: the final sigma from the
+    # start, or a decay 10x faster than the shipped one, learn too slowly
+    lo = lcfg.sigma_final
+    for too_soon in (lo, lambda j: lo + (0.1 - lo) * (lcfg.sigma_decay / 10) ** j):
+        assert mean_curve(too_soon)[early].mean() > 1.2 * const[early].mean()
 
 
 def test_constant_schedule_and_option_checks():
