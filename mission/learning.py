@@ -35,7 +35,9 @@ __all__ = [
     "build_learner",
     "build_model",
     "build_trajectory",
+    "initial_state",
     "nominal_input",
+    "start_state",
 ]
 
 MAX_NOMINAL_SAMPLES = 4000
@@ -181,12 +183,84 @@ def _exponential(lo: float, span: float, decay: float, j: int) -> float:
     return lo + span * decay**j
 
 
-def initial_state(model: LiftedModel, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
-    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) when a trial
-    starts, relative to the nominal start (at rest at the start point): the equilibrium of the
-    model held at the offset on the learning axes. The gate guarantees the start is at rest
-    (speed below `gate.speed`), so the velocity part is negligible. Passed as ``x0`` to
-    ``update`` it removes the offset's free response from the error (eqs. 2.10-2.14)."""
+def start_state(
+    model: LiftedModel,
+    grid: IlcGrid,
+    setpoint: Any,
+    t: Any,
+    pos: Any,
+    vel: Any = None,
+    t_start: float | None = None,
+) -> np.ndarray:
+    """Model state ``x0`` (nx,) at the start of a trial, from the recorded gate window, relative
+    to the nominal start (at rest at the start point, input held there); passed as ``x0`` to
+    ``update`` it removes the start's free response ``D0(x0)`` from the error (eqs. 2.10-2.14).
+
+    Args:
+        model: the decoupled transfer-function model of `build_model` (per axis a plant of
+            order n and a register of the delayed inputs).
+        grid: the ILC grid (learning axes, start point).
+        setpoint: (3,) NED [m] the position setpoint held during the dwell (in a flight the
+            start point; the study can move it).
+        t: (M,) [s] sample times of the dwell window (any clock, increasing).
+        pos: (M, 3) NED [m] measured positions at `t` (mocap).
+        vel: (M, 3) NED [m/s] measured velocities at `t`, or None to take the slope of a
+            least-squares line through `pos`.
+        t_start: [s] time of u(0) on the clock of `t` (default ``t[-1]``).
+
+    The window gives position and velocity averaged over the dwell; the position is referred
+    to `t_start` with that velocity. The state is the model's at that point: its input
+    register holds the setpoint (the delayed inputs the vehicle still responds to), and its
+    plant state is the one whose output and output rate are the measured position and
+    velocity, higher derivatives as at rest (``x = x_eq(s) + dx`` with ``[C; C Ac; ...] dx =
+    [p - y_eq(s), v, 0, ...]``, ``Ac = logm(A_plant) / dt`` the continuous plant matrix of the
+    ZOH model). Not the equilibrium at the measured offset: a vehicle pushed off a setpoint at
+    the start point returns to it, one whose setpoint was moved stays."""
+    if model.blocks is None or model.delays is None:
+        raise ValueError("model: the start state needs a decoupled transfer-function model")
+    t = np.asarray(t, dtype=float)
+    pos = np.asarray(pos, dtype=float)
+    if t.ndim != 1 or t.size == 0 or pos.shape != (t.size, 3):
+        raise ValueError(f"t, pos: expected shapes (M,) and (M, 3), got {t.shape}, {pos.shape}")
+    setpoint = np.asarray(setpoint, dtype=float)
+    if setpoint.shape != (3,):
+        raise ValueError(f"setpoint: expected shape (3,), got {setpoint.shape}")
+    if vel is None:
+        moving = t.size > 1 and np.ptp(t) > 0
+        slope = np.polyfit(t - t.mean(), pos, 1)[0] if moving else np.zeros(3)
+    else:
+        vel = np.asarray(vel, dtype=float)
+        if vel.shape != pos.shape:
+            raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
+        slope = vel.mean(axis=0)
+    t_start = float(t[-1]) if t_start is None else float(t_start)
+    for name, arr in (("t", t), ("pos", pos), ("vel", slope), ("setpoint", setpoint)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: contains NaN or inf")
     axes = list(grid.axes)
-    offset = np.asarray(measured_start, dtype=float)[axes] - np.asarray(grid.start, float)[axes]
-    return model.equilibrium_state(offset)
+    start = np.asarray(grid.start, dtype=float)[axes]
+    p = (pos.mean(axis=0) + slope * (t_start - t.mean()))[axes] - start
+    v = slope[axes]
+    s = setpoint[axes] - start
+    out = []
+    for i, (block, d) in enumerate(zip(model.blocks, model.delays, strict=True)):
+        n = block.nx - d  # plant order; the register holds the last d inputs
+        x = block.equilibrium_state(s[i : i + 1])
+        A_c = np.real(linalg.logm(block.A[:n, :n])) / block.dt
+        C = block.C[:, :n]
+        obs = np.vstack([C @ np.linalg.matrix_power(A_c, k) for k in range(n)])
+        rhs = np.zeros(n)
+        rhs[0] = p[i] - (block.C @ x)[0]
+        if n > 1:
+            rhs[1] = v[i]
+        x[:n] += np.linalg.solve(obs, rhs)
+        out.append(x)
+    return np.concatenate(out)
+
+
+def initial_state(model: LiftedModel, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
+    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) whose setpoint
+    was there too (a moved gate target): `start_state` with the setpoint at the measured point
+    (the equilibrium at the offset)."""
+    p = np.asarray(measured_start, dtype=float)
+    return start_state(model, grid, p, [0.0], p[None, :], np.zeros((1, 3)))

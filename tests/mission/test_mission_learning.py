@@ -8,7 +8,14 @@ from scipy import signal
 
 from learner import KalmanILC, LiftedModel, PTypeILC, QuadraticILC
 from mission.config import load_config
-from mission.learning import build_grid, build_learner, build_model, nominal_input
+from mission.learning import (
+    build_grid,
+    build_learner,
+    build_model,
+    initial_state,
+    nominal_input,
+    start_state,
+)
 from mission.model_file import AxisModel, ModelFile, model_to_toml, px4_nominal_model
 
 
@@ -188,3 +195,93 @@ def test_nominal_input_inverts_the_model() -> None:
     assert follow < 0.02 * raw
     ilc = build_learner(cfg, model, grid)
     np.testing.assert_allclose(ilc.initial_input(), U_nom, atol=1e-9)  # within the constraints
+
+
+# ---------------------------------------------------------------------- start state (D0)
+def _start_case():
+    from mission.model_file import default_model
+
+    cfg = load_config()  # learning axes N, E
+    _, grid = build_grid(cfg)
+    model = build_model(cfg.model, grid)
+    tfs = default_model().transfer_functions(grid.axes)
+    return grid, model, tfs
+
+
+def _kicked_state(model, tfs, s, dx):
+    """Per axis the model state held at setpoint offset s[i] with plant state moved by dx[i]
+    (continuous coordinates of scipy's tf2ss, which the ZOH model keeps), and the output and
+    output rate of that state from the continuous transfer function."""
+    xs, p, v = [], [], []
+    for i, (block, (num, den, _)) in enumerate(zip(model.blocks, tfs, strict=True)):
+        Ac, _, Cc, _ = signal.tf2ss(num, den)
+        n = Ac.shape[0]
+        x = block.equilibrium_state([s[i]])
+        x[:n] += dx[i]
+        xs.append(x)
+        p.append(float((block.C @ x)[0]))
+        v.append(float((Cc @ Ac @ dx[i])[0]))
+    return np.concatenate(xs), np.array(p), np.array(v)
+
+
+def test_start_state_has_the_measured_position_and_velocity_and_the_held_setpoint():
+    grid, model, tfs = _start_case()
+    start = np.asarray(grid.start, dtype=float)
+    s = np.array([0.0, 0.0])  # setpoint at the start point, as in a flight
+    dx = [np.array([0.02, -0.03]), np.array([-0.01, 0.05])]  # e.g. after a gust
+    x_true, p, v = _kicked_state(model, tfs, s, dx)
+    pos, vel = start.copy(), np.zeros(3)
+    pos[list(grid.axes)] += p
+    vel[list(grid.axes)] = v
+    x0 = start_state(model, grid, start, [0.0], pos[None], vel[None])
+    np.testing.assert_allclose(x0, x_true, atol=1e-9)
+    np.testing.assert_allclose(model.free_response(x0), model.free_response(x_true), atol=1e-9)
+    # the equilibrium at the offset (a moved setpoint) predicts another free response
+    D_eq = model.free_response(initial_state(model, grid, pos))
+    assert np.max(np.abs(D_eq - model.free_response(x_true))) > 0.01
+
+
+def test_start_state_averages_the_dwell_window():
+    grid, model, _ = _start_case()
+    start = np.asarray(grid.start, dtype=float)
+    rng = np.random.default_rng(0)
+    offset = np.array([0.04, -0.03, 0.0])  # at rest 4 / 3 cm off, setpoint at the start
+    t = np.arange(0.0, 1.0, 0.01)  # a 1 s dwell of mocap at 100 Hz, 2 mm noise
+    pos = start + offset + rng.normal(0.0, 0.002, (t.size, 3))
+    x0 = start_state(model, grid, start, t, pos)  # velocity from the positions' slope
+    y0 = model.predict(np.zeros((grid.n_samples, 2)), x0=x0)  # free response
+    held = [b.equilibrium_state([0.0]) for b in model.blocks]
+    for i, b in enumerate(model.blocks):
+        xi = x0[i * b.nx : (i + 1) * b.nx]
+        assert abs((b.C @ xi)[0] - offset[i]) < 0.001  # the averaged position
+        n = b.nx - model.delays[i]
+        np.testing.assert_allclose(xi[n:], held[i][n:], atol=1e-12)  # register: the setpoint
+    assert np.all(np.abs(y0[-1]) < 1e-3)  # the vehicle returns to the setpoint
+    with pytest.raises(ValueError, match="pos"):
+        start_state(model, grid, start, t, pos[:, :2])
+    with pytest.raises(ValueError, match="setpoint"):
+        start_state(model, grid, start[:2], t, pos)
+    with pytest.raises(ValueError, match="vel"):
+        start_state(model, grid, start, t, pos, np.full((t.size, 3), np.nan))
+
+
+def test_start_state_correction_recovers_the_on_target_update():
+    # the plant is the model: a trial that starts kicked off the start point (setpoint there)
+    # and flies U is learned from as if it had started on target
+    grid, model, tfs = _start_case()
+    start = np.asarray(grid.start, dtype=float)
+    x_true, p, v = _kicked_state(model, tfs, [0.0, 0.0], [np.array([0.03, 0.02])] * 2)
+    pos, vel = start.copy(), np.zeros(3)
+    pos[list(grid.axes)] += p
+    vel[list(grid.axes)] = v
+    cfg = load_config()
+    a, b, c = (build_learner(cfg.learner, model, grid) for _ in range(3))
+    U = a.initial_input()
+    start_ax = start[list(grid.axes)]
+    Y_on = model.predict(U - start_ax) + start_ax  # from rest at the start
+    Y_off = Y_on + model.free_response(x_true)
+    U_a = a.update(U, Y_on)
+    U_b = b.update(U, Y_off, x0=start_state(model, grid, start, [0.0], pos[None], vel[None]))
+    U_c = c.update(U, Y_off, x0=initial_state(model, grid, pos))
+    np.testing.assert_allclose(U_b, U_a, atol=1e-8)
+    assert np.max(np.abs(U_c - U_a)) > 1e-3
