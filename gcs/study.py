@@ -14,6 +14,10 @@ of its own::
     iterations = 25                  # trials after j = 0
     jobs = 2                         # runs flown in parallel (processes)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
+    bias_wind = 0.0                  # m/s: steady wind, random direction each trial, from the
+                                     #   gate wait to the trial's end (start offsets from a bias)
+    gust = 0.0                       # m/s: gust, random direction each trial, during the last
+    gust_s = 0.5                     #   gust_s s of the gate's dwell (start offsets and speed)
     floor_trials = 6                 # fly the final input again: the non-repetitive floor
     pretrain_omega = 0.0             # rad/s > 0: learn first at this speed, start from its
     pretrain_iterations = 6          #   time-scaled correction (learn slow, then fly fast)
@@ -55,6 +59,9 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "iterations": 25,
     "jobs": 2,
     "initial_offset": 0.0,
+    "bias_wind": 0.0,
+    "gust": 0.0,
+    "gust_s": 0.5,
     "floor_trials": 6,
     "pretrain_omega": 0.0,
     "pretrain_iterations": 6,
@@ -152,6 +159,9 @@ def study_options(values: dict[str, Any]) -> dict[str, Any]:
         raise StudyError(f"study.floor_trials: must be in [0, 10], got {out['floor_trials']}")
     if not 0.0 <= out["initial_offset"] <= 1.0:
         raise StudyError(f"study.initial_offset: must be in [0, 1] m, got {out['initial_offset']}")
+    for key, hi in (("bias_wind", 10.0), ("gust", 10.0), ("gust_s", 5.0)):
+        if not 0.0 <= out[key] <= hi:
+            raise StudyError(f"study.{key}: must be in [0, {hi:g}], got {out[key]}")
     if not 0.0 <= out["pretrain_omega"] <= 10.0:
         raise StudyError(f"study.pretrain_omega: must be in [0, 10], got {out['pretrain_omega']}")
     return out
@@ -371,6 +381,9 @@ def fly_run(spec: RunSpec, quiet: bool = True) -> dict[str, Any]:
             floor_trials=opts["floor_trials"],
             U0=U0,
             seed=seed,
+            bias_wind=opts["bias_wind"],
+            gust=opts["gust"],
+            gust_s=opts["gust_s"],
         ),
         on_trial=writer.write,
     )

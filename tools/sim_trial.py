@@ -25,7 +25,7 @@ from learner import metrics
 from mission.config import Config
 from mission.gate import InitialStateGate
 from mission.grid import IlcGrid, resample
-from mission.learning import initial_state
+from mission.learning import start_state
 from mission.setpoints import Geofence, SetpointError, check_series, stream_series
 from tools.sim import SimConfig, Simulator
 
@@ -64,6 +64,9 @@ class FlownTrial:
         start_pos, start_vel: (3,) measured position [m] / true velocity [m/s] at t = 0.
         gate_s: simulated time spent at the gate before the trial [s].
         status: "ok" or "aborted: <why>".
+        setpoint: (3,) NED [m] the setpoint held at the gate.
+        gate_t, gate_pos, gate_vel: (G,), (G, 3), (G, 3) the gate's samples of the dwell that
+            passed it (trial clock, so t <= 0): mocap position [m], velocity [m/s].
     """
 
     Y: np.ndarray | None
@@ -77,6 +80,10 @@ class FlownTrial:
     start_vel: np.ndarray
     gate_s: float
     status: str = "ok"
+    setpoint: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gate_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gate_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    gate_vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 class SimRig:
@@ -117,28 +124,53 @@ class SimRig:
         m = self.sim.mocap_pose(self.rng)
         return float(m.t), np.asarray(m.pos, dtype=float), np.asarray(m.q, dtype=float)
 
-    def gate(self, target: np.ndarray) -> float:
-        """Hold `target` (NED) until the initial-state gate passes there; the time it took [s]."""
+    def gate(
+        self, target: np.ndarray, gust: Sequence[float] | None = None, gust_s: float = 0.0
+    ) -> float:
+        """Hold `target` (NED) until the initial-state gate passes there; the time it took [s].
+        `gust` (3,) NED [m/s]: extra wind during the last `gust_s` s of the dwell (it ends when
+        the gate passes). The dwell's samples (t, mocap position, velocity) that passed the
+        gate are kept in `gate_window`."""
         g = self.cfg.gate
         gate = InitialStateGate.from_config(g)
         t0 = self.sim.state.t
         gate.reset(t0, target)
         self.sim.set_target(pos=target, vel=np.zeros(3))
+        calm = np.array(self.sim.wind.extra, dtype=float)
+        window: list[tuple[float, np.ndarray, np.ndarray]] = []
         while True:
             self.sim.step(self.mocap_period)
-            _, pos, _ = self._mocap()
-            status = gate.update(self.sim.state.t, pos, self.sim.state.vel)
+            t, pos, _ = self._mocap()
+            vel = np.array(self.sim.state.vel, dtype=float)
+            status = gate.update(self.sim.state.t, pos, vel)
+            window = [*window, (t, pos, vel)] if status.inside else []
+            if gust is not None:
+                blowing = status.inside and 0.0 < status.dwell_left <= gust_s
+                self.sim.set_wind_gust(calm + np.asarray(gust, float) if blowing else calm)
             if status.state == "PASS":
+                self.sim.set_wind_gust(calm)
+                self.gate_window = tuple(np.array(v) for v in zip(*window, strict=True))
                 return self.sim.state.t - t0
             if status.state == "TIMEOUT":
+                self.sim.set_wind_gust(calm)
                 raise RuntimeError(
                     f"gate: no pass within {g.timeout} s (distance {status.distance:.3f} m)"
                 )
 
-    def fly(self, U: np.ndarray, offset: Sequence[float] | None = None) -> FlownTrial:
+    def fly(
+        self,
+        U: np.ndarray,
+        offset: Sequence[float] | None = None,
+        wind: Sequence[float] | None = None,
+        gust: Sequence[float] | None = None,
+        gust_s: float = 0.0,
+    ) -> FlownTrial:
         """Fly input `U` (N, ny) [m] once: gate at the start point (+ `offset`, NED m), stream
-        the setpoints, record mocap, resample onto the grid. A setpoint series that fails the
-        mission's checks is not flown (status "aborted: ...", Y None)."""
+        the setpoints, record mocap, resample onto the grid. `wind` (3,) NED [m/s]: a steady
+        extra wind from the start of the gate wait to the end of the trial (a bias the
+        position controller's integrator only slowly removes); `gust`, `gust_s`: see `gate`.
+        A setpoint series that fails the mission's checks is not flown (status "aborted:
+        ...", Y None)."""
         grid, tcfg = self.grid, self.cfg.trajectory
         series = stream_series(
             grid,
@@ -161,7 +193,9 @@ class SimRig:
         target = np.asarray(grid.start, dtype=float)
         if offset is not None:
             target = target + np.asarray(offset, dtype=float)
-        gate_s = self.gate(target)
+        if wind is not None:
+            self.sim.set_wind_gust(np.asarray(wind, dtype=float))
+        gate_s = self.gate(target, gust, gust_s)
         t0 = self.sim.state.t
         start_pos = self._mocap()[1]
         start_vel = np.array(self.sim.state.vel, dtype=float)
@@ -194,9 +228,12 @@ class SimRig:
         Y = resample(t_m, p_m, grid, max_gap=max(0.1, 3 * self.mocap_period))
         hold = np.asarray(grid.y_desired_full[-1], dtype=float)
         self.sim.set_target(pos=hold, vel=np.zeros(3))
+        self.sim.set_wind_gust(np.zeros(3))
+        g_t, g_pos, g_vel = self.gate_window
         return FlownTrial(
-            Y, t_m, p_m, q_m, t_sp, pos_sp, vel_sp, start_pos, start_vel, float(gate_s)
-        )
+            Y, t_m, p_m, q_m, t_sp, pos_sp, vel_sp, start_pos, start_vel, float(gate_s),
+            setpoint=target, gate_t=g_t - t0, gate_pos=g_pos, gate_vel=g_vel,
+        )  # fmt: skip
 
 
 def _aborted(status: str) -> FlownTrial:
@@ -221,6 +258,12 @@ class CampaignOptions:
         U0: initial input (N, ny) [m] instead of the learner's `initial_input()` (e.g. a
             correction carried over from another speed).
         seed: seed of the simulator, mocap noise and offsets (default `cfg.sim.seed`).
+        bias_wind: speed [m/s] of a steady extra wind, horizontal in a random direction each
+            learning trial, from the start of the gate wait to the end of the trial (0: none):
+            start offsets from a bias, with the setpoint at the start point.
+        gust: speed [m/s] of a horizontal gust in a random direction each learning trial
+            during the last `gust_s` [s] of the gate's dwell (0: none): start offsets and
+            velocities from a gust, with the setpoint at the start point.
     """
 
     iterations: int = 25
@@ -228,6 +271,9 @@ class CampaignOptions:
     floor_trials: int = 2
     U0: np.ndarray | None = field(default=None, repr=False)
     seed: int | None = None
+    bias_wind: float = 0.0
+    gust: float = 0.0
+    gust_s: float = 0.5
 
 
 @dataclass
@@ -263,6 +309,7 @@ def run_campaign(
     seed = cfg.sim.seed if options.seed is None else int(options.seed)
     rig = SimRig(cfg, grid, seed=seed)
     rng = np.random.default_rng([seed, 11])
+    rng_wind = np.random.default_rng([seed, 13])
     U = learner.initial_input() if options.U0 is None else grid.check_signal("U0", options.U0)
     out: list[TrialOutcome] = []
     n_learn = options.iterations + 1
@@ -273,7 +320,12 @@ def run_campaign(
             d = rng.standard_normal(len(grid.axes))
             d /= np.linalg.norm(d)
             offset[list(grid.axes)] = d * options.initial_offset * rng.uniform()
-        flight = rig.fly(U, offset)
+        wind = gust = None
+        if learning and (options.bias_wind > 0 or options.gust > 0):
+            a, b = rng_wind.uniform(0.0, 2 * np.pi, 2)
+            wind = options.bias_wind * np.array([np.cos(a), np.sin(a), 0.0])
+            gust = options.gust * np.array([np.cos(b), np.sin(b), 0.0])
+        flight = rig.fly(U, offset, wind, gust, options.gust_s)
         if flight.Y is None:
             e = ew = float("nan")
         else:
@@ -284,7 +336,10 @@ def run_campaign(
         ms = 0.0
         if learning and flight.Y is not None:
             if cfg.learner.initial_state_correction:
-                x0 = initial_state(model, grid, flight.start_pos)
+                x0 = start_state(
+                    model, grid, flight.setpoint, flight.gate_t, flight.gate_pos,
+                    flight.gate_vel, t_start=0.0,
+                )  # fmt: skip
             t0 = time.perf_counter()
             U_next = learner.update(U, flight.Y, x0=x0)
             ms = 1e3 * (time.perf_counter() - t0)
