@@ -14,10 +14,14 @@ The error is ``E = Y - Y_d`` (eq. 2.23; chapter 1 uses the opposite sign). An up
 returns a finite input that meets every constraint or raises (``LearnerError`` for infeasible
 constraints / solver failure, ``ValueError`` for bad arguments) and leaves the learner unchanged.
 
-``x0`` (optional, off when ``None``): the measured initial model state of the trial relative to
-the nominal start, e.g. ``model.equilibrium_state(p_start - p_nominal)``. Its free response
-``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target start does
-not teach a false disturbance; the next trial is assumed to start on target.
+``x0`` (optional, off when ``None``): the initial model state of the trial relative to the
+nominal start, estimated from the measured start (``mission.learning.start_state``). Its free
+response ``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target
+start does not teach a false disturbance; the next trial is assumed to start on target.
+
+A ``LearnerError`` from the QP says why no input was accepted (infeasible constraints, or a
+solver answer that is neither ``Solved`` nor passes the KKT check, with its status and
+residuals); the caller keeps the previous input and logs the message.
 """
 
 from __future__ import annotations

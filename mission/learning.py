@@ -183,6 +183,12 @@ def _exponential(lo: float, span: float, decay: float, j: int) -> float:
     return lo + span * decay**j
 
 
+START_WINDOW_S = 0.25
+"""Length of the end of the gate's dwell that `start_state` averages [s]. Averaging the whole
+dwell (1 s) misplaced the start of a vehicle moving after a gust by up to 2 cm in the study's
+simulated trials; the last 0.25 s by at most 1.4 mm (mocap at 100+ Hz: still tens of samples)."""
+
+
 def start_state(
     model: LiftedModel,
     grid: IlcGrid,
@@ -191,6 +197,7 @@ def start_state(
     pos: Any,
     vel: Any = None,
     t_start: float | None = None,
+    window: float | None = START_WINDOW_S,
 ) -> np.ndarray:
     """Model state ``x0`` (nx,) at the start of a trial, from the recorded gate window, relative
     to the nominal start (at rest at the start point, input held there); passed as ``x0`` to
@@ -207,9 +214,10 @@ def start_state(
         vel: (M, 3) NED [m/s] measured velocities at `t`, or None to take the slope of a
             least-squares line through `pos`.
         t_start: [s] time of u(0) on the clock of `t` (default ``t[-1]``).
+        window: [s] average the samples of the last `window` s only (None: all of them).
 
-    The window gives position and velocity averaged over the dwell; the position is referred
-    to `t_start` with that velocity. The state is the model's at that point: its input
+    The window gives position and velocity averaged over the dwell's end; the position is
+    referred to `t_start` with that velocity. The state is the model's at that point: its input
     register holds the setpoint (the delayed inputs the vehicle still responds to), and its
     plant state is the one whose output and output rate are the measured position and
     velocity, higher derivatives as at rest (``x = x_eq(s) + dx`` with ``[C; C Ac; ...] dx =
@@ -222,6 +230,8 @@ def start_state(
     pos = np.asarray(pos, dtype=float)
     if t.ndim != 1 or t.size == 0 or pos.shape != (t.size, 3):
         raise ValueError(f"t, pos: expected shapes (M,) and (M, 3), got {t.shape}, {pos.shape}")
+    keep = t >= t[-1] - window if window is not None else np.ones(t.size, bool)
+    t, pos = t[keep], pos[keep]
     setpoint = np.asarray(setpoint, dtype=float)
     if setpoint.shape != (3,):
         raise ValueError(f"setpoint: expected shape (3,), got {setpoint.shape}")
@@ -230,9 +240,9 @@ def start_state(
         slope = np.polyfit(t - t.mean(), pos, 1)[0] if moving else np.zeros(3)
     else:
         vel = np.asarray(vel, dtype=float)
-        if vel.shape != pos.shape:
-            raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
-        slope = vel.mean(axis=0)
+        if vel.shape != (*keep.shape, 3):
+            raise ValueError(f"vel: expected shape {(*keep.shape, 3)}, got {vel.shape}")
+        slope = vel[keep].mean(axis=0)
     t_start = float(t[-1]) if t_start is None else float(t_start)
     for name, arr in (("t", t), ("pos", pos), ("vel", slope), ("setpoint", setpoint)):
         if not np.all(np.isfinite(arr)):

@@ -111,3 +111,33 @@ def test_bad_input_names_the_argument():
         trajectory_key(omega=1.0)
     with pytest.raises(ValueError, match="arrays"):
         CorrectionLibrary.from_arrays({})
+
+
+# ---------------------------------------------------------------------- start-state correction
+@pytest.mark.parametrize("kind", ["bias", "gust"])
+def test_bias_and_gust_offsets_start_off_target_with_the_setpoint_on_it(case, kind):
+    """The study's offset cases: the gate holds the start point, a steady wind (bias) or a gust
+    in the dwell moves the vehicle; the x0 given to the learner is the model's state of the
+    recorded gate window, whose output is the measured start (within mocap noise)."""
+    from tools.sim_trial import CampaignOptions, run_campaign
+
+    loose = {"gate.radius": 0.3, "gate.speed": 0.5} if kind == "gust" else {}
+    cfg, _, grid, model, ilc = case(**{"learner.initial_state_correction": True, **loose})
+    push = {"bias_wind": 1.0} if kind == "bias" else {"gust": 2.0}
+    trials = run_campaign(
+        cfg, grid, model, ilc, CampaignOptions(iterations=1, floor_trials=0, seed=3, **push)
+    )
+    axes = list(grid.axes)
+    start = np.asarray(grid.start, dtype=float)
+    assert max(np.linalg.norm((t.flight.start_pos - start)[axes]) for t in trials) > 0.02
+    for t in trials:
+        f = t.flight
+        np.testing.assert_array_equal(f.setpoint, start)
+        assert f.gate_t.size > 10 and f.gate_t[-1] <= 0.0
+        off = (f.start_pos - start)[axes]  # pushed off the start point
+        y0 = np.concatenate(
+            [b.C @ t.x0[k * b.nx : (k + 1) * b.nx] for k, b in enumerate(model.blocks)]
+        )
+        np.testing.assert_allclose(y0, off, atol=0.01)
+        if kind == "gust":
+            assert np.linalg.norm(f.start_vel[axes]) > 0.02  # still moving at u(0)
