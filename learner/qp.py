@@ -58,6 +58,7 @@ SOLVER_SETTINGS: dict[str, Any] = {
     "tol_gap_rel": 1e-13,
     "tol_feas": 1e-12,
     "tol_ktratio": 1e-10,
+    "iterative_refinement_enable": False,  # at these tolerances: half the time, same answer
 }
 """Clarabel settings of the input QP (tight: the answer is exact for practical purposes)."""
 
