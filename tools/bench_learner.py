@@ -29,6 +29,15 @@ learner's answer (both paths must agree to solver accuracy).
 
 Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--iterations 6]
 [--cases table3.1 pinned tight] [--threads 1] [--slsqp-max 300]``
+
+Measured (2-core Xeon VM, other work running, load average 4.4; ``--iterations 5``; median /
+slowest update after the first [ms] at N = 300 / 1000 / 3000 per axis, binding rows):
+
+    table3.1  2.2 / 4.3 / 5.4 (0 binding); SLSQP at 300: 4158x the median update
+    pinned    26.5 / 43, 62.6 / 72, 267 / 314 (202 / 211 / 286 binding); fresh/seq 1.35-1.54
+    tight     26.1 / 39, 47.5 / 61, 262 / 389 (560 / 1885 / 5694 binding); fresh/seq 1.33-1.72
+
+At load 5-6 the same run was 1.5-2.5x slower; about 90 % of a binding update is Clarabel's solve.
 """
 
 from __future__ import annotations
