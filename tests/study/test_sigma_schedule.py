@@ -66,3 +66,7 @@ def test_constant_schedule_and_option_checks():
     with pytest.raises(StudyError, match=r"study\.bogus"):
         study_options({"bogus": 1})
     assert set(STUDY_DEFAULTS) >= {"iterations", "initial_offset", "pretrain_omega"}
+    opts = study_options({"bias_wind": 1, "gust": 2.0, "gust_s": 0.3})
+    assert (opts["bias_wind"], opts["gust"], opts["gust_s"]) == (1.0, 2.0, 0.3)
+    with pytest.raises(StudyError, match=r"study\.gust"):
+        study_options({"gust": -1.0})
