@@ -28,11 +28,12 @@ axis.
 
 Solution (``_AxisQP.solve``), one accuracy for both ways (the tests hold each to an exact dense
 solve within 1e-5 m): the optimum with the equality rows only, from one sparse LU factorisation
-of its KKT matrix (factorised once); when it meets every bound it is the optimum. Otherwise one persistent Clarabel solver per part (set up once,
-``q`` and ``b`` updated between trials) solves the whole QP to tight tolerances
-(``SOLVER_SETTINGS``). Its answer is taken when Clarabel reports ``Solved`` or when its KKT
-residuals (``kkt_residuals``) pass ``KKT_TOL``; otherwise the update raises ``LearnerError``
-naming the status and the residuals, and the caller keeps the previous input.
+of its KKT matrix (factorised once); when it meets every bound it is the optimum. Otherwise one
+persistent Clarabel solver per part (set up once, ``q`` and ``b`` updated between trials)
+solves the whole QP to tight tolerances (``SOLVER_SETTINGS``). Its answer is taken when
+Clarabel reports ``Solved`` or when its KKT residuals (``kkt_residuals``) pass ``KKT_TOL``;
+otherwise the update raises ``LearnerError`` naming the status and the residuals, and the
+caller keeps the previous input.
 """
 
 from __future__ import annotations
