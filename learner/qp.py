@@ -521,7 +521,8 @@ class _AxisQP:
         worst = ", ".join(f"{k} {v:.1e}" for k, v in res.items())
         raise LearnerError(
             f"QP solver failed on {axis_name}: status {status} after {sol.iterations} "
-            f"iterations and the KKT check does not pass ({worst}; limit {KKT_TOL:g})"
+            f"iterations and the KKT check does not pass ({worst}; limit {KKT_TOL:g})",
+            details={"status": str(status), "iterations": int(sol.iterations), **res},
         )
 
 

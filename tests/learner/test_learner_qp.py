@@ -230,8 +230,10 @@ def test_solver_failure_raises_learner_error_with_the_reason():
     model = nominal_model(N)
     Yd, c = _problem(N)
     qp = InputQP(model, Weights(), InputConstraints(u_abs=0.3), solver_settings={"max_iter": 1})
-    with pytest.raises(LearnerError, match=r"status MaxIterations.*KKT check does not pass"):
+    with pytest.raises(LearnerError, match=r"status MaxIterations.*KKT check does not pass") as e:
         qp.solve(c, Yd, Yd)
+    assert e.value.details["status"] == "MaxIterations" and e.value.details["iterations"] == 1
+    assert max(e.value.details[k] for k in ("stationarity", "feasibility")) > 1e-9
 
 
 # ------------------------------------------------------------------ against the dense reference
