@@ -37,7 +37,7 @@ slowest update after the first [ms] at N = 300 / 1000 / 3000 per axis, binding r
     pinned    26.5 / 43, 62.6 / 72, 267 / 314 (202 / 211 / 286 binding); fresh/seq 1.35-1.54
     tight     26.1 / 39, 47.5 / 61, 262 / 389 (560 / 1885 / 5694 binding); fresh/seq 1.33-1.72
 
-At load 5-6 the same run was 1.5-2.5x slower; about 90 % of a binding update is Clarabel's solve.
+At load 5-6 the same run was 1.5-2.5x slower; about 85 % of a binding update is Clarabel's solve.
 """
 
 from __future__ import annotations
