@@ -14,10 +14,14 @@ The error is ``E = Y - Y_d`` (eq. 2.23; chapter 1 uses the opposite sign). An up
 returns a finite input that meets every constraint or raises (``LearnerError`` for infeasible
 constraints / solver failure, ``ValueError`` for bad arguments) and leaves the learner unchanged.
 
-``x0`` (optional, off when ``None``): the measured initial model state of the trial relative to
-the nominal start, e.g. ``model.equilibrium_state(p_start - p_nominal)``. Its free response
-``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target start does
-not teach a false disturbance; the next trial is assumed to start on target.
+``x0`` (optional, off when ``None``): the initial model state of the trial relative to the
+nominal start, estimated from the measured start (``mission.learning.start_state``). Its free
+response ``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target
+start does not teach a false disturbance; the next trial is assumed to start on target.
+
+A ``LearnerError`` from the QP says why no input was accepted (infeasible constraints, or a
+solver answer that is neither ``Solved`` nor passes the KKT check, with its status and
+residuals); the caller keeps the previous input and logs the message.
 """
 
 from __future__ import annotations
@@ -32,7 +36,6 @@ from learner.errors import LearnerError
 from learner.kalman import IterationKalman, KalmanParams
 from learner.lifted import LiftedModel
 from learner.qp import (
-    MAX_ACTIVE_SET_ROUNDS,
     InputConstraints,
     InputQP,
     Weights,
@@ -186,7 +189,6 @@ class _NormOptimal(_Learner):
         initial: str = "desired",
         formulation: str = "auto",
         threads: int = 1,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         super().__init__(model, y_desired, constraints=constraints, u_nom=u_nom, initial=initial)
         self.weights = weights or Weights()
@@ -196,7 +198,6 @@ class _NormOptimal(_Learner):
             constraints,
             formulation=formulation,
             threads=threads,
-            active_set_rounds=active_set_rounds,
         )
         self._F_unom = model.predict(self.u_nom)
 
@@ -211,9 +212,7 @@ class KalmanILC(_NormOptimal):
     natural choice for unit-gain position loops; the disturbance absorbs ``F U_nom - Y_d``);
     ``initial``: ``"desired"`` or ``"nominal"``; ``d0``: initial disturbance estimate (zeros);
     ``formulation``: QP formulation (``"auto"``, ``"sparse"``, ``"dense"``); ``threads``: solve
-    the per-axis QPs of a decoupled model in parallel on this many threads;
-    ``active_set_rounds``: cap on the QP's active-set rounds before Clarabel (0: Clarabel
-    whenever a bound binds; see :class:`~learner.qp.InputQP`).
+    the per-axis QPs of a decoupled model in parallel on this many threads.
     """
 
     algorithm = "kilc"
@@ -231,7 +230,6 @@ class KalmanILC(_NormOptimal):
         d0: Any = None,
         formulation: str = "auto",
         threads: int = 1,
-        active_set_rounds: int = MAX_ACTIVE_SET_ROUNDS,
     ) -> None:
         super().__init__(
             model,
@@ -242,7 +240,6 @@ class KalmanILC(_NormOptimal):
             initial=initial,
             formulation=formulation,
             threads=threads,
-            active_set_rounds=active_set_rounds,
         )
         kalman = kalman or KalmanParams()
         if not isinstance(kalman, KalmanParams):
