@@ -297,7 +297,7 @@ class Campaign:
     # ------------------------------------------------------------------ connect / preflight
     async def connect(self) -> None:
         """Start mocap, connect to the vehicle, start forwarding and monitoring."""
-        from gcs.mocap import MocapClient
+        from gcs.mocap_sources import make_client as make_mocap_client
 
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
@@ -305,10 +305,7 @@ class Campaign:
         try:
             self._set_phase("connecting", f"connecting to {self.cfg.vehicle.url}")
             mc = self.cfg.mocap
-            self.mocap = MocapClient(
-                list(mc.endpoints), mc.key, mc.format, mc.frame, mc.max_age_s,
-                multicast=mc.multicast,
-            )  # fmt: skip
+            self.mocap = make_mocap_client(mc)  # mocap.source: gcs.mocap_sources
             self.mocap.add_listener(self._on_mocap)
             await self.mocap.start()
             self.vehicle = Vehicle(self.cfg.vehicle.url)

@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import zenoh
@@ -34,6 +35,17 @@ Listener = Callable[["MocapSample"], object]
 
 class MocapError(RuntimeError):
     """The mocap client could not connect or did not receive data in time."""
+
+
+class MocapSource(Protocol):
+    """A transport other than Zenoh (see gcs.mocap_sources). ``open(client)`` connects
+    (blocking, raises MocapError naming what failed) and from then on calls
+    ``client.feed(key, payload, attachment, t)`` for every received pose from its own thread;
+    ``close()`` stops it; ``describe()`` names it in messages."""
+
+    def open(self, client: MocapClient) -> None: ...
+    def close(self) -> None: ...
+    def describe(self) -> str: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,11 +177,13 @@ class MocapClient:
         *,
         rate_window_s: float = 1.0,
         connect_timeout_s: float = 5.0,
+        source: MocapSource | None = None,
     ) -> None:
         if isinstance(endpoints, str):
             endpoints = [endpoints]
         self.endpoints = [str(e) for e in endpoints]
-        if not self.endpoints and not multicast:
+        self.source = source  # another transport than Zenoh (gcs.mocap_sources), or None
+        if not self.endpoints and not multicast and source is None:
             raise ValueError("endpoints: no Zenoh endpoint given and multicast scouting is off")
         self.fmt = formats.check_format(fmt)
         self.frame = formats.check_frame(frame)
@@ -204,6 +218,13 @@ class MocapClient:
         self._loop = asyncio.get_running_loop()
         self._got_sample = asyncio.Event()
         await asyncio.to_thread(formats.warm_up, self.fmt)  # not on the first sample
+        # -- other sources (gcs.mocap_sources): they call feed() from their own thread --
+        if self.source is not None:
+            await asyncio.to_thread(self.source.open, self)
+            self._session = self.source
+            log.info("mocap: %s (%s, %s)", self.source.describe(), self.fmt, self.frame)
+            return
+        # -- Zenoh --
         conf = zenoh_config(self.endpoints, self.multicast)
         deadline = time.monotonic() + self.connect_timeout_s
         while True:
@@ -229,6 +250,10 @@ class MocapClient:
         """Undeclare the subscriber and close the session (idempotent)."""
         session, sub = self._session, self._subscriber
         self._session = self._subscriber = None
+        if session is not None and session is self.source:  # another source than Zenoh
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self.source.close)
+            return
         if sub is not None:
             with contextlib.suppress(Exception):
                 await asyncio.to_thread(sub.undeclare)
@@ -323,8 +348,17 @@ class MocapClient:
             key = str(zsample.key_expr)
             payload = zsample.payload.to_bytes()
             att = zsample.attachment
-            sample = self.ingest(key, payload, None if att is None else att.to_bytes(), t)
+            self.feed(key, payload, None if att is None else att.to_bytes(), t)
         except Exception as exc:  # never let anything escape into Zenoh's thread
+            self._bad(f"{type(exc).__name__}: {exc}")
+
+    def feed(self, key: str, payload: bytes, attachment: bytes | None, t: float) -> None:
+        """:meth:`ingest` one payload received at GCS time ``t`` and hand the sample to the
+        listeners on the event loop. Called on the transport's thread (Zenoh's, or a
+        :class:`MocapSource`'s); bad payloads are counted, never raised."""
+        try:
+            sample = self.ingest(key, payload, attachment, t)
+        except Exception as exc:  # never let anything escape into the transport's thread
             self._bad(f"{type(exc).__name__}: {exc}")
             return
         if sample is None:
@@ -371,6 +405,11 @@ class MocapClient:
         for rec in recorders:
             rec._append(sample)
         return sample
+
+    def reject(self, why: str) -> None:
+        """Count and log (rate-limited) data a source received but could not use (e.g. a
+        frame without the configured rigid body)."""
+        self._bad(why)
 
     def _bad(self, why: str) -> None:
         with self._lock:

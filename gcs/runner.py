@@ -100,10 +100,17 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
     Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)  # dry run
     sim = None
     try:
+        if options.sim and cfg.mocap.source == "motioncapture":
+            from mission.config import ConfigError
+
+            raise ConfigError(
+                "mocap.source", "--sim serves mocap over Zenoh or ROS 2 DDS, not motioncapture"
+            )
         if options.sim:
             sim = SimProcess(
                 config_to_dict(cfg)["sim"], faults=options.sim_faults, log_path=options.sim_log,
                 mocap_key=cfg.mocap.key,
+                dds_topic=cfg.mocap.topic if cfg.mocap.source == "ros2" else None,
             )  # fmt: skip
             endpoints = await sim.start()
             cfg = load_effective_config(options, endpoints.config_overrides())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import os
 import signal
 import socket
@@ -51,18 +52,33 @@ class SimEndpoints:
     zenoh_endpoint: str  # e.g. "tcp/127.0.0.1:40124"
     mocap_key: str  # e.g. "mocap/vehicle/pose"
     control_key: str  # sibling "control" key taking JSON fault commands
+    dds_domain: int | None = None  # the DDS domain of the ros2 relay, when one runs
 
     def config_overrides(self) -> dict[str, dict[str, Any]]:
         """Overrides for `mission.config.load_config` that point the GCS at this simulator."""
-        return {
-            "vehicle": {"url": self.mavlink_url},
-            "mocap": {
-                "endpoints": [self.zenoh_endpoint],
-                "key": self.mocap_key,
-                "format": "ros2-posestamped",
-                "frame": "enu",
-            },
+        mocap: dict[str, Any] = {
+            "endpoints": [self.zenoh_endpoint],
+            "key": self.mocap_key,
+            "format": "ros2-posestamped",
+            "frame": "enu",
         }
+        if self.dds_domain is not None:
+            mocap["domain_id"] = self.dds_domain
+        return {"vehicle": {"url": self.mavlink_url}, "mocap": mocap}
+
+
+def free_dds_domain(start: int = 0) -> int:
+    """A DDS domain id (1..232) whose first unicast discovery port (7410 + 250 d, RTPS's
+    default port mapping) is free on loopback, searched from ``start``."""
+    for i in range(232):
+        d = 1 + (start + i) % 232
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind(("127.0.0.1", 7410 + 250 * d))
+        except OSError:
+            continue
+        return d
+    raise SimError("no free DDS domain on loopback")
 
 
 def sim_config_toml(sim: Mapping[str, Any]) -> str:
@@ -115,6 +131,7 @@ class SimProcess:
         log_path: str | Path | None = None,
         ready_timeout_s: float = 30.0,
         python: str = sys.executable,
+        dds_topic: str | None = None,
     ):
         self.sim = dict(sim or {})
         self.faults = list(faults)
@@ -123,6 +140,8 @@ class SimProcess:
         self.log_path = Path(log_path) if log_path else None
         self.ready_timeout_s = ready_timeout_s
         self.python = python
+        self.dds_topic = dds_topic  # also relay the poses on this ROS 2 topic over DDS
+        self._relay: asyncio.subprocess.Process | None = None
         self.endpoints: SimEndpoints | None = None
         self.ready_line = ""
         self._proc: asyncio.subprocess.Process | None = None
@@ -187,7 +206,35 @@ class SimProcess:
             control_key=control,
         )
         self._stdout_task = asyncio.create_task(self._drain_stdout())
+        if self.dds_topic is not None:
+            await self._start_relay(log_path)
         return self.endpoints
+
+    async def _start_relay(self, log_path: Path) -> None:
+        """Republish the poses on DDS (``tools.dds_mocap relay``), the way a ROS 2 driver
+        publishes them, on a free domain; DDS stays on loopback unless CYCLONEDDS_URI is set
+        (set here for this process too, so the GCS's reader finds the relay)."""
+        from gcs.mocap_sources import LOOPBACK_CYCLONEDDS
+
+        assert self.endpoints is not None
+        os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS)
+        domain = free_dds_domain(os.getpid())
+        self._relay = await asyncio.create_subprocess_exec(
+            self.python, "-m", "tools.dds_mocap", "relay",
+            "--zenoh", self.endpoints.zenoh_endpoint, "--key", self.endpoints.mocap_key,
+            "--topic", self.dds_topic, "--domain", str(domain), "--exit-with-parent",
+            stdout=asyncio.subprocess.PIPE, stderr=self._log_file,
+            stdin=asyncio.subprocess.DEVNULL, env=dict(os.environ), start_new_session=True,
+        )  # fmt: skip
+        assert self._relay.stdout is not None
+        try:
+            line = await asyncio.wait_for(self._relay.stdout.readline(), self.ready_timeout_s)
+        except TimeoutError:
+            line = b""
+        if not line.startswith(b"dds_mocap ready"):
+            await self.stop()
+            raise SimError(f"the DDS relay did not report ready (log {log_path})")
+        self.endpoints = dataclasses.replace(self.endpoints, dds_domain=domain)
 
     async def _wait_ready(self) -> str:
         assert self._proc is not None and self._proc.stdout is not None
@@ -207,6 +254,16 @@ class SimProcess:
 
     async def stop(self, grace_s: float = 5.0) -> int | None:
         """End the process (SIGINT, then SIGKILL after `grace_s`); returns its exit code."""
+        relay, self._relay = self._relay, None
+        if relay is not None and relay.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                relay.terminate()
+            try:
+                await asyncio.wait_for(relay.wait(), grace_s)
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    relay.kill()
+                await relay.wait()
         proc = self._proc
         if proc is not None and proc.returncode is None:
             with contextlib.suppress(ProcessLookupError):

@@ -198,11 +198,18 @@ class MocapConfig:
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
-    format: str = _c("ros2-posestamped", "rmw-zenoh", "compact")
+    format: str = _c("ros2-posestamped", "ros2-odometry", "rmw-zenoh", "compact")
     frame: str = _c("enu", "ned")
     max_age_s: float = _f(0.0, 2.0, lo_open=True)
     forward_to_vehicle: bool = _b()
     multicast: bool = _b()
+    # -- mocap.source and the keys of the ros2 / motioncapture sources (gcs.mocap_sources) --
+    source: str = _c("zenoh", "ros2", "motioncapture")
+    topic: str = _s(nonempty=True)
+    domain_id: int = _i(0, 232)
+    system: str = _c("optitrack", "vicon", "qualisys", "vrpn")
+    hostname: str = _s()
+    rigid_body: str = _s()
 
 
 @dataclass(frozen=True)
@@ -514,6 +521,25 @@ def _check_consistency(cfg: Config) -> None:
     )
     if not v.url.startswith(URL_SCHEMES) or len(v.url.split("://", 1)[1]) == 0:
         raise ConfigError("vehicle.url", f"expected a URL starting with one of {URL_SCHEMES}")
+    # -- mocap.source: the ros2 / motioncapture sources --
+    if m.source == "ros2" and m.format not in ("ros2-posestamped", "ros2-odometry"):
+        raise ConfigError(
+            "mocap.format", f'the ros2 source reads "ros2-posestamped" or "ros2-odometry", '
+            f"got {m.format!r}"
+        )  # fmt: skip
+    if m.source == "ros2" and (any(c.isspace() for c in m.topic) or m.topic.strip("/") == ""):
+        raise ConfigError(
+            "mocap.topic", f"expected a ROS 2 topic like '/vrpn_mocap/cf1/pose': {m.topic!r}"
+        )
+    if m.source == "motioncapture" and not m.hostname:
+        raise ConfigError(
+            "mocap.hostname", "the motioncapture source needs the mocap server's address"
+        )
+    if m.source == "motioncapture" and not m.rigid_body:
+        raise ConfigError(
+            "mocap.rigid_body", "the motioncapture source needs the rigid body's name"
+        )
+    # -- Zenoh --
     if not m.endpoints and not m.multicast:
         raise ConfigError("mocap.endpoints", "needs at least one endpoint unless mocap.multicast")
     for i, ep in enumerate(m.endpoints):
