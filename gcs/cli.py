@@ -51,15 +51,19 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
-EXTRA_COMMANDS = ("tui", "identify", "report", "study")
+EXTRA_COMMANDS = ("tui", "identify", "report", "study", "mocap", "export")
 """Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
 `run_<name>(args) -> int`."""
+
+EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap"}
+"""Commands whose module is not `gcs.<name>`."""
 
 
 def _extra(name: str, pattern: str):
     import importlib
 
-    return getattr(importlib.import_module(f"gcs.{name}"), pattern.format(name))
+    module = EXTRA_MODULES.get(name, name)
+    return getattr(importlib.import_module(f"gcs.{module}"), pattern.format(name))
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:

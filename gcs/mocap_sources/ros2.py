@@ -87,8 +87,8 @@ class Ros2Source:
         from cyclonedds.core import InstanceState, SampleState, ViewState
 
         t = time.monotonic()
-        client = self._client
-        if client is None:
+        client, reader = self._client, self._reader  # the argument may be None at shutdown
+        if client is None or reader is None:
             return
         mask = SampleState.Any | ViewState.Any | InstanceState.Any
         while True:

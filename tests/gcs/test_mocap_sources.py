@@ -1,0 +1,128 @@
+"""The ros2 and motioncapture mocap sources against real peers in other processes: a
+cyclonedds publisher (ROS 2 names, types and sensor-data QoS) on loopback with multicast off,
+and a fake OptiTrack NatNet server (unicast, loopback) that the motioncapture bindings'
+OptiTrack backend connects to. Both feed MocapClient.feed -> ingest like Zenoh."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gcs.mocap import MocapError
+from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
+from gcs.simproc import free_dds_domain
+from mission.config import ConfigError, load_config
+from tests.tools.natnet_server import circle_pose
+
+REPO_ARGS = {"cwd": str(__import__("pathlib").Path(__file__).resolve().parents[2])}
+TOPIC = "/vrpn_mocap/cf1/pose"
+
+
+@pytest.fixture
+def dds_domain(monkeypatch) -> int:
+    """A free DDS domain, DDS kept on loopback (unicast peers) for this process and children."""
+    monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS)
+    return free_dds_domain(7)
+
+
+def publisher(domain: int, count: int, rate: float = 240.0) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.dds_mocap", "publish", "--topic", TOPIC, "--domain",
+         str(domain), "--rate", str(rate), "--count", str(count), "--wait-reader", "15"],
+        stdout=subprocess.PIPE, text=True, **REPO_ARGS,
+    )  # fmt: skip
+
+
+def circle_ned(t_source: np.ndarray) -> np.ndarray:
+    """The publisher's ENU circle (a = 0.5 (t - 1)) in NED: (sin a, cos a, -1.5)."""
+    a = 0.5 * (t_source - 1.0)
+    return np.column_stack([np.sin(a), np.cos(a), np.full_like(a, -1.5)])
+
+
+async def test_ros2_source_receives_every_pose_of_a_dds_publisher_at_240_hz(dds_domain):
+    cfg = load_config(
+        "", {"mocap.source": "ros2", "mocap.topic": TOPIC, "mocap.domain_id": dds_domain}
+    )
+    client = make_client(cfg.mocap)
+    await client.start()
+    try:
+        rec = client.record()
+        proc = publisher(dds_domain, 480)
+        out, _ = await asyncio.to_thread(proc.communicate, timeout=60)
+        assert "dds_mocap published 480" in out
+        await asyncio.sleep(0.2)
+        trace = rec.stop()
+    finally:
+        await client.stop()
+    assert len(trace) == 480 and client.stats.bad == 0
+    np.testing.assert_allclose(np.diff(trace.t_source), 1 / 240, atol=1e-6)
+    np.testing.assert_allclose(trace.pos, circle_ned(trace.t_source), atol=1e-9)
+    # yaw a about ENU up is NED yaw 90 deg - a: q = (cos, 0, 0, sin) of (pi/2 - a) / 2
+    half = (math.pi / 2 - 0.5 * (trace.t_source - 1.0)) / 2
+    np.testing.assert_allclose(trace.q[:, 0], np.cos(half), atol=1e-9)
+    np.testing.assert_allclose(trace.q[:, 3], np.sin(half), atol=1e-9)
+    assert client.latest is not None and client.latest.key == "rt/vrpn_mocap/cf1/pose"
+
+
+def test_ros2_config_names_the_bad_key():
+    with pytest.raises(ConfigError, match=r"mocap\.format"):
+        load_config("", {"mocap.source": "ros2", "mocap.format": "compact"})
+    with pytest.raises(ConfigError, match=r"mocap\.domain_id"):
+        load_config("", {"mocap.source": "ros2", "mocap.domain_id": 300})
+    with pytest.raises(ConfigError, match=r"mocap\.hostname"):
+        load_config("", {"mocap.source": "motioncapture", "mocap.rigid_body": "cf1"})
+
+
+def natnet_server(*args: str) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.tools.natnet_server", *args],
+        stdout=subprocess.PIPE, text=True, **REPO_ARGS,
+    )  # fmt: skip
+    line = proc.stdout.readline()
+    assert line.startswith("natnet ready"), line
+    return proc, int(line.split()[2].split("=")[1])
+
+
+async def test_motioncapture_source_reads_an_optitrack_natnet_server():
+    proc, port = natnet_server("--body", "cf1", "--rate", "120", "--count", "240",
+                               "--drop-every", "60")  # fmt: skip
+    try:
+        cfg = load_config("", {
+            "mocap.source": "motioncapture", "mocap.system": "optitrack",
+            "mocap.hostname": f"127.0.0.1:{port}", "mocap.rigid_body": "cf1",
+        })  # fmt: skip
+        client = make_client(cfg.mocap)
+        await client.start()
+        rec = client.record()
+        out, _ = await asyncio.to_thread(proc.communicate, timeout=60)
+        await asyncio.sleep(0.2)
+        trace = rec.stop()
+        await client.stop()
+    finally:
+        proc.kill()
+    assert "natnet sent 240" in out
+    # 4 frames without the tracked body: counted as bad, never fatal; libmotioncapture keeps
+    # only the newest of frames that queue up, so allow a few skipped under load
+    assert 1 <= client.stats.bad <= 4, client.stats
+    assert len(trace) >= 200, (len(trace), client.stats)
+    # every pose is one the server sent (Z-up world as ENU -> NED), float32 on the wire
+    a = np.arctan2(trace.pos[:, 0], trace.pos[:, 1])
+    k = np.round(a * 2 * 120).astype(int)
+    expect = np.array([circle_pose(int(i), 120.0)[0] for i in k])
+    np.testing.assert_allclose(trace.pos, expect[:, [1, 0, 2]] * [1, 1, -1], atol=1e-6)
+    assert set(range(59, 240, 60)).isdisjoint(k), "untracked frames must not become poses"
+
+
+async def test_motioncapture_source_fails_clearly_without_a_server():
+    cfg = load_config("", {
+        "mocap.source": "motioncapture", "mocap.system": "optitrack",
+        "mocap.hostname": "127.0.0.1:9", "mocap.rigid_body": "cf1",
+    })  # fmt: skip
+    client = make_client(cfg.mocap)
+    with pytest.raises(MocapError, match=r"no OptiTrack NatNet server answered at 127\.0\.0\.1:9"):
+        await client.start()
