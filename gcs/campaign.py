@@ -138,6 +138,7 @@ class Campaign:
             self._restore_from_session()
         # runtime
         self.sim = None  # the embedded simulator (gcs.simproc.SimProcess) when flying --sim
+        self.on_landed: list = []  # async hooks(campaign) run at shutdown once landed (PX4 logs)
         self.last_gate_log: list[tuple] = []
         self.vehicle: Vehicle | None = None
         self.mocap = None
@@ -1138,6 +1139,9 @@ class Campaign:
                 if st.armed and not self.pilot_control and self.phase != "killed":
                     async with self._lock:
                         await self._land("end of campaign")
+                if not self.vehicle.status.armed:
+                    for hook in self.on_landed:
+                        await hook(self)
         finally:
             await self._stop_pump()
             if self.session is not None:

@@ -51,11 +51,11 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
-EXTRA_COMMANDS = ("tui", "identify", "report", "study", "mocap", "export")
+EXTRA_COMMANDS = ("tui", "identify", "report", "study", "mocap", "export", "px4")
 """Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
 `run_<name>(args) -> int`."""
 
-EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap"}
+EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap", "px4": "px4_logs"}
 """Commands whose module is not `gcs.<name>`."""
 
 
@@ -167,6 +167,7 @@ async def _fly(args: argparse.Namespace) -> int:
             if not interrupted:
                 await campaign.connect()
             if not interrupted:
+                campaign.on_landed.append(_fetch_px4_logs)
                 await campaign.run()
         except CampaignError as exc:
             if not interrupted:
@@ -181,6 +182,20 @@ async def _fly(args: argparse.Namespace) -> int:
     if any(not r.ok for r in campaign.results):
         return 3
     return 0
+
+
+async def _fetch_px4_logs(campaign) -> None:
+    """PX4's logs of the campaign's flights into SESSION/px4/ (gcs.px4_logs), once landed and
+    disarmed at the campaign's end; never fatal."""
+    from gcs.px4_logs import LogDownloadError, fetch_campaign_logs
+
+    try:
+        files = await fetch_campaign_logs(campaign)
+    except LogDownloadError as exc:
+        print(f"[warning] PX4 logs not downloaded: {exc}", file=sys.stderr, flush=True)
+        return
+    if files:
+        print(f"PX4 logs: {', '.join(str(f) for f in files)}", flush=True)
 
 
 def config_show(args: argparse.Namespace) -> int:

@@ -30,6 +30,7 @@ from .autopilot import Autopilot
 from .commander import ACCEPTED, DENIED, FAILED, UNSUPPORTED, CommanderConfig, parse_setpoint
 from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
+from .logs import FlightLogs
 from .messages import Messages
 from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
@@ -95,6 +96,7 @@ class MockVehicle:
         self._faults_on: set[int] = set()
         self.link = MavlinkLink(opts.mavlink_out)
         self.msgs = Messages(self.link.mav, self.ap, self.boot_ms)
+        self.logs = FlightLogs(self.link)  # ULog per flight, served over MAVLink (logs.py)
         self.control_rx: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
         self.t0 = time.monotonic()
@@ -187,6 +189,7 @@ class MockVehicle:
         for name, (p50, p99) in self.lateness_ms().items():
             log.info("%s send lateness: p50 %.3f ms, p99 %.3f ms", name, p50, p99)
         self.link.close()
+        self.logs.close()
         for ent in (self._sub, self._pub):
             try:
                 if ent is not None:
@@ -291,11 +294,21 @@ class MockVehicle:
 
     def _step_once(self) -> None:
         self.ap.step()
+        self._log_tick()
         self._send_notices()
         shown = (self.commander.mode, self.commander.armed)
         if shown != self._shown:  # report mode and arming changes at once, not at the next 1 Hz
             self._shown = shown
             self.link.send(self.msgs.heartbeat())
+
+    def _log_tick(self) -> None:
+        """One step of the flight log (tools/mockpx4/logs.py): boot time [us], estimate."""
+        q = self.ap.sim.state.q
+        w, x, y, z = (float(v) for v in q)
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        t_us = int((time.monotonic() - self.t0) * 1e6)
+        mode = self.commander.mode.name
+        self.logs.tick(t_us, self.commander.armed, mode, self.est_pos, self.est_vel, q, yaw)
 
     def _send_notices(self) -> None:
         """The commander's notices (failsafes, arming denials) as STATUSTEXT, as PX4 does."""
@@ -424,6 +437,8 @@ class MockVehicle:
                         msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
                     )
                 )
+        elif kind.startswith("LOG_"):  # the MAVLink log protocol (logs.py)
+            self.logs.handle(msg)
         elif kind == "HEARTBEAT":
             self._info_once(
                 "gcs-hb",
