@@ -520,10 +520,13 @@ def add_report_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 
 def run_report(args: argparse.Namespace) -> int:
     """Run ``gcs report``; returns the process exit code."""
+    from gcs.report_px4 import append_px4_section
+
     try:
         data = load_session(args.session)
         out = args.out if args.out is not None else Path(args.session) / "report"
         written = write_report(data, out)
+        written["figures"] += append_px4_section(args.session, out)  # SESSION/px4/*.ulg
     except (ReportError, OSError) as exc:
         print(f"gcs report: error: {exc}", file=sys.stderr)
         return 2

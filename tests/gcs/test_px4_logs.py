@@ -55,3 +55,12 @@ async def test_flight_ulog_is_downloaded_and_matches_the_session(tmp_path):
     est = np.column_stack([np.interp(t_log, t, lp[k]) for k in ("x", "y", "z")])
     err = np.linalg.norm(est - m["pos"], axis=1)
     assert np.median(err) < 0.03 and err.max() < 0.15, (np.median(err), err.max())
+
+    # gcs report overlays PX4's estimate from the ULog on the mocap path
+    proc = run_gcs("report", str(session), "--out", str(tmp_path / "report"), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## PX4 estimate" in md and (tmp_path / "report" / "px4_estimate.png").is_file()
+    row = next(line for line in md.splitlines() if line.startswith("| 0 |"))
+    median_cm = float(row.split("|")[2])
+    assert median_cm == pytest.approx(np.median(err) * 100, abs=0.1)
