@@ -1,4 +1,4 @@
-"""Benchmark: mocap ingest over Zenoh on loopback (target: 240 Hz without loss).
+"""Benchmark: mocap ingest per source on loopback (target: 240 Hz without loss).
 
 A publisher process (this script with ``--publish``) sends ``geometry_msgs/PoseStamped`` CDR
 samples at a fixed rate on absolute deadlines, stamped with its ``time.monotonic()`` (the same
@@ -12,7 +12,18 @@ Printed per run: samples sent / received / lost, latency p50 / p99 from the sour
 the receive callback and (client) to the asyncio listener, and the client/baseline ratio.
 Then the decode cost per sample (medians over repeats) against rosbags' deserialisation alone.
 
-    python tools/bench_mocap.py [--rates 240 500] [--duration 10]
+The other sources, through the same ``MocapClient`` (``gcs.mocap_sources``):
+
+- ``ros2``: ``tools.dds_mocap publish`` in another process (cyclonedds, ROS 2 names, sensor-data
+  QoS, DDS kept on loopback, unicast), stamped with its ``time.monotonic()``: sent / received
+  / lost and latency from the stamp;
+- ``motioncapture``: the tests' fake OptiTrack NatNet server in another process, read by the
+  motioncapture bindings: sent / received / lost (the bindings expose no source stamp, so no
+  latency; libmotioncapture keeps only the newest of frames that queue up, so a stalled
+  reader skips frames rather than falling behind).
+
+    python -m tools.bench_mocap [--rates 240 500] [--duration 10]
+        [--sources zenoh ros2 motioncapture]
 """
 
 from __future__ import annotations
@@ -201,9 +212,104 @@ def decode_cost(repeats: int = 7, n: int = 3000) -> dict[str, float]:
     return out
 
 
-async def main_async(rates: list[float], duration: float) -> int:
-    pub = Publisher()
+async def run_ros2(rate: float, count: int) -> dict:
+    """``count`` poses at ``rate`` from a DDS publisher process through the ros2 source."""
+    import os
+    import types
+
+    from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
+    from gcs.simproc import free_dds_domain
+
+    os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS)
+    domain = free_dds_domain(int(rate))
+    topic = "/bench/mocap/pose"
+    mc = types.SimpleNamespace(source="ros2", topic=topic, domain_id=domain,
+                               format="ros2-posestamped", frame="enu", max_age_s=0.1)  # fmt: skip
+    client = make_client(mc)
+    await client.start()
+    try:
+        rec = client.record()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.dds_mocap", "publish", "--topic", topic, "--domain",
+             str(domain), "--rate", str(rate), "--count", str(count), "--wait-reader", "10",
+             "--clock", "monotonic"],
+            stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1],
+        )  # fmt: skip
+        out, _ = await asyncio.to_thread(proc.communicate)
+        await asyncio.sleep(0.5)
+        trace = rec.stop()
+    finally:
+        await client.stop()
+    sent = int(out.split()[-1]) if "published" in out else 0
+    return {
+        "sent": sent,
+        "received": len(trace),
+        "recv_ms": list((trace.t - trace.t_source) * 1e3),
+        "bad": client.stats.bad,
+        "in_order": bool(np.all(np.diff(trace.t_source) > 0)),
+    }
+
+
+async def run_motioncapture(rate: float, count: int) -> dict:
+    """``count`` NatNet frames at ``rate`` from the fake OptiTrack server through the
+    motioncapture source."""
+    import types
+
+    from gcs.mocap_sources import make_client
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.tools.natnet_server", "--rate", str(rate), "--count",
+         str(count)],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1],
+    )  # fmt: skip
+    port = int(proc.stdout.readline().split()[2].split("=")[1])
+    mc = types.SimpleNamespace(
+        source="motioncapture", system="optitrack", rigid_body="cf1",
+        hostname=f"127.0.0.1:{port}", frame="enu", max_age_s=0.1,
+    )  # fmt: skip
+    client = make_client(mc)
+    await client.start()
+    try:
+        rec = client.record()
+        out, _ = await asyncio.to_thread(proc.communicate)
+        await asyncio.sleep(0.5)
+        trace = rec.stop()
+    finally:
+        await client.stop()
+    sent = int(out.split()[-1]) if "sent" in out else 0
+    a = np.unwrap(np.arctan2(trace.pos[:, 0], trace.pos[:, 1]))
+    return {"sent": sent, "received": len(trace), "recv_ms": [], "bad": client.stats.bad,
+            "in_order": bool(np.all(np.diff(a) > 0))}  # fmt: skip
+
+
+async def other_sources(sources: list[str], rates: list[float], duration: float) -> bool:
+    """Print a row per source and rate; True when 240 Hz (and below) lost nothing."""
     ok = True
+    runs = {"ros2": run_ros2, "motioncapture": run_motioncapture}
+    for source in (s for s in sources if s in runs):
+        for rate in rates:
+            r = await runs[source](rate, int(rate * duration))
+            lost = r["sent"] - r["received"]
+            lat = (f"{_pct(r['recv_ms'], 50):7.3f}ms {_pct(r['recv_ms'], 99):5.2f}ms"
+                   if r["recv_ms"] else f"{'-':>9} {'-':>7}")  # fmt: skip
+            print(f"{rate:6.0f} {source:>13} {r['sent']:6d} {r['received']:6d} {lost:5d} {lat}"
+                  f"  in order {r['in_order']}, bad {r['bad']}")  # fmt: skip
+            if rate <= 240 and lost:
+                ok = False
+    return ok
+
+
+async def main_async(rates: list[float], duration: float, sources: list[str]) -> int:
+    ok = True
+    if set(sources) - {"zenoh"}:
+        print(f"mocap ingest per source, {duration:g} s per run")
+        print(f"{'rate':>6} {'source':>13} {'sent':>6} {'recv':>6} {'lost':>5} "
+              f"{'recv p50':>9} {'p99':>7}")  # fmt: skip
+        ok = await other_sources(sources, rates, duration)
+    if "zenoh" not in sources:
+        print("target 240 Hz without loss:", "MET" if ok else "MISSED")
+        return 0 if ok else 1
+    pub = Publisher()
     try:
         print(f"mocap ingest over Zenoh loopback, {duration:g} s per run, PoseStamped CDR")
         hdr = (
@@ -243,12 +349,16 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rates", type=float, nargs="+", default=[240.0, 500.0])
     p.add_argument("--duration", type=float, default=10.0, help="seconds per run")
+    p.add_argument(
+        "--sources", nargs="+", default=["zenoh", "ros2", "motioncapture"],
+        choices=["zenoh", "ros2", "motioncapture"], help="mocap sources to measure",
+    )  # fmt: skip
     p.add_argument("--publish", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.publish:
         publish(args.publish)
         return 0
-    return asyncio.run(main_async(args.rates, args.duration))
+    return asyncio.run(main_async(args.rates, args.duration, args.sources))
 
 
 if __name__ == "__main__":

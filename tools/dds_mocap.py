@@ -5,7 +5,9 @@ simulator, the tests and the benchmarks.
 --topic /vrpn_mocap/vehicle/pose [--domain 0]`` republishes the simulator's Zenoh poses (CDR
 ``geometry_msgs/msg/PoseStamped``, as zenoh-bridge-ros2dds carries them) on DDS, as
 zenoh-bridge-ros2dds does in the other direction; ``python -m tools.dds_mocap publish --topic T
---rate 240 --count N [--domain 0]`` publishes a synthetic circle (ENU, 1 m radius, 1.5 m up).
+--rate 240 --count N [--domain 0] [--clock sample|monotonic]`` publishes a synthetic circle
+(ENU, 1 m radius, 1.5 m up, yawing with it, a = 0.5 k / rate rad), stamped 1 s + k / rate or,
+for latency measurements, with its ``time.monotonic()``.
 
 Both print ``dds_mocap ready`` on stdout once the writer exists. The writer uses ROS 2's
 sensor-data QoS (best effort, volatile, keep last 5), vrpn_mocap's default, type
@@ -121,7 +123,8 @@ def publish(args: argparse.Namespace, stop: threading.Event) -> None:
         a = 0.5 * i * period
         pos = (math.cos(a), math.sin(a), 1.5)
         q = (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))  # yaw a about ENU z
-        writer.write(stamped(i * period + 1.0, pos, q))
+        stamp = time.monotonic() if args.clock == "monotonic" else i * period + 1.0
+        writer.write(stamped(stamp, pos, q))
         i += 1
     time.sleep(0.2)  # let the last samples leave before the participant goes
     print(f"dds_mocap published {i}", flush=True)
@@ -172,6 +175,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=240.0, help="Hz")
     p.add_argument("--count", type=int, default=0, help="samples (0: until stopped)")
     p.add_argument("--wait-reader", type=float, default=0.0, help="s to wait for a reader")
+    p.add_argument(
+        "--clock", choices=("sample", "monotonic"), default="sample",
+        help="stamps: 1 s + k / rate (sample) or time.monotonic() at sending (monotonic)",
+    )  # fmt: skip
     for q in (r, p):
         q.add_argument("--topic", required=True, help="ROS 2 topic, e.g. /vrpn_mocap/cf1/pose")
         q.add_argument("--domain", type=int, default=0, help="DDS domain id")

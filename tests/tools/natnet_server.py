@@ -125,9 +125,10 @@ class NatNetServer:
         t0 = time.monotonic()
         k = 0
         while not self._stop.is_set() and (self.count <= 0 or k < self.count):
-            delay = t0 + k / self.rate_hz - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            target = t0 + k / self.rate_hz  # absolute deadlines, the last 0.5 ms spun: frames
+            while (delay := target - time.monotonic()) > 0:  # evenly spaced, as cameras send
+                if delay > 0.0005:
+                    time.sleep(delay - 0.0005)
             pos, q = circle_pose(k, self.rate_hz)
             tracked = not (self.drop_every and k % self.drop_every == self.drop_every - 1)
             ticks = int(k * CLOCK_HZ / self.rate_hz)
