@@ -126,3 +126,24 @@ async def test_motioncapture_source_fails_clearly_without_a_server():
     client = make_client(cfg.mocap)
     with pytest.raises(MocapError, match=r"no OptiTrack NatNet server answered at 127\.0\.0\.1:9"):
         await client.start()
+
+
+def test_the_readme_mocap_configs_load_and_build_their_source():
+    from gcs.mocap_sources.motioncapture import MotionCaptureSource
+    from gcs.mocap_sources.ros2 import Ros2Source
+
+    readme = (__import__("pathlib").Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("### Mocap") : readme.index("### Flight data out")]
+    blocks = [b.split("```")[0] for b in section.split("```toml\n")[1:]]
+    assert len(blocks) == 3
+    kinds = []
+    for text in blocks:
+        cfg = load_config(text)
+        client = make_client(cfg.mocap)
+        kinds.append(type(client.source).__name__ if client.source else "zenoh")
+        if isinstance(client.source, Ros2Source):
+            assert client.source.topic == "rt/vrpn_mocap/cf1/pose"
+        if isinstance(client.source, MotionCaptureSource):
+            assert client.source.connect_args() == {"hostname": "192.168.1.20",
+                                                    "port_command": "1510"}  # fmt: skip
+    assert kinds == ["zenoh", "Ros2Source", "MotionCaptureSource"]
