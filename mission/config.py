@@ -198,7 +198,7 @@ class MocapConfig:
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
-    format: str = _c("ros2-posestamped", "ros2-odometry", "rmw-zenoh", "compact")
+    format: str = _c("ros2-posestamped", "rmw-zenoh", "compact", "ros2-odometry")
     frame: str = _c("enu", "ned")
     max_age_s: float = _f(0.0, 2.0, lo_open=True)
     forward_to_vehicle: bool = _b()
