@@ -17,6 +17,7 @@ mock sends a request's bytes (MAVSDK asks 512 x 90 bytes at a time) at once.
 from __future__ import annotations
 
 import logging
+import math
 import tempfile
 from pathlib import Path
 
@@ -55,10 +56,15 @@ class FlightLogs:
         self._next_us = 0
 
     # -- logging ------------------------------------------------------------------------------
-    def tick(self, t_us: int, armed: bool, mode: str, pos, vel, q, yaw: float) -> None:
+    @property
+    def logging(self) -> bool:
+        """A log is open."""
+        return self._writer is not None
+
+    def tick(self, t_us: int, armed: bool, mode: str, pos, vel, q) -> None:
         """Open a log at arming, write samples every period, close it at disarming. ``t_us``
         boot time [us], ``mode`` the flight mode's name, ``pos`` ``vel`` (3,) NED estimate,
-        ``q`` (4,) w x y z, ``yaw`` [rad]."""
+        ``q`` (4,) w x y z (NED <- FRD)."""
         if armed and self._writer is None:
             path = self.dir / f"log_{len(self.files) + 1:03d}.ulg"
             self._writer = ULogWriter(
@@ -71,8 +77,10 @@ class FlightLogs:
             return
         if t_us >= self._next_us or not armed:
             p, v = [float(x) for x in pos], [float(x) for x in vel]
-            w.write("vehicle_local_position", [t_us, *p, *v, float(yaw), True, True])
-            w.write("vehicle_attitude", [t_us, *(float(x) for x in q)])
+            qw, qx, qy, qz = (float(x) for x in q)
+            yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            w.write("vehicle_local_position", [t_us, *p, *v, yaw, True, True])
+            w.write("vehicle_attitude", [t_us, qw, qx, qy, qz])
             w.write("vehicle_status", [t_us, 2 if armed else 1, NAV_STATE.get(mode, 0)])
             self._next_us = max(self._next_us + self.period_us, t_us)
         if not armed:

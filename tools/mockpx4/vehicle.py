@@ -303,12 +303,12 @@ class MockVehicle:
 
     def _log_tick(self) -> None:
         """One step of the flight log (tools/mockpx4/logs.py): boot time [us], estimate."""
-        q = self.ap.sim.state.q
-        w, x, y, z = (float(v) for v in q)
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        t_us = int((time.monotonic() - self.t0) * 1e6)
-        mode = self.commander.mode.name
-        self.logs.tick(t_us, self.commander.armed, mode, self.est_pos, self.est_vel, q, yaw)
+        if self.commander.armed or self.logs.logging:
+            t_us = int((time.monotonic() - self.t0) * 1e6)
+            c = self.commander
+            self.logs.tick(
+                t_us, c.armed, c.mode.name, self.est_pos, self.est_vel, self.ap.sim.state.q
+            )
 
     def _send_notices(self) -> None:
         """The commander's notices (failsafes, arming denials) as STATUSTEXT, as PX4 does."""
