@@ -124,6 +124,8 @@ def publish(args: argparse.Namespace, stop: threading.Event) -> None:
         pos = (math.cos(a), math.sin(a), 1.5)
         q = (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))  # yaw a about ENU z
         stamp = time.monotonic() if args.clock == "monotonic" else i * period + 1.0
+        if args.bad_every and i % args.bad_every == args.bad_every - 1:
+            pos = (math.nan, 0.0, 1.5)  # a pose the GCS must count as bad, not fly on
         writer.write(stamped(stamp, pos, q))
         i += 1
     time.sleep(0.2)  # let the last samples leave before the participant goes
@@ -175,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=240.0, help="Hz")
     p.add_argument("--count", type=int, default=0, help="samples (0: until stopped)")
     p.add_argument("--wait-reader", type=float, default=0.0, help="s to wait for a reader")
+    p.add_argument("--bad-every", type=int, default=0, help="every K-th pose NaN (0: none)")
     p.add_argument(
         "--clock", choices=("sample", "monotonic"), default="sample",
         help="stamps: 1 s + k / rate (sample) or time.monotonic() at sending (monotonic)",

@@ -2,10 +2,13 @@
 bridge.
 
 The reader joins DDS domain ``domain_id`` on the topic ``rt/<topic>`` with ROS 2's type name
-(``geometry_msgs::msg::dds_::PoseStamped_`` or ``nav_msgs::msg::dds_::Odometry_``) and the QoS
-of ROS 2's sensor-data profile (rmw ``qos_profile_sensor_data``: best effort, volatile, keep
-last 5), which vrpn_mocap publishes with by default (its ``sensor_data_qos`` parameter) and
-which also matches reliable publishers (motion_capture_tracking, mocap4ros2, most others).
+(``geometry_msgs::msg::dds_::PoseStamped_`` or ``nav_msgs::msg::dds_::Odometry_``) and the
+reliability and durability of ROS 2's sensor-data profile (rmw ``qos_profile_sensor_data``:
+best effort, volatile), which vrpn_mocap publishes with by default (its ``sensor_data_qos``
+parameter) and which also match reliable publishers (motion_capture_tracking, mocap4ros2, most
+others). History is not part of QoS matching: the reader keeps the last
+:data:`READER_DEPTH` samples (the profile's 5 would lose samples whenever the GCS stalls for
+more than 20 ms at 240 Hz).
 Each sample's raw CDR bytes go to :meth:`gcs.mocap.MocapClient.feed`, decoded there exactly as
 the same message bridged onto Zenoh.
 
@@ -28,8 +31,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SENSOR_DATA_DEPTH = 5
-"""History depth of ROS 2's sensor-data QoS profile (rmw/qos_profiles.h)."""
+READER_DEPTH = 256
+"""Samples the reader holds until they are taken (about 1 s at 240 Hz)."""
 
 
 class Ros2Source:
@@ -62,7 +65,7 @@ class Ros2Source:
         qos = Qos(
             Policy.Reliability.BestEffort,
             Policy.Durability.Volatile,
-            Policy.History.KeepLast(SENSOR_DATA_DEPTH),
+            Policy.History.KeepLast(READER_DEPTH),
         )
         try:
             dp = DomainParticipant(self.domain_id)

@@ -30,10 +30,10 @@ def dds_domain(monkeypatch) -> int:
     return free_dds_domain(7)
 
 
-def publisher(domain: int, count: int, rate: float = 240.0) -> subprocess.Popen:
+def publisher(domain: int, count: int, rate: float = 240.0, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "tools.dds_mocap", "publish", "--topic", TOPIC, "--domain",
-         str(domain), "--rate", str(rate), "--count", str(count), "--wait-reader", "15"],
+         str(domain), "--rate", str(rate), "--count", str(count), "--wait-reader", "15", *extra],
         stdout=subprocess.PIPE, text=True, **REPO_ARGS,
     )  # fmt: skip
 
@@ -67,6 +67,26 @@ async def test_ros2_source_receives_every_pose_of_a_dds_publisher_at_240_hz(dds_
     np.testing.assert_allclose(trace.q[:, 0], np.cos(half), atol=1e-9)
     np.testing.assert_allclose(trace.q[:, 3], np.sin(half), atol=1e-9)
     assert client.latest is not None and client.latest.key == "rt/vrpn_mocap/cf1/pose"
+
+
+async def test_ros2_source_counts_bad_poses_and_keeps_going(dds_domain):
+    cfg = load_config(
+        "", {"mocap.source": "ros2", "mocap.topic": TOPIC, "mocap.domain_id": dds_domain}
+    )
+    client = make_client(cfg.mocap)
+    await client.start()
+    try:
+        rec = client.record()
+        proc = publisher(dds_domain, 100, 100.0, "--bad-every", "10")
+        out, _ = await asyncio.to_thread(proc.communicate, timeout=60)
+        await asyncio.sleep(0.2)
+        trace = rec.stop()
+    finally:
+        await client.stop()
+    assert "dds_mocap published 100" in out
+    assert (client.stats.received, client.stats.bad, len(trace)) == (100, 10, 90)
+    assert "non-finite" in (client.last_error or "")
+    assert np.isfinite(trace.pos).all()
 
 
 def test_ros2_config_names_the_bad_key():
