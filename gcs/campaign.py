@@ -138,6 +138,7 @@ class Campaign:
             self._restore_from_session()
         # runtime
         self.sim = None  # the embedded simulator (gcs.simproc.SimProcess) when flying --sim
+        self.on_landed: list = []  # async hooks(campaign) run at shutdown once landed (PX4 logs)
         self.last_gate_log: list[tuple] = []
         self.vehicle: Vehicle | None = None
         self.mocap = None
@@ -297,7 +298,7 @@ class Campaign:
     # ------------------------------------------------------------------ connect / preflight
     async def connect(self) -> None:
         """Start mocap, connect to the vehicle, start forwarding and monitoring."""
-        from gcs.mocap import MocapClient
+        from gcs.mocap_sources import make_client as make_mocap_client
 
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
@@ -305,10 +306,7 @@ class Campaign:
         try:
             self._set_phase("connecting", f"connecting to {self.cfg.vehicle.url}")
             mc = self.cfg.mocap
-            self.mocap = MocapClient(
-                list(mc.endpoints), mc.key, mc.format, mc.frame, mc.max_age_s,
-                multicast=mc.multicast,
-            )  # fmt: skip
+            self.mocap = make_mocap_client(mc)  # mocap.source: gcs.mocap_sources
             self.mocap.add_listener(self._on_mocap)
             await self.mocap.start()
             self.vehicle = Vehicle(self.cfg.vehicle.url)
@@ -1141,6 +1139,9 @@ class Campaign:
                 if st.armed and not self.pilot_control and self.phase != "killed":
                     async with self._lock:
                         await self._land("end of campaign")
+                if not self.vehicle.status.armed:
+                    for hook in self.on_landed:
+                        await hook(self)
         finally:
             await self._stop_pump()
             if self.session is not None:
