@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -78,7 +79,7 @@ def bench_sweep(out: Path) -> int:
     walls: dict[str, float] = {}
     with LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None,
+        dashboard_address=None, silence_logs=logging.CRITICAL,
     ) as cluster:  # fmt: skip
         cases = {
             "local --jobs 1": ["--jobs", "1"],
