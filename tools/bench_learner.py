@@ -30,14 +30,15 @@ learner's answer (both paths must agree to solver accuracy).
 Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--iterations 6]
 [--cases table3.1 pinned tight] [--threads 1] [--slsqp-max 300]``
 
-Measured (2-core Xeon VM, other work running, load average 4.4; ``--iterations 5``; median /
-slowest update after the first [ms] at N = 300 / 1000 / 3000 per axis, binding rows):
+Measured (2-core Xeon VM, other work running, two runs at load average 4.4 and 5.8;
+``--iterations 5``; median / slowest update after the first [ms], binding rows):
 
-    table3.1  2.2 / 4.3 / 5.4 (0 binding); SLSQP at 300: 4158x the median update
-    pinned    26.5 / 43, 62.6 / 72, 267 / 314 (202 / 211 / 286 binding); fresh/seq 1.35-1.54
-    tight     26.1 / 39, 47.5 / 61, 262 / 389 (560 / 1885 / 5694 binding); fresh/seq 1.33-1.72
+    N = 300 x 3   table3.1 2.2-3.5 (0);  pinned 27-37 / 43-44 (202);  tight 26-27 / 32-39 (560)
+    N = 3000 x 3  table3.1 5.4-12 (0);   pinned 267-367 / 314-449 (286);
+                  tight 189-262 / 237-389 (5694)
+    SLSQP at N = 300 x 3 (table3.1): 4158x the median update; fresh/seq 1.3-1.7
 
-At load 5-6 the same run was 1.5-2.5x slower; about 85 % of a binding update is Clarabel's solve.
+About 85 % of a binding update is Clarabel's solve.
 """
 
 from __future__ import annotations
