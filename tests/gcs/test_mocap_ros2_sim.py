@@ -74,3 +74,29 @@ def test_fly_sim_over_ros2_learns_and_exports_to_mcap(tmp_path):
     assert texts == ["trial 0 start", "trial 0 end: ok", "trial 1 start", "trial 1 end: ok"]
     events = s.events()
     assert [lg.msg for _, _, lg in m["/rosout"]] == [e["message"] for e in events]
+
+    # gcs fly downloaded PX4's ULog of the flight once landed; pyulog reads it and it matches
+    # the session: the flight's duration, and PX4's estimate along the mocap path
+    from pyulog import ULog
+
+    files = sorted((session / "px4").glob("*.ulg"))
+    assert [f.name for f in files] == ["log_001.ulg"]
+    ulog = ULog(str(files[0]))
+    lp = ulog.get_dataset("vehicle_local_position").data
+    t_log = lp["timestamp"] * 1e-6
+    armed = [e["t"] for e in events if e["message"] == "armed"]
+    disarmed = [e["t"] for e in events if e["message"] == "disarmed"]
+    assert len(armed) == len(disarmed) == 1
+    assert t_log[-1] - t_log[0] == pytest.approx(disarmed[0] - armed[0], abs=0.3)
+    t_gcs = t - (armed[0] - t_log[0])  # the two clocks aligned at arming
+    est = np.column_stack([np.interp(t_gcs, t_log, lp[k]) for k in ("x", "y", "z")])
+    err = np.linalg.norm(est - pos, axis=1)
+    assert np.median(err) < 0.03 and err.max() < 0.15, (np.median(err), err.max())
+    # gcs report overlays that estimate on the mocap path
+    proc = run_gcs("report", str(session), "--out", str(tmp_path / "report"), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## PX4 estimate" in md and (tmp_path / "report" / "px4_estimate.png").is_file()
+    rows = [line for line in md.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
+    medians = [float(r.split("|")[2]) for r in rows[-2:]]
+    assert all(m < 3.0 for m in medians), rows
