@@ -276,10 +276,12 @@ async def run_motioncapture(rate: float, count: int) -> dict:
         trace = rec.stop()
     finally:
         await client.stop()
-    sent = int(out.split()[-1]) if "sent" in out else 0
+    words = out.split()
+    sent = int(words[words.index("sent") + 1]) if "sent" in words else 0
+    late = int(words[words.index("late") + 1]) if "late" in words else 0
     a = np.unwrap(np.arctan2(trace.pos[:, 0], trace.pos[:, 1]))
     return {"sent": sent, "received": len(trace), "recv_ms": [], "bad": client.stats.bad,
-            "in_order": bool(np.all(np.diff(a) > 0))}  # fmt: skip
+            "in_order": bool(np.all(np.diff(a) > 0)), "server_late": late}  # fmt: skip
 
 
 async def other_sources(sources: list[str], rates: list[float], duration: float) -> bool:
@@ -292,8 +294,9 @@ async def other_sources(sources: list[str], rates: list[float], duration: float)
             lost = r["sent"] - r["received"]
             lat = (f"{_pct(r['recv_ms'], 50):7.3f}ms {_pct(r['recv_ms'], 99):5.2f}ms"
                    if r["recv_ms"] else f"{'-':>9} {'-':>7}")  # fmt: skip
+            late = f", server late {r['server_late']}" if "server_late" in r else ""
             print(f"{rate:6.0f} {source:>13} {r['sent']:6d} {r['received']:6d} {lost:5d} {lat}"
-                  f"  in order {r['in_order']}, bad {r['bad']}")  # fmt: skip
+                  f"  in order {r['in_order']}, bad {r['bad']}{late}")  # fmt: skip
             if rate <= 240 and lost:
                 ok = False
     return ok

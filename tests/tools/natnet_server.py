@@ -74,7 +74,8 @@ class NatNetServer:
     """Serve NatNet on ``127.0.0.1``: :attr:`command_port` answers the client, frames of
     ``body`` (id 1) go at ``rate_hz`` to the client's address on :attr:`data_port` once it has
     requested the model definitions. ``count`` frames (0: until :meth:`stop`); every
-    ``drop_every``-th frame (0: none) has the body untracked. :attr:`sent` counts frames."""
+    ``drop_every``-th frame (0: none) has the body untracked. :attr:`sent` counts frames,
+    :attr:`late` those sent more than half a period after their deadline."""
 
     def __init__(
         self, body: str = "cf1", rate_hz: float = 240.0, count: int = 0, drop_every: int = 0
@@ -88,6 +89,7 @@ class NatNetServer:
             s.bind(("127.0.0.1", 0))
             self.data_port = s.getsockname()[1]
         self.sent = 0
+        self.late = 0  # frames sent more than half a period after their deadline
         self.started = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
@@ -133,6 +135,8 @@ class NatNetServer:
             tracked = not (self.drop_every and k % self.drop_every == self.drop_every - 1)
             ticks = int(k * CLOCK_HZ / self.rate_hz)
             data.sendto(frame(k, [(1, pos, q, tracked)], ticks), (client, self.data_port))
+            if time.monotonic() - target > 0.5 / self.rate_hz:
+                self.late += 1  # sent so late that it may queue behind the next frame
             k += 1
             self.sent = k
         data.close()
@@ -141,7 +145,7 @@ class NatNetServer:
 def main(argv: list[str] | None = None) -> int:
     """``python -m tests.tools.natnet_server [--body cf1] [--rate 240] [--count N]
     [--drop-every K]``: prints ``natnet ready command=PORT data=PORT``, serves until the
-    frames are sent (then ``natnet sent N``) or SIGTERM. A process of its own: the bindings
+    frames are sent (then ``natnet sent N late M``) or SIGTERM. A process of its own: the bindings
     hold the interpreter while they connect, so a server in the client's process would stall."""
     import argparse
     import signal
@@ -158,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     with srv:
         while srv._thread.is_alive():
             srv._thread.join(0.2)
-    print(f"natnet sent {srv.sent}", flush=True)
+    print(f"natnet sent {srv.sent} late {srv.late}", flush=True)
     return 0
 
 
