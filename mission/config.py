@@ -194,7 +194,9 @@ class VehicleConfig:
 @dataclass(frozen=True)
 class MocapConfig:
     """[mocap]: Zenoh endpoints and key, payload format, world frame of the poses, max_age_s [s],
-    forward_to_vehicle (ODOMETRY to PX4), multicast scouting."""
+    forward_to_vehicle (ODOMETRY to PX4), multicast scouting; source (zenoh | ros2 |
+    motioncapture) with the ros2 topic and domain_id, the motioncapture system, hostname and
+    rigid_body."""
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
@@ -540,7 +542,7 @@ def _check_consistency(cfg: Config) -> None:
             "mocap.rigid_body", "the motioncapture source needs the rigid body's name"
         )
     # -- Zenoh --
-    if not m.endpoints and not m.multicast:
+    if m.source == "zenoh" and not m.endpoints and not m.multicast:
         raise ConfigError("mocap.endpoints", "needs at least one endpoint unless mocap.multicast")
     for i, ep in enumerate(m.endpoints):
         proto, sep, addr = ep.partition("/")
