@@ -110,8 +110,10 @@ def wait_matched(writer: DataWriter, timeout_s: float) -> bool:
 def publish(args: argparse.Namespace, stop: threading.Event) -> None:
     writer = pose_writer(args.topic, args.domain)
     print("dds_mocap ready", flush=True)
-    if args.wait_reader > 0 and not wait_matched(writer, args.wait_reader):
-        print("dds_mocap: no reader matched", file=sys.stderr, flush=True)
+    if args.wait_reader > 0:
+        if not wait_matched(writer, args.wait_reader):
+            print("dds_mocap: no reader matched", file=sys.stderr, flush=True)
+        time.sleep(0.5)  # the reader matches the writer a moment after the writer matches it
     period = 1.0 / args.rate
     t0 = time.monotonic()
     i = 0
