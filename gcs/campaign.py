@@ -1,24 +1,16 @@
 """The campaign engine: one learning campaign of trials on one vehicle, for every view.
 
-`Campaign` owns the flight logic once; `gcs fly` and the TUI are views over it. It exposes
-async commands (`connect`, `preflight`, `takeoff`, `run_trial`, `run`, `hold`, `land`, `kill`,
+`Campaign` is the orchestration: connect, preflight (PX4's readiness check, `gcs.px4.checks`),
+take-off, trials and their retries, the reaction to every abort (one policy table,
+`gcs.safety.policy`), shutdown. `gcs fly` and the TUI are views over it. It exposes async
+commands (`connect`, `preflight`, `takeoff`, `run_trial`, `run`, `hold`, `land`, `kill`,
 `pause`, `shutdown`), an observable snapshot (`state`) and an event stream (`events`).
 
-Timing: a single setpoint pump streams offboard setpoints at `trajectory.stream_rate` on
-absolute deadlines of the event loop's monotonic clock (the clock every mocap sample carries),
-so nothing drifts; during a trial it sends the checked series of U_j sample by sample, between
-trials it holds the hover point. Each tick's sample is prepared right after the previous send
-and sent by a direct MAVSDK C call, so the deadline only costs the send
-(`tools/bench_stream.py` measures the jitter at the vehicle). Nothing may block the event loop
-while flying: a stalled pump or stalled mocap forwarding trips PX4's failsafes. The learner
-update runs in a worker thread.
-
-Early abort by deviation: with position-only setpoints a PX4 with default gains lags a fast
-figure-eight by up to about a metre, so the deviation that aborts a trial is measured against
-the learner's prediction of this trial's output (its model's response to U_j plus the estimated
-repetitive disturbance, `predicted_output`), not against the desired path: the abort catches
-the vehicle doing something the model did not expect (a gust, a failing motor, a bad estimate),
-while the lag the learner is about to remove never aborts a default campaign.
+The jobs live in their own modules: the setpoint stream in `gcs.flight.pump`, offboard entry,
+goto, take-off and landing in `gcs.flight.primitives`, the trial (gate, fly, record, learn,
+store) in `gcs.trial`, the monitors in `gcs.safety.monitor`, what the GCS knows about PX4 in
+`gcs.px4`. Nothing may block the event loop while flying: a stalled pump or stalled mocap
+forwarding trips PX4's failsafes. The learner update runs in a worker thread.
 """
 
 from __future__ import annotations
@@ -27,72 +19,33 @@ import asyncio
 import contextlib
 import logging
 import math
-import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gcs.errors import CampaignError, PreflightError, TrialAborted
 from gcs.events import EventBus
+from gcs.flight.primitives import FlightMixin
+from gcs.flight.pump import Program, SetpointPump
+from gcs.safety.monitor import FlightMonitor
+from gcs.safety.policy import cause_of, policy_for
 from gcs.state import CampaignState, GateView, MocapStatus, TrialResult
+from gcs.trial import TrialMixin, _result_from_row, final_table, result_line
 from gcs.vehicle import Vehicle, VehicleError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Campaign", "CampaignError", "PreflightError", "TrialAborted"]
+__all__ = [
+    "Campaign", "CampaignError", "PreflightError", "TrialAborted", "final_table", "result_line",
+]  # fmt: skip
+
+_Program = Program  # the name the step experiments of gcs.identify use
 
 
-class CampaignError(RuntimeError):
-    """A campaign command cannot be carried out; the message says why."""
-
-
-class PreflightError(CampaignError):
-    """Something is off before arming: the message lists every problem found."""
-
-
-class TrialAborted(Exception):
-    """Internal: the running trial stopped early for `reason`."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason
-
-
-# ------------------------------------------------------------------------------------------
-# the setpoint pump's programs
-
-
-@dataclass(eq=False)
-class _Program:
-    """A series the pump sends sample by sample: pos (M, 3) NED m, vel (M, 3) m/s or None.
-
-    `monitor(k, now)` returns an abort reason or None at every tick; `t0` is the monotonic time
-    sample 0 was sent. `sent` collects (t, pos, vel) of what was actually sent."""
-
-    pos: np.ndarray
-    vel: np.ndarray | None
-    monitor: Callable[[int, float], str | None] | None = None
-    t0: float | None = None
-    record: bool = False
-    sent_t: list[float] = field(default_factory=list)
-    sent_pos: list[np.ndarray] = field(default_factory=list)
-    sent_vel: list[np.ndarray] = field(default_factory=list)
-    done: asyncio.Future | None = None
-    late_ticks: int = 0
-
-    def finish(self, reason: str | None) -> None:
-        if self.done is not None and not self.done.done():
-            self.done.set_result(reason)
-
-
-# ------------------------------------------------------------------------------------------
-
-
-class Campaign:
+class Campaign(FlightMixin, TrialMixin):
     """One learning campaign.
 
     Args:
@@ -149,10 +102,10 @@ class Campaign:
         self.last_warning = ""
         self._gate_view: GateView | None = None
         self._lock = asyncio.Lock()
-        self._pump_task: asyncio.Task | None = None
-        self._program: _Program | None = None
-        self._hold_pos: np.ndarray | None = None
-        self._last_sent: np.ndarray | None = None
+        self.pump: SetpointPump | None = None
+        self._late_ticks = 0
+        self._monitor = FlightMonitor(cfg)
+        self._attempts: dict[int, int] = {}  # j -> attempts flown
         self._recording = None  # gcs.mocap.MocapRecorder of the running trial
         self._abort_reason: str | None = None
         self._stop_requested = False
@@ -161,7 +114,6 @@ class Campaign:
         self._loop_thread: int | None = None
         self._current_path: np.ndarray = np.zeros((0, 3))
         self._previous_path: np.ndarray = np.zeros((0, 3))
-        self.pump_late_ticks = 0
         self.events.add_listener(self._log_event)
 
     # ------------------------------------------------------------------ construction helpers
@@ -311,7 +263,9 @@ class Campaign:
             )  # fmt: skip
             self.mocap.add_listener(self._on_mocap)
             await self.mocap.start()
-            self.vehicle = Vehicle(self.cfg.vehicle.url)
+            self.vehicle = Vehicle(
+                self.cfg.vehicle.url, forward_rate_hz=mc.forward_rate, timestamp=mc.timestamp
+            )
             self.vehicle.add_listener(self._on_vehicle)
             await self.vehicle.connect(self.cfg.vehicle.connect_timeout)
             with contextlib.suppress(Exception):
@@ -360,20 +314,48 @@ class Campaign:
             self.events.emit("vehicle", f"autopilot: {value}")
 
     async def preflight(self, wait_s: float = 10.0) -> None:
-        """Check link, mocap rate and age, autopilot health and that the autopilot's position
-        agrees with mocap; raise PreflightError listing every problem after `wait_s`."""
+        """Before arming: link, mocap rate and age, PX4's local position (waiting up to
+        `wait_s` for them), then PX4's readiness check (`gcs.px4.checks`: the parameters unless
+        `safety.px4_checks` is off, the EKF origin, set when missing, the position and attitude
+        gaps) and PX4's own "armable". Raises PreflightError with every problem (the check's
+        table when it fails)."""
+        from gcs.px4.checks import run_check
+
         self._require_connected()
         deadline = time.monotonic() + wait_s
-        while True:
-            problems = self._preflight_problems()
-            if not problems:
-                self.events.emit("preflight", "preflight checks passed")
-                return
+        while problems := self._preflight_problems():
             if time.monotonic() > deadline:
                 msg = "refusing to arm: " + "; ".join(problems)
                 self._warn("preflight", msg)
                 raise PreflightError(msg)
             await asyncio.sleep(0.2)
+        for _ in range(3):  # the gaps settle within a second of fused mocap
+            rep = await run_check(
+                self.vehicle, self.mocap, self.cfg, params=self.cfg.safety.px4_checks,
+                measure=False,
+            )  # fmt: skip
+            if rep.ready:
+                break
+            await asyncio.sleep(1.0)
+        if not rep.ready:
+            self._warn("preflight", f"refusing to arm: {rep.summary()}", table=rep.table())
+            raise PreflightError(f"refusing to arm: {rep.summary()}\n{rep.table()}")
+        for row in rep.rows:
+            if row.status == "advice":
+                self._warn("preflight", f"{row.item} = {row.value}: advised {row.required}")
+        t0 = time.monotonic()
+        try:
+            await self.vehicle.wait_for(
+                lambda s: s.health.get("is_armable", False), 5.0, "the autopilot to be armable"
+            )
+        except VehicleError:
+            reason = self.vehicle.refusal_reason(t0 - 5.0)
+            msg = "refusing to arm: the autopilot reports not armable" + (
+                f" (autopilot: {reason})" if reason else ""
+            )
+            self._warn("preflight", msg)
+            raise PreflightError(msg) from None
+        self.events.emit("preflight", "preflight checks passed", table=rep.table())
 
     def _preflight_problems(self) -> list[str]:
         problems = []
@@ -394,16 +376,9 @@ class Campaign:
                 problems.append(f"mocap is {ms.age_s:.2f} s old (mocap.max_age_s {mc.max_age_s})")
         if not st.health.get("is_local_position_ok", False):
             problems.append(
-                "autopilot has no local position (is mocap forwarded / EKF2 vision on?)"
+                "autopilot has no local position (is mocap forwarded / EKF2 vision on? "
+                "`gcs px4 check` shows the parameters)"
             )
-        if not st.health.get("is_armable", False):
-            problems.append("autopilot reports not armable")
-        if ms.pos is not None and all(math.isfinite(x) for x in st.position):
-            gap = float(np.linalg.norm(np.subtract(ms.pos, st.position)))
-            if gap > 0.25:
-                problems.append(
-                    f"autopilot position differs from mocap by {gap:.2f} m (check mocap.frame)"
-                )
         return problems
 
     def _require_connected(self) -> None:
@@ -414,205 +389,85 @@ class Campaign:
     def _setpoint_ok(
         self, pos: np.ndarray, vel: np.ndarray | None = None, ticks: int = 1
     ) -> str | None:
-        """Why `pos` may not be sent (None: it may). `ticks` stream periods have passed since
-        the last setpoint (a pump that fell behind sends the sample due now, so the step bound,
-        a speed bound, scales with the time elapsed)."""
+        """Why `pos` may not follow the last setpoint sent (None: it may)."""
+        last = self.pump.last_sent if self.pump is not None else None
+        return self._check(last, pos, vel, ticks)
+
+    def _check(self, last, pos, vel, ticks) -> str | None:
+        """The pump's setpoint check (see `SetpointPump`)."""
         from mission import setpoints
 
         gf = self.cfg.geofence
         try:
             setpoints.check_setpoint(
-                self._last_sent, pos, self.geofence, gf.margin, gf.max_step * max(1, ticks),
-                vel=vel,
+                last, pos, self.geofence, gf.margin, gf.max_step * max(1, ticks), vel=vel,
                 max_speed=self.cfg.safety.max_speed,
             )  # fmt: skip
         except setpoints.SetpointError as exc:
             return str(exc)
         return None
 
-    async def _pump(self) -> None:
-        """Stream setpoints at the stream rate on absolute deadlines until cancelled.
+    @property
+    def _pump_task(self) -> asyncio.Task | None:
+        """The running stream's task (None when not streaming)."""
+        p = self.pump
+        return p._task if p is not None and p.running else None
 
-        Each tick's setpoint (program sample, monitor, checks) is worked out right after the
-        previous send, for the next deadline, so that at the deadline only the send itself
-        runs; it is worked out again at the deadline only when the pump woke more than half a
-        period late or the program changed (or ended) in between. A monitor therefore sees the
-        state one period before the sample it vets is sent."""
-        loop = asyncio.get_running_loop()
-        period = 1.0 / self.cfg.trajectory.stream_rate
-        nxt = loop.time()
-        vehicle = self.vehicle
-        direct = getattr(vehicle._offboard, "_plugin", None) is not None
-        last_send: float | None = None
-        plan = self._plan_tick(nxt, period, last_send)
-        while True:
-            delay = nxt - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            now = loop.time()
-            pos, vel, prog = plan
-            if (
-                now - nxt > 0.5 * period
-                or prog is not self._program
-                or (prog is not None and prog.done.done())
-                or (prog is None and pos is not self._hold_pos)
-            ):
-                pos, vel, prog = self._plan_tick(now, period, last_send)
-            if pos is not None:
-                try:
-                    if direct:
-                        vehicle.send_position_now(pos, vel)
-                    else:
-                        await vehicle.set_position(pos, vel)
-                except VehicleError as exc:
-                    self._warn("link", str(exc))
-                self._last_sent = np.asarray(pos, dtype=float)
-                self._hold_pos = self._last_sent
-                last_send = now
-                if prog is not None and prog.record and not prog.done.done():
-                    prog.sent_t.append(now)
-                    prog.sent_pos.append(self._last_sent)
-                    prog.sent_vel.append(
-                        np.full(3, np.nan) if vel is None else np.asarray(vel, float)
-                    )
-            nxt += period
-            if nxt < loop.time() - period:  # fell behind by more than a tick: resynchronise
-                self.pump_late_ticks += 1
-                nxt = loop.time() + period
-            plan = self._plan_tick(nxt, period, last_send)
+    @property
+    def _hold_pos(self) -> np.ndarray | None:
+        return self.pump.hold_pos if self.pump is not None else None
 
-    def _plan_tick(self, t: float, period: float, last_send: float | None):
-        """(pos (3,) | None, vel (3,) | None, program | None) to send at loop time `t`: the
-        running program's sample due then (after its monitor and the setpoint checks), else
-        the hold point. Finishes the program when it ends, its monitor aborts or a sample is
-        refused."""
-        prog = self._program
-        pos, vel = self._hold_pos, None
-        if prog is not None and not prog.done.done():
-            if prog.t0 is None:
-                prog.t0 = t
-            k = round((t - prog.t0) / period)
-            if k > len(prog.sent_t):
-                prog.late_ticks += k - len(prog.sent_t)
-            if k >= len(prog.pos):
-                prog.finish(None)
-                pos = prog.pos[-1]
-            else:
-                reason = prog.monitor(k, t) if prog.monitor is not None else None
-                if reason is not None:
-                    prog.finish(reason)
-                else:
-                    pos = prog.pos[k]
-                    vel = prog.vel[k] if prog.vel is not None else None
-        ticks = 1 if last_send is None else max(1, round((t - last_send) / period))
-        why = None if pos is None else self._setpoint_ok(pos, vel, ticks)
-        if why is not None:
-            if prog is not None:
-                prog.finish(f"setpoint refused: {why}")
-            pos, vel = self._last_sent, None
-        return pos, vel, prog
+    @_hold_pos.setter
+    def _hold_pos(self, value) -> None:
+        if self.pump is not None:
+            self.pump.hold_pos = None if value is None else np.asarray(value, dtype=float)
+
+    @property
+    def _program(self) -> Program | None:
+        return self.pump.program if self.pump is not None else None
+
+    @property
+    def pump_late_ticks(self) -> int:
+        return (self.pump.late_ticks if self.pump is not None else 0) + self._late_ticks
+
+    @pump_late_ticks.setter
+    def pump_late_ticks(self, value: int) -> None:
+        self._late_ticks = int(value) - (self.pump.late_ticks if self.pump is not None else 0)
 
     async def _start_pump(self, hold: np.ndarray) -> None:
-        # The pump must get the interpreter within a millisecond of its deadline, not after
-        # the default 5 ms switch interval of a thread (mocap decoding, MAVSDK callbacks)
-        # holding it: that alone is the whole p99 jitter budget.
-        if sys.getswitchinterval() > PUMP_SWITCH_INTERVAL_S:
-            sys.setswitchinterval(PUMP_SWITCH_INTERVAL_S)
-        self._hold_pos = np.asarray(hold, dtype=float)
-        self._last_sent = None
-        if self._pump_task is None or self._pump_task.done():
-            self._pump_task = asyncio.create_task(self._pump())
+        if self.pump is None or self.pump.vehicle is not self.vehicle:
+            self.pump = SetpointPump(
+                self.vehicle, self.cfg.trajectory.stream_rate, self._check,
+                on_error=lambda msg: self._warn("link", msg),
+            )  # fmt: skip
+        await self.pump.start(hold)
 
     def _stop_pump_nowait(self) -> None:
-        if self._pump_task is not None:
-            self._pump_task.cancel()
-            self._pump_task = None
-        prog = self._program
-        if prog is not None:
-            prog.finish("setpoint stream stopped")
+        if self._yaw_task is not None:
+            self._yaw_task.cancel()
+            self._yaw_task = None
+        if self.pump is not None:
+            self.pump.stop_nowait()
 
     async def _stop_pump(self) -> None:
-        task = self._pump_task
         self._stop_pump_nowait()
-        if task is not None:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        if self.pump is not None:
+            await self.pump.stop()
 
-    async def _run_program(self, prog: _Program) -> str | None:
+    async def _run_program(self, prog: Program) -> str | None:
         """Hand `prog` to the pump and wait until it ends; returns its abort reason or None."""
-        if self._pump_task is None or self._pump_task.done():
+        if self.pump is None or not self.pump.running:
             raise CampaignError("setpoint stream is not running")
-        prog.done = asyncio.get_running_loop().create_future()
-        self._program = prog
-        try:
-            return await prog.done
-        finally:
-            self._program = None
+        return await self.pump.run(prog)
 
     # ------------------------------------------------------------------ flight helpers
-    def _mocap_pos(self) -> np.ndarray | None:
-        latest = self.mocap.latest if self.mocap is not None else None
-        if latest is None or self.mocap.age_s(time.monotonic()) > self.cfg.mocap.max_age_s:
-            return None
-        return np.asarray(latest.pos, dtype=float)
-
-    def _current_pos(self) -> np.ndarray:
-        pos = self._mocap_pos()
-        if pos is None:
-            pos = np.asarray(self.vehicle.status.position, dtype=float)
-        if not np.all(np.isfinite(pos)):
-            raise CampaignError("no position of the vehicle (neither mocap nor telemetry)")
-        return pos
-
-    async def _enter_offboard(self) -> None:
-        """Stream the current position for a second, then switch to offboard."""
-        here = self._current_pos()
-        await self._start_pump(here)
-        await asyncio.sleep(1.0)
-        try:
-            await self.vehicle.start_offboard(self._hold_pos)
-            await self.vehicle.wait_for(lambda s: s.flight_mode == "OFFBOARD", 5.0, "OFFBOARD")
-        except VehicleError as exc:
-            await self._stop_pump()
-            raise CampaignError(str(exc)) from exc
-        self._offboard_confirmed = True
-        self.pilot_control = False
-        self.events.emit("vehicle", "offboard control active")
-
-    async def _goto(self, target: np.ndarray, speed: float = 0.5, settle_s: float = 10.0) -> None:
-        """Ramp the held setpoint to `target` (3,) NED at `speed` m/s, wait until settled."""
-        start = self._hold_pos if self._hold_pos is not None else self._current_pos()
-        ramp = _ramp(start, target, speed, self.cfg.trajectory.stream_rate)
-        reason = await self._run_program(
-            _Program(ramp, None, monitor=lambda k, now: self._flight_monitor())
-        )
-        if reason is not None:
-            raise TrialAborted(reason)
-        deadline = time.monotonic() + settle_s
-        while time.monotonic() < deadline:
-            pos = self._mocap_pos()
-            if pos is not None and np.linalg.norm(pos - target) < 0.1:
-                return
-            reason = self._flight_monitor()
-            if reason is not None:
-                raise TrialAborted(reason)
-            await asyncio.sleep(0.05)
-
     def _flight_monitor(self) -> str | None:
         """Reasons to stop whatever is being flown now (None: all well)."""
         if self._abort_reason is not None:
             return self._abort_reason
         if self._stop_requested:
             return "interrupted"
-        st = self.vehicle.status
-        if not st.connected:
-            return "link lost"
-        if math.isfinite(st.t_position) and time.monotonic() - st.t_position > 1.0:
-            return f"link lost (no telemetry for {time.monotonic() - st.t_position:.1f} s)"
-        age = self.mocap.age_s(time.monotonic()) if self.mocap.latest is not None else math.inf
-        if age > self.cfg.mocap.max_age_s:
-            return f"mocap lost (age {age:.2f} s > mocap.max_age_s {self.cfg.mocap.max_age_s} s)"
-        return None
+        return self._monitor.problem(self.vehicle, self.mocap)
 
     def abort_trial(self, reason: str) -> None:
         """Stop the running trial (if any) for `reason`; the vehicle returns to hover."""
@@ -630,48 +485,6 @@ class Campaign:
         self.abort_trial("interrupted")
 
     # ------------------------------------------------------------------ commands
-    async def takeoff(self) -> None:
-        """Preflight, arm, take off, enter offboard and go to the hover point."""
-        self._require_connected()
-        async with self._busy("takeoff"):
-            await self._takeoff()
-
-    async def _takeoff(self) -> None:
-        st = self.vehicle.status
-        if not (st.armed and st.in_air):
-            await self.preflight()
-            self._set_phase("takeoff")
-            alt = self.cfg.vehicle.takeoff_altitude
-            try:
-                await self.vehicle.set_takeoff_altitude(alt)
-                await self.vehicle.arm()
-                await self.vehicle.takeoff()
-                await self.vehicle.wait_for(lambda s: s.in_air, 15.0, "the vehicle to lift off")
-                await self._wait_altitude(0.85 * alt, 30.0)
-            except VehicleError as exc:
-                self._set_phase("error", str(exc))
-                raise CampaignError(str(exc)) from exc
-        self._abort_reason = None
-        await self._enter_offboard()
-        try:
-            await self._goto(np.asarray(self.grid.start, dtype=float))
-        except TrialAborted as exc:
-            await self._after_abort(exc.reason)
-            raise CampaignError(f"could not reach the hover point: {exc.reason}") from exc
-        self._set_phase("hover", "hovering at the start point")
-
-    async def _wait_altitude(self, alt: float, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            pos = self._mocap_pos()
-            if pos is not None and -pos[2] >= alt:
-                return
-            if not self.vehicle.status.armed:
-                raise VehicleError("the vehicle disarmed during take-off")
-            await asyncio.sleep(0.05)
-        raise VehicleError(f"take-off did not reach {alt:.2f} m within {timeout_s:.0f} s")
-
-    @contextlib.asynccontextmanager
     async def _busy(self, what: str):
         if self._lock.locked():
             raise CampaignError(f"busy: {self.busy}")
@@ -692,249 +505,15 @@ class Campaign:
         if not (st.armed and st.in_air) or self._pump_task is None or not self._offboard_confirmed:
             await self._takeoff()
 
-    async def run_trial(self) -> TrialResult:
-        """Fly the next trial: gate, stream U_j while recording, learn, store. Takes off first
-        when needed. Returns the trial's result (status "ok" or "aborted: <why>")."""
-        self._require_connected()
-        if self.next_j >= self.n_trials:
-            raise CampaignError(f"all {self.n_trials} trials flown")
-        async with self._busy("trial"):
-            return await self._run_trial()
-
-    async def _run_trial(self) -> TrialResult:
+    async def _after_abort(self, reason: str, retry: bool = False) -> None:
+        """Make the vehicle safe after an abort, as the policy table says for its cause
+        (`gcs.safety.policy`). `retry`: the trial will be flown again if the vehicle
+        recovers (a link outage then ends hovering in PX4's failsafe mode, not landed)."""
         self._abort_reason = None
-        await self._ensure_hover()
-        j = self.next_j
-        gate_log: list[tuple] = []
-        self.last_gate_log = gate_log
-        start = np.asarray(self.grid.start, dtype=float)
-        try:
-            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start) > 0.01:
-                await self._goto(start)
-            gate_wait = await self._gate(j, gate_log)
-        except TrialAborted as exc:
-            return await self._finish_aborted(j, exc.reason, gate_log, None, None)
-        self._set_phase("trial", f"trial {j}: streaming U_{j}")
-        self.events.emit("trial_start", f"trial {j} of {self.n_trials}", j=j)
-        rec = self.mocap.record()
-        self._recording = rec
-        period = 1.0 / self.cfg.trajectory.stream_rate
-        pred = self._predicted_path(self.U)
-        dev_max = [0.0]
-
-        def monitor(k: int, now: float) -> str | None:
-            reason = self._flight_monitor()
-            if reason is not None:
-                return reason
-            latest = self.mocap.latest
-            if latest is not None and prog.t0 is not None:
-                i = min(max(round((latest.t - prog.t0) / period), 0), len(pred) - 1)
-                dev = float(np.linalg.norm(np.asarray(latest.pos) - pred[i]))
-                dev_max[0] = max(dev_max[0], dev)
-                if dev > self.cfg.safety.max_deviation:
-                    return (
-                        f"deviation {dev:.2f} m from the predicted path > "
-                        f"safety.max_deviation {self.cfg.safety.max_deviation} m"
-                    )
-            return None
-
-        prog = _Program(self.series.pos, self.series.vel, monitor=monitor, record=True)
-        reason = await self._run_program(prog)
-        if reason is None:
-            self._set_phase("return", f"trial {j}: back at the hover point")
-            t_end = prog.t0 + float(self.grid.t_y[-1]) + 0.15
-            while time.monotonic() < t_end:
-                reason = self._flight_monitor()
-                if reason is not None:
-                    break
-                await asyncio.sleep(0.02)
-        self._recording = None
-        trace = rec.stop()
-        self.pump_late_ticks += prog.late_ticks
-        if reason is not None:
-            return await self._finish_aborted(
-                j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
-            )
-        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0])
-
-    async def _gate(self, j: int, gate_log: list[tuple]) -> float:
-        """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
-        from mission.gate import InitialStateGate
-
-        g = self.cfg.gate
-        gate = InitialStateGate(radius=g.radius, speed=g.speed, dwell=g.dwell, timeout=g.timeout)
-        t_start = time.monotonic()
-        gate.reset(t_start, np.asarray(self.grid.start, dtype=float))
-        self._set_phase("gate", f"trial {j}: waiting at the initial-state gate")
-        try:
-            while True:
-                reason = self._flight_monitor()
-                if reason is not None:
-                    raise TrialAborted(reason)
-                now = time.monotonic()
-                latest = self.mocap.latest
-                vel = np.asarray(self.vehicle.status.velocity, dtype=float)
-                if not np.all(np.isfinite(vel)):
-                    vel = np.full(3, np.inf)
-                st = gate.update(now, np.asarray(latest.pos, dtype=float), vel)
-                self._gate_view = GateView(
-                    st.state, float(st.distance), float(st.speed), g.radius, g.speed,
-                    float(st.dwell_left), float(st.elapsed),
-                )  # fmt: skip
-                gate_log.append(
-                    (now, st.state, float(st.distance), float(st.speed), float(st.dwell_left))
-                )
-                if st.state == "PASS":
-                    self.events.emit(
-                        "gate", f"trial {j}: gate passed after {now - t_start:.1f} s", j=j,
-                        wait_s=now - t_start,
-                    )  # fmt: skip
-                    return now - t_start
-                if st.state == "TIMEOUT":
-                    raise TrialAborted(
-                        f"gate timeout after {g.timeout:g} s (distance {st.distance:.3f} m, "
-                        f"speed {st.speed:.3f} m/s; gate.radius {g.radius} m, "
-                        f"gate.speed {g.speed} m/s)"
-                    )
-                await asyncio.sleep(0.02)
-        finally:
-            pass
-
-    def _predicted_path(self, U: np.ndarray) -> np.ndarray:
-        """The learner's prediction of this trial's NED path at the stream samples (M, 3)."""
-        grid = self.grid
-        start_axes = np.asarray(grid.start, dtype=float)[list(grid.axes)]
-        pred_y = _predicted_output(self.ilc, self.model, U, start_axes)  # (N, ny) at t_y
-        full = np.array(grid.y_desired_full, dtype=float)
-        full[:, list(grid.axes)] = pred_y
-        t = np.asarray(self.series.t, dtype=float)
-        t_y = np.concatenate([[0.0], np.asarray(grid.t_y, dtype=float)])
-        full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
-        return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
-
-    def _x0(self, trace, prog) -> np.ndarray | None:
-        """The model state at the start of the trial from the mocap pose at u(0) (for
-        `learner.initial_state_correction`), None when the correction is off."""
-        if not self.cfg.learner.initial_state_correction or len(trace.t) == 0:
-            return None
-        from mission.learning import initial_state
-
-        start = [np.interp(prog.t0, trace.t, trace.pos[:, i]) for i in range(3)]
-        return initial_state(self.model, self.grid, np.asarray(start))
-
-    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max) -> TrialResult:
-        from learner import metrics
-        from mission.grid import resample
-
-        self._set_phase("learn", f"trial {j}: learning")
-        t, pos = trace.t, trace.pos
-        try:
-            # a gap the trial tolerated (mocap.max_age_s) is bridged by interpolation
-            max_gap = max(0.25, 5 * self.grid.dt, self.cfg.mocap.max_age_s)
-            Y = resample(t, pos, self.grid, max_gap=max_gap, t0=prog.t0)
-        except ValueError as exc:
-            return await self._finish_aborted(
-                j, f"mocap did not cover the trial: {exc}", gate_log, trace, prog, gate_wait,
-                dev_max,
-            )  # fmt: skip
-        yd = np.asarray(self.grid.y_desired)
-        e_pos = float(metrics.position_error(Y, yd))
-        e_win = float(metrics.position_error(Y, yd, window=np.asarray(self.grid.window_mask)))
-        U_j = self.U
-        before = self.ilc.state_dict()
-        note = ""
-        t_upd = time.perf_counter()
-        try:
-            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=self._x0(trace, prog))
-            update_ms = (time.perf_counter() - t_upd) * 1e3
-            U_next = np.asarray(U_next, dtype=float)
-            series_next = self._checked_series(U_next)
-        except Exception as exc:  # LearnerError, SetpointError, anything: never fly it
-            update_ms = (time.perf_counter() - t_upd) * 1e3
-            with contextlib.suppress(Exception):
-                self.ilc.load_state_dict(before)
-            note = f"learner failed, keeping U_{j} for the next trial: {exc}"
-            self._warn("learner", note)
-            U_next, series_next = U_j, self.series
-        self.events.emit("learner", f"trial {j}: update took {update_ms:.0f} ms", j=j,
-                         update_ms=update_ms)  # fmt: skip
-        result = self._make_result(j, "ok", e_pos, e_win, update_ms, gate_wait, len(t),
-                                   len(prog.sent_t), dev_max, note)  # fmt: skip
-        arrays = {
-            "t_u": np.asarray(self.grid.t_u),
-            "t_y": np.asarray(self.grid.t_y),
-            "y_desired": yd,
-            "U": U_j,
-            "Y": Y,
-            "E": yd - Y,
-            "U_next": U_next,
-        }
-        for name, value in _learner_arrays(self.ilc).items():
-            arrays[name] = value
-        self._store(result, arrays, trace, prog, gate_log, U_next)
-        self.U, self.series = U_next, series_next
-        self._previous_path = pos
-        self._current_path = np.zeros((0, 3))
-        self._set_phase("hover", f"trial {j} done")
-        return result
-
-    def _make_result(self, j, status, e_pos, e_win, update_ms, gate_wait, n_mocap, n_sp,
-                     dev_max, note="") -> TrialResult:  # fmt: skip
-        ok = [r for r in self.results if r.ok and r.e_pos is not None]
-        ratio = change = ratio_w = change_w = None
-        if e_pos is not None and status == "ok":
-            if ok:
-                first, last = ok[0], ok[-1]
-                ratio = e_pos / first.e_pos if first.e_pos else None
-                change = (e_pos - last.e_pos) / last.e_pos if last.e_pos else None
-                if first.e_pos_window and e_win is not None:
-                    ratio_w = e_win / first.e_pos_window
-                if last.e_pos_window and e_win is not None:
-                    change_w = (e_win - last.e_pos_window) / last.e_pos_window
-            else:
-                ratio, ratio_w = 1.0, 1.0
-        return TrialResult(
-            j=j, status=status, e_pos=e_pos, e_pos_window=e_win, ratio=ratio,
-            ratio_window=ratio_w, change=change, change_window=change_w,
-            update_ms=update_ms, gate_wait_s=gate_wait, n_mocap=n_mocap, n_setpoints=n_sp,
-            max_deviation=dev_max, learner_note=note,
-        )  # fmt: skip
-
-    async def _finish_aborted(self, j, reason, gate_log, trace, prog, gate_wait=math.nan,
-                              dev_max=math.nan) -> TrialResult:  # fmt: skip
-        if self._recording is not None:
-            self._recording.stop()
-            self._recording = None
-        interrupted = self._stop_requested and reason == "interrupted"
-        self._warn("abort", f"trial {j} aborted: {reason}", reason=reason)
-        await self._after_abort(reason)
-        n_mocap = len(trace) if trace is not None else 0
-        n_sp = len(prog.sent_t) if prog is not None else 0
-        result = self._make_result(j, f"aborted: {reason}", None, None, math.nan, gate_wait,
-                                   n_mocap, n_sp, dev_max)  # fmt: skip
-        arrays = {
-            "t_u": np.asarray(self.grid.t_u),
-            "t_y": np.asarray(self.grid.t_y),
-            "y_desired": np.asarray(self.grid.y_desired),
-            "U": self.U,
-            "U_next": self.U,
-        }
-        if interrupted:
-            # Not a completed trial: keep what was recorded beside the trials, fly it again on
-            # --resume (no completed trial lost or repeated).
-            self._store_partial(j, reason, arrays, trace, prog, gate_log)
-            if trace is not None:
-                self._previous_path = trace.pos
-            return result
-        self._store(result, arrays, trace, prog, gate_log, self.U)
-        if trace is not None:
-            self._previous_path = trace.pos
-        return result
-
-    async def _after_abort(self, reason: str) -> None:
-        """Make the vehicle safe after an abort, according to its cause."""
-        self._abort_reason = None
-        if reason.startswith("link lost"):
+        self._monitor.reset()
+        cause = cause_of(reason)
+        action = policy_for(reason).action
+        if action == "wait-link":
             # Stop streaming (setpoints into a dead link only confuse PX4's offboard-loss
             # failsafe when it returns) and command nothing until telemetry flows again.
             await self._stop_pump()
@@ -955,34 +534,33 @@ class Campaign:
                 "link", f"MAVLink link restored: telemetry flowing (mode {st.flight_mode})",
                 mode=st.flight_mode,
             )  # fmt: skip
+            if retry and st.armed and st.in_air and self._mocap_pos() is not None:
+                self._set_phase("hold", f"recovered in {st.flight_mode}: flying the trial again")
+                return
             try:  # whatever PX4 chose (Hold, Land), end on the ground (no-op when landed)
                 await self._land("link was lost")
             except CampaignError as exc:
                 self._warn("failsafe", f"landing after the link loss failed: {exc}")
             return
-        if reason.startswith("vehicle left offboard"):
+        if action == "hand-over":
             await self._stop_pump()
             self.pilot_control = True
             self._set_phase("pilot", "the vehicle left offboard: not commanding it")
             return
-        if reason.startswith("mocap lost"):
+        if action == "land":
             await self._stop_pump()
             self._offboard_confirmed = False
-            with contextlib.suppress(VehicleError):
-                await self.vehicle.hold()
-            self._set_phase("hold", "mocap lost: holding")
-            deadline = time.monotonic() + self.cfg.safety.mocap_recover_s
-            while time.monotonic() < deadline:
-                if self._mocap_pos() is not None:
-                    self.events.emit("mocap", "mocap recovered")
-                    return
-                await asyncio.sleep(0.05)
-            self._warn("failsafe", "mocap did not recover: landing")
-            await self._land("mocap lost")
+            hold = cause == "mocap" and self.cfg.safety.mocap_loss == "hold"
+            if hold and await self._hold_for_mocap():
+                return
+            try:
+                await self._land(reason)
+            except CampaignError as exc:
+                self._warn("failsafe", f"landing failed: {exc}")
             return
-        if reason == "interrupted":
+        if action == "stop":
             return
-        # deviation, refused setpoint, gate timeout, coverage: hover at the start point again
+        # return: deviation, refused setpoint, gate timeout, coverage: hover at the start again
         if self._pump_task is not None and self._offboard_confirmed:
             here = self._mocap_pos()
             if here is not None:
@@ -992,39 +570,52 @@ class Campaign:
                 self._set_phase("hover", "back at the start point")
             except TrialAborted as exc:
                 self._warn("abort", f"could not return to the start point: {exc.reason}")
-                if not exc.reason.startswith(("link lost", "vehicle left offboard")):
-                    await self._land(exc.reason)
+                if policy_for(exc.reason).action not in ("wait-link", "hand-over"):
+                    with contextlib.suppress(CampaignError):
+                        await self._land(exc.reason)
 
-    # ------------------------------------------------------------------ storing
-    def _store(self, result, arrays, trace, prog, gate_log, U_next) -> None:
-        self.results.append(result)
-        self.next_j = result.j + 1
+    async def _hold_for_mocap(self) -> bool:
+        """`safety.mocap_loss = "hold"`: PX4 Hold (its refusal is shown, never swallowed) and
+        wait `safety.mocap_recover_s` for mocap; True if it came back."""
+        try:
+            await self.vehicle.hold()
+        except VehicleError as exc:
+            self._warn("failsafe", f"mocap lost and {exc}: landing")
+            return False
+        self._set_phase("hold", "mocap lost: holding")
+        deadline = time.monotonic() + self.cfg.safety.mocap_recover_s
+        while time.monotonic() < deadline:
+            if self._mocap_pos() is not None:
+                self.events.emit("mocap", "mocap recovered")
+                return True
+            await asyncio.sleep(0.05)
+        self._warn("failsafe", "mocap did not recover: landing")
+        return False
+
+    def _recovered(self) -> bool:
+        """The vehicle can fly the trial again: linked, armed, in the air, mocap fresh, no
+        pilot in control."""
+        if self.vehicle is None:
+            return False
+        st = self.vehicle.status
+        return (
+            st.connected and st.armed and st.in_air and not self.pilot_control
+            and self._mocap_pos() is not None and self.phase not in ("landed", "killed", "pilot")
+        )  # fmt: skip
+
+    def _write_final(self) -> None:
         if self.session is not None:
-            from gcs.session_io import write_trial
+            from gcs.session_io import write_final
 
-            arrays = dict(arrays, U_next=np.asarray(U_next, dtype=float))
-            arrays.setdefault("window_mask", np.asarray(self.grid.window_mask))
-            state = dict(self.ilc.state_dict())
-            write_trial(self.session, result, arrays, trace, prog, gate_log, state,
-                        self.events.history, grid=self.grid)  # fmt: skip
-        row = result.summary_row()
-        del row["j"]
-        self.events.emit(
-            "trial_result",
-            _result_line(result),
-            level="info" if result.ok else "warning",
-            j=result.j,
-            e_pos_window=result.e_pos_window,
-            **row,
+            with contextlib.suppress(Exception):
+                write_final(self.session, self.results)
+
+    @property
+    def all_learned(self) -> bool:
+        """Every trial of the campaign flown and learned (attempts flown again excepted)."""
+        return self.next_j >= self.n_trials and all(
+            r.ok or r.status.endswith("(flown again)") for r in self.results
         )
-
-    def _store_partial(self, j, reason, arrays, trace, prog, gate_log) -> None:
-        if self.session is not None:
-            from gcs.session_io import write_partial
-
-            write_partial(self.session, j, reason, arrays, trace, prog, gate_log)
-        self.events.emit("abort", f"trial {j} interrupted; its recording is kept as partial",
-                         level="warning", j=j)  # fmt: skip
 
     # ------------------------------------------------------------------ hold / land / kill
     async def hold(self) -> None:
@@ -1046,28 +637,6 @@ class Campaign:
         self.abort_trial("land requested")
         async with self._lock:
             await self._land("requested")
-
-    async def _land(self, why: str) -> None:
-        await self._stop_pump()
-        self._offboard_confirmed = False
-        st = self.vehicle.status
-        if not st.armed and st.on_ground:
-            self._set_phase("landed")
-            return
-        self._set_phase("land", f"landing ({why})")
-        try:
-            if not st.on_ground:
-                await self.vehicle.land()
-                await self.vehicle.wait_for(lambda s: s.on_ground, 60.0, "touch-down")
-            with contextlib.suppress(VehicleError):
-                await self.vehicle.wait_for(lambda s: not s.armed, 5.0, "auto-disarm")
-            if self.vehicle.status.armed:
-                await self.vehicle.disarm()
-                await self.vehicle.wait_for(lambda s: not s.armed, 5.0, "disarm")
-        except VehicleError as exc:
-            self._warn("vehicle", f"landing: {exc}")
-            raise CampaignError(str(exc)) from exc
-        self._set_phase("landed", "landed and disarmed")
 
     async def kill(self) -> None:
         """Motors off now (the vehicle falls). For emergencies only."""
@@ -1105,8 +674,10 @@ class Campaign:
 
     # ------------------------------------------------------------------ the whole campaign
     async def run(self) -> list[TrialResult]:
-        """Fly the remaining trials (taking off first), then land. Stops early on a stop
-        request, a pause, a pilot taking over or an unrecoverable failsafe."""
+        """Fly the remaining trials (taking off first), then land. A trial stopped by a
+        transient cause is flown again (`safety.max_retries`) once the vehicle has recovered.
+        Stops early on a stop request, a pause, a pilot taking over or a failsafe that ended
+        the flight (never takes off again on its own after one)."""
         self.paused = False
         while self.next_j < self.n_trials and not self._stop_requested and not self.paused:
             if self.pilot_control or self.phase in ("killed", "link-lost"):
@@ -1120,9 +691,12 @@ class Campaign:
                     break
                 self._warn("campaign", f"campaign stopped: {exc}")
                 raise
+            if not result.ok and result.status.endswith("(flown again)"):
+                continue
             if not result.ok and (
                 self.phase in ("landed", "land", "hold", "pilot", "link-lost", "killed")
-                or result.status.startswith(("aborted: mocap lost", "aborted: link lost"))
+                or policy_for(result.status.removeprefix("aborted: ")).action
+                in ("land", "wait-link", "hand-over")
                 or not self.vehicle.status.in_air
             ):
                 break  # after a failsafe the operator decides; never take off again on our own
@@ -1181,96 +755,6 @@ def _build_learner(cfg, grid, model_text, model=None):
         model = learning.build_model(cfg.model, grid, model_text=model_text)
     ilc = learning.build_learner(cfg.learner, model, grid)
     return model, ilc
-
-
-def _ramp(start: np.ndarray, target: np.ndarray, speed: float, rate_hz: float) -> np.ndarray:
-    """Setpoints (M, 3) NED from `start` to `target` at `speed` m/s, `rate_hz` apart."""
-    start, target = np.asarray(start, float), np.asarray(target, float)
-    n = max(2, int(np.ceil(np.linalg.norm(target - start) / speed * rate_hz)) + 1)
-    return np.linspace(start, target, n)
-
-
-def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """What this trial's output (N, ny) is expected to be.
-
-    Before any data the learner's own prediction is Y_d (its error model assumes the nominal
-    input is tracked), which says nothing about the lag; so the model's response to U from rest
-    at the start point `start` (ny,) is used: start + F (U - start). Once a trial has been
-    learned from, `ilc.predicted_output(U)` (measured output plus the model's response to the
-    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used.
-    """
-    if int(getattr(ilc, "iteration", 0)) == 0 or not hasattr(ilc, "predicted_output"):
-        return start + np.asarray(model.predict(U - start), dtype=float)
-    return np.asarray(ilc.predicted_output(U), dtype=float)
-
-
-def _learner_arrays(ilc) -> dict[str, np.ndarray]:
-    out = {}
-    d = getattr(ilc, "disturbance", None)
-    if d is not None:
-        out["D_hat"] = np.asarray(d, dtype=float)
-    p = getattr(ilc, "covariance", None)
-    if p is not None:
-        out["P"] = np.asarray(p, dtype=float)
-    return out
-
-
-def _result_from_row(row) -> TrialResult:
-    if isinstance(row, TrialResult):
-        return row
-    get = row.get if isinstance(row, dict) else lambda k, d=None: getattr(row, k, d)
-    um = get("update_ms")
-    return TrialResult(
-        j=int(get("j")),
-        status=str(get("status")),
-        e_pos=get("e_pos"),
-        e_pos_window=get("e_pos_window"),
-        ratio=get("ratio"),
-        ratio_window=get("ratio_window"),
-        change=get("change"),
-        change_window=get("change_window"),
-        update_ms=math.nan if um is None else float(um),
-    )
-
-
-def _fmt(x, spec: str, scale: float = 1.0, none: str = "-") -> str:
-    return (
-        none
-        if x is None or (isinstance(x, float) and not math.isfinite(x))
-        else format(x * scale, spec)
-    )
-
-
-def _result_line(r: TrialResult) -> str:
-    return (
-        f"j={r.j:<3d} e_pos={_fmt(r.e_pos, '.4f')} m  ratio={_fmt(r.ratio, '.1f', 100)} %  "
-        f"change={_fmt(r.change, '+.1f', 100)} %  update={_fmt(r.update_ms, '.0f')} ms  "
-        f"{r.status}"
-    )
-
-
-def result_line(r: TrialResult) -> str:
-    """One printable line per trial: j, e_pos, ratio, change, update time, status."""
-    return _result_line(r)
-
-
-def final_table(results: list[TrialResult]) -> str:
-    """The campaign's learning table like Table 4.5 of the reference: the whole trajectory
-    (shape + splines) and the main shape only, ratio and change in percent."""
-    lines = [
-        f"{'trajectory':<20}{'j':>4}{'e_pos [m]':>12}{'ratio [%]':>12}{'change [%]':>12}  status",
-    ]
-    for title, e_key, r_key, c_key in (
-        ("shape + splines", "e_pos", "ratio", "change"),
-        ("shape only", "e_pos_window", "ratio_window", "change_window"),
-    ):
-        for i, r in enumerate(results):
-            lines.append(
-                f"{title if i == 0 else '':<20}{r.j:>4}{_fmt(getattr(r, e_key), '.4f'):>12}"
-                f"{_fmt(getattr(r, r_key), '.1f', 100):>12}"
-                f"{_fmt(getattr(r, c_key), '+.1f', 100):>12}  {r.status}"
-            )
-    return "\n".join(lines)
 
 
 def path_of(session) -> Path | None:

@@ -51,7 +51,7 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
-EXTRA_COMMANDS = ("tui", "identify", "report", "study")
+EXTRA_COMMANDS = ("tui", "identify", "report", "study", "px4")
 """Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
 `run_<name>(args) -> int`."""
 

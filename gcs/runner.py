@@ -34,6 +34,7 @@ class FlyOptions:
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted key -> value
     sim_faults: Sequence[str] = ()  # `mockpx4 --fault` specs (tests, demos)
     sim_log: str | None = None  # where the simulator's log goes
+    record: bool = True  # False: no session folder (gcs px4)
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -107,7 +108,7 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
             )  # fmt: skip
             endpoints = await sim.start()
             cfg = load_effective_config(options, endpoints.config_overrides())
-        session = _open_session(options, cfg, model_text)
+        session = _open_session(options, cfg, model_text) if options.record else None
         campaign = Campaign(
             cfg, session=session, n_trials=options.trials,
             land_between_trials=options.land_between_trials, csv_text=csv_text,

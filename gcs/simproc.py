@@ -71,7 +71,9 @@ def sim_config_toml(sim: Mapping[str, Any]) -> str:
     `vehicle` -> `[vehicle] preset`; `wind_ned` -> `[wind] steady`; `turbulence` [m/s, 1 sigma]
     -> `[wind] dryden_sigma` on every axis; `mocap_noise_m`, `mocap_noise_deg`, `mocap_delay_s`
     -> `[mocap] pos_std, att_std_deg, delay`; an optional `params` table passes PX4 parameter
-    overrides. `seed` and `mocap_rate` go on the command line.
+    overrides. `seed`, `mocap_rate`, `profile`, `yaw0`,
+    `mocap_yaw`, `body_yaw` and `rc` go on the command line (`--profile`, `--yaw0`,
+    `--mocap-yaw`, `--body-yaw`, `--no-rc`).
     """
     doc: dict[str, Any] = {}
     if "vehicle" in sim:
@@ -156,6 +158,14 @@ class SimProcess:
         rate = self.mocap_rate_hz if self.mocap_rate_hz is not None else self.sim.get("mocap_rate")
         if rate is not None:
             args += ["--mocap-rate", str(float(rate))]
+        # start conditions and the parameter profile (the GCS's `[sim]` table)
+        args += ["--profile", str(self.sim.get("profile", "lab"))]
+        for key, flag in (("yaw0", "--yaw0"), ("mocap_yaw", "--mocap-yaw"),
+                          ("body_yaw", "--body-yaw")):  # fmt: skip
+            if float(self.sim.get(key, 0.0)) != 0.0:
+                args += [flag, str(float(self.sim[key]))]
+        if not self.sim.get("rc", False):
+            args += ["--no-rc"]
         for fault in self.faults:
             args += ["--fault", fault]
         self._log_file = open(log_path, "ab")  # noqa: SIM115 (closed in stop())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import time
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mocap import (
     AngularVelocityBody,
     Covariance,
@@ -35,6 +37,7 @@ from mavsdk.asyncio.plugins.offboard import (
     VelocityNedYaw,
 )
 from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.shell import ShellAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 log = logging.getLogger(__name__)
@@ -73,6 +76,8 @@ class VehicleStatus:
 
     `position`/`velocity` are the autopilot's own estimate (LOCAL_POSITION_NED), NED m and m/s,
     shape (3,), NaN until the first message. `t_position` is the monotonic receive time [s].
+    `attitude` is the autopilot's attitude (ATTITUDE_QUATERNION), w x y z NED -> FRD, received
+    at `t_attitude` [s, monotonic].
     """
 
     connected: bool = False
@@ -87,6 +92,8 @@ class VehicleStatus:
     health_all_ok: bool = False
     health: dict[str, bool] = field(default_factory=dict)
     last_status_text: str = ""
+    attitude: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
+    t_attitude: float = math.nan
 
     @property
     def in_air(self) -> bool:
@@ -118,12 +125,32 @@ class Vehicle:
     "status_text"} whenever that value changes.
 
     `yaw_deg` is the heading held by every offboard setpoint (degrees, NED, 0 = north).
+
+    External vision: `forward_pose` queues mocap poses; one task sends the newest at
+    `forward_rate_hz` (each pose at most once), so a 120-240 Hz mocap stream does not fill a
+    telemetry radio. `timestamp` "arrival" sends ODOMETRY time_usec 0 (PX4 stamps the sample on
+    arrival, EKF2_EV_DELAY covers the latency); "capture" sends the capture time as Unix time
+    in microseconds and enables MAVSDK timesync, with which PX4 converts it to its own clock
+    (`src/modules/mavlink/mavlink_receiver.cpp`, handle_message_odometry / sync_stamp).
     """
 
-    def __init__(self, url: str, *, yaw_deg: float = 0.0, telemetry_rate_hz: float = 50.0):
+    def __init__(
+        self,
+        url: str,
+        *,
+        yaw_deg: float = 0.0,
+        telemetry_rate_hz: float = 50.0,
+        forward_rate_hz: float = 50.0,
+        timestamp: str = "arrival",
+    ):
+        if timestamp not in ("arrival", "capture"):
+            raise ValueError(f"timestamp: expected 'arrival' or 'capture', got {timestamp!r}")
         self.url = url
         self.yaw_deg = float(yaw_deg)
         self.telemetry_rate_hz = float(telemetry_rate_hz)
+        self.forward_rate_hz = float(forward_rate_hz)
+        self.timestamp = timestamp
+        self.status_texts: list[tuple[float, str]] = []  # (monotonic s, text), the last 50
         self.status = VehicleStatus()
         self._mavsdk: Mavsdk | None = None
         self._system = None
@@ -132,13 +159,15 @@ class Vehicle:
         self._telemetry: TelemetryAsync | None = None
         self._mocap: MocapAsync | None = None
         self._param: ParamAsync | None = None
+        self._direct: MavlinkDirectAsync | None = None
+        self._shell: ShellAsync | None = None
         self._tasks: list[asyncio.Task] = []
         self._listeners: list[Listener] = []
         self._forward_latest: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._forward_wake = asyncio.Event()
         self._forward_task: asyncio.Task | None = None
         self.forwarded = 0
         self.forward_errors = 0
+        self.forward_times: list[float] = []  # monotonic send times of the last poses (<= 500)
 
     # ------------------------------------------------------------------ lifecycle
     async def connect(self, timeout_s: float = 20.0) -> None:
@@ -162,9 +191,16 @@ class Vehicle:
         self._telemetry = TelemetryAsync(system)
         self._mocap = MocapAsync(system)
         self._param = ParamAsync(system)
+        self._direct = MavlinkDirectAsync(system)
+        self._shell = ShellAsync(system)
+        if self.timestamp == "capture":
+            with contextlib.suppress(Exception):
+                await system.enable_timesync()
         self._set(connected=True)
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
         self._start_streams()
 
     async def close(self) -> None:
@@ -176,11 +212,14 @@ class Vehicle:
                 await task
         self._tasks.clear()
         self._forward_task = None
-        for plugin in (self._offboard, self._mocap, self._action, self._telemetry, self._param):
+        plugins = (self._offboard, self._mocap, self._action, self._telemetry, self._param,
+                   self._direct, self._shell)  # fmt: skip
+        for plugin in plugins:
             if plugin is not None:
                 with contextlib.suppress(Exception):
                     plugin.destroy()
         self._offboard = self._mocap = self._action = self._telemetry = self._param = None
+        self._direct = self._shell = None
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()
@@ -220,6 +259,15 @@ class Vehicle:
         def health(msg):
             self._set(health={name: bool(getattr(msg, name)) for name in _HEALTH_FIELDS})
 
+        def attitude(q):
+            self._set(attitude=(q.w, q.x, q.y, q.z), t_attitude=time.monotonic())
+
+        def status_text(msg):
+            text = str(msg.text)
+            self.status_texts.append((time.monotonic(), text))
+            del self.status_texts[:-50]
+            self._set(last_status_text=text)
+
         def battery(msg):
             self._set(battery_percent=float(msg.remaining_percent), battery_voltage=msg.voltage_v)
 
@@ -231,7 +279,8 @@ class Vehicle:
             (tel.subscribe_health, health),
             (tel.subscribe_health_all_ok, lambda m: self._set(health_all_ok=bool(m))),
             (tel.subscribe_battery, battery),
-            (tel.subscribe_status_text, lambda m: self._set(last_status_text=str(m.text))),
+            (tel.subscribe_status_text, status_text),
+            (tel.subscribe_attitude_quaternion, attitude),
             (self._system.is_connected_state, lambda m: self._set(connected=bool(m))),
         ]
         for subscribe, handle in streams:
@@ -280,6 +329,7 @@ class Vehicle:
 
     # ------------------------------------------------------------------ parameters
     async def set_param(self, name: str, value: float | int) -> None:
+        """Write one parameter: an int (not bool) as INT32, anything else as REAL32."""
         assert self._param is not None
         try:
             if isinstance(value, int) and not isinstance(value, bool):
@@ -290,6 +340,7 @@ class Vehicle:
             raise VehicleError(f"setting parameter {name}={value} failed: {exc}") from exc
 
     async def get_param(self, name: str, kind: type = float) -> float | int:
+        """Read one parameter as `kind` (int: INT32, float: REAL32)."""
         assert self._param is not None
         try:
             if kind is int:
@@ -298,14 +349,121 @@ class Vehicle:
         except MavsdkError as exc:
             raise VehicleError(f"reading parameter {name} failed: {exc}") from exc
 
+    # ------------------------------------------------------------------ raw MAVLink
+    async def request_message(self, msg_id: int, name: str, timeout_s: float = 2.0) -> dict | None:
+        """MAV_CMD_REQUEST_MESSAGE (512) for `msg_id`; the fields of the `name` message that
+        answers within `timeout_s`, or None (refused or never sent, e.g. GPS_GLOBAL_ORIGIN
+        while the autopilot has no origin)."""
+        assert self._direct is not None
+        got: asyncio.Future = asyncio.get_running_loop().create_future()
+
+        async def listen() -> None:
+            async for msg in self._direct.subscribe_message(name):
+                if not got.done():
+                    got.set_result(json.loads(msg.fields_json))
+                return
+
+        task = asyncio.create_task(listen())
+        try:
+            await asyncio.sleep(0.05)  # subscribed before the request goes out
+            fields = {"target_system": 1, "target_component": 1, "command": 512,
+                      "confirmation": 0, "param1": float(msg_id)}  # fmt: skip
+            fields.update({f"param{i}": 0.0 for i in range(2, 8)})
+            cmd = MavlinkMessage(
+                message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
+                fields_json=json.dumps(fields),
+            )  # fmt: skip
+            with contextlib.suppress(MavsdkError, TimeoutError):
+                await asyncio.wait_for(self._direct.send_command(cmd), timeout_s)
+            try:
+                return await asyncio.wait_for(asyncio.shield(got), timeout_s)
+            except TimeoutError:
+                return None
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+    async def shell(self, command: str, timeout_s: float = 3.0, quiet_s: float = 0.3) -> str | None:
+        """Run one command in the autopilot's MAVLink shell (SERIAL_CONTROL, device 10) and
+        return its output, or None when no shell answers within `timeout_s`."""
+        assert self._shell is not None
+        out: list[str] = []
+        first = asyncio.Event()
+        last = [time.monotonic()]
+
+        async def listen() -> None:
+            async for msg in self._shell.subscribe_receive():
+                out.append(str(getattr(msg, "data", msg)))
+                last[0] = time.monotonic()
+                first.set()
+
+        task = asyncio.create_task(listen())
+        try:
+            await asyncio.sleep(0.05)
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._shell.send(command + "\n", 10), timeout_s)
+            try:
+                await asyncio.wait_for(first.wait(), timeout_s)
+            except TimeoutError:
+                return None
+            while time.monotonic() - last[0] < quiet_s:
+                await asyncio.sleep(0.05)
+            return "".join(out)
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+    # ------------------------------------------------------------------ origin, reboot
+    async def origin(self, timeout_s: float = 2.0) -> tuple[float, float, float] | None:
+        """The EKF origin (lat, lon [deg], alt [m AMSL]) from GPS_GLOBAL_ORIGIN; None if unset."""
+        f = await self.request_message(49, "GPS_GLOBAL_ORIGIN", timeout_s)
+        if not f:
+            return None
+        return (f["latitude"] * 1e-7, f["longitude"] * 1e-7, f["altitude"] * 1e-3)
+
+    async def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: the global position of the local origin, so the modes that
+        need a global position (Hold, RTL) work without GPS."""
+        assert self._action is not None
+        await self._act(
+            "set the EKF origin", self._action.set_gps_global_origin(lat_deg, lon_deg, alt_m)
+        )
+
+    async def reboot(self, timeout_s: float = 45.0) -> None:
+        """Reboot the autopilot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) and wait until it has gone
+        silent and is back with telemetry (VehicleError on timeout)."""
+        assert self._action is not None and self._telemetry is not None
+        await self._act("reboot", self._action.reboot())
+        await self.wait_for(lambda s: not s.connected, min(timeout_s, 15.0), "the reboot to start")
+        await self.wait_for(lambda s: s.connected, timeout_s, "the autopilot to come back")
+        t_back = time.monotonic()
+        await self.wait_for(
+            lambda s: math.isfinite(s.t_attitude) and s.t_attitude > t_back, 15.0,
+            "telemetry after the reboot",
+        )  # fmt: skip
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
+
     # ------------------------------------------------------------------ actions
+    def refusal_reason(self, since: float) -> str:
+        """The autopilot's STATUSTEXT messages received since `since` (monotonic s), joined."""
+        return "; ".join(dict.fromkeys(t for ts, t in self.status_texts if ts >= since))
+
     async def _act(self, what: str, coro) -> None:
+        """Run one MAVSDK action; a refusal names the autopilot's reason (its STATUSTEXT)."""
+        t0 = time.monotonic() - 0.05
         try:
             await coro
-        except ActionError as exc:
-            raise VehicleError(f"{what} refused: {exc}") from exc
         except MavsdkError as exc:
-            raise VehicleError(f"{what} failed: {exc}") from exc
+            kind = "refused" if isinstance(exc, ActionError) else "failed"
+            await asyncio.sleep(0.3)  # PX4 sends its reason as STATUSTEXT beside the ack
+            reason = self.refusal_reason(t0)
+            msg = f"{what} {kind}: {exc}" + (f" (autopilot: {reason})" if reason else "")
+            raise VehicleError(msg) from exc
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
         assert self._action is not None
@@ -376,6 +534,7 @@ class Vehicle:
         so the caller should already be streaming; this retries for up to 3 s.
         """
         assert self._offboard is not None
+        t0 = time.monotonic()
         await self.set_position(pos)
         last: Exception | None = None
         for _ in range(6):
@@ -386,7 +545,10 @@ class Vehicle:
                 last = exc
                 await asyncio.sleep(0.5)
                 await self.set_position(pos)
-        raise VehicleError(f"switching to offboard refused: {last}")
+        reason = self.refusal_reason(t0)
+        raise VehicleError(
+            f"switching to offboard refused: {last}" + (f" (autopilot: {reason})" if reason else "")
+        )
 
     async def stop_offboard(self) -> None:
         """Leave offboard for Hold."""
@@ -407,45 +569,63 @@ class Vehicle:
     def forward_pose(self, t: float, pos_ned: np.ndarray, q_ned_frd: np.ndarray) -> None:
         """Queue one mocap pose for the vehicle (ODOMETRY, LOCAL_FRD, estimator VISION).
 
-        Called from the event loop for every mocap sample; a single forwarding task sends the
-        newest pose (older ones not yet sent are superseded, so it never falls behind).
-        `t` monotonic s, `pos_ned` (3,) m, `q_ned_frd` (4,) w x y z.
+        Called from the event loop for every mocap sample; the forwarding task sends the newest
+        queued pose every 1 / forward_rate_hz s (older ones are superseded, each is sent at
+        most once). `t` monotonic capture time [s], `pos_ned` (3,) m, `q_ned_frd` (4,) w x y z.
         """
         self._forward_latest = (t, pos_ned, q_ned_frd)
-        self._forward_wake.set()
+
+    def forward_rate(self, window_s: float = 2.0) -> float:
+        """Poses sent per second over the last `window_s` [Hz]."""
+        now = time.monotonic()
+        return sum(1 for t in self.forward_times if now - t <= window_s) / window_s
 
     async def _forward_loop(self) -> None:
-        nan = float("nan")
+        """Send the newest pose on absolute deadlines at forward_rate_hz."""
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.forward_rate_hz
+        nxt = loop.time()
         while True:
-            await self._forward_wake.wait()
-            self._forward_wake.clear()
+            nxt += period
+            delay = nxt - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            elif delay < -period:  # fell behind (a stall): resynchronise, no burst
+                nxt = loop.time()
             item, self._forward_latest = self._forward_latest, None
-            if item is None or self._mocap is None:
-                continue
-            t, p, q = item
-            odom = Odometry(
-                time_usec=int(t * 1e6),
-                frame_id=Odometry.MavFrame.LOCAL_FRD,
-                position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
-                q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                speed_body=SpeedBody(nan, nan, nan),
-                angular_velocity_body=AngularVelocityBody(nan, nan, nan),
-                pose_covariance=Covariance([nan]),
-                velocity_covariance=Covariance([nan]),
-                reset_counter=0,
-                estimator_type=Odometry.MavEstimatorType.VISION,
-                quality_percent=100,
-            )
-            try:
-                plugin = getattr(self._mocap, "_plugin", None)
-                if plugin is not None:  # the C call directly: no executor hop at 100+ Hz
-                    plugin.set_odometry(odom)
-                else:
-                    await self._mocap.set_odometry(odom)
-                self.forwarded += 1
-            except Exception as exc:  # MavsdkError or anything else: forwarding must not die
-                self.forward_errors += 1
-                if self.forward_errors in (1, 10, 100, 1000):
-                    log.warning(
-                        "forwarding mocap to the vehicle failed (%d): %s", self.forward_errors, exc
-                    )
+            if item is not None and self._mocap is not None:
+                self._send_odometry(*item)
+
+    def _send_odometry(self, t: float, p: np.ndarray, q: np.ndarray) -> None:
+        nan = float("nan")
+        time_usec = 0
+        if self.timestamp == "capture":
+            time_usec = int((t + time.time() - time.monotonic()) * 1e6)
+        odom = Odometry(
+            time_usec=time_usec,
+            frame_id=Odometry.MavFrame.LOCAL_FRD,
+            position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
+            q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            speed_body=SpeedBody(nan, nan, nan),
+            angular_velocity_body=AngularVelocityBody(nan, nan, nan),
+            pose_covariance=Covariance([nan]),
+            velocity_covariance=Covariance([nan]),
+            reset_counter=0,
+            estimator_type=Odometry.MavEstimatorType.VISION,
+            quality_percent=100,
+        )
+        try:
+            plugin = getattr(self._mocap, "_plugin", None)
+            if plugin is None:
+                raise VehicleError("mocap: no synchronous plugin")
+            plugin.set_odometry(odom)  # the C call directly: no executor hop
+            self.forwarded += 1
+            self.forward_times.append(time.monotonic())
+            if len(self.forward_times) > 500:
+                del self.forward_times[:-250]
+        except Exception as exc:  # MavsdkError or anything else: forwarding must not die
+            self.forward_errors += 1
+            if self.forward_errors in (1, 10, 100, 1000):
+                log.warning(
+                    "forwarding mocap to the vehicle failed (%d): %s", self.forward_errors, exc
+                )

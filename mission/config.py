@@ -75,6 +75,8 @@ class Spec:
             return "true or false"
         if self.kind == "numtable":
             return "a table of numbers (NAME = value)"
+        if self.kind == "heading":
+            return '"entry" or a heading in degrees in [-360, 360]'
         if self.kind == "strs":
             return "a list of strings" + (" (at least one)" if self.nonempty else "")
         return "a string" + (" (not empty)" if self.nonempty else "")
@@ -82,6 +84,12 @@ class Spec:
     def check(self, key: str, value: Any) -> Any:
         """The validated value (floats as float, lists as tuples) or ConfigError."""
         k = self.kind
+        if k == "heading":
+            if value == "entry":
+                return value
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
+            return Spec("float", -360.0, 360.0)._scalar(key, value, self)
         if k == "numtable":
             if not isinstance(value, dict):
                 raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
@@ -184,17 +192,22 @@ ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """[vehicle]: url (MAVSDK connection URL), takeoff_altitude [m], connect_timeout [s]."""
+    """[vehicle]: url (MAVSDK connection URL), takeoff_altitude [m], connect_timeout [s],
+    origin: the EKF origin [lat deg, lon deg, alt m AMSL] the GCS sets when the autopilot has
+    no global position (no GPS indoors), so Hold and RTL work."""
 
     url: str = _s(nonempty=True)
     takeoff_altitude: float = _f(0.3, 20.0)
     connect_timeout: float = _f(1.0, 600.0)
+    origin: tuple[float, float, float] = _fl(3, -1000.0, 9000.0)
 
 
 @dataclass(frozen=True)
 class MocapConfig:
     """[mocap]: Zenoh endpoints and key, payload format, world frame of the poses, max_age_s [s],
-    forward_to_vehicle (ODOMETRY to PX4), multicast scouting."""
+    forward_to_vehicle (ODOMETRY to PX4) at forward_rate [Hz] with ODOMETRY time_usec
+    timestamp "arrival" (0: PX4 stamps on arrival) or "capture" (Unix capture time, MAVSDK
+    timesync on), multicast scouting."""
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
@@ -202,13 +215,17 @@ class MocapConfig:
     frame: str = _c("enu", "ned")
     max_age_s: float = _f(0.0, 2.0, lo_open=True)
     forward_to_vehicle: bool = _b()
+    forward_rate: float = _f(10.0, 200.0)
+    timestamp: str = _c("arrival", "capture")
     multicast: bool = _b()
 
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
     """[trajectory]: shape and its parameters (m, rad/s, s), ILC rate f_ilc and setpoint
-    stream_rate [Hz], learning axes, feed-forward and interpolation of U_j, CSV file."""
+    stream_rate [Hz], learning axes, feed-forward and interpolation of U_j, CSV file, yaw:
+    the heading held while flying ("entry": the heading when offboard starts; or degrees,
+    NED, 0 = north, in the mocap frame)."""
 
     shape: str = _c("figure_eight", "circle", "lissajous", "csv")
     scale: float = _f(0.0, 50.0, lo_open=True)
@@ -226,6 +243,7 @@ class TrajectoryConfig:
     lissajous_amplitude: tuple[float, float, float] = _fl(3, 0.0, 50.0)
     lissajous_frequency: tuple[int, int, int] = _il(3, 0, 20)
     lissajous_phase: tuple[float, float, float] = _fl(3, -2 * math.pi, 2 * math.pi)
+    yaw: Any = field(metadata={"spec": Spec("heading")})
 
 
 @dataclass(frozen=True)
@@ -281,12 +299,21 @@ class GeofenceConfig:
 @dataclass(frozen=True)
 class SafetyConfig:
     """[safety]: max_deviation [m] from the reference, min_mocap_rate [Hz] before arming,
-    mocap_recover_s [s] of stale mocap before landing, max_speed [m/s] of velocity setpoints."""
+    mocap_loss ("land" at once, or "hold" and land after mocap_recover_s [s]), max_speed [m/s]
+    of velocity setpoints, max_estimate_gap [m] between mocap and the autopilot's position and
+    max_attitude_gap [deg] between their attitudes (before arming and in flight),
+    max_retries: re-flights of a trial aborted by a transient cause, px4_checks: check the
+    autopilot's parameters before arming."""
 
     max_deviation: float = _f(0.0, 5.0, lo_open=True)
     min_mocap_rate: float = _f(1.0, 1000.0)
+    mocap_loss: str = _c("land", "hold")
     mocap_recover_s: float = _f(0.0, 30.0)
     max_speed: float = _f(0.0, 20.0, lo_open=True)
+    max_estimate_gap: float = _f(0.0, 5.0, lo_open=True)
+    max_attitude_gap: float = _f(0.0, 180.0, lo_open=True)
+    max_retries: int = _i(0, 10)
+    px4_checks: bool = _b()
 
 
 @dataclass(frozen=True)
@@ -300,8 +327,16 @@ class ModelConfig:
 class SimConfig:
     """[sim]: seed, vehicle preset, steady wind_ned [m/s], mocap noise [m, deg], rate [Hz],
     delay [s], turbulence [m/s], params: PX4 parameter overrides of the simulated vehicle
-    (names and ranges are checked by the simulator)."""
+    (names and ranges are checked by the simulator); profile "lab" (configured for mocap, as
+    `gcs px4 setup` leaves it) or "fresh" (PX4's defaults), yaw0 [deg] initial heading,
+    mocap_yaw [deg] mocap frame rotated from north, body_yaw [deg] rigid body's forward axis
+    misdefined, rc: an RC link."""
 
+    profile: str = _c("lab", "fresh")
+    yaw0: float = _f(-360.0, 360.0)
+    mocap_yaw: float = _f(-360.0, 360.0)
+    body_yaw: float = _f(-360.0, 360.0)
+    rc: bool = _b()
     seed: int = _i(0, 2**32 - 1)
     vehicle: str = _c("micro270", "sih")
     wind_ned: tuple[float, float, float] = _fl(3, -15.0, 15.0)
@@ -514,6 +549,11 @@ def _check_consistency(cfg: Config) -> None:
     )
     if not v.url.startswith(URL_SCHEMES) or len(v.url.split("://", 1)[1]) == 0:
         raise ConfigError("vehicle.url", f"expected a URL starting with one of {URL_SCHEMES}")
+    lat, lon, _ = v.origin
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ConfigError(
+            "vehicle.origin", f"expected [lat in [-90, 90], lon in [-180, 180], alt]: {v.origin}"
+        )
     if not m.endpoints and not m.multicast:
         raise ConfigError("mocap.endpoints", "needs at least one endpoint unless mocap.multicast")
     for i, ep in enumerate(m.endpoints):
