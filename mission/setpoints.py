@@ -1,7 +1,12 @@
 """The offboard setpoint stream of a trial and the checks every setpoint passes before it is sent.
 
 `stream_series` turns the learner's series U_j (at f_ILC, on the learning axes) into NED position
-setpoints at the stream rate, optionally with velocity feed-forward (the reference's ILC-mode 2).
+setpoints at the stream rate, optionally with feed-forward (the reference's ILC-mode 2,
+"input_uj_der1/der2"): `feedforward = "velocity"` sends the exact time derivative of the streamed
+position, `"velocity+acceleration"` also its exact second derivative. PX4's position controller
+(mc_pos_control PositionControl) adds the velocity to its P-loop output and the acceleration to
+its velocity-loop output, so the vehicle no longer lags the setpoint: the learner's model must be
+the model of that mode (`mission.model_file`).
 
 Interpolation between ILC samples: piecewise linear by default. It is exact at the ILC samples,
 local (u(k) only moves the setpoints within one ILC period of t_k, so the causal structure the
@@ -9,7 +14,10 @@ lifted model assumes is kept), never leaves the convex hull of neighbouring samp
 overshoot past the geofence or past `u_abs`), and bounds the step between setpoints by
 max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity (for feed-forward) is piecewise constant.
 `"pchip"` (shape-preserving cubic Hermite, scipy) is the smooth alternative: also local and
-without overshoot between monotone samples, with a continuous velocity feed-forward.
+without overshoot between monotone samples, with a continuous velocity feed-forward (but its
+slopes depend non-linearly on U). `"cubic"` (scipy CubicSpline, clamped: at rest at both ends)
+is linear in U and twice continuously differentiable: continuous velocity and acceleration,
+the interpolation acceleration feed-forward needs (a linear interpolant has no acceleration).
 """
 
 from __future__ import annotations
@@ -18,12 +26,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
+from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from mission.grid import IlcGrid
 
-FEEDFORWARD = ("none", "velocity")
-INTERPOLATION = ("linear", "pchip")
+FEEDFORWARD = ("none", "velocity", "velocity+acceleration")
+INTERPOLATION = ("linear", "pchip", "cubic")
 
 
 class SetpointError(ValueError):
@@ -39,12 +47,16 @@ class SetpointError(ValueError):
 @dataclass(frozen=True, eq=False)
 class SetpointSeries:
     """Setpoints to stream: t (M,) [s] from the first setpoint (u(0) at t = 0), every
-    1 / rate_hz s; pos (M, 3) NED [m]; vel (M, 3) NED [m/s] feed-forward or None."""
+    1 / rate_hz s; pos (M, 3) NED [m]; vel (M, 3) NED [m/s] and acc (M, 3) NED [m/s^2]
+    feed-forward or None; yaw (M,) heading [rad, NED, 0 = north] or None (the vehicle's held
+    heading)."""
 
     t: np.ndarray
     pos: np.ndarray
     vel: np.ndarray | None
     rate_hz: float
+    acc: np.ndarray | None = None
+    yaw: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -101,8 +113,11 @@ def stream_series(
 
     The other axes follow the desired path (`grid.full_setpoints`). The stream runs from t = 0
     (u(0)) to the first tick at or after t_u[N-1], holding the last sample after it. With
-    `feedforward="velocity"` the velocity is the time derivative of the interpolated series
-    (zero after the end); with "none" `vel` is None.
+    `feedforward="velocity"` the velocity is the exact time derivative of the interpolated
+    series, with `"velocity+acceleration"` also the acceleration its exact second derivative
+    (both zero after the end); with "none" `vel` and `acc` are None. Acceleration feed-forward
+    needs an interpolation with a second derivative ("cubic" or "pchip"; ValueError for
+    "linear", whose acceleration is zero between samples and impulses at them).
     """
     if feedforward not in FEEDFORWARD:
         raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
@@ -110,29 +125,50 @@ def stream_series(
         raise ValueError(f"interpolation: must be one of {INTERPOLATION}, got {interpolation!r}")
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz: must be > 0 [Hz], got {rate_hz!r}")
+    with_acc = feedforward == "velocity+acceleration"
+    if with_acc and interpolation == "linear":
+        raise ValueError(
+            'interpolation: acceleration feed-forward needs "cubic" or "pchip" (a linear '
+            "interpolant has no acceleration)"
+        )
     full = grid.full_setpoints(U)  # (N, 3) at t_u, checked
     t_u = grid.t_u
     t_end = float(t_u[-1])
     m = int(np.ceil(t_end * rate_hz - 1e-9)) + 1
     t = np.arange(m) / rate_hz
     after = t > t_end
-    vel = None
+    vel = acc = None
     if interpolation == "linear":
         pos = np.stack([np.interp(t, t_u, full[:, i]) for i in range(3)], axis=1)
-        if feedforward == "velocity":
+        if feedforward != "none":
             slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
             # segment of each tick (a tick on a knot belongs to the segment after it)
             k = np.clip(np.floor(t / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
             vel = slopes[k]
     else:
-        spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
+        if interpolation == "pchip":
+            spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
+        else:
+            spline = CubicSpline(t_u, full, axis=0, bc_type="clamped", extrapolate=False)
         tc = np.minimum(t, t_end)
         pos = spline(tc)
-        if feedforward == "velocity":
+        if feedforward != "none":
             vel = spline.derivative()(tc)
-    if vel is not None:
-        vel[after] = 0.0
-    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz))
+        if with_acc:
+            acc = spline.derivative(2)(tc)
+    for d in (vel, acc):
+        if d is not None:
+            d[after] = 0.0
+    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
+
+
+def with_yaw(series: SetpointSeries, yaw: np.ndarray | None) -> SetpointSeries:
+    """`series` with the heading series `yaw` (M,) [rad] (None: the vehicle's held heading)."""
+    if yaw is not None:
+        yaw = np.asarray(yaw, dtype=float)
+        if yaw.shape != series.t.shape or not np.all(np.isfinite(yaw)):
+            raise ValueError(f"yaw: expected {series.t.size} finite headings [rad]")
+    return SetpointSeries(series.t, series.pos, series.vel, series.rate_hz, series.acc, yaw)
 
 
 def check_setpoint(
@@ -144,14 +180,19 @@ def check_setpoint(
     vel: Sequence[float] | None = None,
     max_speed: float | None = None,
     index: int | None = None,
+    acc: Sequence[float] | None = None,
+    max_accel: float | None = None,
 ) -> None:
     """SetpointError (naming `index` and why) unless the NED setpoint `pos` (3,) [m] is finite,
     inside `geofence` minus `margin` [m], within `max_step` [m] of `prev` (skipped when None),
-    and its feed-forward `vel` (3,) [m/s], if any, finite and at most `max_speed`."""
+    its feed-forward `vel` (3,) [m/s], if any, finite and at most `max_speed`, and its
+    feed-forward `acc` (3,) [m/s^2], if any, finite and at most `max_accel`."""
     p = np.asarray(pos, dtype=float).reshape(1, 3)
     pr = None if prev is None else np.asarray(prev, dtype=float).reshape(1, 3)
     v = None if vel is None else np.asarray(vel, dtype=float).reshape(1, 3)
-    bad = _first_failure(p, v, pr, geofence, margin, max_step, max_speed)
+    a = None if acc is None else np.asarray(acc, dtype=float).reshape(1, 3)
+    bad = _first_failure(p, v, pr, geofence, margin, max_step, max_speed, acc=a,
+                         max_accel=max_accel)  # fmt: skip
     if bad is not None:
         raise SetpointError(index, bad[1])
 
@@ -163,6 +204,7 @@ def check_series(
     max_step: float,
     max_speed: float | None = None,
     start: Sequence[float] | None = None,
+    max_accel: float | None = None,
 ) -> None:
     """Check every setpoint of `series` (see `check_setpoint`); the step bound applies between
     consecutive setpoints and, if `start` (3,) NED [m] is given, from `start` to the first.
@@ -177,6 +219,8 @@ def check_series(
         max_step,
         max_speed,
         consecutive=True,
+        acc=None if series.acc is None else np.asarray(series.acc, dtype=float),
+        max_accel=max_accel,
     )
     if bad is not None:
         raise SetpointError(*bad)
@@ -191,8 +235,10 @@ def _first_failure(
     max_step: float,
     max_speed: float | None,
     consecutive: bool = False,
+    acc: np.ndarray | None = None,
+    max_accel: float | None = None,
 ) -> tuple[int, str] | None:
-    """The first (index, reason) failing a check, or None. pos (M, 3); vel (M, 3) or None;
+    """The first (index, reason) failing a check, or None. pos (M, 3); vel, acc (M, 3) or None;
     prev (1, 3) or None: the setpoint before pos[0]; with `consecutive`, pos[i-1] precedes
     pos[i]."""
     if not (np.isfinite(max_step) and max_step > 0):
@@ -201,8 +247,12 @@ def _first_failure(
         raise ValueError(f"max_speed: must be > 0 [m/s], got {max_speed!r}")
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos: expected shape (M, 3), got {pos.shape}")
+    if max_accel is not None and not (np.isfinite(max_accel) and max_accel > 0):
+        raise ValueError(f"max_accel: must be > 0 [m/s^2], got {max_accel!r}")
     if vel is not None and vel.shape != pos.shape:
         raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
+    if acc is not None and acc.shape != pos.shape:
+        raise ValueError(f"acc: expected shape {pos.shape}, got {acc.shape}")
     lo, hi = geofence.inner(margin)
     m = pos.shape[0]
     failures: list[tuple[np.ndarray, object]] = []
@@ -244,6 +294,17 @@ def _first_failure(
             failures.append(
                 (fast, lambda i: f"velocity feed-forward {speed[i]:.3f} m/s > {max_speed} m/s")
             )
+    if acc is not None:
+        afinite = np.all(np.isfinite(acc), axis=1)
+        failures.append((~afinite, lambda i: f"acceleration {acc[i].tolist()} is not finite"))
+        if max_accel is not None:
+            accel = np.linalg.norm(acc, axis=1)
+            with np.errstate(invalid="ignore"):
+                hard = afinite & (accel > max_accel)
+            failures.append(
+                (hard, lambda i: f"acceleration feed-forward {accel[i]:.3f} m/s^2 > "
+                 f"{max_accel} m/s^2")
+            )  # fmt: skip
     first = None
     for mask, reason in failures:
         idx = np.flatnonzero(mask)

@@ -78,7 +78,7 @@ def test_stream_arguments(grid) -> None:
     with pytest.raises(ValueError, match="feedforward"):
         stream_series(grid, grid.y_desired, feedforward="acc")
     with pytest.raises(ValueError, match="interpolation"):
-        stream_series(grid, grid.y_desired, interpolation="cubic")
+        stream_series(grid, grid.y_desired, interpolation="akima")
     with pytest.raises(ValueError, match="rate_hz"):
         stream_series(grid, grid.y_desired, rate_hz=0.0)
     with pytest.raises(ValueError, match="U: expected shape"):
