@@ -329,14 +329,18 @@ class Campaign(FlightMixin, TrialMixin):
                 self._warn("preflight", msg)
                 raise PreflightError(msg)
             await asyncio.sleep(0.2)
-        for _ in range(3):  # the gaps settle within a second of fused mocap
-            rep = await run_check(
-                self.vehicle, self.mocap, self.cfg, params=self.cfg.safety.px4_checks,
-                measure=False,
-            )  # fmt: skip
-            if rep.ready:
+        rep = await run_check(
+            self.vehicle, self.mocap, self.cfg, params=self.cfg.safety.px4_checks, measure=False
+        )
+        for _ in range(3):  # the gaps settle within a second or two of fused mocap
+            if rep.ready or not any(r.item in LIVE_ITEMS for r in rep.problems):
                 break
             await asyncio.sleep(1.0)
+            live = await run_check(self.vehicle, self.mocap, self.cfg, set_origin=False,
+                                   params=False, measure=False)  # fmt: skip
+            rep.rows = [r for r in rep.rows if r.item not in LIVE_ITEMS] + [
+                r for r in live.rows if r.item in LIVE_ITEMS
+            ]
         if not rep.ready:
             self._warn("preflight", f"refusing to arm: {rep.summary()}", table=rep.table())
             raise PreflightError(f"refusing to arm: {rep.summary()}\n{rep.table()}")
@@ -735,8 +739,9 @@ class Campaign(FlightMixin, TrialMixin):
 # helpers
 
 
-PUMP_SWITCH_INTERVAL_S = 0.001
-"""Interpreter thread switch interval while streaming [s] (Python's default is 0.005)."""
+LIVE_ITEMS = ("position gap mocap - PX4", "attitude gap mocap - PX4", "PX4 local position",
+              "mocap rate at the GCS")  # fmt: skip
+"""Rows of the readiness check that may settle by waiting."""
 LINK_RETURN_S = 30.0
 """Longest wait for the MAVLink link to return after a loss [s]."""
 LINK_FRESH_S = 0.5

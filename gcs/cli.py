@@ -8,7 +8,9 @@
 e_pos_j/e_pos_0, change, update time, status) and the final table. `--trials N` is the total
 number of trials of the campaign: with `--resume DIR` the remaining ones are flown. Ctrl-C (or
 SIGTERM) ends the running trial, lands, disarms and keeps every completed trial.
-Exit codes: 0 campaign flown, 1 error, 2 bad configuration, 3 some trial aborted,
+A trial aborted by a transient cause (link outage, gust, mocap glitch) is flown again up to
+`safety.max_retries` times. Exit codes: 0 every trial learned, 1 error (a refused preflight
+prints PX4's readiness table), 2 bad configuration, 3 some trial aborted for good,
 130 interrupted.
 """
 
@@ -174,7 +176,7 @@ async def _fly(args: argparse.Namespace) -> int:
                 print(final_table(campaign.results), flush=True)
     if interrupted:
         return 130
-    if any(not r.ok for r in campaign.results):
+    if not campaign.all_learned:
         return 3
     return 0
 

@@ -424,12 +424,22 @@ class Vehicle:
         return (f["latitude"] * 1e-7, f["longitude"] * 1e-7, f["altitude"] * 1e-3)
 
     async def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        """SET_GPS_GLOBAL_ORIGIN: the global position of the local origin, so the modes that
-        need a global position (Hold, RTL) work without GPS."""
-        assert self._action is not None
-        await self._act(
-            "set the EKF origin", self._action.set_gps_global_origin(lat_deg, lon_deg, alt_m)
-        )
+        """SET_GPS_GLOBAL_ORIGIN (message 48, which PX4's mavlink_receiver.cpp hands to EKF2):
+        the global position of the local origin, so the modes that need a global position
+        (Hold, RTL) work without GPS. PX4 does not acknowledge it: read `origin()` after."""
+        assert self._direct is not None
+        fields = {
+            "target_system": 1, "latitude": round(lat_deg * 1e7),
+            "longitude": round(lon_deg * 1e7), "altitude": round(alt_m * 1e3), "time_usec": 0,
+        }  # fmt: skip
+        msg = MavlinkMessage(
+            message_name="SET_GPS_GLOBAL_ORIGIN", target_system_id=1, target_component_id=1,
+            fields_json=json.dumps(fields),
+        )  # fmt: skip
+        try:
+            await self._direct.send_message(msg)
+        except MavsdkError as exc:
+            raise VehicleError(f"setting the EKF origin failed: {exc}") from exc
 
     async def reboot(self, timeout_s: float = 45.0) -> None:
         """Reboot the autopilot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) and wait until it has gone

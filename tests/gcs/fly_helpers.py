@@ -110,3 +110,57 @@ def send_set_mode(port: int, main_mode: int, sub_mode: int = 0) -> None:
     )  # fmt: skip
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.sendto(msg.pack(enc), ("127.0.0.1", port))
+
+
+@contextlib.asynccontextmanager
+async def standalone_mock(tmp_path, **sim):
+    """A `mockpx4` process that outlives single `gcs` commands (as a real vehicle does), with
+    the `[sim]` values `sim` (e.g. profile="fresh"); yields the path of a GCS config file
+    pointing at it (plus the short trajectory)."""
+    import tomli_w
+
+    from gcs.simproc import SimProcess
+
+    proc = SimProcess(sim, log_path=tmp_path / "mockpx4.log")
+    ep = await proc.start()
+    doc: dict = {
+        "vehicle": {"url": ep.mavlink_url},
+        "mocap": {"endpoints": [ep.zenoh_endpoint], "key": ep.mocap_key},
+        "session": {"root": str(tmp_path / "sessions")},
+    }
+    for key, value in SHORT.items():
+        table, name = key.split(".")
+        doc.setdefault(table, {})[name] = value
+    path = tmp_path / "gcs.toml"
+    path.write_text(tomli_w.dumps(doc))
+    try:
+        yield path
+    finally:
+        await proc.stop()
+
+
+async def run_gcs_async(*args: str, timeout: float = 120.0, stdin: str = ""):
+    """`python -m gcs ARGS` without blocking the event loop: (returncode, stdout, stderr)."""
+    import asyncio
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = await asyncio.create_subprocess_exec(
+        *gcs_cmd(*args), cwd=REPO, env=env, stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(stdin.encode()), timeout)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    return proc.returncode, out.decode(errors="replace"), err.decode(errors="replace")
+
+
+def table_row(text: str, item: str) -> list[str]:
+    """The cells of the row of `gcs px4 check`'s table whose item is `item` (split on 2+
+    spaces)."""
+    for line in text.splitlines():
+        if line.startswith(item + " "):
+            return re.split(r"\s{2,}", line.strip())
+    raise AssertionError(f"no row {item!r} in:\n{text}")
