@@ -7,6 +7,11 @@ to every active :class:`MocapRecorder` (lock-protected lists: recording is lossl
 the event loop is busy) and handed to the asyncio loop with ``loop.call_soon_threadsafe``,
 where listeners run in arrival order. Bad payloads are counted and logged (rate-limited), never
 raised.
+
+Plausibility (`gcs.mocap_checks`): every decoded sample is judged in :meth:`MocapClient.ingest`,
+the one path every source takes, before it becomes ``latest``, is recorded or reaches a listener
+(and so the vehicle). Refused samples are only counted (``stats.bad``, ``rejected``,
+``duplicate``, ``late``); a burst of them or a second publisher latches :attr:`MocapClient.alarm`.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 import zenoh
 
 from gcs import mocap_formats as formats
+from gcs.mocap_checks import Limits, Plausibility
 
 log = logging.getLogger(__name__)
 _DELETE = zenoh.SampleKind.DELETE
@@ -78,15 +84,23 @@ class MocapTrace:
 
 @dataclass(slots=True)
 class MocapStats:
-    """Counters since ``start()``: ``received`` samples, ``decoded`` good poses, ``bad``
-    payloads rejected, ``seq_gaps`` samples missing by rmw_zenoh sequence number,
-    ``listener_errors`` exceptions raised by listeners."""
+    """Counters since ``start()``: ``received`` samples, ``decoded`` poses accepted, ``bad``
+    payloads that did not decode or poses not finite / out of bounds, ``rejected`` jumps and
+    samples of an unpinned publisher, ``duplicate`` stamps or sequence numbers that did not
+    increase, ``late`` stamps outside the window, ``seq_gaps`` samples missing by rmw_zenoh
+    sequence number, ``listener_errors`` exceptions raised by listeners."""
 
     received: int = 0
     decoded: int = 0
     bad: int = 0
+    rejected: int = 0
+    duplicate: int = 0
+    late: int = 0
     seq_gaps: int = 0
     listener_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {name: getattr(self, name) for name in self.__slots__}
 
 
 class MocapRecorder:
@@ -130,10 +144,44 @@ class MocapRecorder:
         self._client._remove_recorder(self)
 
 
-def zenoh_config(endpoints: Sequence[str], multicast: bool, listen: Sequence[str] = ()):
+ZENOH_CONFIG_MAX_BYTES = 1 << 20
+"""Largest ``mocap.zenoh_config`` file read [bytes]."""
+
+
+def read_zenoh_config(path: str) -> str:
+    """The text of a Zenoh JSON5 configuration file (at most ZENOH_CONFIG_MAX_BYTES); MocapError
+    naming ``mocap.zenoh_config`` and the file, never echoing its content."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(ZENOH_CONFIG_MAX_BYTES + 1)
+    except OSError as exc:
+        raise MocapError(f"mocap.zenoh_config: cannot read {path!r}: {exc.strerror}") from None
+    if len(data) > ZENOH_CONFIG_MAX_BYTES:
+        raise MocapError(
+            f"mocap.zenoh_config: {path!r} is larger than {ZENOH_CONFIG_MAX_BYTES} bytes"
+        )
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise MocapError(f"mocap.zenoh_config: {path!r} is not UTF-8 text") from None
+
+
+def zenoh_config(
+    endpoints: Sequence[str], multicast: bool, listen: Sequence[str] = (), base: str = ""
+):
     """A ``zenoh.Config``: client mode connecting to ``endpoints`` (peer mode when there are
-    none), multicast scouting only when ``multicast`` is True."""
-    conf = zenoh.Config()
+    none), multicast scouting only when ``multicast`` is True, on top of ``base``, the JSON5
+    text of a Zenoh configuration (TLS / mTLS, user-password authentication; the keys set here
+    win over the same keys in it)."""
+    if base:
+        try:
+            conf = zenoh.Config.from_json5(base)
+        except Exception as exc:
+            raise MocapError(
+                f"mocap.zenoh_config: not a valid Zenoh configuration: {type(exc).__name__}"
+            ) from None
+    else:
+        conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("client" if endpoints else "peer"))
     if endpoints:
         conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
@@ -151,7 +199,9 @@ class MocapClient:
     ``fmt`` one of :data:`gcs.mocap_formats.FORMATS`; ``frame`` ``"enu"`` (converted to NED) or
     ``"ned"`` (taken as is); ``max_age_s`` the age above which :meth:`is_fresh` is False;
     ``multicast`` enables Zenoh multicast scouting; ``rate_window_s`` sliding window of
-    :attr:`rate_hz`; ``connect_timeout_s`` how long :meth:`start` retries connecting.
+    :attr:`rate_hz`; ``connect_timeout_s`` how long :meth:`start` retries connecting;
+    ``limits`` what a plausible sample is (`gcs.mocap_checks.Limits`; generic bounds by default);
+    ``zenoh_config`` the path of a Zenoh JSON5 file merged under the session's configuration.
     """
 
     def __init__(
@@ -165,6 +215,8 @@ class MocapClient:
         *,
         rate_window_s: float = 1.0,
         connect_timeout_s: float = 5.0,
+        limits: Limits | None = None,
+        zenoh_config: str = "",
     ) -> None:
         if isinstance(endpoints, str):
             endpoints = [endpoints]
@@ -184,6 +236,8 @@ class MocapClient:
         self.rate_window_s = float(rate_window_s)
         self.connect_timeout_s = float(connect_timeout_s)
         self.stats = MocapStats()
+        self.plausibility = Plausibility(limits)
+        self.zenoh_config_path = str(zenoh_config)
         self.latest: MocapSample | None = None
         self.last_error: str | None = None
         self._lock = threading.Lock()
@@ -204,7 +258,8 @@ class MocapClient:
         self._loop = asyncio.get_running_loop()
         self._got_sample = asyncio.Event()
         await asyncio.to_thread(formats.warm_up, self.fmt)  # not on the first sample
-        conf = zenoh_config(self.endpoints, self.multicast)
+        base = read_zenoh_config(self.zenoh_config_path) if self.zenoh_config_path else ""
+        conf = zenoh_config(self.endpoints, self.multicast, base=base)
         deadline = time.monotonic() + self.connect_timeout_s
         while True:
             try:
@@ -287,6 +342,12 @@ class MocapClient:
         assert self.latest is not None
         return self.latest
 
+    @property
+    def alarm(self) -> str | None:
+        """Why the mocap stream is not trustworthy (a burst of implausible samples, a second
+        publisher), latched from the first occurrence; None while all is well."""
+        return self.plausibility.alarm
+
     # -- consumers ---------------------------------------------------------------------------
     def add_listener(self, cb: Listener) -> Callable[[], None]:
         """Call ``cb(sample)`` on the event loop for every sample, in arrival order. Returns a
@@ -323,7 +384,14 @@ class MocapClient:
             key = str(zsample.key_expr)
             payload = zsample.payload.to_bytes()
             att = zsample.attachment
-            sample = self.ingest(key, payload, None if att is None else att.to_bytes(), t)
+            info = zsample.source_info
+            publisher = None
+            if info is not None:
+                sid = info.source_id
+                publisher = f"{sid.zid}/{sid.eid}"
+            sample = self.ingest(
+                key, payload, None if att is None else att.to_bytes(), t, publisher=publisher
+            )
         except Exception as exc:  # never let anything escape into Zenoh's thread
             self._bad(f"{type(exc).__name__}: {exc}")
             return
@@ -335,12 +403,21 @@ class MocapClient:
                 loop.call_soon_threadsafe(self._dispatch, sample)
 
     def ingest(
-        self, key: str, payload: bytes, attachment: bytes | None, t: float
+        self,
+        key: str,
+        payload: bytes,
+        attachment: bytes | None,
+        t: float,
+        *,
+        publisher: str | None = None,
     ) -> MocapSample | None:
-        """Decode one payload received at GCS time ``t`` and update state and recorders.
+        """Decode one payload received at GCS time ``t``, judge it (`gcs.mocap_checks`) and
+        update state and recorders.
 
-        Returns the sample, or None (counted in ``stats.bad``) when the payload is bad.
-        Runs on the Zenoh thread; listeners are dispatched separately on the event loop.
+        ``publisher`` identifies the sender where the transport says (Zenoh source info);
+        otherwise the rmw_zenoh GID is used. Returns the sample, or None when it is bad or
+        implausible (counted in ``stats``). Runs on the Zenoh thread; listeners are dispatched
+        separately on the event loop.
         """
         with self._lock:
             self.stats.received += 1
@@ -356,6 +433,18 @@ class MocapClient:
         pos_a, q_a = np.array(pos), np.array(q)
         pos_a.flags.writeable = q_a.flags.writeable = False  # shared by every consumer
         sample = MocapSample(t, pos_a, q_a, raw.t_source, key, raw.seq)
+        if publisher is None and raw.gid is not None:
+            publisher = raw.gid.hex()
+        with self._lock:
+            verdict = self.plausibility.judge(t, pos_a, q_a, raw.t_source, publisher, raw.seq)
+            if not verdict.ok:
+                setattr(self.stats, verdict.kind, getattr(self.stats, verdict.kind) + 1)
+                n = self.stats.bad + self.stats.rejected + self.stats.duplicate + self.stats.late
+        if not verdict.ok:
+            self.last_error = f"{key}: {verdict.kind}: {verdict.why}"
+            if n <= 5 or n % 1000 == 0:
+                log.warning("mocap: refused sample #%d: %s", n, self.last_error)
+            return None
         with self._lock:
             self.stats.decoded += 1
             if raw.seq is not None and raw.gid is not None:

@@ -22,6 +22,19 @@ from gcs.mocap_formats import encode_compact
 pytestmark = pytest.mark.timeout(60)
 
 
+UNSTAMPED = (0, 0)
+"""A header stamp of zero: the pose carries no source time (repeated payloads stay plausible)."""
+STEP = 0.01
+"""Metres per sample of the streamed test path (a plausible 2.4 m/s at 240 Hz)."""
+
+
+def stream_pose(k: int) -> bytes:
+    """Sample k of a 240 Hz stream: x_enu = k * STEP, stamped 12 s + (k + 1) * 4 ms."""
+    return posestamped_cdr(
+        (k * STEP, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), stamp=(12, (k + 1) * 4_000_000)
+    )
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -73,7 +86,7 @@ async def test_posestamped_decoded_and_converted_to_ned(publisher) -> None:
 async def test_rate_and_age(publisher) -> None:
     endpoint, session = publisher
     pub = session.declare_publisher("mocap/vehicle/pose")
-    payload = posestamped_cdr((0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
+    payload = posestamped_cdr((0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), stamp=UNSTAMPED)
     async with MocapClient(
         [endpoint], "mocap/vehicle/pose", max_age_s=0.1, rate_window_s=1.0
     ) as mc:
@@ -105,7 +118,7 @@ async def test_rmw_zenoh_key_form_attachment_and_seq_gaps(publisher) -> None:
 
     async with MocapClient([endpoint], "0/vrpn_mocap/cf1/pose", "rmw-zenoh", "enu", 0.2) as mc:
         assert mc.sub_key == "0/vrpn_mocap/cf1/pose/*/*"
-        payload = posestamped_cdr((0.5, -1.0, 2.0), (1.0, 0.0, 0.0, 0.0))
+        payload = posestamped_cdr((0.5, -1.0, 2.0), (1.0, 0.0, 0.0, 0.0), stamp=UNSTAMPED)
         await publish_until(pub, payload, lambda: mc.latest is not None, attachment=att(1))
         base = mc.latest.seq
         assert base == 1
@@ -147,7 +160,7 @@ async def test_compact_format_in_ned(publisher) -> None:
 async def test_malformed_payloads_are_counted_not_fatal(publisher) -> None:
     endpoint, session = publisher
     pub = session.declare_publisher("mocap/vehicle/pose")
-    good = posestamped_cdr((1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    good = posestamped_cdr((1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), stamp=UNSTAMPED)
     bad = [
         b"",
         b"garbage",
@@ -184,28 +197,26 @@ async def test_listeners_on_loop_and_recording_lossless(publisher) -> None:
         "mocap/vehicle/pose", congestion_control=zenoh.CongestionControl.BLOCK
     )
     async with MocapClient([endpoint], "mocap/vehicle/pose") as mc:
-        await publish_until(
-            pub, posestamped_cdr((0, 0, 0), (1, 0, 0, 0)), lambda: mc.latest is not None
-        )
+        await publish_until(pub, stream_pose(-1), lambda: mc.latest is not None)
         seen: list[tuple[int, float]] = []
         loop_thread = threading.get_ident()
         remove = mc.add_listener(lambda s: seen.append((threading.get_ident(), s.pos[1])))
         rec = mc.record()
         n = 240
         t0 = time.monotonic()
-        for k in range(n):  # 240 Hz for 1 s; x_enu = k is e_ned = k
-            pub.put(posestamped_cdr((float(k), 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
+        for k in range(n):  # 240 Hz for 1 s; x_enu = k cm is e_ned = k cm
+            pub.put(stream_pose(k))
             await asyncio.sleep(max(0.0, t0 + (k + 1) / 240 - time.monotonic()))
         deadline = time.monotonic() + 3.0
         while len(rec) < n and time.monotonic() < deadline:
             await asyncio.sleep(0.02)
         trace = rec.stop()
         assert len(trace) == n
-        np.testing.assert_array_equal(trace.pos[:, 1], np.arange(n, dtype=float))
+        np.testing.assert_array_equal(trace.pos[:, 1], STEP * np.arange(n))
         assert np.all(np.diff(trace.t) >= 0)
         assert trace.q.shape == (n, 4) and np.isfinite(trace.t_source).all()
         await asyncio.sleep(0.1)
-        assert [v for _, v in seen] == list(range(n))
+        assert [v for _, v in seen] == list(STEP * np.arange(n))
         assert {tid for tid, _ in seen} == {loop_thread}
         remove()
         pub.put(posestamped_cdr((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
@@ -219,14 +230,12 @@ async def test_recording_lossless_while_the_event_loop_is_blocked(publisher) -> 
         "mocap/vehicle/pose", congestion_control=zenoh.CongestionControl.BLOCK
     )
     async with MocapClient([endpoint], "mocap/vehicle/pose") as mc:
-        await publish_until(
-            pub, posestamped_cdr((0, 0, 0), (1, 0, 0, 0)), lambda: mc.latest is not None
-        )
+        await publish_until(pub, stream_pose(-1), lambda: mc.latest is not None)
         seen: list[float] = []
         mc.add_listener(lambda s: seen.append(s.pos[1]))
         rec = mc.record()
         n = 240
-        payloads = [posestamped_cdr((float(k), 0.0, 0.0), (1, 0, 0, 0)) for k in range(n)]
+        payloads = [stream_pose(k) for k in range(n)]
 
         def stream() -> None:  # 240 Hz for 1 s from another thread
             t0 = time.monotonic()
@@ -245,8 +254,8 @@ async def test_recording_lossless_while_the_event_loop_is_blocked(publisher) -> 
             await asyncio.sleep(0.02)
         trace = rec.stop()
         assert len(trace) == n
-        np.testing.assert_array_equal(trace.pos[:, 1], np.arange(n, dtype=float))
-        assert seen == list(range(n))  # delivered late, in order, none lost
+        np.testing.assert_array_equal(trace.pos[:, 1], STEP * np.arange(n))
+        assert seen == list(STEP * np.arange(n))  # delivered late, in order, none lost
 
 
 async def test_unreachable_endpoint_and_timeout() -> None:
