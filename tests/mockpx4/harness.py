@@ -22,6 +22,7 @@ import numpy as np
 import zenoh
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
@@ -84,8 +85,10 @@ def start_mock(
     seed: int = 1,
     extra: tuple[str, ...] = (),
     timeout: float = 30.0,
+    profile: str = "lab",
 ) -> MockProcess:
-    """Start ``python -m tools.mockpx4`` on free ports and wait for its ready line."""
+    """Start ``python -m tools.mockpx4 --profile PROFILE`` on free ports and wait for its ready
+    line."""
     udp = free_port()
     zport = free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zport}"
@@ -103,6 +106,8 @@ def start_mock(
         "--seed",
         str(seed),
         "--exit-with-parent",
+        "--profile",
+        profile,
         *extra,
     ]
     if config:
@@ -210,6 +215,7 @@ class Vehicle:
                 self.telemetry = TelemetryAsync(system)
                 self.param = ParamAsync(system)
                 self.vision = MocapAsync(system)
+                self.direct = MavlinkDirectAsync(system)
                 task = asyncio.create_task(self._forward())
                 try:
                     yield self
@@ -220,6 +226,54 @@ class Vehicle:
         finally:
             sub.undeclare()
             session.close()
+
+    async def set_origin(
+        self, lat: float = 47.397742, lon: float = 8.545594, alt: float = 488.0
+    ) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (as a GCS does for a GPS-free vehicle), lat/lon deg, alt m."""
+        fields = {
+            "target_system": 1,
+            "latitude": round(lat * 1e7),
+            "longitude": round(lon * 1e7),
+            "altitude": round(alt * 1000),
+            "time_usec": 0,
+        }
+        msg = MavlinkMessage(
+            message_name="SET_GPS_GLOBAL_ORIGIN",
+            target_system_id=1,
+            target_component_id=1,
+            fields_json=json.dumps(fields),
+        )
+        await self.direct.send_message(msg)
+
+    async def messages(self, name: str, seconds: float) -> list[dict]:
+        """Every ``name`` message received for ``seconds`` [s], as field dicts."""
+        out: list[dict] = []
+
+        async def collect():
+            async for m in self.direct.subscribe_message(name):
+                out.append(json.loads(m.fields_json))
+
+        task = asyncio.create_task(collect())
+        await asyncio.sleep(seconds)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+        return out
+
+    def status_texts(self) -> list[str]:
+        """STATUSTEXTs received since ``collect_status_texts``."""
+        return list(self._texts)
+
+    def collect_status_texts(self) -> None:
+        """Start recording STATUSTEXTs (``status_texts``)."""
+        self._texts: list[str] = []
+
+        async def run():
+            async for st in self.telemetry.subscribe_status_text():
+                self._texts.append(st.text)
+
+        self._text_task = asyncio.create_task(run())
 
     def control(self, command: dict) -> None:
         """Send a JSON command on the control key (sibling of the mocap key)."""
@@ -288,6 +342,15 @@ class Vehicle:
             timeout,
             "health: local position, home position, armable",
         )
+
+    async def ready_to_arm(self, timeout: float = 15.0):
+        """Set the EKF origin (no GPS indoors) and wait until PX4 says it can arm in Hold."""
+        await self.wait_for(
+            self.telemetry.subscribe_position_velocity_ned, lambda _: True, timeout,
+            "a local position",
+        )
+        await self.set_origin()
+        return await self.wait_health(timeout)
 
     async def position(self):
         """The next LOCAL_POSITION_NED as (3,) NED."""

@@ -1,34 +1,65 @@
-"""The flight stack of the mock autopilot on top of the simulator: estimator, commander and
+"""The flight stack of the mock autopilot on top of the simulator: EKF2 model, commander and
 battery, advanced one controller tick at a time. No I/O and no clocks: the simulated time is
 ``sim.state.t``, so it runs in real time (in ``MockVehicle``) or as fast as it can (in tests).
+
+Frames: the estimator and the commander work in the EKF frame, whose heading differs from the
+true NED frame by ``est.delta``; the simulator's controller uses the true attitude, so the
+estimate and the target are rotated by ``-delta`` before they reach it. The controller then
+commands the same thrust directions PX4's controller would with its own (possibly wrong)
+heading, and a vehicle whose vision frame disagrees with its heading flies a rotated frame.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from tools.sim.frames import quat_from_yaw, quat_mul, yaw_of
+
 from .battery import Battery
-from .commander import Commander, CommanderConfig
-from .estimator import EV_CTRL_HPOS, EV_CTRL_VPOS, PositionEstimator
+from .commander import Commander, Links
+from .estimator import Estimate, VisionEstimator, rotate_xy
+from .px4params import ParamTable
 
 GRAVITY = 9.80665
 
 
-class Autopilot:
-    """Estimator + commander + battery over a ``tools.sim.Simulator``.
+class FlightParams:
+    """The parameter view of the flight stack: the autopilot table (active values) over the
+    simulator's controller parameters."""
 
-    ``est_pos``/``est_vel`` (3,) NED [m, m/s] and ``est_valid`` are the autopilot's local
-    position estimate after the last ``step`` (what LOCAL_POSITION_NED reports).
+    def __init__(self, table: ParamTable, sim_params: dict[str, float]) -> None:
+        self.table = table
+        self.sim_params = sim_params
+
+    def get(self, name: str, default: float | None = None) -> float | None:
+        if name in self.table:
+            return self.table[name]
+        return self.sim_params.get(name, default)
+
+    def __getitem__(self, name: str) -> float:
+        v = self.get(name)
+        if v is None:
+            raise KeyError(name)
+        return v
+
+
+class Autopilot:
+    """EKF2 model + commander + battery over a ``tools.sim.Simulator``.
+
+    ``est`` is the estimate after the last ``step`` (EKF frame: what LOCAL_POSITION_NED and
+    ATTITUDE report); ``links`` the RC / GCS links the commander sees.
     """
 
-    def __init__(self, sim, commander: CommanderConfig | None = None) -> None:
+    def __init__(self, sim, table: ParamTable | None = None, seed: int = 0) -> None:
         self.sim = sim
-        self.commander = Commander(sim, sim.params, commander)
-        self.estimator = PositionEstimator()
+        self.table = table if table is not None else ParamTable("fresh")
+        self.params = FlightParams(self.table, sim.params)
+        self.commander = Commander(sim, self.params)
+        self.estimator = VisionEstimator(self.params, np.random.default_rng(seed + 7919))
         self.battery = Battery()
-        self.est_pos = np.zeros(3)
-        self.est_vel = np.zeros(3)
-        self.est_valid = False
+        self.links = Links()
+        st = sim.state
+        self.est = Estimate(np.full(3, np.nan), np.zeros(3), yaw_of(st.q), False, False, 0.0)
 
     @property
     def t(self) -> float:
@@ -36,42 +67,39 @@ class Autopilot:
         return float(self.sim.state.t)
 
     @property
-    def vision_required(self) -> bool:
-        """EKF2_EV_CTRL asks for external vision position."""
-        return bool(int(self.sim.params.get("EKF2_EV_CTRL", 0)) & (EV_CTRL_HPOS | EV_CTRL_VPOS))
+    def est_valid(self) -> bool:
+        """PX4's local position is valid (horizontal and vertical)."""
+        return bool(self.est.xy_valid and self.est.z_valid)
 
-    def add_vision(self, t_rx: float, p_ned: np.ndarray) -> None:
-        """A vision position (3,) NED [m] received at simulated time ``t_rx`` [s]."""
-        self.estimator.add_vision(t_rx, p_ned, np.asarray(self.sim.state.pos, float))
+    def add_vision(self, t_rx: float, p: np.ndarray, yaw: float | None, frame: str) -> str | None:
+        """A vision sample (3,) [m] in ``frame`` with yaw [rad] (or None) received at simulated
+        time ``t_rx`` [s]; returns why EKF2 dropped it, or None."""
+        st = self.sim.state
+        return self.estimator.add_vision(t_rx, p, yaw, frame, st.pos, yaw_of(st.q))
 
     def step(self) -> None:
         """Estimate, decide, command, and advance the simulator by one controller tick."""
         sim = self.sim
         st = sim.state
-        base = sim.estimate
-        need_vision = self.vision_required
-        est = self.estimator.update(
-            st.t,
-            st.pos,
-            base.pos,
-            base.vel,
-            int(sim.params.get("EKF2_EV_CTRL", 0)),
-            float(sim.params.get("EKF2_EV_DELAY", 0.0)) * 1e-3,
-        )
-        self.est_pos, self.est_vel, self.est_valid = est.pos, est.vel, est.valid
-        # The controller flies on the autopilot's estimate (vision-based when fused).
-        sim.set_position_estimate(est.pos if need_vision and self.estimator.samples else None)
-        target = self.commander.update(
-            st.t,
-            est.pos,
-            est.vel,
-            st.q,
-            bool(st.landed),
-            need_vision,
-            self.estimator.vision_fresh(st.t),
-        )
+        est = self.estimator.update(st.t, st.pos, st.vel, yaw_of(st.q))
+        self.est = est
+        d = est.delta
+        if np.all(np.isfinite(est.pos)):
+            sim.set_position_estimate(rotate_xy(est.pos, -d), rotate_xy(est.vel, -d))
+        else:
+            sim.set_position_estimate(None)
+        target = self.commander.update(st.t, est, self.links, bool(st.landed))
         if target is not None:
-            sim.set_target(pos=target.pos, vel=target.vel, acc=target.acc, yaw=target.yaw)
+
+            def rot(v):
+                return None if v is None else rotate_xy(np.asarray(v, float), -d)
+
+            yaw = None if target.yaw is None else target.yaw - d
+            sim.set_target(pos=rot(target.pos), vel=rot(target.vel), acc=rot(target.acc), yaw=yaw)
         thrust_ratio = float(np.linalg.norm(st.acc - np.array([0.0, 0.0, GRAVITY])) / GRAVITY)
         self.battery.step(sim.dt, bool(st.armed), thrust_ratio)
         sim.step(sim.dt)
+
+    def attitude_q(self) -> np.ndarray:
+        """The EKF's attitude (w, x, y, z): the true attitude with the heading error."""
+        return quat_mul(quat_from_yaw(self.est.delta), self.sim.state.q)

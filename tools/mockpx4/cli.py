@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -23,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         "ROS 2 PoseStamped (ENU) over Zenoh.",
         epilog="Fault SPEC: NAME[:KEY=VALUE,...], e.g. mocap_dropout:at=5,duration=2; names: "
         "hover_offset(n,e,d) mocap_dropout mavlink_outage wind_gust(n,e,d) deny_offboard "
-        "param_echo_off battery_low(level); keys at, duration in s of simulated time.",
+        "param_echo_off battery_low(level) rc_loss; keys at, duration in s of simulated time.",
     )
     p.add_argument(
         "--mavlink-out",
@@ -50,6 +51,38 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HZ",
         help="mocap publication rate, default %(default)s Hz",
     )
+    p.add_argument(
+        "--profile",
+        choices=("fresh", "lab"),
+        default="fresh",
+        help="parameter profile: fresh = PX4's defaults for a quadrotor (nothing set up for "
+        "mocap); lab = what `gcs px4 setup` writes for GPS-free mocap flight; default %(default)s",
+    )
+    p.add_argument(
+        "--yaw0", type=float, default=0.0, metavar="DEG", help="initial heading, default 0"
+    )
+    p.add_argument(
+        "--mocap-yaw",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="the mocap frame's x axis, clockwise from north (mocap poses are reported in it)",
+    )
+    p.add_argument(
+        "--body-yaw",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="the mocap rigid body's forward axis misdefined by this angle (clockwise)",
+    )
+    rc = p.add_mutually_exclusive_group()
+    rc.add_argument(
+        "--rc", dest="rc", action="store_true", help="an RC link is present (for RC loss tests)"
+    )
+    rc.add_argument(
+        "--no-rc", dest="rc", action="store_false", help="no RC link (the default, indoors)"
+    )
+    p.set_defaults(rc=False)
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--config", metavar="FILE", help="TOML: vehicle, wind, noise, params, ...")
     p.add_argument(
@@ -96,6 +129,13 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--mocap-rate: expected 0 < HZ <= 1000, got {args.mocap_rate}")
         if not args.mocap_key or any(c in args.mocap_key for c in "*$?#"):
             raise ValueError(f"--mocap-key: not a plain key expression: {args.mocap_key!r}")
+        for flag, value in (
+            ("--yaw0", args.yaw0),
+            ("--mocap-yaw", args.mocap_yaw),
+            ("--body-yaw", args.body_yaw),
+        ):
+            if not math.isfinite(value) or abs(value) > 360.0:
+                raise ValueError(f"{flag}: expected degrees in [-360, 360], got {value}")
         cfg = load_config(args.config)
         opts = Options(
             mavlink_out=parse_hostport(args.mavlink_out),
@@ -105,8 +145,13 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             sim_config=cfg.sim,
             telemetry=cfg.telemetry,
-            commander=cfg.commander,
             faults=[parse_fault(s) for s in args.fault],
+            profile=args.profile,
+            autopilot_params=cfg.autopilot_params,
+            yaw0=args.yaw0,
+            mocap_yaw=args.mocap_yaw,
+            body_yaw=args.body_yaw,
+            rc=args.rc,
         )
     except (ValueError, FaultError) as exc:
         print(f"mockpx4: error: {exc}", file=sys.stderr)

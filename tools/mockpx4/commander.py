@@ -1,8 +1,25 @@
-"""PX4-like commander and navigator: arming, modes, takeoff/land/hold/RTL, offboard, failsafes.
+"""PX4-like commander and navigator: arming, the user's intended mode, the flown nav state,
+takeoff/land/hold/RTL/descend, offboard, failsafes, land detection and auto-disarm.
 
-Pure decision logic on simulated time: it reads the vehicle state and the position estimate,
-drives the plant (``arm``/``disarm``/``kill``) and returns the position/velocity target the
-controller core should follow, expressed in the estimate's frame (NED [m, m/s, m/s^2], yaw [rad]).
+Follows ``src/modules/commander/Commander.cpp`` (``handle_command``: ARM_DISARM, DO_SET_MODE,
+NAV_TAKEOFF/LAND/RETURN_TO_LAUNCH answered TEMPORARILY_REJECTED when refused; ``arm``: the
+health and arming checks of the current nav state; ``disarm``: "Disarming denied: not landed";
+the vehicle boots with Hold as the intended mode), ``UserModeIntention::change`` (any mode
+change is accepted while disarmed; armed, the mode must be able to run),
+``Commander::printRejectMode`` (at most once a second), ``ModeUtil/mode_requirements.cpp`` via
+``requirements.py``, ``failsafe/`` via ``failsafe.py``, the land detector and auto-disarm via
+``landdetector.py``, and ``navigator/takeoff.cpp`` (after takeoff: Hold, COM_TAKEOFF_ACT 0).
+
+Pure decision logic on simulated time: it reads the estimate (EKF frame, ``estimator.py``),
+drives the plant (``arm``/``disarm``/``kill``) and returns the target for the controller in the
+EKF frame (NED [m, m/s, m/s^2], yaw [rad]).
+
+STATUSTEXT: PX4 reports failing arming checks through its events protocol and, for the sensor
+checks, as "Preflight Fail: ..." STATUSTEXT; the mock sends every reason that denies an arm
+command as "Preflight Fail: <PX4's event text>" (severity CRITICAL), which is where a
+MAVSDK-only client can read it. Simplified navigator: straight-line RTL at the current altitude
+(no RTL_RETURN_ALT climb), Land at MPC_LAND_SPEED from any height, manual modes (with RC) hold
+still as with centred sticks.
 """
 
 from __future__ import annotations
@@ -13,7 +30,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .failsafe import Action, Decision, Failsafe
+from .landdetector import AutoDisarm, LandDetector
 from .modes import FlightMode
+from .requirements import (
+    PREVENT_ARMING,
+    REQUIREMENTS,
+    Flags,
+    arm_failures,
+    can_run,
+    reject_text,
+    run_failures,
+)
 
 log = logging.getLogger("mockpx4.commander")
 
@@ -39,33 +67,11 @@ MASK_YAW = 1024
 MASK_YAW_RATE = 2048
 
 SEVERITY_CRITICAL = 2  # MAV_SEVERITY_CRITICAL
+SEVERITY_INFO = 6  # MAV_SEVERITY_INFO
 TAKEOFF_BRAKE_ACC = 1.0  # m/s^2, deceleration at the end of the takeoff climb
-
-
-@dataclass(frozen=True)
-class CommanderConfig:
-    """Timings of the commander [s]."""
-
-    offboard_stream_min_s: float = 0.75  # setpoints must stream this long before OFFBOARD
-    stream_gap_s: float = 0.5  # a longer gap restarts the stream
-    failsafe_hold_s: float = 2.0  # Hold this long after offboard loss, then Land
-    land_disarm_s: float = 1.0  # on the ground this long in Land -> auto-disarm
-    preflight_disarm_s: float = 10.0  # armed on the ground without taking off -> disarm
-    takeoff_tolerance_m: float = 0.05  # takeoff done within this of the takeoff altitude
-    rtl_radius_m: float = 0.2  # RTL: land once this close to home horizontally
-
-    @classmethod
-    def from_dict(cls, d: dict) -> CommanderConfig:
-        """From the ``[commander]`` TOML table; ValueError names an unknown or bad key."""
-        known = cls.__dataclass_fields__
-        out = {}
-        for key, value in d.items():
-            if key not in known:
-                raise ValueError(f"[commander]: unknown key {key!r} (known: {', '.join(known)})")
-            if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
-                raise ValueError(f"[commander].{key} must be a number >= 0, got {value!r}")
-            out[key] = float(value)
-        return cls(**out)
+TAKEOFF_TOLERANCE_M = 0.05  # takeoff done within this of the takeoff altitude
+RTL_RADIUS_M = 0.2  # RTL: land once this close to home horizontally
+REJECT_PRINT_S = 1.0  # printRejectMode rate limit
 
 
 @dataclass
@@ -81,7 +87,7 @@ class Setpoint:
 
 @dataclass
 class Target:
-    """What the controller core follows (estimate frame); NaN entries are not commanded."""
+    """What the controller core follows (EKF frame); NaN entries are not commanded."""
 
     pos: np.ndarray | None = None
     vel: np.ndarray | None = None
@@ -112,296 +118,398 @@ def parse_setpoint(t: float, msg) -> Setpoint | None:
     return Setpoint(t, pos, vel, acc, yaw)
 
 
-def yaw_of(q: np.ndarray) -> float:
-    """Yaw [rad] of a NED->FRD quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 @dataclass
 class _Latch:
     pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
     yaw: float = 0.0
 
 
+@dataclass(frozen=True)
+class Links:
+    """The links the commander sees this tick: RC present, GCS heartbeats recent."""
+
+    rc: bool = False
+    gcs: bool = True
+
+
 class Commander:
     """Mode state machine of a PX4 multicopter (see module docstring).
 
-    ``plant`` offers ``arm()``, ``disarm()``, ``kill()``; ``params`` is the live PX4 parameter
-    mapping (MIS_TAKEOFF_ALT, MPC_TKO_SPEED, MPC_LAND_SPEED, COM_OF_LOSS_T, EKF2_EV_CTRL).
+    ``plant`` offers ``arm()``, ``disarm()``, ``kill()``; ``params`` maps PX4 parameter names to
+    the values the flight stack uses (MIS_TAKEOFF_ALT, MPC_TKO_SPEED, MPC_LAND_SPEED, COM_*,
+    NAV_*, LNDMC_*).
     """
 
-    def __init__(self, plant, params, config: CommanderConfig | None = None) -> None:
+    def __init__(self, plant, params) -> None:
         self.plant = plant
         self.params = params
-        self.cfg = config or CommanderConfig()
-        self.mode = FlightMode.HOLD
+        self.user_mode = FlightMode.HOLD  # PX4 boots with Hold as the intended mode
+        self.mode = FlightMode.HOLD  # the nav state flown
         self.armed = False
         self.home = np.zeros(3)
         self.home_yaw = 0.0
+        self.home_set = False
+        self.origin_set = False
+        self.origin = (math.nan, math.nan, math.nan)  # EKF origin: lat, lon [deg], alt [m]
         self.hover_offset = np.zeros(3)
         self.deny_offboard = False
         self.setpoint: Setpoint | None = None
         self.notices: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) for STATUSTEXT
-        self._stream_start: float | None = None
+        self.failsafe = Failsafe()
+        self.decision = Decision(self.mode, Action.NONE, Action.NONE, "")
+        self.land = LandDetector()
+        self.auto_disarm = AutoDisarm()
+        self.flags = Flags()
+        self.links = Links()
         self._latch = _Latch()
-        self._mode_since = 0.0
-        self._armed_since = 0.0
-        self._ground_since: float | None = None
-        self._took_off = False
-        self._failsafe: str | None = None
         self._t = 0.0
         self._dt = 0.0
         self._ramp_z = 0.0
         self._ramp_done: float | None = None
-        self._on_ground = True
+        self._takeoff_z0: float | None = None
         self._pos = np.zeros(3)
+        self._vel = np.zeros(3)
         self._yaw = 0.0
+        self._touching = True
+        self._last_reject = -math.inf
+        self._in_failsafe = False
+        self._after_disarm = FlightMode.HOLD  # UserModeIntention::_nav_state_after_disarming
 
     # --- helpers -------------------------------------------------------------------------
     def _param(self, name: str, default: float) -> float:
-        try:
-            return float(self.params[name])
-        except KeyError:
-            return default
+        v = self.params.get(name)
+        return default if v is None else float(v)
 
     def _notice(self, severity: int, text: str) -> None:
         self.notices.append((severity, text))
 
-    def _set_mode(self, mode: FlightMode, why: str) -> None:
-        if mode != self.mode:
-            log.info("t=%.3f mode %s -> %s (%s)", self._t, self.mode.name, mode.name, why)
-            if why.startswith("failsafe"):
-                self._notice(SEVERITY_CRITICAL, f"Failsafe: {why[10:]}, {mode.name}")
+    def _fly(self, mode: FlightMode, why: str) -> None:
+        """Start flying nav state ``mode`` (latches position and heading)."""
+        if mode == self.mode:
+            return
+        log.info("t=%.3f nav state %s -> %s (%s)", self._t, self.mode.name, mode.name, why)
         self.mode = mode
-        self._mode_since = self._t
         self._latch = _Latch(self._pos.copy(), self._yaw)
         if mode == FlightMode.TAKEOFF:
-            self._ramp_z = float(self._pos[2])
-            self._ramp_done = None
-        if mode != FlightMode.HOLD:
-            self._failsafe = None
+            self._start_takeoff()
 
-    def _disarm(self, why: str) -> None:
+    def _start_takeoff(self) -> None:
+        self._ramp_z = float(self._pos[2])
+        self._takeoff_z0 = float(self._pos[2])
+        self._ramp_done = None
+
+    def _disarm(self, why: str, kill: bool = False) -> None:
         if self.armed:
             log.info("t=%.3f disarmed (%s)", self._t, why)
+            self._notice(SEVERITY_INFO, f"Disarmed by {why}")
         self.armed = False
-        self._took_off = False
-        self._ground_since = None
-        self.plant.disarm()
+        if kill:
+            self.plant.kill()
+        else:
+            self.plant.disarm()
+        self._on_disarm()
+
+    def _on_disarm(self) -> None:
+        """UserModeIntention::onDisarm: back to the last intended mode that allows arming
+        (not Takeoff, as in v1.16)."""
+        self.user_mode = self._after_disarm
+        self.failsafe.update(0.0, False, self.user_mode, self.flags, self.params)
+        self._fly(self.user_mode, "disarmed")
 
     @property
     def in_air(self) -> bool:
-        """Armed and off the ground."""
-        return self.armed and not self._on_ground
+        """Armed and not landed (land detector)."""
+        return self.armed and not self.land.landed
 
     @property
     def landed_state(self) -> int:
-        """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
-        if not self.armed:
+        """MAV_LANDED_STATE as PX4's EXTENDED_SYS_STATE stream sets it."""
+        if not self.armed or self.land.landed:
             return LANDED_ON_GROUND
         if self.mode == FlightMode.TAKEOFF:
             return LANDED_TAKEOFF
-        if self.mode == FlightMode.LAND and not self._on_ground:
+        if self.mode in (FlightMode.LAND, FlightMode.DESCEND):
             return LANDED_LANDING
-        return LANDED_ON_GROUND if self._on_ground else LANDED_IN_AIR
+        return LANDED_IN_AIR
 
-    def stream_age(self, t: float) -> float:
-        """How long offboard setpoints have been streaming without a gap [s] (0 if not)."""
-        if self._stream_start is None or self.setpoint is None:
-            return 0.0
-        if t - self.setpoint.t > self.cfg.stream_gap_s:
-            return 0.0
-        return t - self._stream_start
+    def offboard_signal(self, t: float) -> bool:
+        """offboardCheck.cpp: a setpoint within COM_OF_LOSS_T, and a local position when it
+        commands a position or velocity."""
+        sp = self.setpoint
+        if sp is None or t - sp.t > self._param("COM_OF_LOSS_T", 1.0):
+            return False
+        return self.flags.local_position or (sp.pos is None and sp.vel is None)
+
+    def _change_mode(self, mode: FlightMode, why: str) -> bool:
+        """UserModeIntention::change: always while disarmed, else only if ``mode`` can run."""
+        if self.armed and not can_run(mode, self.flags):
+            if self._t - self._last_reject > REJECT_PRINT_S:
+                self._notice(SEVERITY_CRITICAL, reject_text(mode))
+                self._last_reject = self._t
+            log.info("t=%.3f mode %s rejected (%s)", self._t, mode.name, why)
+            return False
+        if mode != self.user_mode:
+            log.info(
+                "t=%.3f intended mode %s -> %s (%s)", self._t, self.user_mode.name, mode.name, why
+            )
+        self.user_mode = mode
+        if PREVENT_ARMING not in REQUIREMENTS[mode] and mode != FlightMode.TAKEOFF:
+            self._after_disarm = mode
+        self.failsafe.user_mode_changed()
+        self._decide(0.0)
+        return True
+
+    def can_arm_now(self) -> bool:
+        """SYS_STATUS PREARM_CHECK: the current nav state can arm (armed: can still run)."""
+        if self.armed:
+            return not run_failures(self.mode, self.flags)
+        return not arm_failures(self.user_mode, self.flags)
 
     # --- inputs --------------------------------------------------------------------------
+    def set_origin(self, lat: float, lon: float, alt: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN (EKF2 takes it while it does not fuse GNSS): lat, lon [deg],
+        alt AMSL [m]; False when not finite or out of range."""
+        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+            return False
+        if abs(lat) > 90.0 or abs(lon) > 180.0:
+            return False
+        self.origin = (float(lat), float(lon), float(alt))
+        self.origin_set = True
+        log.info("t=%.3f EKF origin set: %.7f %.7f %.2f m", self._t, lat, lon, alt)
+        return True
+
     def on_setpoint(self, sp: Setpoint) -> None:
         """A SET_POSITION_TARGET_LOCAL_NED arrived."""
-        if self.setpoint is None or sp.t - self.setpoint.t > self.cfg.stream_gap_s:
-            self._stream_start = sp.t
         self.setpoint = sp
 
-    def cmd_arm(self, arm: bool, force: bool, position_ok: bool) -> tuple[int, str]:
-        """MAV_CMD_COMPONENT_ARM_DISARM."""
+    def cmd_arm(self, arm: bool, force: bool) -> tuple[int, str]:
+        """MAV_CMD_COMPONENT_ARM_DISARM (Commander::arm / disarm). An external force-arm
+        still runs the checks, as in PX4; force-disarm (21196) works in the air."""
         if arm:
             if self.armed:
                 return ACCEPTED, "already armed"
-            if not position_ok:
-                self._notice(SEVERITY_CRITICAL, "Arming denied: no local position")
-                return DENIED, "arming denied: no valid local position"
-            if self.mode == FlightMode.OFFBOARD and self.stream_age(self._t) <= 0.0:
-                return DENIED, "arming denied: offboard without setpoints"
+            failures = arm_failures(self.user_mode, self.flags)
+            if self.user_mode == FlightMode.OFFBOARD and self.deny_offboard:
+                failures.append("No offboard signal")
+            if failures:
+                for text in failures:
+                    self._notice(SEVERITY_CRITICAL, f"Preflight Fail: {text}")
+                return TEMPORARILY_REJECTED, "arming denied: " + "; ".join(failures)
             self.armed = True
-            self._armed_since = self._t
-            self._took_off = False
-            self._ground_since = None
-            self.home = self._pos.copy()
-            self.home_yaw = self._yaw
+            self.auto_disarm.on_arm(self._t)
+            self.land.landed = True
+            if self._param("COM_HOME_EN", 1) > 0:
+                self.home, self.home_yaw, self.home_set = self._pos.copy(), self._yaw, True
             self.plant.arm()
             self._latch = _Latch(self._pos.copy(), self._yaw)
+            if self.mode == FlightMode.TAKEOFF:
+                self._start_takeoff()
+            self._notice(SEVERITY_INFO, "Armed by external command")
             return ACCEPTED, "armed"
-        if force:
-            self.armed = False
-            self._took_off = False
-            self.plant.kill()
-            return ACCEPTED, "force disarm (kill)"
         if not self.armed:
             return ACCEPTED, "already disarmed"
-        if not self._on_ground:
-            return DENIED, "disarm denied: in air"
-        self._disarm("command")
+        if force:
+            self._disarm("external command", kill=True)
+            return ACCEPTED, "force disarm (kill)"
+        if not self.land.landed:
+            self._notice(SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return TEMPORARILY_REJECTED, "disarm denied: not landed"
+        self._disarm("external command")
         return ACCEPTED, "disarmed"
 
     def cmd_kill(self) -> tuple[int, str]:
-        """Flight termination."""
+        """MAV_CMD_DO_FLIGHTTERMINATION p1 > 0.5: denied when disarmed, else Termination."""
+        if not self.armed:
+            return DENIED, "termination denied: disarmed"
+        self.user_mode = FlightMode.TERMINATION
         self.armed = False
-        self._took_off = False
         self.plant.kill()
-        return ACCEPTED, "killed"
+        self._fly(FlightMode.TERMINATION, "flight termination")
+        return ACCEPTED, "terminated"
 
     def cmd_takeoff(self) -> tuple[int, str]:
         """MAV_CMD_NAV_TAKEOFF (altitude from MIS_TAKEOFF_ALT)."""
-        if not self.armed:
-            return DENIED, "takeoff denied: disarmed"
-        self._set_mode(FlightMode.TAKEOFF, "takeoff command")
-        return ACCEPTED, "takeoff"
+        if self._change_mode(FlightMode.TAKEOFF, "takeoff command"):
+            return ACCEPTED, "takeoff"
+        return TEMPORARILY_REJECTED, "takeoff rejected: " + reject_text(FlightMode.TAKEOFF)
 
     def cmd_land(self) -> tuple[int, str]:
         """MAV_CMD_NAV_LAND."""
-        self._set_mode(FlightMode.LAND, "land command")
-        return ACCEPTED, "land"
+        if self._change_mode(FlightMode.LAND, "land command"):
+            self._notice(SEVERITY_INFO, "Landing at current position")
+            return ACCEPTED, "land"
+        return TEMPORARILY_REJECTED, "land rejected: " + reject_text(FlightMode.LAND)
 
     def cmd_rtl(self) -> tuple[int, str]:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
-        if not self.in_air:
-            return DENIED, "RTL denied: not flying"
-        self._set_mode(FlightMode.RTL, "RTL command")
-        return ACCEPTED, "rtl"
+        if self._change_mode(FlightMode.RTL, "RTL command"):
+            self._notice(SEVERITY_INFO, "Returning to launch")
+            return ACCEPTED, "rtl"
+        return TEMPORARILY_REJECTED, "RTL rejected: " + reject_text(FlightMode.RTL)
 
     def cmd_set_mode(self, mode: FlightMode | None) -> tuple[int, str]:
-        """MAV_CMD_DO_SET_MODE to one of the flown modes."""
+        """MAV_CMD_DO_SET_MODE (None: a mode PX4 does not have, accepted without change)."""
         if mode is None:
-            return UNSUPPORTED, "mode not supported"
-        if mode == FlightMode.OFFBOARD:
-            if self.deny_offboard:
-                return DENIED, "offboard denied (fault deny_offboard)"
-            age = self.stream_age(self._t)
-            if age < self.cfg.offboard_stream_min_s:
-                return DENIED, f"offboard denied: setpoints streamed for {age:.2f} s only"
-        if mode == FlightMode.TAKEOFF:
-            return self.cmd_takeoff()
-        if mode == FlightMode.RTL:
-            return self.cmd_rtl()
-        self._set_mode(mode, "DO_SET_MODE")
-        return ACCEPTED, f"mode {mode.name}"
+            return ACCEPTED, "no such mode: unchanged"
+        if mode == FlightMode.OFFBOARD and self.deny_offboard and self.armed:
+            self._notice(SEVERITY_CRITICAL, reject_text(mode))
+            return TEMPORARILY_REJECTED, "offboard rejected (fault deny_offboard)"
+        if self._change_mode(mode, "DO_SET_MODE"):
+            return ACCEPTED, f"mode {mode.name}"
+        return TEMPORARILY_REJECTED, reject_text(mode)
 
     # --- the periodic update -------------------------------------------------------------
     def update(
         self,
         t: float,
-        pos: np.ndarray,
-        vel: np.ndarray,
-        q: np.ndarray,
-        on_ground: bool,
-        vision_required: bool,
-        vision_fresh: bool,
+        est,
+        links: Links,
+        touching: bool,
     ) -> Target | None:
-        """Advance to simulated time ``t`` [s] with the estimate ``pos``/``vel`` (NED).
+        """Advance to simulated time ``t`` [s] with the estimate ``est`` (``estimator.Estimate``,
+        EKF frame), the links and whether the vehicle rests on the ground with low thrust.
 
         Returns the controller target, or None when disarmed.
         """
         self._dt = min(max(t - self._t, 0.0), 0.1)
         self._t = t
-        self._pos = np.asarray(pos, float)
-        self._yaw = yaw_of(q)
-        self._on_ground = on_ground
-        if not on_ground and self.armed:
-            self._took_off = True
-        self._failsafes(t, vision_required, vision_fresh)
+        if np.all(np.isfinite(est.pos)):
+            self._pos = np.asarray(est.pos, float)
+        self._vel = np.asarray(est.vel, float)
+        self._yaw = float(est.yaw)
+        self._touching = touching
+        self.links = links
+        local = bool(est.xy_valid) and bool(est.z_valid)
+        self.flags = Flags(
+            local_position=local,
+            local_position_relaxed=local,
+            global_position=local and self.origin_set,
+            local_alt=bool(est.z_valid),
+            offboard_signal=False,
+            home_position=self.home_set and self.origin_set,
+            manual_control=links.rc,
+            gcs_link=links.gcs,
+        )
+        self.flags = Flags(**{**self.flags.__dict__, "offboard_signal": self.offboard_signal(t)})
+        if not self.armed and not self.home_set and local and self._param("COM_HOME_EN", 1) > 0:
+            self.home, self.home_yaw, self.home_set = self._pos.copy(), self._yaw, True
+        self._decide(self._dt)
         if not self.armed:
             return None
-        self._auto_disarm(t, on_ground)
-        if not self.armed:
+        descending = self._commanded_vz() >= 1.1 * self._param("LNDMC_Z_VEL_MAX", 0.25)
+        landed = self.land.update(t, True, touching, descending, float(self._vel[2]), self.params)
+        reason = self.auto_disarm.update(t, landed, self.params)
+        if reason is not None:
+            self._disarm(reason)
             return None
         return self._target(t)
 
-    def _failsafes(self, t: float, vision_required: bool, vision_fresh: bool) -> None:
-        if self.in_air and vision_required and not vision_fresh and self._failsafe != "vision":
-            self._set_mode(FlightMode.LAND, "failsafe: vision position lost")
-            self._failsafe = "vision"
-        if self.mode == FlightMode.OFFBOARD:
-            loss_t = self._param("COM_OF_LOSS_T", 1.0)
-            if self.setpoint is None or t - self.setpoint.t > loss_t:
-                self._set_mode(FlightMode.HOLD, f"failsafe: no offboard setpoint for {loss_t} s")
-                self._failsafe = "offboard"
-        if (
-            self.mode == FlightMode.HOLD
-            and self._failsafe == "offboard"
-            and t - self._mode_since >= self.cfg.failsafe_hold_s
-        ):
-            self._set_mode(FlightMode.LAND, "failsafe: offboard lost, landing")
-            self._failsafe = "offboard-land"
-
-    def _auto_disarm(self, t: float, on_ground: bool) -> None:
-        if not on_ground:
-            self._ground_since = None
+    def _decide(self, dt: float) -> None:
+        """Run the failsafe state machine and fly the nav state it selects."""
+        d = self.failsafe.update(dt, self.armed, self.user_mode, self.flags, self.params)
+        self.decision = d
+        active = d.action > Action.WARN and d.mode != self.user_mode
+        if active and not self._in_failsafe:
+            log.info(
+                "t=%.3f failsafe: %s (cause %s, then %s)",
+                self._t,
+                d.action.name,
+                d.cause,
+                d.delayed.name,
+            )
+            self._notice(SEVERITY_CRITICAL, "Failsafe activated")
+        self._in_failsafe = active
+        if d.action == Action.DISARM and self.armed:
+            self._disarm("failsafe")
             return
-        if self._took_off:  # as PX4: COM_DISARM_LAND after a flight, COM_DISARM_PRFLT before one
-            self._ground_since = t if self._ground_since is None else self._ground_since
-            if t - self._ground_since >= self.cfg.land_disarm_s:
-                self._disarm("landed")
-        elif (
-            self.mode not in (FlightMode.TAKEOFF, FlightMode.OFFBOARD)
-            and t - self._armed_since > self.cfg.preflight_disarm_s
-        ):
-            self._disarm(f"no takeoff within {self.cfg.preflight_disarm_s:g} s")
+        if d.action == Action.TERMINATE and self.armed:
+            self.armed = False
+            self.plant.kill()
+            self._fly(FlightMode.TERMINATION, "failsafe: terminate")
+            return
+        self._fly(d.mode, f"failsafe {d.action.name}" if active else "intended mode")
+
+    def _commanded_vz(self) -> float:
+        """Vertical speed the current mode asks for [m/s, down positive]; 0 when holding."""
+        if self.mode in (FlightMode.LAND, FlightMode.DESCEND):
+            return self._param("MPC_LAND_SPEED", 0.7)
+        if self.mode == FlightMode.TAKEOFF:
+            return -1.0
+        if self.mode == FlightMode.OFFBOARD and self.setpoint is not None:
+            sp = self.setpoint
+            if sp.vel is not None and math.isfinite(sp.vel[2]) and sp.vel[2] < -0.1:
+                return float(sp.vel[2])
+            if sp.pos is not None and math.isfinite(sp.pos[2]) and sp.pos[2] < self._pos[2] - 0.1:
+                return -1.0
+        return 0.0
 
     def _target(self, t: float) -> Target:
         latch = self._latch
-        if self.mode in (FlightMode.HOLD, FlightMode.POSCTL):
-            pos = latch.pos + (self.hover_offset if self._took_off else 0.0)
+        mode = self.mode
+        if mode in (FlightMode.HOLD, FlightMode.POSCTL):
+            pos = latch.pos + (self.hover_offset if self.auto_disarm.taken_off else 0.0)
             return Target(pos=pos, vel=np.zeros(3), yaw=latch.yaw)
-        if self.mode == FlightMode.TAKEOFF:
-            alt = self._param("MIS_TAKEOFF_ALT", 2.5)
-            speed = max(self._param("MPC_TKO_SPEED", 1.5), 0.1)
-            z_goal = self.home[2] - alt
-            # Climb at MPC_TKO_SPEED, braking at TAKEOFF_BRAKE_ACC so as not to overshoot.
-            rem = max(self._ramp_z - z_goal, 0.0)
-            vz = min(speed, math.sqrt(2.0 * TAKEOFF_BRAKE_ACC * rem))
-            self._ramp_z = max(self._ramp_z - vz * self._dt, z_goal)
-            if self._ramp_z <= z_goal and self._ramp_done is None:
-                self._ramp_done = t
-            close = abs(self._pos[2] - z_goal) <= self.cfg.takeoff_tolerance_m
-            if self._ramp_done is not None and (close or t > self._ramp_done + 3.0):
-                self._set_mode(FlightMode.HOLD, "takeoff altitude reached")
-                self._latch.pos = np.array([latch.pos[0], latch.pos[1], z_goal])
-                self._took_off = True
-                return self._target(t)
+        if mode in (FlightMode.ALTCTL, FlightMode.STABILIZED):
             return Target(
-                pos=np.array([latch.pos[0], latch.pos[1], self._ramp_z]),
-                vel=np.array([0.0, 0.0, -vz]),
+                pos=np.array([math.nan, math.nan, latch.pos[2]]),
+                vel=np.array([0.0, 0.0, math.nan]),
                 yaw=latch.yaw,
             )
-        if self.mode == FlightMode.LAND:
+        if mode == FlightMode.TAKEOFF:
+            return self._takeoff_target(t)
+        if mode == FlightMode.LAND:
             speed = self._param("MPC_LAND_SPEED", 0.7)
-            if self._failsafe == "vision":  # no position: descend holding zero velocity
-                return Target(vel=np.array([0.0, 0.0, speed]), yaw=latch.yaw)
             return Target(
                 pos=np.array([latch.pos[0], latch.pos[1], math.nan]),
                 vel=np.array([0.0, 0.0, speed]),
                 yaw=latch.yaw,
             )
-        if self.mode == FlightMode.RTL:
+        if mode == FlightMode.DESCEND:  # no position: level, descending
+            return Target(
+                vel=np.array([0.0, 0.0, self._param("MPC_LAND_SPEED", 0.7)]), yaw=latch.yaw
+            )
+        if mode == FlightMode.RTL:
             d = self.home[:2] - self._pos[:2]
             dist = float(np.hypot(*d))
-            if dist <= self.cfg.rtl_radius_m:
-                self._set_mode(FlightMode.LAND, "RTL: home reached")
-                return self._target(t)
+            if dist <= RTL_RADIUS_M:
+                self._latch = _Latch(self._pos.copy(), self._yaw)
+                return Target(
+                    pos=np.array([self.home[0], self.home[1], math.nan]),
+                    vel=np.array([0.0, 0.0, self._param("MPC_LAND_SPEED", 0.7)]),
+                    yaw=latch.yaw,
+                )
             speed = min(self._param("MPC_XY_CRUISE", 5.0), 2.0)
             step = min(speed * 0.5, dist)
             goal = np.array([*(self._pos[:2] + d / dist * step), latch.pos[2]])
             return Target(pos=goal, yaw=latch.yaw)
-        sp = self.setpoint  # OFFBOARD
-        if sp is None:
-            return Target(pos=latch.pos, vel=np.zeros(3), yaw=latch.yaw)
-        return Target(pos=sp.pos, vel=sp.vel, acc=sp.acc, yaw=sp.yaw)
+        if mode == FlightMode.OFFBOARD:
+            sp = self.setpoint
+            if sp is None:
+                return Target(pos=latch.pos, vel=np.zeros(3), yaw=latch.yaw)
+            return Target(pos=sp.pos, vel=sp.vel, acc=sp.acc, yaw=sp.yaw)
+        return Target(pos=latch.pos, vel=np.zeros(3), yaw=latch.yaw)
+
+    def _takeoff_target(self, t: float) -> Target:
+        latch = self._latch
+        alt = self._param("MIS_TAKEOFF_ALT", 2.5)
+        speed = max(self._param("MPC_TKO_SPEED", 1.5), 0.1)
+        z0 = self._takeoff_z0 if self._takeoff_z0 is not None else float(self._pos[2])
+        z_goal = z0 - alt
+        # Climb at MPC_TKO_SPEED, braking at TAKEOFF_BRAKE_ACC so as not to overshoot.
+        rem = max(self._ramp_z - z_goal, 0.0)
+        vz = min(speed, math.sqrt(2.0 * TAKEOFF_BRAKE_ACC * rem))
+        self._ramp_z = max(self._ramp_z - vz * self._dt, z_goal)
+        if self._ramp_z <= z_goal and self._ramp_done is None:
+            self._ramp_done = t
+        close = abs(self._pos[2] - z_goal) <= TAKEOFF_TOLERANCE_M
+        if self._ramp_done is not None and (close or t > self._ramp_done + 3.0):
+            # navigator: takeoff done -> Hold (COM_TAKEOFF_ACT = 0), an internal mode change
+            self.user_mode = self._after_disarm = FlightMode.HOLD
+            self._decide(0.0)
+            self._latch.pos = np.array([latch.pos[0], latch.pos[1], z_goal])
+            return self._target(t)
+        return Target(
+            pos=np.array([latch.pos[0], latch.pos[1], self._ramp_z]),
+            vel=np.array([0.0, 0.0, -vz]),
+            yaw=latch.yaw,
+        )

@@ -1,9 +1,10 @@
 """The ``--config`` TOML file of mockpx4.
 
-Tables ``[vehicle]``, ``[wind]``, ``[noise]``, ``[latency]``, ``[mocap]``, ``[controller]`` and
-``[params]`` (PX4 parameter overrides) go to ``tools.sim.SimConfig.from_dict``; mockpx4 adds
-``[telemetry]`` (stream rates in Hz by MAVLink message name, e.g. ``LOCAL_POSITION_NED = 100``)
-and ``[commander]`` (timings of ``CommanderConfig``). Example::
+Tables ``[vehicle]``, ``[wind]``, ``[noise]``, ``[latency]``, ``[mocap]``, ``[controller]`` go
+to ``tools.sim.SimConfig.from_dict``; ``[params]`` holds PX4 parameter overrides applied over
+the ``--profile`` (controller gains go to the simulator, the commander/EKF2/land detector ones
+of ``px4params.AUTOPILOT_PARAMS`` to the autopilot); mockpx4 adds ``[telemetry]`` (stream rates
+in Hz by MAVLink message name, e.g. ``LOCAL_POSITION_NED = 100``). Example::
 
     [vehicle]
     preset = "micro270"
@@ -14,35 +15,33 @@ and ``[commander]`` (timings of ``CommanderConfig``). Example::
     delay = 0.01
     [params]
     MIS_TAKEOFF_ALT = 1.0
-    EKF2_EV_CTRL = 0          # fly without external vision
+    COM_DISARM_LAND = 1.0
     [telemetry]
     LOCAL_POSITION_NED = 50
-    [commander]
-    failsafe_hold_s = 2.0
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tools.sim import SimConfig
 
-from .commander import CommanderConfig
+from .px4params import AUTOPILOT_PARAMS, check_value
 from .telemetry import telemetry_rates
 
 SIM_TABLES = ("vehicle", "wind", "noise", "latency", "mocap", "controller", "params")
-OWN_TABLES = ("telemetry", "commander")
+OWN_TABLES = ("telemetry",)
 
 
 @dataclass(frozen=True)
 class MockConfig:
-    """Parsed configuration: the SimConfig, stream rates [Hz] and commander timings."""
+    """Parsed configuration: the SimConfig, stream rates [Hz], autopilot parameter overrides."""
 
     sim: object
     telemetry: dict[str, float]
-    commander: CommanderConfig
+    autopilot_params: dict[str, float] = field(default_factory=dict)
 
 
 def parse_config(data: dict) -> MockConfig:
@@ -54,11 +53,20 @@ def parse_config(data: dict) -> MockConfig:
             )
         if not isinstance(value, dict):
             raise ValueError(f"config: {key!r} must be a table")
-    sim = SimConfig.from_dict({k: v for k, v in data.items() if k in SIM_TABLES})
+    sim_data = {k: v for k, v in data.items() if k in SIM_TABLES}
+    params = dict(sim_data.get("params", {}))
+    own = {}
+    for name in [n for n in params if n in AUTOPILOT_PARAMS]:
+        value = params.pop(name)
+        try:
+            own[name] = check_value(name, AUTOPILOT_PARAMS[name], value)
+        except ValueError as exc:
+            raise ValueError(f"[params]: {exc}") from None
+    sim_data["params"] = params
     return MockConfig(
-        sim=sim,
+        sim=SimConfig.from_dict(sim_data),
         telemetry=telemetry_rates(data.get("telemetry", {})),
-        commander=CommanderConfig.from_dict(data.get("commander", {})),
+        autopilot_params=own,
     )
 
 

@@ -1,21 +1,39 @@
-"""The autopilot's position estimate: external vision (as EKF2 fuses it) or truth plus noise.
+"""The autopilot's state estimate, as EKF2 forms it from external vision in a GPS-free lab.
 
-Model. With EKF2_EV_CTRL bit 0 (horizontal position) set, a vision sample received at wall
-time ``t_rx`` becomes usable EKF2_EV_DELAY ms later. The estimate keeps that sample's error
-(vision minus the true position at ``t_rx``) and propagates it with the true motion, as an
-IMU-propagated filter would; so a vision stream that equals the truth plus noise gives an
-estimate equal to the truth plus that noise, and a biased vision frame biases the estimate (and,
-through the controller, the vehicle) by the same amount. Vision is "fresh" while the newest
-sample is at most ``timeout`` (0.5 s) old. Without vision fusion the estimate is the simulator's
-own (truth plus its configured ``[noise]``).
+Follows ``src/modules/ekf2/EKF/aid_sources/external_vision/`` and the EKF2 parameters:
 
-Frames: LOCAL_NED and LOCAL_FRD vision positions are both taken as the vehicle's NED frame (a
-mocap frame aligned with north, as a lab sets it up); PX4 would additionally rotate LOCAL_FRD by
-the yaw alignment it estimates, which is the identity for an aligned mocap frame.
+- ``estimator_interface.cpp`` ``setExtVisionData``: a sample is buffered at its time stamp
+  minus EKF2_EV_DELAY and dropped ("EV data too fast") unless it is at least the minimum
+  observation interval newer than the last one kept; that interval is the IMU buffer span
+  over the observation buffer length (``_min_obs_interval_us``; 10 ms with the defaults
+  EKF2_DELAY_MAX = 200 ms, EKF2_PREDICT_US = 10 ms).
+- ``ev_yaw_control.cpp``: with the EKF2_EV_CTRL yaw bit (8) the vision quaternion sets the
+  EKF heading; without it the heading comes from the magnetometer (EKF2_MAG_TYPE != 5, the
+  mock's magnetometer reads the true heading); with neither the heading never aligns and
+  vision positions are not fused.
+- ``ev_pos_control.cpp``: LOCAL_FRD positions are used as they are when the EKF heading is the
+  vision yaw, else rotated into the EKF's heading frame by the yaw of
+  (EKF attitude x vision attitude^-1); LOCAL_NED positions are used as they are.
+- ``ev_height_control.cpp`` / ``height_control.cpp``: the height follows EKF2_HGT_REF when that
+  source is active (3 vision, 0 baro; 1 GPS has no receiver here), else any other active
+  source (baro if EKF2_BARO_CTRL, else vision). The barometer drifts against the truth.
+- ``ekf.cpp``/``control.cpp``: without aiding the estimate dead-reckons on the IMU, with an
+  error that grows with time (an uncompensated accelerometer bias), until EKF2_NOAID_TOUT;
+  then the horizontal (and, without another height source, vertical) position is invalid.
+
+Frames. ``true`` quantities are the simulator's NED frame; the estimate is in the EKF frame,
+whose heading error ``delta`` (EKF yaw minus true yaw) is zero with the magnetometer and
+(vision yaw - true yaw) with vision yaw. Between fused samples the estimate moves with the
+true motion rotated by ``delta`` (the EKF integrates the IMU with its own heading).
+
+Simplifications: no Kalman gains or innovation gates (a fused sample resets the position to
+the measurement, mocap being precise), the vision yaw error is not low-pass filtered, the
+magnetometer has no declination or disturbance, no EV velocity fusion.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -23,68 +41,194 @@ import numpy as np
 
 EV_CTRL_HPOS = 1
 EV_CTRL_VPOS = 2
+EV_CTRL_VEL = 4
+EV_CTRL_YAW = 8
+MAG_TYPE_NONE = 5
+HGT_REF_BARO = 0
+HGT_REF_GPS = 1
+HGT_REF_VISION = 3
+
+EV_FRAME_NED = "LOCAL_NED"
+EV_FRAME_FRD = "LOCAL_FRD"
+
+EV_ACTIVE_S = 0.2  # a source counts as active while its last fused sample is this recent
+DEAD_RECKON_ACC = 0.1  # m/s^2, residual accelerometer error integrated without aiding
+BARO_DRIFT_STD = 0.4  # m, stationary std of the barometer's drift
+BARO_DRIFT_TAU = 30.0  # s, correlation time of the drift
+BARO_UPDATE_S = 0.05  # s, drift model step
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def rotate_xy(v: np.ndarray, angle: float) -> np.ndarray:
+    """``v`` (3,) with its x, y rotated by ``angle`` [rad] about z (z kept)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+def min_obs_interval(delay_max_ms: float, predict_us: float) -> float:
+    """EKF2's minimum observation interval [s] (estimator_interface.cpp)."""
+    step_ms = max(predict_us * 1e-3, 1.0)
+    imu_len = math.ceil(delay_max_ms / step_ms) + 1
+    obs_len = min(round(1.5 * delay_max_ms / 10.0), imu_len)
+    if obs_len < 2:
+        return 0.0
+    return (imu_len - 1) * step_ms * 1e-3 / (obs_len - 1)
 
 
 @dataclass
 class Estimate:
-    """Position/velocity estimate, NED [m, m/s], and whether it is valid."""
+    """The estimate in the EKF frame: position, velocity NED [m, m/s], yaw [rad], validity
+    (PX4's xy_valid / z_valid) and the heading error ``delta`` [rad] to the true frame."""
 
     pos: np.ndarray
     vel: np.ndarray
-    valid: bool
+    yaw: float
+    xy_valid: bool
+    z_valid: bool
+    delta: float
 
 
-class PositionEstimator:
-    """Local position estimate from vision samples or ground truth (see module docstring)."""
+class VisionEstimator:
+    """EKF2's use of external vision (see module docstring); seeded ``rng`` for the drifts."""
 
-    def __init__(self, timeout: float = 0.5) -> None:
-        self.timeout = timeout
-        self._pending: deque[tuple[float, np.ndarray]] = deque()  # (t_rx, error NED)
-        self._error: np.ndarray | None = None
-        self._t_last_rx: float | None = None
+    def __init__(self, params, rng: np.random.Generator) -> None:
+        self.params = params  # the active PX4 parameters (mapping)
+        self.rng = rng
+        self._pending: deque = deque()  # (t_use, p_meas (3,), yaw_delta or None, p_true (3,))
+        self._t_last_kept = -math.inf
+        self._anchor_xy: tuple[np.ndarray, np.ndarray] | None = None  # (p_ekf, p_true)
+        self._anchor_z: tuple[float, float] | None = None
+        self.t_fused_xy = -math.inf
+        self.t_fused_z = -math.inf
+        self.delta = 0.0
+        self._ev_heading = False  # the heading has been set from vision
         self.samples = 0
+        self.dropped_fast = 0
+        self.dropped_frame = 0
+        self._baro = float(rng.normal(0.0, BARO_DRIFT_STD))
+        self._baro0 = self._baro
+        self._t_baro = 0.0
+        dr = rng.normal(0.0, 1.0, 3)
+        self._dr_dir = dr / max(float(np.linalg.norm(dr)), 1e-9)
 
-    def add_vision(self, t_rx: float, p_ned: np.ndarray, p_true: np.ndarray) -> None:
-        """A vision position (NED, 3,) received at wall time ``t_rx`` [s]; NaN entries ignored."""
-        err = np.asarray(p_ned, float) - p_true
-        if not np.all(np.isfinite(err)):
-            return
-        self._pending.append((t_rx, err))
-        self._t_last_rx = t_rx
+    # --- parameters ------------------------------------------------------------------------
+    def _p(self, name: str) -> float:
+        return float(self.params[name])
+
+    @property
+    def ev_ctrl(self) -> int:
+        return int(self._p("EKF2_EV_CTRL"))
+
+    @property
+    def heading_from_vision(self) -> bool:
+        return bool(self.ev_ctrl & EV_CTRL_YAW)
+
+    @property
+    def has_mag(self) -> bool:
+        return int(self._p("EKF2_MAG_TYPE")) != MAG_TYPE_NONE
+
+    # --- inputs ----------------------------------------------------------------------------
+    def add_vision(
+        self,
+        t_rx: float,
+        p: np.ndarray,
+        yaw: float | None,
+        frame: str,
+        p_true: np.ndarray,
+        yaw_true: float,
+    ) -> str | None:
+        """A vision sample received at ``t_rx`` [s]: position (3,) in ``frame``, yaw [rad] or
+        None; ``p_true``/``yaw_true`` the truth at reception. Returns why it was dropped."""
+        ev_delay = self._p("EKF2_EV_DELAY") * 1e-3
+        t_sample = t_rx - ev_delay
+        interval = min_obs_interval(self._p("EKF2_DELAY_MAX"), self._p("EKF2_PREDICT_US"))
+        if t_sample < self._t_last_kept + interval - 1e-9:
+            self.dropped_fast += 1
+            return "EV data too fast"
+        self._t_last_kept = t_sample
         self.samples += 1
+        yaw_ok = yaw is not None and math.isfinite(yaw)
+        d_ev = wrap_pi(yaw - yaw_true) if yaw_ok else None  # vision yaw - true yaw
+        self._pending.append(
+            (t_rx + ev_delay, np.asarray(p, float), d_ev, frame, np.asarray(p_true, float).copy())
+        )
+        return None
+
+    # --- the estimate ------------------------------------------------------------------------
+    def _fuse(self, t: float) -> None:
+        ctrl = self.ev_ctrl
+        while self._pending and self._pending[0][0] <= t + 1e-9:
+            _, p, d_ev, frame, p_true = self._pending.popleft()
+            if ctrl & EV_CTRL_YAW and d_ev is not None:
+                self.delta = d_ev  # ev_yaw_control: the vision yaw is the heading
+                self._ev_heading = True
+            elif not self.has_mag and not self._ev_heading:
+                continue  # no heading: yaw not aligned, no position fusion
+            elif not ctrl & EV_CTRL_YAW and self.has_mag:
+                self.delta = 0.0
+            if frame == EV_FRAME_FRD and not (ctrl & EV_CTRL_YAW and d_ev is not None):
+                if d_ev is None:
+                    self.dropped_frame += 1
+                    continue
+                # R_ev_to_ekf: yaw of (EKF attitude x vision attitude^-1)
+                p = rotate_xy(p, self.delta - d_ev)
+            if ctrl & EV_CTRL_HPOS and math.isfinite(p[0]) and math.isfinite(p[1]):
+                self._anchor_xy = (p.copy(), p_true)
+                self.t_fused_xy = t
+            if ctrl & EV_CTRL_VPOS and math.isfinite(p[2]):
+                self._anchor_z = (float(p[2]), float(p_true[2]))
+                self.t_fused_z = t
+
+    def _baro_z(self, t: float, z_true: float) -> float:
+        while self._t_baro + BARO_UPDATE_S <= t:
+            self._t_baro += BARO_UPDATE_S
+            a = BARO_UPDATE_S / BARO_DRIFT_TAU
+            self._baro += -a * self._baro + BARO_DRIFT_STD * math.sqrt(2 * a) * float(
+                self.rng.normal()
+            )
+        return z_true + self._baro - self._baro0
+
+    def update(self, t: float, p_true: np.ndarray, v_true: np.ndarray, yaw_true: float) -> Estimate:
+        """The estimate at simulated time ``t`` [s] from the truth (3,) NED and yaw [rad]."""
+        self._fuse(t)
+        noaid = self._p("EKF2_NOAID_TOUT") * 1e-6
+        d = self.delta
+        pos = np.full(3, np.nan)
+        vel = rotate_xy(np.asarray(v_true, float), d)
+        xy_valid = False
+        if self._anchor_xy is not None:
+            p_e, p_n = self._anchor_xy
+            pos[:2] = (p_e + rotate_xy(p_true - p_n, d))[:2]
+            tau = t - self.t_fused_xy
+            if tau > EV_ACTIVE_S:  # dead reckoning: the error grows
+                pos[:2] += 0.5 * DEAD_RECKON_ACC * tau * tau * self._dr_dir[:2]
+                vel[:2] += DEAD_RECKON_ACC * tau * self._dr_dir[:2]
+            xy_valid = tau <= noaid
+        ev_z = self._anchor_z is not None and t - self.t_fused_z <= EV_ACTIVE_S
+        baro = int(self._p("EKF2_BARO_CTRL")) == 1
+        ref = int(self._p("EKF2_HGT_REF"))
+        z_true = float(p_true[2])
+        z_valid = True
+        if ev_z and (ref == HGT_REF_VISION or not baro):
+            pos[2] = self._anchor_z[0] + (z_true - self._anchor_z[1])
+        elif baro:
+            pos[2] = self._baro_z(t, z_true)
+        elif self._anchor_z is not None:  # vertical dead reckoning
+            tau = t - self.t_fused_z
+            pos[2] = self._anchor_z[0] + (z_true - self._anchor_z[1])
+            pos[2] += 0.5 * DEAD_RECKON_ACC * tau * tau * self._dr_dir[2]
+            vel[2] += DEAD_RECKON_ACC * tau * self._dr_dir[2]
+            z_valid = tau <= noaid
+        else:
+            z_valid = False
+        if not (self.has_mag or self._ev_heading):
+            xy_valid = False
+        return Estimate(pos, vel, wrap_pi(yaw_true + d), xy_valid, z_valid, d)
 
     def vision_age(self, t: float) -> float:
-        """Seconds since the last vision sample arrived (inf if none ever)."""
-        return float("inf") if self._t_last_rx is None else t - self._t_last_rx
-
-    def vision_fresh(self, t: float) -> bool:
-        """A vision sample arrived within ``timeout``."""
-        return self.vision_age(t) <= self.timeout
-
-    def update(
-        self,
-        t: float,
-        p_true: np.ndarray,
-        base_pos: np.ndarray,
-        base_vel: np.ndarray,
-        ev_ctrl: int,
-        ev_delay_s: float,
-    ) -> Estimate:
-        """The estimate at simulated time ``t`` [s].
-
-        ``base_pos``/``base_vel`` (3,) NED: the estimate without vision (the simulator's truth
-        plus its configured noise); vision replaces the position axes EKF2_EV_CTRL selects.
-        """
-        while self._pending and self._pending[0][0] + ev_delay_s <= t:
-            self._error = self._pending.popleft()[1]
-        if not ev_ctrl & (EV_CTRL_HPOS | EV_CTRL_VPOS):
-            return Estimate(np.asarray(base_pos, float), np.asarray(base_vel, float), True)
-        pos = np.array(base_pos, float)
-        if self._error is not None:
-            fused = p_true + self._error
-            if ev_ctrl & EV_CTRL_HPOS:
-                pos[:2] = fused[:2]
-            if ev_ctrl & EV_CTRL_VPOS:
-                pos[2] = fused[2]
-        fresh = self._error is not None and self.vision_fresh(t)
-        return Estimate(pos, np.asarray(base_vel, float), fresh)
+        """Seconds since a vision position was last fused (inf if never)."""
+        return t - max(self.t_fused_xy, self.t_fused_z)

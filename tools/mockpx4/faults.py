@@ -4,7 +4,7 @@ Grammar of ``--fault SPEC`` (one fault per flag, the flag may repeat)::
 
     SPEC  := NAME [":" KEY "=" VALUE ("," KEY "=" VALUE)*]
     NAME  := hover_offset | mocap_dropout | mavlink_outage | wind_gust
-           | deny_offboard | param_echo_off | battery_low
+           | deny_offboard | param_echo_off | battery_low | rc_loss
     VALUE := a decimal number
 
 Common keys: ``at`` (start, seconds of simulated time since the process started; default 0 from
@@ -19,6 +19,7 @@ Fault-specific keys (all SI units):
 - ``deny_offboard``: switching to OFFBOARD is DENIED.
 - ``param_echo_off``: PARAM_SET is applied but no PARAM_VALUE is sent back.
 - ``battery_low``: ``level`` (0..1, default 0.15) reported battery remaining.
+- ``rc_loss``: the RC link (``--rc``) is lost.
 
 Examples: ``mocap_dropout:at=5,duration=2``, ``wind_gust:at=3,duration=1.5,n=2``,
 ``hover_offset:n=0.3,e=-0.2``.
@@ -43,6 +44,7 @@ FAULT_KEYS: dict[str, dict[str, float]] = {
     "deny_offboard": {},
     "param_echo_off": {},
     "battery_low": {"level": 0.15},
+    "rc_loss": {},
 }
 
 

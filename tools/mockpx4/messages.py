@@ -5,14 +5,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
+
 from .autopilot import Autopilot
 from .link import mavlink
 from .modes import base_mode
 
 S = mavlink  # MAVLink enums
 
-# A made-up lab origin for HOME_POSITION's geodetic fields (PX4 SITL's default).
-HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
 PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 official
 EARTH_RADIUS_M = 6_378_137.0
 
@@ -37,26 +37,39 @@ class Messages:
         )
 
     def health_bits(self) -> tuple[int, int, int]:
-        """SYS_STATUS (present, enabled, health): the position source is VISION_POSITION when
-        EKF2_EV_CTRL fuses vision (GPS otherwise, standing for "truth plus noise"), healthy while
-        the estimate is valid; PREARM_CHECK healthy when arming would be accepted (or armed)."""
-        base = (
+        """SYS_STATUS (present, enabled, health) as PX4's SYS_STATUS stream
+        (``src/modules/mavlink/streams/SYS_STATUS.hpp``) fills them from the health report:
+        a component is present when detected, healthy without errors or warnings, enabled when
+        present or unhealthy; the local position estimate is XY_POSITION_CONTROL; there is no
+        VISION_POSITION bit; PREARM_CHECK is a health bit only, set when the current nav state
+        can arm (``can_arm_mode_flags``)."""
+        ap = self.ap
+        cm = ap.commander
+        fixed = (
             S.MAV_SYS_STATUS_SENSOR_3D_GYRO
             | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | S.MAV_SYS_STATUS_SENSOR_3D_MAG
             | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
             | S.MAV_SYS_STATUS_SENSOR_BATTERY
         )
-        vision = self.ap.vision_required
-        pos_bit = S.MAV_SYS_STATUS_SENSOR_VISION_POSITION if vision else S.MAV_SYS_STATUS_SENSOR_GPS
-        present = base | pos_bit | S.MAV_SYS_STATUS_PREARM_CHECK
-        enabled = present
-        health = base
-        if self.ap.est_valid:
-            health |= pos_bit
-        if self.ap.est_valid or self.ap.commander.armed:
+        optional = (
+            S.MAV_SYS_STATUS_SENSOR_GPS  # no receiver in the lab
+            | S.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        )
+        present = fixed
+        if cm.links.rc:
+            present |= S.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        if ap.est.xy_valid:
+            present |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        health = fixed | optional
+        if ap.battery.remaining <= 0.15:  # BAT_LOW_THR: a warning makes it unhealthy
+            health &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
+        enabled = present | ((fixed | optional) & ~health)
+        if cm.can_arm_now():
             health |= S.MAV_SYS_STATUS_PREARM_CHECK
         return present, enabled, health
 
@@ -106,11 +119,15 @@ class Messages:
         )
 
     def local_position_ned(self):
-        """LOCAL_POSITION_NED of the estimate, None while it is invalid (as PX4: no message
-        without a valid local position; MAVSDK infers local position health from it)."""
-        if not self.ap.est_valid:
+        """LOCAL_POSITION_NED of the estimate (EKF frame), None unless the horizontal position
+        is valid (``streams/LOCAL_POSITION_NED.hpp`` sends only when xy_valid; MAVSDK infers
+        local position health from it)."""
+        est = self.ap.est
+        if not est.xy_valid:
             return None
-        p, v = self.ap.est_pos, self.ap.est_vel
+        p, v = est.pos, est.vel
+        if not np.all(np.isfinite(p)):
+            p = np.where(np.isfinite(p), p, 0.0)
         return self.mav.local_position_ned_encode(
             self.boot_ms(),
             float(p[0]),
@@ -122,14 +139,15 @@ class Messages:
         )
 
     def attitude_quaternion(self):
+        """The EKF's attitude (its heading may differ from the truth)."""
         st = self.ap.sim.state
-        q = [float(x) for x in st.q]
+        q = [float(x) for x in self.ap.attitude_q()]
         w = [float(x) for x in st.omega]
         return self.mav.attitude_quaternion_encode(self.boot_ms(), *q, *w)
 
     def attitude(self):
         st = self.ap.sim.state
-        w, x, y, z = (float(v) for v in st.q)
+        w, x, y, z = (float(v) for v in self.ap.attitude_q())
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -141,22 +159,27 @@ class Messages:
             S.MAV_VTOL_STATE_UNDEFINED, self.ap.commander.landed_state
         )
 
+    def _geo(self, p) -> tuple[float, float, float]:
+        """(lat, lon [deg], alt AMSL [m]) of EKF-frame NED ``p`` from the EKF origin (flat
+        earth, as PX4's map projection near the origin)."""
+        lat0, lon0, alt0 = self.ap.commander.origin
+        lat = lat0 + math.degrees(p[0] / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(p[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        return lat, lon, alt0 - float(p[2])
+
     def home_position(self):
-        h = self.ap.commander.home
-        lat = HOME_LAT_DEG + math.degrees(h[0] / EARTH_RADIUS_M)
-        lon = HOME_LON_DEG + math.degrees(
-            h[1] / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG)))
-        )
-        q = [
-            math.cos(self.ap.commander.home_yaw / 2),
-            0.0,
-            0.0,
-            math.sin(self.ap.commander.home_yaw / 2),
-        ]
+        """HOME_POSITION, None until home has a global position (``streams/HOME_POSITION.hpp``
+        sends only with valid_hpos: an EKF origin is needed without GPS)."""
+        cm = self.ap.commander
+        if not (cm.home_set and cm.origin_set):
+            return None
+        h = cm.home
+        lat, lon, alt = self._geo(h)
+        q = [math.cos(cm.home_yaw / 2), 0.0, 0.0, math.sin(cm.home_yaw / 2)]
         return self.mav.home_position_encode(
             int(lat * 1e7),
             int(lon * 1e7),
-            int((HOME_ALT_M - h[2]) * 1000),
+            int(alt * 1000),
             float(h[0]),
             float(h[1]),
             float(h[2]),
@@ -165,6 +188,39 @@ class Messages:
             0.0,
             0.0,
             int(self.ap.t * 1e6),
+        )
+
+    def global_position_int(self):
+        """GLOBAL_POSITION_INT, None without a global position (EKF origin + valid local
+        position; ``streams/GLOBAL_POSITION_INT.hpp``)."""
+        cm = self.ap.commander
+        est = self.ap.est
+        if not (cm.origin_set and est.xy_valid and est.z_valid):
+            return None
+        lat, lon, alt = self._geo(est.pos)
+        rel = (float(cm.home[2]) if cm.home_set else 0.0) - float(est.pos[2])
+        v = est.vel
+        hdg = round(math.degrees(est.yaw) % 360.0 * 100) % 36000
+        return self.mav.global_position_int_encode(
+            self.boot_ms(),
+            int(lat * 1e7),
+            int(lon * 1e7),
+            int(alt * 1000),
+            int(rel * 1000),
+            int(v[0] * 100),
+            int(v[1] * 100),
+            int(v[2] * 100),
+            hdg,
+        )
+
+    def gps_global_origin(self):
+        """GPS_GLOBAL_ORIGIN, None until an origin is set (``streams/GPS_GLOBAL_ORIGIN.hpp``)."""
+        cm = self.ap.commander
+        if not cm.origin_set:
+            return None
+        lat, lon, alt = cm.origin
+        return self.mav.gps_global_origin_encode(
+            int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(self.ap.t * 1e6)
         )
 
     def autopilot_version(self):

@@ -22,6 +22,8 @@ BATTERY_STATUS = 147
 AUTOPILOT_VERSION = 148
 EXTENDED_SYS_STATE = 245
 HOME_POSITION = 242
+GLOBAL_POSITION_INT = 33
+GPS_GLOBAL_ORIGIN = 49
 
 #: Stream name -> (message id, default rate [Hz]); names are the ``[telemetry]`` TOML keys.
 DEFAULT_RATES: dict[str, tuple[int, float]] = {
@@ -33,6 +35,8 @@ DEFAULT_RATES: dict[str, tuple[int, float]] = {
     "BATTERY_STATUS": (BATTERY_STATUS, 1.0),
     "EXTENDED_SYS_STATE": (EXTENDED_SYS_STATE, 5.0),
     "HOME_POSITION": (HOME_POSITION, 0.5),
+    "GLOBAL_POSITION_INT": (GLOBAL_POSITION_INT, 10.0),
+    "GPS_GLOBAL_ORIGIN": (GPS_GLOBAL_ORIGIN, 0.1),
 }
 
 

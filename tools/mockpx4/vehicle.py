@@ -25,18 +25,22 @@ import numpy as np
 import zenoh
 
 from tools.sim import PX4_PARAMS, SimConfig, Simulator, ned_to_enu, q_ned_frd_to_enu_flu
+from tools.sim.frames import quat_from_yaw, quat_mul, yaw_of
 
 from .autopilot import Autopilot
-from .commander import ACCEPTED, DENIED, FAILED, UNSUPPORTED, CommanderConfig, parse_setpoint
+from .commander import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Links, parse_setpoint
+from .estimator import EV_FRAME_FRD, EV_FRAME_NED
 from .faults import Clear, Fault, FaultError, FaultSet, parse_control
 from .link import SYSTEM_ID, MavlinkLink, mavlink
 from .messages import Messages
 from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
 from .params import ParamStore, param_name
+from .px4params import AUTOPILOT_PARAMS, ParamTable
 from .telemetry import (
     AUTOPILOT_VERSION,
     DEFAULT_RATES,
+    GPS_GLOBAL_ORIGIN,
     LOCAL_POSITION_NED,
     Scheduler,
 )
@@ -44,6 +48,7 @@ from .telemetry import (
 log = logging.getLogger("mockpx4")
 
 FORCE_DISARM_MAGIC = 21196
+REBOOT_SILENCE_S = 3.0  # a rebooting autopilot is silent this long [s]
 
 S = mavlink  # MAVLink enums
 
@@ -61,8 +66,13 @@ class Options:
     telemetry: dict[str, float] = field(
         default_factory=lambda: {n: hz for n, (_, hz) in DEFAULT_RATES.items()}
     )
-    commander: CommanderConfig = field(default_factory=CommanderConfig)
     faults: list[Fault] = field(default_factory=list)
+    profile: str = "fresh"  # parameter profile: "fresh" (PX4 defaults) or "lab"
+    autopilot_params: dict[str, float] = field(default_factory=dict)  # overrides of the profile
+    yaw0: float = 0.0  # initial heading [deg]
+    mocap_yaw: float = 0.0  # mocap frame rotated from north [deg]
+    body_yaw: float = 0.0  # rigid body's forward axis misdefined by [deg]
+    rc: bool = False  # an RC link is present
 
 
 def zenoh_config(listen: str) -> zenoh.Config:
@@ -82,19 +92,27 @@ class MockVehicle:
         cfg = opts.sim_config if opts.sim_config is not None else SimConfig.from_dict({})
         self.sim_cfg = cfg
         self.sim = Simulator(cfg, seed=opts.seed)
-        self.sim.reset(pos_ned=(0.0, 0.0, 0.0), yaw=0.0)
+        self.sim.reset(pos_ned=(0.0, 0.0, 0.0), yaw=math.radians(opts.yaw0))
         self.dt = self.sim.dt
-        self.params = ParamStore(PX4_PARAMS, lambda n: self.sim.params[n], self.sim.set_param)
-        self.ap = Autopilot(self.sim, opts.commander)
-        self.commander = self.ap.commander
-        self.estimator = self.ap.estimator
-        self.battery = self.ap.battery
+        self.table = ParamTable(opts.profile, opts.autopilot_params)
+        specs = {n: s for n, s in PX4_PARAMS.items() if n not in AUTOPILOT_PARAMS}
+        specs.update(AUTOPILOT_PARAMS)
+        self.params = ParamStore(specs, self._param_get, self._param_set)
+        self._mocap_yaw = math.radians(opts.mocap_yaw)
+        self._body_yaw = math.radians(opts.body_yaw)
+        self.t_gcs_heartbeat = -math.inf  # simulated time of the last GCS HEARTBEAT [s]
+        self.t_rc_lost = -math.inf  # since when the RC link is gone [s] (inf: present)
+        self._reboot_at: float | None = None  # monotonic time the reboot starts
+        self._rebooting = False
+        self._rebooting_until = 0.0
+        self.reboots = 0
+        self._new_autopilot()
         self._gust = np.zeros(3)
-        self._shown = (self.commander.mode, self.commander.armed)
         self.faults = FaultSet(opts.faults)
         self._faults_on: set[int] = set()
         self.link = MavlinkLink(opts.mavlink_out)
         self.msgs = Messages(self.link.mav, self.ap, self.boot_ms)
+        self.t_boot = time.monotonic()  # time_boot_ms counts from here (reset by a reboot)
         self.control_rx: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
         self.t0 = time.monotonic()
@@ -109,11 +127,31 @@ class MockVehicle:
         self._pub = None
         self._sub = None
 
+    def _new_autopilot(self) -> None:
+        """(Re)start the flight stack on the simulator, as after a boot."""
+        self.ap = Autopilot(self.sim, self.table, seed=self.opts.seed)
+        self.commander = self.ap.commander
+        self.estimator = self.ap.estimator
+        self.battery = self.ap.battery
+        if hasattr(self, "msgs"):
+            self.msgs.ap = self.ap
+        self._shown = (self.commander.mode, self.commander.armed)
+
+    def _param_get(self, name: str) -> float:
+        return self.table.stored(name) if name in self.table else self.sim.params[name]
+
+    def _param_set(self, name: str, value: float) -> None:
+        if name in self.table:
+            if self.table.set(name, value):
+                log.info("t=%.3f %s=%g takes effect after a reboot", self.t, name, value)
+        else:
+            self.sim.set_param(name, value)
+
     # --- time ----------------------------------------------------------------------------
     def boot_ms(self, now: float | None = None) -> int:
-        """time_boot_ms."""
+        """time_boot_ms (since the last boot)."""
         now = time.monotonic() if now is None else now
-        return int((now - self.t0) * 1000) & 0xFFFFFFFF
+        return int((now - self.t_boot) * 1000) & 0xFFFFFFFF
 
     @property
     def t(self) -> float:
@@ -153,6 +191,8 @@ class MockVehicle:
             "BATTERY_STATUS": self.msgs.battery_status,
             "EXTENDED_SYS_STATE": self.msgs.extended_sys_state,
             "HOME_POSITION": self.msgs.home_position,
+            "GLOBAL_POSITION_INT": self.msgs.global_position_int,
+            "GPS_GLOBAL_ORIGIN": self.msgs.gps_global_origin,
         }
         for name, (msg_id, _) in DEFAULT_RATES.items():
             self.sched.add(name, msg_id, self.opts.telemetry[name], builders[name], now)
@@ -268,6 +308,7 @@ class MockVehicle:
         before ``next_send``, so that catching up never delays a telemetry or mocap deadline.
         Returns True while the simulation is still behind the wall clock.
         """
+        self._reboot_tick(now)
         t_wall = now - self.t0 - self.t_sim_offset
         self._faults_tick(self.t)
         self._drain_inputs()
@@ -289,7 +330,21 @@ class MockVehicle:
             done += 1
         return False
 
+    def _links(self) -> Links:
+        """RC present (``--rc``, minus the fault rc_loss, after COM_RC_LOSS_T) and GCS
+        heartbeats within COM_DL_LOSS_T (rcAndDataLinkCheck.cpp, Commander.cpp)."""
+        t = self.t
+        p = self.ap.params
+        if self.opts.rc and self.faults.active("rc_loss", t) is None:
+            self.t_rc_lost = math.inf
+        elif self.t_rc_lost == math.inf:
+            self.t_rc_lost = t
+        rc = t - self.t_rc_lost <= float(p.get("COM_RC_LOSS_T", 0.5))
+        gcs = t - self.t_gcs_heartbeat <= float(p.get("COM_DL_LOSS_T", 10))
+        return Links(rc=rc, gcs=gcs)
+
     def _step_once(self) -> None:
+        self.ap.links = self._links()
         self.ap.step()
         self._send_notices()
         shown = (self.commander.mode, self.commander.armed)
@@ -329,7 +384,7 @@ class MockVehicle:
             elif id(f) in self._faults_on:
                 log.info("t=%.3f fault end: %s", t, f.name)
         self._faults_on = on
-        self.link.outage = self.faults.active("mavlink_outage", t) is not None
+        self.link.outage = self._rebooting or self.faults.active("mavlink_outage", t) is not None
         self.commander.deny_offboard = self.faults.active("deny_offboard", t) is not None
         off = self.faults.active("hover_offset", t)
         self.commander.hover_offset = (
@@ -412,8 +467,8 @@ class MockVehicle:
                     self._send_param(pv)
         elif kind == "ODOMETRY":
             self._odometry(t_rx, msg)
-        elif kind == "VISION_POSITION_ESTIMATE":
-            self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float))
+        elif kind == "VISION_POSITION_ESTIMATE":  # LOCAL_NED, yaw in radians
+            self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float), float(msg.yaw), EV_FRAME_NED)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
@@ -424,7 +479,12 @@ class MockVehicle:
                         msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
                     )
                 )
+        elif kind == "SET_GPS_GLOBAL_ORIGIN":
+            if self._for_us(msg):
+                self._set_origin(msg)
         elif kind == "HEARTBEAT":
+            if msg.type == S.MAV_TYPE_GCS or msg.get_srcComponent() == 190:
+                self.t_gcs_heartbeat = t_rx
             self._info_once(
                 "gcs-hb",
                 "first HEARTBEAT from the GCS (sys %d comp %d)",
@@ -434,13 +494,18 @@ class MockVehicle:
         else:
             self._warn_once(f"kind-{kind}", "ignoring %s (not handled by the mock)", kind)
 
-    def _vision(self, t_rx: float, p_ned: np.ndarray) -> None:
+    def _vision(self, t_rx: float, p: np.ndarray, yaw: float | None, frame: str) -> None:
         if self.estimator.samples == 0:
             log.info("t=%.3f first external vision sample", self.t)
-        self.ap.add_vision(t_rx, p_ned)
+        why = self.ap.add_vision(t_rx, p, yaw, frame)
+        if why is not None:
+            self._info_once(f"ev-{why}", "t=%.3f vision sample dropped: %s", self.t, why)
 
     def _odometry(self, t_rx: float, msg) -> None:
-        if msg.frame_id not in (S.MAV_FRAME_LOCAL_FRD, S.MAV_FRAME_LOCAL_NED):
+        """ODOMETRY as mavlink_receiver.cpp hands it to EKF2: frame LOCAL_NED or LOCAL_FRD,
+        estimator VISION or VIO (MOCAP goes to a topic EKF2 ignores)."""
+        frames = {S.MAV_FRAME_LOCAL_FRD: EV_FRAME_FRD, S.MAV_FRAME_LOCAL_NED: EV_FRAME_NED}
+        if msg.frame_id not in frames:
             self._warn_once(
                 f"odomframe{msg.frame_id}",
                 "ODOMETRY frame_id %d ignored (EKF2 takes LOCAL_FRD/LOCAL_NED)",
@@ -454,7 +519,18 @@ class MockVehicle:
                 msg.estimator_type,
             )
             return
-        self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float))
+        q = np.array(msg.q, float)
+        yaw = yaw_of(q) if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5 else None
+        self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float), yaw, frames[msg.frame_id])
+
+    def _set_origin(self, msg) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (mavlink_receiver.cpp -> EKF2 setEkfGlobalOrigin), answered
+        with GPS_GLOBAL_ORIGIN (streams/GPS_GLOBAL_ORIGIN.hpp sends on a change)."""
+        lat, lon, alt = msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
+        if self.commander.set_origin(lat, lon, alt):
+            self.link.send(self.msgs.gps_global_origin())
+        else:
+            log.warning("t=%.3f SET_GPS_GLOBAL_ORIGIN ignored: %r %r %r", self.t, lat, lon, alt)
 
     # --- parameters ----------------------------------------------------------------------
     def _send_param(self, pv) -> None:
@@ -508,9 +584,6 @@ class MockVehicle:
         ):
             log.log(level, "t=%.3f COMMAND %d -> result %d %s", self.t, msg.command, result, text)
 
-    def _position_ok(self) -> bool:
-        return bool(self.est_valid)
-
     def _command(self, msg) -> None:
         """COMMAND_LONG / COMMAND_INT: act and ACK (FAILED if handling raised)."""
         try:
@@ -526,7 +599,7 @@ class MockVehicle:
         if c == S.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = p[0] > 0.5
             force = round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False
-            result, text = cm.cmd_arm(arm, force, self._position_ok())
+            result, text = cm.cmd_arm(arm, force)
             self._send_notices()
         elif c == S.MAV_CMD_NAV_TAKEOFF:
             result, text = cm.cmd_takeoff()
@@ -536,6 +609,8 @@ class MockVehicle:
             result, text = cm.cmd_rtl()
         elif c == S.MAV_CMD_DO_FLIGHTTERMINATION:
             result, text = cm.cmd_kill() if p[0] > 0.5 else (ACCEPTED, "termination off")
+        elif c == S.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            result, text = self._reboot_command(p[0])
         elif c == S.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(x) for x in p[:3]):
                 result, text = DENIED, "mode parameters not finite"
@@ -550,11 +625,14 @@ class MockVehicle:
                 return
         elif c == S.MAV_CMD_REQUEST_MESSAGE:
             build = self._requestable(int(p[0])) if math.isfinite(p[0]) else None
+            reply = build() if build is not None else None
             if build is None:
                 result, text = UNSUPPORTED, f"message {p[0]} not available"
+            elif reply is None:
+                result, text = FAILED, f"message {p[0]} has no data yet"
             else:
                 self._ack(msg, ACCEPTED)
-                self.link.send(build())
+                self.link.send(reply)
                 return
         elif c == S.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(msg, ACCEPTED)
@@ -580,21 +658,73 @@ class MockVehicle:
             result, text = UNSUPPORTED, "unknown command"
         self._ack(msg, result, text)
 
+    def _reboot_command(self, action: float) -> tuple[int, str]:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (Commander.cpp): 0 nothing, 1 reboot when
+        disarmed; anything else (shutdown, bootloader) DENIED."""
+        a = round(action) if math.isfinite(action) else -1
+        if a == 0:
+            return ACCEPTED, "nothing to do"
+        if a != 1 or self.commander.armed:
+            return DENIED, "reboot denied" + (" while armed" if self.commander.armed else "")
+        self._reboot_at = time.monotonic() + 0.4  # px4_reboot_request(false, 400 ms)
+        return ACCEPTED, "rebooting"
+
+    def _reboot_tick(self, now: float) -> None:
+        """Go silent, then come back as a fresh boot: new boot time, simulated time from 0, the
+        flight stack restarted, the saved parameters applied (``ParamTable.reboot``)."""
+        if self._reboot_at is None or now < self._reboot_at:
+            return
+        if not self._rebooting:
+            log.info("t=%.3f rebooting: silent for %.1f s", self.t, REBOOT_SILENCE_S)
+            self._rebooting = True
+            self._rebooting_until = now + REBOOT_SILENCE_S
+            self.link.outage = True
+            return
+        if now < self._rebooting_until:
+            return
+        self._reboot_at = None
+        self._rebooting = False
+        self.table.reboot()
+        st = self.sim.state
+        self.sim.reset(pos_ned=(float(st.pos[0]), float(st.pos[1]), 0.0), yaw=yaw_of(st.q))
+        self._new_autopilot()
+        self.t0 = now
+        self.t_sim_offset = 0.0
+        self.t_boot = now
+        self.t_gcs_heartbeat = -math.inf
+        self.t_rc_lost = -math.inf
+        self.reboots += 1
+        self.link.outage = False
+        log.info("rebooted (%d): saved parameters applied", self.reboots)
+
     def _requestable(self, msg_id: int):
         if msg_id == AUTOPILOT_VERSION:
             return self.msgs.autopilot_version
+        if msg_id == GPS_GLOBAL_ORIGIN:
+            return self.msgs.gps_global_origin
         s = self.sched.streams.get(msg_id)
         return None if s is None else s.build
 
     # --- mocap ---------------------------------------------------------------------------
+    def mocap_frame(self, p_ned: np.ndarray, q_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose as the mocap system reports it: in its own frame, rotated ``--mocap-yaw``
+        from north (a NED-like frame: x forward in the room, z down), of a rigid body whose
+        forward axis is misdefined by ``--body-yaw``. (3,), (4,) w x y z."""
+        m, b = self._mocap_yaw, self._body_yaw
+        if m == 0.0 and b == 0.0:
+            return p_ned, q_ned
+        c, s_ = math.cos(-m), math.sin(-m)
+        p = np.array([c * p_ned[0] - s_ * p_ned[1], s_ * p_ned[0] + c * p_ned[1], p_ned[2]])
+        q = quat_mul(quat_mul(quat_from_yaw(-m), q_ned), quat_from_yaw(b))
+        return p, q
+
     def _publish_mocap(self) -> None:
         if self.faults.active("mocap_dropout", self.t):
             return
         pose = self.sim.mocap_pose()
+        p, q = self.mocap_frame(pose.pos, pose.q)
         try:
-            self._pub.put(
-                encode_pose_stamped(pose.t, ned_to_enu(pose.pos), q_ned_frd_to_enu_flu(pose.q))
-            )
+            self._pub.put(encode_pose_stamped(pose.t, ned_to_enu(p), q_ned_frd_to_enu_flu(q)))
             self.mocap_sent += 1
         except Exception as exc:
             self._warn_once("mocap-put", "mocap publish failed: %s", exc)

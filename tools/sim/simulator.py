@@ -135,6 +135,7 @@ class Simulator:
         self._pending: deque[tuple[float, Target]] = deque()
         self._target_fresh = False  # set_target called since the last reset/disarm
         self._ext_pos: np.ndarray | None = None
+        self._ext_vel: np.ndarray | None = None
         n_hist = math.ceil(max(self.cfg.mocap.delay, 0.0) / self.dt) + 2
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=n_hist)
         self._history.append((0.0, self.s[0:3].copy(), self.s[6:10].copy()))
@@ -201,16 +202,25 @@ class Simulator:
         yaw = tgt.yaw if not math.isnan(tgt.yaw) else self.target.yaw
         self.target = Target(tgt.pos, tgt.vel, tgt.acc, yaw)
 
-    def set_position_estimate(self, pos=None) -> None:
-        """Feed an external position estimate (3,) NED (e.g. delayed vision) to the controller
-        instead of the internal one; None returns to the internal estimate (truth + noise)."""
+    def set_position_estimate(self, pos=None, vel=None) -> None:
+        """Feed an external position estimate (3,) NED (e.g. delayed vision) and optionally a
+        velocity estimate (3,) NED to the controller instead of the internal ones; None returns
+        to the internal estimate (truth + noise)."""
         if pos is None:
             self._ext_pos = None
+            self._ext_vel = None
             return
         arr = np.asarray(pos, dtype=float)
         if arr.shape != (3,) or not np.all(np.isfinite(arr)):
             raise ValueError(f"pos: expected 3 finite numbers, got {pos!r}")
         self._ext_pos = arr.copy()
+        if vel is None:
+            self._ext_vel = None
+            return
+        v = np.asarray(vel, dtype=float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"vel: expected 3 finite numbers, got {vel!r}")
+        self._ext_vel = v.copy()
 
     def set_wind_gust(self, vel=(0.0, 0.0, 0.0)) -> None:
         """Add a uniform wind (3,) NED m/s on top of the configured wind until changed."""
@@ -322,6 +332,8 @@ class Simulator:
             vel += self.rng_est.normal(0.0, nc.vel_std, 3)
         if self._ext_pos is not None:
             pos = self._ext_pos.copy()
+        if self._ext_vel is not None:
+            vel = self._ext_vel.copy()
         return Estimate(self.t, pos, vel, s[6:10].copy())
 
     def _tick_once(self) -> None:
