@@ -250,6 +250,7 @@ class Campaign(FlightMixin, TrialMixin):
     async def connect(self) -> None:
         """Start mocap, connect to the vehicle, start forwarding and monitoring."""
         from gcs.mocap import MocapClient
+        from gcs.mocap_checks import Limits
 
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
@@ -259,7 +260,8 @@ class Campaign(FlightMixin, TrialMixin):
             mc = self.cfg.mocap
             self.mocap = MocapClient(
                 list(mc.endpoints), mc.key, mc.format, mc.frame, mc.max_age_s,
-                multicast=mc.multicast,
+                multicast=mc.multicast, limits=Limits.from_config(self.cfg),
+                zenoh_config=mc.zenoh_config,
             )  # fmt: skip
             self.mocap.add_listener(self._on_mocap)
             await self.mocap.start()

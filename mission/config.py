@@ -207,7 +207,10 @@ class MocapConfig:
     """[mocap]: Zenoh endpoints and key, payload format, world frame of the poses, max_age_s [s],
     forward_to_vehicle (ODOMETRY to PX4) at forward_rate [Hz] with ODOMETRY time_usec
     timestamp "arrival" (0: PX4 stamps on arrival) or "capture" (Unix capture time, MAVSDK
-    timesync on), multicast scouting."""
+    timesync on), multicast scouting; plausibility: max_jump [m per sample at
+    safety.min_mocap_rate, scaled by dt], stamp_window_s [s], bounds_margin [m beyond the
+    geofence], publisher (pinned Zenoh source id or rmw_zenoh GID, "" any one); zenoh_config:
+    a Zenoh JSON5 file (TLS, authentication) under the session's configuration."""
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
@@ -218,6 +221,12 @@ class MocapConfig:
     forward_rate: float = _f(10.0, 200.0)
     timestamp: str = _c("arrival", "capture")
     multicast: bool = _b()
+    # plausibility (gcs.mocap_checks) and transport security
+    max_jump: float = _f(0.0, 10.0, lo_open=True)
+    stamp_window_s: float = _f(0.0, 10.0, lo_open=True)
+    bounds_margin: float = _f(0.0, 100.0)
+    publisher: str = _s()
+    zenoh_config: str = _s()
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from gcs import mocap_checks
+
 __all__ = ["attitude_gap_deg", "estimate_gaps", "flight_problem", "yaw_deg"]
 
 TELEMETRY_TIMEOUT_S = 1.0
@@ -87,6 +89,8 @@ class FlightMonitor:
         max_age = self.cfg.mocap.max_age_s
         if age > max_age:
             return f"mocap lost (age {age:.2f} s > mocap.max_age_s {max_age} s)"
+        if why := mocap_checks.flight_problem(mocap, self.cfg, st.in_air):  # plausibility, fence
+            return why
         sf = self.cfg.safety
         gap, att = estimate_gaps(latest, st)
         why = None

@@ -10,6 +10,9 @@ Descend); the GCS never commands against that and never fights a pilot.
 | mocap            | land        | yes      | land at once (`safety.mocap_loss = "hold"`: hold,    |
 |                  |             |          | land after `safety.mocap_recover_s`); never a       |
 |                  |             |          | refused Hold                                        |
+| mocap-implausible| land        | no       | a burst of refused samples or a second publisher    |
+|                  |             |          | (`gcs.mocap_checks`): the stream is not trusted     |
+| geofence         | land        | no       | the measured position left the geofence             |
 | position         | land        | no       | PX4 lost its position while heartbeats still come  |
 | estimate         | land        | no       | mocap and PX4's position/attitude disagree          |
 | link             | wait-link   | yes      | stop commanding, wait for telemetry, then recover   |
@@ -40,6 +43,8 @@ class Policy:
 
 POLICY: dict[str, Policy] = {
     "mocap": Policy("land", True),
+    "mocap-implausible": Policy("land", False),
+    "geofence": Policy("land", False),
     "position": Policy("land", False),
     "estimate": Policy("land", False),
     "link": Policy("wait-link", True),
@@ -55,6 +60,8 @@ POLICY: dict[str, Policy] = {
 _PREFIXES = (
     ("mocap lost", "mocap"),
     ("mocap did not cover", "coverage"),
+    ("mocap implausible", "mocap-implausible"),
+    ("outside the geofence", "geofence"),
     ("position lost", "position"),
     ("estimate gap", "estimate"),
     ("attitude gap", "estimate"),
