@@ -491,6 +491,7 @@ class Campaign(FlightMixin, TrialMixin):
         self.abort_trial("interrupted")
 
     # ------------------------------------------------------------------ commands
+    @contextlib.asynccontextmanager
     async def _busy(self, what: str):
         if self._lock.locked():
             raise CampaignError(f"busy: {self.busy}")

@@ -319,7 +319,6 @@ class TrialMixin:
         self.events.emit("abort", f"trial {j} stopped; its recording is kept as partial",
                          level="warning", j=j)  # fmt: skip
 
-    # ------------------------------------------------------------------ hold / land / kill
 
 
 def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:

@@ -154,7 +154,6 @@ class FlightMixin:
             await asyncio.sleep(0.05)
         raise VehicleError(f"take-off did not reach {alt:.2f} m within {timeout_s:.0f} s")
 
-    @contextlib.asynccontextmanager
     async def _land(self, why: str) -> None:
         await self._stop_pump()
         self._offboard_confirmed = False

@@ -19,10 +19,15 @@ def _after(campaign, kind: str, t0: float):
     return [e for e in campaign.events.history if e.kind == kind and e.t >= t0]
 
 
-@pytest.mark.timeout(150)
-async def test_link_loss_aborts_lets_px4_act_and_reconnects(tmp_path, zenoh_put):
-    outage_s = 5.0
-    async with flying(tmp_path, 2) as c:
+@pytest.mark.timeout(240)
+async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learned(
+    tmp_path, zenoh_put
+):
+    """A 1.5 s telemetry outage during trial 1: the GCS stops commanding, PX4's offboard-loss
+    failsafe holds (COM_OBL_RC_ACT = Hold, the EKF origin set by the GCS), the link returns,
+    trial 1 is flown again, and the campaign of 3 ends with 3 learned trials."""
+    outage_s = 1.5
+    async with flying(tmp_path, 3, **{"gate.dwell": 0.5}) as c:
         ep = c.sim.endpoints
         loop = asyncio.get_running_loop()
         cut: list[float] = []
@@ -34,42 +39,41 @@ async def test_link_loss_aborts_lets_px4_act_and_reconnects(tmp_path, zenoh_put)
             )
 
         def on_event(ev) -> None:
-            if ev.kind == "trial_start" and not cut:
+            if ev.kind == "trial_start" and ev.j == 1 and not cut:
                 loop.call_later(2.0, cut_link)
 
         c.events.add_listener(on_event)
         results = await c.run()
+        learned = c.all_learned
         status = c.vehicle.status
-        # reconnected: mocap flows to the vehicle again
-        forwarded = c.vehicle.forwarded
-        await asyncio.sleep(1.0)
-        forwarded = c.vehicle.forwarded - forwarded
     ph = phases(c)
     modes = [(e.t, e.data.get("mode")) for e in c.events.history if e.kind == "vehicle"]
-    assert cut, "the trial never started"
+    assert cut, "trial 1 never started"
     t_cut = cut[0]
-    assert len(results) == 1, [r.status for r in results]
-    assert results[0].status.startswith("aborted: link lost"), results[0].status
-    lost = [e for e in _after(c, "link", t_cut) if "lost" in e.message]
-    restored = [e for e in _after(c, "link", t_cut) if "restored" in e.message]
+    rows = [(r.j, r.status) for r in results]
+    assert [j for j, _ in rows] == [0, 1, 1, 2], rows
+    assert rows[1][1].startswith("aborted: link lost") and rows[1][1].endswith("(flown again)")
+    assert [s for _, s in rows[:1] + rows[2:]] == ["ok", "ok", "ok"], rows
+    assert learned, "all_learned (gcs fly's exit 0) should hold"
     aborts = _after(c, "abort", t_cut)
     assert aborts and aborts[0].t - t_cut < 3.0, "the trial was not aborted promptly"
-    # the GCS waited for the link instead of commanding into the void, then saw it return
-    after = ph[ph.index("trial") :]
-    assert "link-lost" in after, after
-    assert lost, "no 'link lost' event"
-    assert restored and restored[0].t >= t_cut + outage_s - 1.0, "the link was not regained"
-    # PX4's failsafe acted on its own during the outage: it left offboard (offboard loss /
-    # vision loss), which the GCS learns once telemetry returns
+    assert "link-lost" in ph[ph.index("trial") :], ph
+    # PX4's failsafe acted on its own during the outage (offboard loss -> Hold), seen once
+    # telemetry returned; the GCS took offboard back only after the link was restored
+    restored = [e for e in _after(c, "link", t_cut) if "restored" in e.message]
+    assert restored, "no 'link restored' event"
     left = [m for t, m in modes if t > t_cut and m is not None and m != "OFFBOARD"]
-    assert left and left[0] in ("HOLD", "LAND", "RETURN_TO_LAUNCH"), modes
-    # it never took offboard back, and the campaign ended on the ground, disarmed
-    assert not [e for e in _after(c, "vehicle", t_cut) if e.message == "offboard control active"]
+    assert left and left[0] == "HOLD", modes
+    again = [e for e in _after(c, "vehicle", t_cut) if e.message.startswith("offboard control")]
+    assert again and again[0].t > restored[0].t
     assert ph[-2:] == ["landed", "done"], ph
     assert not status.armed
-    assert forwarded > 0.5 * c.cfg.safety.min_mocap_rate, forwarded
+    # on disk: 3 learned trials, and every attempt in the final table
     summary = read_summary(c.session.path)
-    assert summary["trials"][0]["status"].startswith("aborted: link lost")
+    assert [t["status"] for t in summary["trials"]] == ["ok", "ok", "ok"]
+    final = [(t["j"], t["status"].split(":")[0]) for t in summary["final"]["trials"]]
+    assert final == [(0, "ok"), (1, "aborted"), (1, "ok"), (2, "ok")], final
+    assert [p.name for p in c.session.interrupted()] == ["interrupted_001"]
 
 
 @pytest.mark.timeout(150)

@@ -74,34 +74,54 @@ async def test_gate_holds_the_trial_until_an_offset_settles(tmp_path, zenoh_put)
     assert last_wait.distance <= 2 * c.cfg.gate.radius
 
 
-@pytest.mark.timeout(150)
-async def test_mocap_dropout_aborts_holds_and_lands(tmp_path, zenoh_put):
-    async with flying(tmp_path, 2) as c:
+@pytest.mark.timeout(180)
+async def test_mocap_stopped_mid_trial_lands_at_once_inside_the_fence_keeping_trials(
+    tmp_path, zenoh_put
+):
+    """Mocap stops during trial 1: the GCS lands at once (safety.mocap_loss = "land", no Hold
+    that PX4 might refuse), the vehicle is on the ground within a few seconds, inside the
+    geofence, and trial 0 is kept."""
+    async with flying(tmp_path, 2, **{"gate.dwell": 0.5}) as c:
         ep = c.sim.endpoints
         loop = asyncio.get_running_loop()
         cut: list[float] = []
+        track: list[tuple[float, tuple, str]] = []
 
         def on_event(ev) -> None:
-            if ev.kind == "trial_start" and not cut:
-                cut.append(time.monotonic())
-                loop.call_later(
-                    2.0,
-                    zenoh_put,
-                    ep.zenoh_endpoint,
-                    ep.control_key,
-                    {"fault": "mocap_dropout", "duration": 6.0},
-                )
+            if ev.kind == "trial_start" and ev.j == 1 and not cut:
+
+                def stop_mocap() -> None:
+                    cut.append(time.monotonic())
+                    zenoh_put(ep.zenoh_endpoint, ep.control_key,
+                              {"fault": "mocap_dropout", "duration": 20.0})  # fmt: skip
+
+                loop.call_later(2.0, stop_mocap)
+
+        async def watch() -> None:
+            while True:
+                st = c.vehicle.status
+                track.append((time.monotonic(), st.position, st.landed_state))
+                await asyncio.sleep(0.05)
 
         c.events.add_listener(on_event)
+        watcher = asyncio.create_task(watch())
         results = await c.run()
+        watcher.cancel()
         ph = phases(c)
-    assert len(results) == 1, [r.status for r in results]
-    assert results[0].status.startswith("aborted: mocap lost"), results[0].status
+    assert cut, "trial 1 never started"
+    t_cut = cut[0]
+    assert len(results) == 2 and results[0].status == "ok", [r.status for r in results]
+    assert results[1].status.startswith("aborted: mocap lost"), results[1].status
     after = ph[ph.index("trial") :]
-    assert "hold" in after and "landed" in after, after
+    assert "land" in after and "landed" in after and "hold" not in after[after.index("land") :]
+    down = [t for t, _, ls in track if t > t_cut and ls == "ON_GROUND"]
+    assert down and down[0] - t_cut < 8.0, "not on the ground within a few seconds"
+    lo, hi = np.array(c.cfg.geofence.min), np.array(c.cfg.geofence.max)
+    seen = np.array([p for t, p, _ in track if t > t_cut and np.all(np.isfinite(p))])
+    assert len(seen) and np.all(seen >= lo) and np.all(seen <= hi), "left the geofence"
     summary = read_summary(c.session.path)
-    assert summary["trials"][0]["status"].startswith("aborted: mocap lost")
-    assert summary["trials"][0]["e_pos"] is None
+    assert summary["trials"][0]["status"] == "ok" and summary["trials"][0]["e_pos"] > 0
+    assert summary["trials"][1]["status"].startswith("aborted: mocap lost")
     aborts = [e for e in c.events.history if e.kind == "abort"]
     assert aborts and aborts[0].level == "warning"
 

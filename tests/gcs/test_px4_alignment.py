@@ -1,0 +1,58 @@
+"""PX4's estimate against mocap, on a real `mockpx4` process: the EKF origin the GCS sets so
+Hold works, a mocap frame rotated from north (fine with EKF2 yaw fusion: PX4's frame is the
+vision frame), a rigid body whose forward axis is misdefined (refused before arming, naming
+the attitude gap), and no yaw step when offboard starts. Slow (about a minute)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+from fly_helpers import flying
+
+from gcs.campaign import PreflightError
+from gcs.safety.monitor import yaw_deg
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.mark.timeout(180)
+async def test_rotated_mocap_frame_flies_origin_set_hold_accepted_no_yaw_step(tmp_path):
+    async with flying(tmp_path, 1, **{"sim.mocap_yaw": 30.0, "sim.yaw0": 50.0,
+                                      "gate.dwell": 0.5}) as c:  # fmt: skip
+        assert await c.vehicle.origin() is None, "the lab vehicle boots without an origin"
+        await c.takeoff()
+        origin = await c.vehicle.origin()
+        heading = c.vehicle.yaw_deg
+        att_yaw = yaw_deg(c.vehicle.status.attitude)
+        yaws = []
+
+        async def watch() -> None:
+            while True:
+                yaws.append(yaw_deg(c.vehicle.status.attitude))
+                await asyncio.sleep(0.05)
+
+        watcher = asyncio.create_task(watch())
+        result = await c.run_trial()
+        watcher.cancel()
+        await c.hold()
+        mode = (await asyncio.sleep(0.5)) or c.vehicle.status.flight_mode
+    assert origin is not None and origin[0] == pytest.approx(c.cfg.vehicle.origin[0], abs=1e-5)
+    assert mode == "HOLD", "Hold should be accepted once the GCS has set the EKF origin"
+    assert result.status == "ok", result.status
+    # the heading held is the one at entry (no yaw step), and it was held during the trial
+    assert abs((heading - att_yaw + 180) % 360 - 180) < 5.0, (heading, att_yaw)
+    worst = max(abs((y - heading + 180) % 360 - 180) for y in yaws if math.isfinite(y))
+    assert worst < 10.0, f"heading wandered {worst:.1f} deg from {heading:.1f}"
+
+
+@pytest.mark.timeout(120)
+async def test_misdefined_rigid_body_is_refused_before_arming(tmp_path):
+    async with flying(tmp_path, 1, **{"sim.body_yaw": 90.0}) as c:
+        with pytest.raises(PreflightError) as err:
+            await c.takeoff()
+        armed = c.vehicle.status.armed
+    assert "attitude gap" in str(err.value), str(err.value)
+    assert "safety.max_attitude_gap" in str(err.value) or "<= 10 deg" in str(err.value)
+    assert not armed
