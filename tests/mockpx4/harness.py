@@ -346,7 +346,9 @@ class Vehicle:
     async def ready_to_arm(self, timeout: float = 15.0):
         """Set the EKF origin (no GPS indoors) and wait until PX4 says it can arm in Hold."""
         await self.wait_for(
-            self.telemetry.subscribe_position_velocity_ned, lambda _: True, timeout,
+            self.telemetry.subscribe_position_velocity_ned,
+            lambda _: True,
+            timeout,
             "a local position",
         )
         await self.set_origin()

@@ -34,7 +34,7 @@ async def test_takeoff_offboard_figure_eight_land(tmp_path):
     try:
         veh = Vehicle(mp)
         async with veh.connect() as v:
-            health = await v.wait_health(timeout=20)
+            health = await v.ready_to_arm(timeout=20)
             assert health.is_local_position_ok and health.is_armable
             assert v.mocap.frames == {"world"}
 

@@ -21,7 +21,6 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 CONFIG = """
 [params]
-EKF2_EV_CTRL = 0
 MIS_TAKEOFF_ALT = 1.0
 """
 
@@ -57,7 +56,35 @@ class Gcs:
     def close(self) -> None:
         self.running = False
         self.thread.join(1)
+        if hasattr(self, "feeder"):
+            self.feeder.join(1)
         self.sock.close()
+
+    def feed(self, mocap) -> None:
+        """As a GCS does: HEARTBEAT at 1 Hz and the mocap pose as ODOMETRY (LOCAL_FRD,
+        VISION) at 50 Hz, once the vehicle's address is known."""
+
+        def run():
+            k = 0
+            while self.running:
+                time.sleep(0.02)
+                if self.remote is None:
+                    continue
+                if k % 50 == 0:
+                    self.send(self.mav.heartbeat_encode(6, 8, 0, 0, 4))
+                k += 1
+                latest = mocap.latest()
+                if latest is None:
+                    continue
+                _, p, q = latest
+                nan21 = [math.nan] * 21
+                self.send(self.mav.odometry_encode(
+                    0, 20, 12, *(float(x) for x in p), [float(x) for x in q],
+                    *[math.nan] * 6, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
+                ))  # fmt: skip
+
+        self.feeder = threading.Thread(target=run, daemon=True)
+        self.feeder.start()
 
     def send(self, msg) -> None:
         self.sock.sendto(msg.pack(self.mav), self.remote)
@@ -131,6 +158,15 @@ def test_protocol_and_faults(tmp_path):
         assert (hb.type, hb.autopilot, hb.base_mode) == (2, 12, 1)
         assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
         assert FlightMode.from_custom_mode(hb.custom_mode) is FlightMode.HOLD
+        gcs.feed(veh.mocap)
+        assert gcs.wait("LOCAL_POSITION_NED", timeout=5) is not None
+        # No HOME_POSITION without a global position: the EKF origin first.
+        assert gcs.command(512, 242).result == mavlink.MAV_RESULT_FAILED
+        t = time.monotonic()
+        gcs.send(gcs.mav.set_gps_global_origin_encode(1, 473977420, 85455940, 488000, 0))
+        origin = gcs.wait("GPS_GLOBAL_ORIGIN", since=t)
+        assert (origin.latitude, origin.longitude, origin.altitude) == (473977420, 85455940, 488000)
+        assert gcs.wait("GLOBAL_POSITION_INT", since=t) is not None
 
         # Unknown command: UNSUPPORTED, addressed to the sender.
         ack = gcs.command(31000)
@@ -211,7 +247,7 @@ def test_protocol_and_faults(tmp_path):
         hold = [p.x, p.y, p.z]
         veh.control({"fault": "deny_offboard", "duration": 30})
         stream(gcs, hold, 1.2)
-        assert gcs.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_DENIED
+        assert gcs.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         veh.control({"fault": "clear", "name": "deny_offboard"})
         stream(gcs, hold, 0.3)
         t = time.monotonic()

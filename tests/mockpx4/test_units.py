@@ -1,5 +1,5 @@
 """Fast checks of mockpx4's pieces: fault grammar, parameter encoding, modes, mocap payload,
-setpoint masks, configuration errors, and the commander flying the real simulator in-process."""
+setpoint masks, configuration errors, scheduler, battery (the PX4 logic: test_px4_logic.py)."""
 
 from __future__ import annotations
 
@@ -10,19 +10,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tools.mockpx4.autopilot import Autopilot
 from tools.mockpx4.battery import Battery
 from tools.mockpx4.cli import main as cli_main
-from tools.mockpx4.commander import (
-    ACCEPTED,
-    DENIED,
-    LANDED_IN_AIR,
-    LANDED_ON_GROUND,
-    CommanderConfig,
-    parse_setpoint,
-)
+from tools.mockpx4.commander import parse_setpoint
 from tools.mockpx4.config import parse_config
-from tools.mockpx4.estimator import PositionEstimator
 from tools.mockpx4.faults import Clear, FaultError, FaultSet, parse_control, parse_fault
 from tools.mockpx4.mocap import control_key, decode_pose_stamped, encode_pose_stamped
 from tools.mockpx4.modes import FlightMode, base_mode
@@ -87,7 +78,7 @@ def test_param_encoding_and_store():
     assert encode_value(1.5, MAV_PARAM_TYPE_REAL32) == 1.5
     sim = Simulator(SimConfig.from_dict({}), seed=0)
     store = ParamStore(PX4_PARAMS, lambda n: sim.params[n], sim.set_param)
-    assert set(store.names) == set(PX4_PARAMS)
+    assert set(store.names) == set(PX4_PARAMS)  # the autopilot table: test_px4_logic.py
     pv, _ = store.handle_set("MIS_TAKEOFF_ALT", 1.25, MAV_PARAM_TYPE_REAL32)
     assert pv.value == 1.25 and sim.params["MIS_TAKEOFF_ALT"] == 1.25
     pv, text = store.handle_set("MIS_TAKEOFF_ALT", 500.0, MAV_PARAM_TYPE_REAL32)
@@ -105,11 +96,15 @@ def test_px4_modes():
     assert FlightMode.OFFBOARD.custom_mode == 6 << 16
     assert FlightMode.HOLD.custom_mode == (4 << 16) | (3 << 24)
     assert FlightMode.LAND.custom_mode == (4 << 16) | (6 << 24)
+    assert FlightMode.DESCEND.custom_mode == FlightMode.LAND.custom_mode  # as PX4 shows it
     assert FlightMode.TAKEOFF.custom_mode == (4 << 16) | (2 << 24)
     assert FlightMode.from_main_sub(4, 3) is FlightMode.HOLD
     assert FlightMode.from_main_sub(6, 0) is FlightMode.OFFBOARD
-    assert FlightMode.from_main_sub(1, 0) is None  # MANUAL is not flown
+    assert FlightMode.from_main_sub(1, 0) is FlightMode.MANUAL
+    assert FlightMode.from_main_sub(4, 0) is FlightMode.MISSION  # AUTO without sub: Mission
+    assert FlightMode.from_main_sub(4, 9) is None and FlightMode.from_main_sub(9, 0) is None
     assert FlightMode.from_custom_mode(FlightMode.LAND.custom_mode) is FlightMode.LAND
+    assert FlightMode.HOLD.px4_name == "Hold" and FlightMode.RTL.px4_name == "Return"
     assert base_mode(True) == 129 and base_mode(False) == 1
 
 
@@ -149,20 +144,22 @@ def test_setpoint_type_masks():
 def test_config_tables_and_errors(tmp_path):
     cfg = parse_config(
         {
-            "params": {"MIS_TAKEOFF_ALT": 1.0},
+            "params": {"MIS_TAKEOFF_ALT": 1.0, "NAV_DLL_ACT": 3, "EKF2_EV_CTRL": 3},
             "telemetry": {"LOCAL_POSITION_NED": 100},
-            "commander": {"failsafe_hold_s": 1.0},
             "wind": {"steady": [1, 0, 0]},
         }
     )
     assert cfg.telemetry["LOCAL_POSITION_NED"] == 100.0
-    assert cfg.commander.failsafe_hold_s == 1.0 and cfg.sim.params["MIS_TAKEOFF_ALT"] == 1.0
+    assert cfg.sim.params["MIS_TAKEOFF_ALT"] == 1.0  # controller/navigator: the simulator
+    assert cfg.autopilot_params == {"NAV_DLL_ACT": 3.0, "EKF2_EV_CTRL": 3.0}  # the autopilot
     for bad, word in [
         ({"nope": {}}, "nope"),
         ({"telemetry": {"FOO": 1}}, "FOO"),
         ({"telemetry": {"HEARTBEAT": -1}}, "HEARTBEAT"),
-        ({"commander": {"x": 1}}, "'x'"),
+        ({"commander": {"x": 1}}, "commander"),  # the old invented timings are PX4 params now
         ({"params": {"MPC_XY_P": 99}}, "MPC_XY_P"),
+        ({"params": {"NAV_DLL_ACT": 4}}, "NAV_DLL_ACT.*not one of"),
+        ({"params": {"EKF2_EV_CTRL": 16}}, "EKF2_EV_CTRL.*maximum"),
     ]:
         with pytest.raises(ValueError, match=word):
             parse_config(bad)
@@ -173,6 +170,12 @@ def test_config_tables_and_errors(tmp_path):
     assert cli_main(["--mavlink-out", "nohostport"]) == 2
     assert cli_main(["--fault", "bogus"]) == 2
     assert cli_main(["--mocap-rate", "0"]) == 2
+    assert cli_main(["--yaw0", "nan"]) == 2
+    assert cli_main(["--mocap-yaw", "400"]) == 2
+    with pytest.raises(SystemExit):
+        cli_main(["--profile", "factory"])
+    with pytest.raises(SystemExit):
+        cli_main(["--rc", "--no-rc"])
 
 
 def test_scheduler_deadlines_do_not_drift():
@@ -198,86 +201,3 @@ def test_battery_drains_faster_in_flight():
     assert flying.voltage < idle.voltage
     flying.override = 0.1
     assert flying.remaining == 0.1
-
-
-class Plant:
-    """The autopilot over the real simulator, stepped faster than real time."""
-
-    def __init__(self, params=None, cfg: CommanderConfig | None = None):
-        self.sim = Simulator(SimConfig.from_dict({"params": params or {}}), seed=3)
-        self.ap = Autopilot(self.sim, cfg)
-        self.cm = self.ap.commander
-
-    def run(self, seconds: float, setpoint=None, vision=False) -> None:
-        for _ in range(round(seconds / self.sim.dt)):
-            t = self.sim.state.t
-            if vision:
-                self.ap.add_vision(t, self.sim.state.pos)
-            if setpoint is not None:
-                self.cm.on_setpoint(parse_setpoint(t, _sp(0x9F8, *setpoint, yaw=0.0)))
-            self.ap.step()
-
-
-def test_commander_takeoff_offboard_loss_hold_land_disarm():
-    p = Plant({"EKF2_EV_CTRL": 0, "MIS_TAKEOFF_ALT": 1.0})
-    assert p.cm.cmd_takeoff()[0] == DENIED  # disarmed
-    assert p.cm.cmd_arm(True, False, position_ok=True)[0] == ACCEPTED
-    assert p.cm.cmd_takeoff()[0] == ACCEPTED
-    p.run(4.0)
-    assert p.cm.mode is FlightMode.HOLD and p.cm.landed_state == LANDED_IN_AIR
-    assert p.sim.state.pos[2] == pytest.approx(-1.0, abs=0.1)
-    assert p.cm.cmd_arm(False, False, True)[0] == DENIED  # no disarm in the air
-    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == DENIED  # no setpoint stream yet
-    p.run(0.4, setpoint=(0.5, 0.0, -1.0))
-    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == DENIED  # streamed too briefly
-    p.run(0.6, setpoint=(0.5, 0.0, -1.0))
-    assert p.cm.cmd_set_mode(FlightMode.OFFBOARD)[0] == ACCEPTED
-    p.run(3.0, setpoint=(0.5, 0.0, -1.0))
-    assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.1)
-    p.run(1.1)  # setpoints stop: COM_OF_LOSS_T = 1 s
-    assert p.cm.mode is FlightMode.HOLD
-    p.run(2.1)  # failsafe_hold_s = 2 s, then land
-    assert p.cm.mode is FlightMode.LAND
-    assert [sev for sev, _ in p.cm.notices] == [2, 2]  # STATUSTEXT CRITICAL: Hold, then Land
-    assert "HOLD" in p.cm.notices[0][1] and "LAND" in p.cm.notices[1][1]
-    p.run(4.0)
-    assert not p.cm.armed and p.cm.landed_state == LANDED_ON_GROUND
-    assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.15)  # landed where it held
-
-
-def test_commander_vision_loss_lands_and_preflight_disarm():
-    p = Plant({"MIS_TAKEOFF_ALT": 1.0}, CommanderConfig(preflight_disarm_s=2.0))
-    assert p.cm.cmd_arm(True, False, position_ok=True)[0] == ACCEPTED
-    p.run(2.5, vision=True)
-    assert not p.cm.armed  # armed on the ground without taking off: auto-disarm
-    p.cm.cmd_arm(True, False, position_ok=True)
-    p.cm.cmd_takeoff()
-    p.run(4.0, vision=True)
-    assert p.cm.mode is FlightMode.HOLD
-    p.run(0.4)  # vision stops: still within the 0.5 s timeout
-    assert p.cm.mode is FlightMode.HOLD
-    p.run(0.2)
-    assert p.cm.mode is FlightMode.LAND
-    p.run(5.0)
-    assert not p.cm.armed
-
-
-def test_estimator_vision_delay_timeout_and_axes():
-    est = PositionEstimator(timeout=0.5)
-    truth = np.array([1.0, 2.0, -1.0])
-    base = truth + 0.01
-    e = est.update(0.0, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
-    assert not e.valid  # vision required, none received
-    bias = np.array([0.1, 0.0, 0.0])
-    est.add_vision(0.0, truth + bias, truth)  # a biased vision frame
-    e = est.update(0.02, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
-    assert not e.valid  # not yet usable: EKF2_EV_DELAY = 50 ms
-    e = est.update(0.06, truth, base, np.zeros(3), ev_ctrl=15, ev_delay_s=0.05)
-    assert e.valid
-    np.testing.assert_allclose(e.pos, truth + bias)
-    e = est.update(0.06, truth, base, np.zeros(3), ev_ctrl=1, ev_delay_s=0.05)
-    np.testing.assert_allclose(e.pos, [1.1, 2.0, base[2]])  # horizontal only
-    assert not est.update(0.6, truth, base, np.zeros(3), 15, 0.05).valid  # > 0.5 s old
-    e = est.update(0.6, truth, base, np.zeros(3), ev_ctrl=0, ev_delay_s=0.05)
-    assert e.valid
-    np.testing.assert_allclose(e.pos, base)  # vision off: the simulator's own estimate

@@ -162,7 +162,7 @@ class VisionEstimator:
     def _fuse(self, t: float) -> None:
         ctrl = self.ev_ctrl
         while self._pending and self._pending[0][0] <= t + 1e-9:
-            _, p, d_ev, frame, p_true = self._pending.popleft()
+            t_use, p, d_ev, frame, p_true = self._pending.popleft()
             if ctrl & EV_CTRL_YAW and d_ev is not None:
                 self.delta = d_ev  # ev_yaw_control: the vision yaw is the heading
                 self._ev_heading = True
@@ -178,10 +178,10 @@ class VisionEstimator:
                 p = rotate_xy(p, self.delta - d_ev)
             if ctrl & EV_CTRL_HPOS and math.isfinite(p[0]) and math.isfinite(p[1]):
                 self._anchor_xy = (p.copy(), p_true)
-                self.t_fused_xy = t
+                self.t_fused_xy = t_use
             if ctrl & EV_CTRL_VPOS and math.isfinite(p[2]):
                 self._anchor_z = (float(p[2]), float(p_true[2]))
-                self.t_fused_z = t
+                self.t_fused_z = t_use
 
     def _baro_z(self, t: float, z_true: float) -> float:
         while self._t_baro + BARO_UPDATE_S <= t:

@@ -97,7 +97,7 @@ class MockVehicle:
         self.table = ParamTable(opts.profile, opts.autopilot_params)
         specs = {n: s for n, s in PX4_PARAMS.items() if n not in AUTOPILOT_PARAMS}
         specs.update(AUTOPILOT_PARAMS)
-        self.params = ParamStore(specs, self._param_get, self._param_set)
+        self.params = ParamStore(specs, self._store_get, self._store_set)
         self._mocap_yaw = math.radians(opts.mocap_yaw)
         self._body_yaw = math.radians(opts.body_yaw)
         self.t_gcs_heartbeat = -math.inf  # simulated time of the last GCS HEARTBEAT [s]
@@ -137,10 +137,10 @@ class MockVehicle:
             self.msgs.ap = self.ap
         self._shown = (self.commander.mode, self.commander.armed)
 
-    def _param_get(self, name: str) -> float:
+    def _store_get(self, name: str) -> float:
         return self.table.stored(name) if name in self.table else self.sim.params[name]
 
-    def _param_set(self, name: str, value: float) -> None:
+    def _store_set(self, name: str, value: float) -> None:
         if name in self.table:
             if self.table.set(name, value):
                 log.info("t=%.3f %s=%g takes effect after a reboot", self.t, name, value)
