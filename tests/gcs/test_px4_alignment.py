@@ -49,10 +49,18 @@ async def test_rotated_mocap_frame_flies_origin_set_hold_accepted_no_yaw_step(tm
 
 @pytest.mark.timeout(120)
 async def test_misdefined_rigid_body_is_refused_before_arming(tmp_path):
-    async with flying(tmp_path, 1, **{"sim.body_yaw": 90.0}) as c:
+    """A rigid body whose forward axis is off by 90 deg, on a vehicle whose heading comes from
+    its magnetometer (vision position fusion only): PX4's attitude and mocap's differ by 90 deg
+    and arming is refused naming the attitude gap. (With vision yaw fusion PX4 adopts the
+    body's heading itself, and at rest the two agree: see the README's first-flight list.)"""
+    mag_heading = {"EKF2_EV_CTRL": 3, "EKF2_MAG_TYPE": 0}
+    overrides = {"sim.body_yaw": 90.0, "sim.params": mag_heading, "safety.px4_checks": False}
+    async with flying(tmp_path, 1, **overrides) as c:
         with pytest.raises(PreflightError) as err:
             await c.takeoff()
         armed = c.vehicle.status.armed
-    assert "attitude gap" in str(err.value), str(err.value)
-    assert "safety.max_attitude_gap" in str(err.value) or "<= 10 deg" in str(err.value)
-    assert not armed
+        phase = c.phase
+    msg = str(err.value)
+    assert "attitude gap mocap - PX4" in msg and "90 deg" in msg, msg
+    assert "<= 10 deg" in msg, msg
+    assert not armed and phase != "takeoff"
