@@ -32,6 +32,7 @@ from gcs.flight.primitives import FlightMixin
 from gcs.flight.pump import Program, SetpointPump
 from gcs.safety.monitor import FlightMonitor
 from gcs.safety.policy import cause_of, policy_for
+from gcs.session_io import check_resume
 from gcs.state import CampaignState, GateView, MocapStatus, TrialResult
 from gcs.trial import TrialMixin, _result_from_row, final_table, result_line
 from gcs.vehicle import Vehicle, VehicleError
@@ -137,6 +138,7 @@ class Campaign(FlightMixin, TrialMixin):
         rows = list(self.session.completed_trials())
         if not rows:
             return
+        check_resume(self.session, self.grid)  # never learn from an inconsistent session
         for row in rows:
             meta = self.session.trial_info(int(row["j"])).get("meta") or {}
             self.results.append(_result_from_row({**meta, **row}))

@@ -83,12 +83,25 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
     return load_config(text, overrides)
 
 
-def _side_texts(cfg) -> tuple[str | None, str | None]:
+def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]:
+    from gcs.session_io import resume_model_text
+
     csv_text = None
     if cfg.trajectory.shape == "csv":
         csv_text = read_text(cfg.trajectory.file, "trajectory.file")
+    if resume:  # the session's own model.toml, never model.file (it may have changed)
+        return csv_text, resume_model_text(resume)
     model_text = read_text(cfg.model.file, "model.file") if cfg.model.file else None
     return csv_text, model_text
+
+
+def _check_session(options: FlyOptions, cfg, grid) -> None:
+    from gcs.session import Session
+    from gcs.session_io import check_resume, check_storage_for
+
+    if options.resume:
+        check_resume(Session.open(options.resume), grid)
+    check_storage_for(cfg, grid, options.resume or options.out or cfg.session.root, options.sim)
 
 
 @contextlib.asynccontextmanager
@@ -97,8 +110,10 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
     from mission.config import config_to_dict
 
     cfg = load_effective_config(options)  # everything validated before anything starts
-    csv_text, model_text = _side_texts(cfg)
-    Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)  # dry run
+    csv_text, model_text = _side_texts(cfg, options.resume)
+    dry = Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)
+    if options.record:  # storage and resume checks (gcs.session_io) before anything starts
+        _check_session(options, cfg, dry.grid)
     sim = None
     try:
         if options.sim:

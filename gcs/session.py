@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import datetime as _dt
+import hashlib
 import io
 import json
 import math
@@ -64,6 +65,16 @@ _AXIS_DEFAULT = ("n", "e", "d")
 
 class SessionError(ValueError):
     """A folder that is not a (readable) session, or a write that would break one."""
+
+
+class StorageError(SessionError):
+    """Writing trial ``j`` failed (disk full, read-only, removed): ``saved`` tells whether its
+    folder reached the disk all the same (only the summary could not be updated)."""
+
+    def __init__(self, message: str, j: int, saved: bool) -> None:
+        super().__init__(message)
+        self.j = j
+        self.saved = saved
 
 
 class SessionFormatError(SessionError):
@@ -307,7 +318,10 @@ class Session:
             except tomllib.TOMLDecodeError as exc:
                 raise SessionError(f"{arg}: not valid TOML: {exc}") from None
         root = Path(root)
-        root.mkdir(parents=True, exist_ok=True)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"session root {root}: cannot create it: {exc.strerror}") from None
         now = _dt.datetime.now().astimezone()
         base = name or now.strftime("%Y%m%d-%H%M%S")
         if "/" in base or base in ("", ".", ".."):
@@ -321,14 +335,19 @@ class Session:
                 if name is not None:
                     raise SessionError(f"name: session folder {path} already exists") from None
                 path = root / f"{base}-{i}"
+            except OSError as exc:
+                raise SessionError(f"session root {root}: not writable: {exc.strerror}") from None
         meta = {"kind": KIND, "format_version": FORMAT_VERSION, "created": now.isoformat()}
-        _atomic_write(path / "config.toml", cfg_toml.encode())
-        if model_toml is not None:
-            _atomic_write(path / "model.toml", model_toml.encode())
-        _atomic_write(path / "events.jsonl", b"")
-        session = cls(path, meta, [])
-        session._write_summary()
-        _atomic_write(path / "session.json", (json.dumps(meta, indent=2) + "\n").encode())
+        try:
+            _atomic_write(path / "config.toml", cfg_toml.encode())
+            if model_toml is not None:
+                _atomic_write(path / "model.toml", model_toml.encode())
+            _atomic_write(path / "events.jsonl", b"")
+            session = cls(path, meta, [])
+            session._write_summary()
+            _atomic_write(path / "session.json", (json.dumps(meta, indent=2) + "\n").encode())
+        except OSError as exc:
+            raise SessionError(f"session folder {path}: cannot write it: {exc.strerror}") from None
         return session
 
     @classmethod
@@ -411,13 +430,17 @@ class Session:
         return len(self._trials)
 
     def config_toml(self) -> str:
-        return (self.path / "config.toml").read_text()
+        """The text of ``config.toml`` (SessionError naming it when missing or unreadable)."""
+        text = self._read_text("config.toml")
+        if text is None:
+            raise SessionError(f"{self.path / 'config.toml'}: missing")
+        return text
 
     config_text = config_toml
 
     def model_toml(self) -> str | None:
-        p = self.path / "model.toml"
-        return p.read_text() if p.is_file() else None
+        """The text of ``model.toml``, None when the session has none."""
+        return self._read_text("model.toml")
 
     def config(self) -> dict[str, Any]:
         """The effective configuration as a TOML dict."""
@@ -431,15 +454,21 @@ class Session:
         self._check_j(j)
         return json.loads((self.trial_dir(j) / "trial.json").read_text())
 
-    def load_arrays(self, j: int, name: str) -> dict[str, np.ndarray]:
+    def load_arrays(self, j: int, name: str, *, required: bool = False) -> dict[str, np.ndarray]:
         """The arrays of ``trial_NNN/<name>.npz`` (``ilc``, ``mocap``, ``setpoints``,
-        ``learner_state``) as a dict; empty when the trial has none."""
+        ``learner_state``) as a dict; empty when the trial has none (SessionError naming the
+        file when ``required``). An unreadable file is a SessionError naming it."""
         self._check_j(j)
         p = self.trial_dir(j) / f"{name}.npz"
         if not p.is_file():
+            if required:
+                raise SessionError(f"{p}: missing (needed to continue the campaign)")
             return {}
-        with np.load(p, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile, OSError, ValueError: a damaged file
+            raise SessionError(f"{p}: unreadable ({type(exc).__name__})") from None
 
     def gate_log(self, j: int) -> list[dict[str, str]]:
         """The trial's gate log rows (values as CSV strings)."""
@@ -489,21 +518,76 @@ class Session:
         return [self.load_trial(j) for j in range(self.next_j)]
 
     def learner_state(self) -> dict[str, np.ndarray] | None:
-        """The learner state saved with the last completed trial that has one (aborted trials
-        usually have none: they do not learn), or None."""
-        for j in range(self.next_j - 1, -1, -1):
-            state = self.load_arrays(j, "learner_state")
-            if state:
-                return state
-        return None
+        """The learner state saved with the last completed trial (None before the first).
+
+        Never an earlier trial's: a missing, empty or unreadable ``learner_state.npz`` of the
+        last trial is a SessionError naming the file (resuming from it would learn trial j+1
+        from trial j-1's state)."""
+        if self.next_j == 0:
+            return None
+        j = self.next_j - 1
+        state = self.load_arrays(j, "learner_state", required=True)
+        if not state:
+            raise SessionError(f"{self.trial_dir(j) / 'learner_state.npz'}: holds no arrays")
+        return state
 
     def next_input(self) -> np.ndarray | None:
-        """``U_next`` of the last trial that saved one (the input to fly next), or None."""
-        for j in range(self.next_j - 1, -1, -1):
-            u = self.load_arrays(j, "ilc").get("U_next")
-            if u is not None:
-                return u
-        return None
+        """``U_next`` of the last completed trial (the input to fly next; None before the
+        first). A missing ``ilc.npz`` or ``U_next`` is a SessionError naming the file."""
+        if self.next_j == 0:
+            return None
+        j = self.next_j - 1
+        u = self.load_arrays(j, "ilc", required=True).get("U_next")
+        if u is None:
+            raise SessionError(f"{self.trial_dir(j) / 'ilc.npz'}: has no U_next")
+        return u
+
+    def check_resume(self, trajectory_sha256: str, model_toml: str | None) -> None:
+        """Refuse (SessionError naming the file) to continue from a session whose last trial
+        was produced by something else than what would fly next: ``config.toml`` or
+        ``model.toml`` changed since, a different trajectory (``trajectory_sha256``, see
+        :func:`trajectory_hash`), a learner state of another iteration, or a missing or
+        unreadable file. Nothing to check before the first trial."""
+        if self.next_j == 0:
+            return
+        j = self.next_j - 1
+        info_file = self.trial_dir(j) / "trial.json"
+        prov = (self.trial_info(j).get("meta") or {}).get("provenance")
+        if not isinstance(prov, dict):
+            raise SessionError(f"{info_file}: no provenance (recorded by an older version)")
+        for name, text in (
+            ("config.toml", self._read_text("config.toml")),
+            ("model.toml", model_toml),
+        ):
+            key = name.replace(".toml", "_sha256")
+            if prov.get(key) != text_hash(text):
+                raise SessionError(
+                    f"{self.path / name}: differs from the one trial {j} was flown with "
+                    f"({info_file.name} {key})"
+                )
+        if prov.get("trajectory_sha256") != trajectory_sha256:
+            raise SessionError(
+                f"{self.path / 'config.toml'}: the trajectory differs from the one trial {j} "
+                "was flown with (trajectory.* in the file, an override, or trajectory.file)"
+            )
+        state = self.learner_state()
+        it = state.get("iteration") if state else None
+        if it is None or int(np.asarray(it)) != prov.get("learner_iteration"):
+            raise SessionError(
+                f"{self.trial_dir(j) / 'learner_state.npz'}: iteration "
+                f"{None if it is None else int(np.asarray(it))} is not the "
+                f"{prov.get('learner_iteration')} recorded in {info_file.name}"
+            )
+        self.next_input()
+
+    def _read_text(self, name: str) -> str | None:
+        p = self.path / name
+        if not p.is_file():
+            return None
+        try:
+            return p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SessionError(f"{p}: unreadable ({type(exc).__name__})") from None
 
     def events(self) -> list[dict[str, Any]]:
         """The session's events (a line cut short by a crash is skipped)."""
@@ -594,12 +678,26 @@ class Session:
             raise SessionError(f"status: must be 'ok' or 'aborted: <why>', got {record.status!r}")
         row = record.summary()
         files = self._trial_files(record, row)
-        self._repair()
         final = self.trial_dir(record.j)
-        self._write_folder(files, final, record.j)
+        try:
+            self._repair()
+            self._write_folder(files, final, record.j)
+        except OSError as exc:
+            raise StorageError(
+                f"trial {record.j} was NOT saved: writing {final} failed: {exc.strerror or exc}",
+                record.j, saved=False,
+            ) from None  # fmt: skip
         self._trials.append(row)
         self._stage("renamed")
-        self._write_summary()
+        try:
+            self._write_summary()
+        except OSError as exc:
+            self._stale = True
+            raise StorageError(
+                f"trial {record.j} is saved in {final}, but summary.json could not be updated "
+                f"({exc.strerror or exc}; it is rebuilt from the trial folders when reopened)",
+                record.j, saved=True,
+            ) from None  # fmt: skip
         self._stage("summary_written")
         return final
 
@@ -699,6 +797,59 @@ class Session:
         }
         files["trial.json"] = (json.dumps(info, indent=2) + "\n").encode()
         return files
+
+
+TRIAL_BYTES_BASE = 1 << 20
+"""Room a trial needs beyond its sampled data [bytes] (JSON, CSV headers, the summary)."""
+
+
+def trial_bytes(duration_s: float, stream_rate: float, mocap_rate: float = 500.0) -> int:
+    """A generous estimate of one trial folder's size [bytes]: ``duration_s`` [s] of setpoints
+    at ``stream_rate`` [Hz] and of mocap at ``mocap_rate`` [Hz], each sample stored as .npz
+    and .csv (about 200 and 250 bytes)."""
+    return int(TRIAL_BYTES_BASE + duration_s * (stream_rate * 200 + mocap_rate * 250))
+
+
+def check_storage(root: str | os.PathLike, need_bytes: int) -> Path:
+    """Check, before anything starts, that the session root ``root`` exists or can be made,
+    is writable (a probe file is written, fsynced and removed) and has ``need_bytes`` free.
+    Returns the root; raises SessionError naming it and what is wrong."""
+    root = Path(root)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SessionError(f"session root {root}: cannot create it: {exc.strerror}") from None
+    probe = root / f".probe_{secrets.token_hex(4)}"
+    try:
+        _write_file(probe, b"kilc-gcs storage probe\n")
+    except OSError as exc:
+        raise SessionError(f"session root {root}: not writable: {exc.strerror}") from None
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+    free = shutil.disk_usage(root).free
+    if free < need_bytes:
+        raise SessionError(
+            f"session root {root}: {free / 1e6:.1f} MB free, a trial needs about "
+            f"{need_bytes / 1e6:.1f} MB"
+        )
+    return root
+
+
+def text_hash(text: str | None) -> str | None:
+    """SHA-256 (hex) of a text file's content as UTF-8; None for an absent file."""
+    return None if text is None else hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def trajectory_hash(t_u: np.ndarray, y_desired: np.ndarray) -> str:
+    """SHA-256 (hex) of the trajectory on the ILC grid: ``t_u`` (N,) [s] and ``y_desired``
+    (N, ny) [m], as float64."""
+    h = hashlib.sha256()
+    for a in (t_u, y_desired):
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:

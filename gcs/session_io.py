@@ -3,6 +3,7 @@ the recording of an interrupted trial beside the trials, and the final table."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,10 +11,29 @@ from typing import Any
 
 import numpy as np
 
-from gcs.session import Session, TrialRecord
+from gcs.session import (
+    Session,
+    SessionError,
+    StorageError,
+    TrialRecord,
+    check_storage,
+    text_hash,
+    trajectory_hash,
+    trial_bytes,
+)
 from gcs.state import TrialResult
 
-__all__ = ["result_meta", "write_final", "write_partial", "write_trial"]
+__all__ = [
+    "check_resume",
+    "check_storage_for",
+    "provenance",
+    "result_meta",
+    "resume_model_text",
+    "storage_lost",
+    "write_final",
+    "write_partial",
+    "write_trial",
+]
 
 _AXIS_NAMES = "ned"
 _GATE_COLUMNS = ("t", "state", "distance", "speed", "dwell_left")
@@ -57,6 +77,56 @@ def result_meta(result: TrialResult, prog=None) -> dict[str, Any]:
     return meta
 
 
+def provenance(session: Session, grid, learner_state) -> dict[str, Any]:
+    """What produced a trial: SHA-256 of the session's ``config.toml`` and ``model.toml``, of
+    the trajectory on the ILC grid (``grid.t_u``, ``grid.y_desired``), and the learner's
+    iteration after the trial (None without a learner state)."""
+    it = (
+        None
+        if not learner_state or "iteration" not in learner_state
+        else learner_state["iteration"]
+    )
+    return {
+        "config_sha256": text_hash(session.config_toml()),
+        "model_sha256": text_hash(session.model_toml()),
+        "trajectory_sha256": None if grid is None else trajectory_hash(grid.t_u, grid.y_desired),
+        "learner_iteration": None if it is None else int(np.asarray(it)),
+    }
+
+
+def check_resume(session: Session, grid) -> None:
+    """Refuse to continue ``session`` unless its last trial was produced by this trajectory
+    (``grid``), the session's own config.toml and model.toml and a learner state of the
+    recorded iteration (`Session.check_resume`; SessionError naming the file)."""
+    session.check_resume(trajectory_hash(grid.t_u, grid.y_desired), session.model_toml())
+
+
+def resume_model_text(path: str | Path) -> str:
+    """The text of the resumed session's own ``model.toml``: the model its learner state was
+    built with (never `model.file`, which may have changed since). SessionError naming the
+    file when it is missing or unreadable."""
+    session = Session.open(path)
+    text = session.model_toml()
+    if text is None:
+        raise SessionError(f"{session.path / 'model.toml'}: missing (the model to resume with)")
+    return text
+
+
+def check_storage_for(cfg, grid, root: str | Path, sim: bool = False) -> None:
+    """Before anything starts: the session root ``root`` is writable with room for one trial
+    of ``grid`` (`gcs.session.check_storage`; SessionError naming the root)."""
+    rate = cfg.sim.mocap_rate if sim else 500.0
+    duration = float(grid.t_y[-1]) + cfg.gate.timeout
+    check_storage(root, trial_bytes(duration, cfg.trajectory.stream_rate, rate))
+
+
+def storage_lost(exc: StorageError) -> str:
+    """The operator's message for a failed trial write: which trial, saved or lost."""
+    if exc.saved:
+        return f"storage failed: {exc}; stopping before the next trial"
+    return f"storage failed: trial {exc.j} was flown but is LOST ({exc}); stopping and landing"
+
+
 def write_trial(
     session: Session,
     result: TrialResult,
@@ -96,7 +166,7 @@ def write_trial(
         setpoints=_setpoints(prog),
         gate_log=_gate_rows(gate_log),
         events=[e.to_dict() for e in history if e.j == result.j],
-        meta=result_meta(result, prog),
+        meta={**result_meta(result, prog), "provenance": provenance(session, grid, learner_state)},
     )
     return session.write_trial(record)
 
@@ -123,6 +193,13 @@ def write_partial(session: Session, j: int, reason: str, arrays, trace, prog, ga
 def write_final(session: Session, results: Sequence[TrialResult]) -> None:
     """The final table (whole trajectory and main shape only) under summary.json["final"]."""
     rows = []
+    on_disk = {int(t["j"]): t for t in session.completed_trials()}
     for r in results:
-        rows.append({**r.summary_row(), **result_meta(r)})
+        meta = result_meta(r)
+        if r.j in on_disk and on_disk[r.j]["status"] == r.status:
+            # a trial restored on --resume: its metadata is in its trial.json, not in memory
+            with contextlib.suppress(Exception):
+                saved = session.trial_info(r.j).get("meta") or {}
+                meta = {k: saved.get(k, v) if v in (None, 0, "") else v for k, v in meta.items()}
+        rows.append({**r.summary_row(), **meta})
     session.set_final({"trials": rows})

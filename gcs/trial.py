@@ -290,16 +290,24 @@ class TrialMixin:
         return result
 
     def _store(self, result, arrays, trace, prog, gate_log, U_next) -> None:
-        self.results.append(result)
-        self.next_j = result.j + 1
         if self.session is not None:
-            from gcs.session_io import write_trial
+            from gcs.session import StorageError
+            from gcs.session_io import storage_lost, write_trial
 
             arrays = dict(arrays, U_next=np.asarray(U_next, dtype=float))
             arrays.setdefault("window_mask", np.asarray(self.grid.window_mask))
             state = dict(self.ilc.state_dict())
-            write_trial(self.session, result, arrays, trace, prog, gate_log, state,
-                        self.events.history, grid=self.grid)  # fmt: skip
+            try:  # a trial counts ("ok" in the table) only once it is on disk
+                write_trial(self.session, result, arrays, trace, prog, gate_log, state,
+                            self.events.history, grid=self.grid)  # fmt: skip
+            except StorageError as exc:  # stop before the next trial; shutdown lands
+                if exc.saved:
+                    self.results.append(result)
+                    self.next_j = result.j + 1
+                self._warn("storage", storage_lost(exc), j=result.j)
+                raise CampaignError(storage_lost(exc)) from None
+        self.results.append(result)
+        self.next_j = result.j + 1
         row = result.summary_row()
         del row["j"]
         self.events.emit(

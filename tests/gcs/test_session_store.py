@@ -17,7 +17,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gcs.session import FORMAT_VERSION, Session, SessionError, SessionFormatError, TrialRecord
+from gcs.session import (
+    FORMAT_VERSION,
+    Session,
+    SessionError,
+    SessionFormatError,
+    StorageError,
+    TrialRecord,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 CFG = '[mocap]\nkey = "mocap/vehicle/pose"\n\n[trajectory]\nomega = 1.0\n'
@@ -173,24 +180,41 @@ def test_resume_learner_state_next_input_and_events(tmp_path) -> None:
     s.log_event("phase", t=12.5, phase="takeoff")
     s.write_trial(make_record(0))
     s.write_trial(make_record(1))
-    aborted = make_record(2, status="aborted: vehicle left offboard")
-    aborted.learner_state = None
-    aborted.U_next = None
-    s.write_trial(aborted)
-    s.append_event({"kind": "trial_result", "j": 2, "value": np.float32(1.5)})
+    s.append_event({"kind": "trial_result", "j": 1, "value": np.float32(1.5)})
 
     r = Session.open(s.path)
-    assert [t["j"] for t in r.completed_trials()] == [0, 1, 2]
-    assert r.next_j == 3
-    state = r.learner_state()  # trial 2 did not learn: trial 1's state
+    assert [t["j"] for t in r.completed_trials()] == [0, 1]
+    assert r.next_j == 2
+    state = r.learner_state()
     np.testing.assert_array_equal(state["D_hat"], make_record(1).learner_state["D_hat"])
     np.testing.assert_array_equal(r.next_input(), make_record(1).U_next)
     events = r.events()
     assert [e["kind"] for e in events] == ["phase", "trial_result"]
     assert events[0]["t"] == 12.5 and events[0]["phase"] == "takeoff" and "wall" in events[0]
     assert events[1]["value"] == 1.5
-    r.write_trial(make_record(3))
-    assert [t["j"] for t in Session.open(s.path).completed_trials()] == [0, 1, 2, 3]
+    r.write_trial(make_record(2))
+    assert [t["j"] for t in Session.open(s.path).completed_trials()] == [0, 1, 2]
+
+
+def test_resume_never_falls_back_to_an_earlier_trial(tmp_path) -> None:
+    s = Session.create(tmp_path, CFG)
+    s.write_trial(make_record(0))
+    s.write_trial(make_record(1))
+    no_state = make_record(2, status="aborted: vehicle left offboard")
+    no_state.learner_state = None
+    no_state.U_next = None
+    s.write_trial(no_state)
+    r = Session.open(s.path)
+    with pytest.raises(SessionError, match=r"trial_002/learner_state\.npz: missing"):
+        r.learner_state()  # trial 1's state would learn trial 3 from the wrong iteration
+    with pytest.raises(SessionError, match=r"trial_002/ilc\.npz: has no U_next"):
+        r.next_input()
+    (s.trial_dir(2) / "ilc.npz").unlink()
+    with pytest.raises(SessionError, match=r"trial_002/ilc\.npz: missing"):
+        r.next_input()
+    (s.trial_dir(1) / "learner_state.npz").write_bytes(b"PK\x03\x04 damaged")
+    with pytest.raises(SessionError, match=r"trial_001/learner_state\.npz: unreadable"):
+        r.load_arrays(1, "learner_state")
 
 
 def test_interrupted_trial_kept_beside_and_flown_again(tmp_path) -> None:
@@ -236,8 +260,9 @@ def test_exception_mid_write_keeps_previous_trials(tmp_path) -> None:
             raise OSError("disk gone")
 
     s.stage_hook = explode
-    with pytest.raises(OSError, match="disk gone"):
+    with pytest.raises(StorageError, match=r"trial 1 was NOT saved.*disk gone") as info:
         s.write_trial(make_record(1))
+    assert info.value.j == 1 and not info.value.saved
     assert not (s.path / "trial_001").exists()
     assert not list(s.path.glob(".tmp_trial_*"))
     assert (s.path / "summary.json").read_bytes() == before
