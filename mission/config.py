@@ -76,7 +76,7 @@ class Spec:
         if self.kind == "numtable":
             return "a table of numbers (NAME = value)"
         if self.kind == "heading":
-            return '"entry" or a heading in degrees in [-360, 360]'
+            return '"entry", "follow" or a heading in degrees in [-360, 360]'
         if self.kind == "strs":
             return "a list of strings" + (" (at least one)" if self.nonempty else "")
         return "a string" + (" (not empty)" if self.nonempty else "")
@@ -85,7 +85,7 @@ class Spec:
         """The validated value (floats as float, lists as tuples) or ConfigError."""
         k = self.kind
         if k == "heading":
-            if value == "entry":
+            if value in ("entry", "follow"):
                 return value
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
@@ -232,9 +232,11 @@ class MocapConfig:
 @dataclass(frozen=True)
 class TrajectoryConfig:
     """[trajectory]: shape and its parameters (m, rad/s, s), ILC rate f_ilc and setpoint
-    stream_rate [Hz], learning axes, feed-forward and interpolation of U_j, CSV file, yaw:
-    the heading held while flying ("entry": the heading when offboard starts; or degrees,
-    NED, 0 = north, in the mocap frame)."""
+    stream_rate [Hz], learning axes, feed-forward ("none", "velocity",
+    "velocity+acceleration": the exact derivatives of the streamed U_j sent with each setpoint)
+    and interpolation of U_j, CSV file, yaw: the heading held while flying ("entry": the
+    heading when offboard starts; or degrees, NED, 0 = north, in the mocap frame; "follow":
+    along the path tangent, turning at most max_yaw_rate [deg/s])."""
 
     shape: str = _c("figure_eight", "circle", "lissajous", "csv")
     scale: float = _f(0.0, 50.0, lo_open=True)
@@ -246,20 +248,26 @@ class TrajectoryConfig:
     f_ilc: float = _f(1.0, 100.0)
     stream_rate: float = _f(10.0, 250.0)
     axes: str = _c("ne", "ned")
-    feedforward: str = _c("none", "velocity")
-    interpolation: str = _c("linear", "pchip")
+    feedforward: str = _c("none", "velocity", "velocity+acceleration")
+    interpolation: str = _c("linear", "pchip", "cubic")
     file: str = _s()
     lissajous_amplitude: tuple[float, float, float] = _fl(3, 0.0, 50.0)
     lissajous_frequency: tuple[int, int, int] = _il(3, 0, 20)
     lissajous_phase: tuple[float, float, float] = _fl(3, -2 * math.pi, 2 * math.pi)
     yaw: Any = field(metadata={"spec": Spec("heading")})
+    max_yaw_rate: float = _f(1.0, 360.0)
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
     """[learner]: algorithm, preset and the K-ILC design parameters of Table 3.1 (sigma, eta, p0,
     weights w_e, w_du, w_u, w_v; constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf
-    disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz]."""
+    disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz];
+    limits: "vehicle" bounds du_dt and d2u_dt2 per axis by the vehicle's limits (PX4's
+    MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR; read from the
+    autopilot, or the vel_max_xy [m/s], vel_max_up/dn [m/s], acc_max_xy [m/s^2], tilt_max
+    [deg] set here, inf = read), times limits_margin (mission.limits), "config": du_dt and
+    d2u_dt2 alone."""
 
     algorithm: str = _c("kilc", "qilc", "ptype")
     preset: str = _c("reference", "default")
@@ -283,6 +291,13 @@ class LearnerConfig:
     ptype_gain: float = _f(0.0, 2.0, lo_open=True)
     ptype_shift: int = _i(-1, 20)
     ptype_cutoff: float = _f(0.0, 50.0)
+    limits: str = _c("vehicle", "config")
+    limits_margin: float = _f(0.1, 1.0)
+    vel_max_xy: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    vel_max_up: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    vel_max_dn: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    acc_max_xy: float = _f(0.0, 100.0, lo_open=True, allow_inf=True)
+    tilt_max: float = _f(0.0, 89.0, lo_open=True, allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -586,6 +601,12 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(
             "trajectory.stream_rate",
             f"must be >= trajectory.f_ilc ({tr.f_ilc:g} Hz), got {tr.stream_rate:g}",
+        )
+    if tr.feedforward == "velocity+acceleration" and tr.interpolation == "linear":
+        raise ConfigError(
+            "trajectory.interpolation",
+            'acceleration feed-forward needs "cubic" (or "pchip"): a linear interpolation of '
+            "U_j has no acceleration",
         )
     if tr.shape == "csv" and not tr.file.strip():
         raise ConfigError("trajectory.file", 'needs a CSV file when trajectory.shape = "csv"')

@@ -27,8 +27,10 @@ from learner import (
 )
 from mission.config import Config, LearnerConfig, ModelConfig
 from mission.grid import IlcGrid
-from mission.model_file import ModelFile, default_model, parse_model
+from mission.limits import VehicleLimits, check_desired, input_bounds
+from mission.model_file import ModelFile, check_mode, default_model, parse_model
 from mission.plan import build_grid, build_trajectory
+from mission.setpoints import stream_lag
 
 __all__ = [
     "build_grid",
@@ -46,36 +48,46 @@ def build_model(
     cfg: ModelConfig | Config,
     grid: IlcGrid,
     model_text: str | None = None,
+    feedforward: str | None = None,
 ) -> LiftedModel:
     """The lifted model (N = grid.n_samples, dt = grid.dt) of the learning axes `grid.axes`.
 
     `model_text` is the text of the model file `cfg.file` (the caller reads it); with no file
     configured the default model of `mission.model_file.default_model` is used. One decoupled
     SISO transfer function per axis, discretised with a zero-order hold by the learner.
+    The model describes the feed-forward mode flown: `feedforward` (default: the Config's
+    `trajectory.feedforward`; "none" for a bare ModelConfig); a model file of another mode is
+    refused (`mission.model_file.check_mode`, ModelFileError).
     """
     mcfg = cfg.model if isinstance(cfg, Config) else cfg
     if not isinstance(mcfg, ModelConfig):
         raise ValueError(f"cfg: expected a ModelConfig or Config, got {type(cfg).__name__}")
+    if feedforward is None:
+        feedforward = cfg.trajectory.feedforward if isinstance(cfg, Config) else "none"
     if model_text is not None:
         model_file = parse_model(model_text)
+        check_mode(model_file, feedforward)
     elif mcfg.file.strip():
         raise ValueError(f"model_text: model.file is set ({mcfg.file!r}); pass the file's text")
     else:
-        model_file = default_model()
+        model_file = default_model(feedforward)
     return model_from_file(model_file, grid)
 
 
 def model_from_file(model_file: ModelFile, grid: IlcGrid) -> LiftedModel:
-    """The lifted model of `model_file` on the learning axes of `grid`."""
-    return LiftedModel.from_transfer_functions(
-        model_file.transfer_functions(grid.axes), dt=grid.dt, n_samples=grid.n_samples
-    )
+    """The lifted model of `model_file` on the learning axes of `grid`: each axis's transfer
+    function with its delay plus the stream's lag in the file's feed-forward mode
+    (`mission.setpoints.stream_lag`: U is played one ILC period late with feed-forward)."""
+    lag = stream_lag(grid, model_file.feedforward)
+    tfs = [(num, den, delay + lag) for num, den, delay in model_file.transfer_functions(grid.axes)]
+    return LiftedModel.from_transfer_functions(tfs, dt=grid.dt, n_samples=grid.n_samples)
 
 
 def build_learner(
     cfg: LearnerConfig | Config,
     model: LiftedModel,
     grid: IlcGrid | np.ndarray,
+    limits: VehicleLimits | None = None,
 ) -> KalmanILC | QuadraticILC | PTypeILC:
     """The configured algorithm for `model` and the desired output of `grid` (or a y_desired
     array (N, ny) directly; then the equality toggles need a grid and raise ValueError).
@@ -85,7 +97,10 @@ def build_learner(
     dt=grid.dt, first, last) where the equality toggles pin U(0) to the start point and U(N-1)
     to the hover point of the trajectory. `initial_input = "nominal"` starts from the model
     inverse `nominal_input` (which is then also U_nom); `"desired"` from U_0 = Y_d. P-type: gain,
-    shift (-1: the model's delay), cutoff [Hz] (0: no Q-filter).
+    shift (-1: the model's delay), cutoff [Hz] (0: no Q-filter). With `learner.limits =
+    "vehicle"` and the vehicle's `limits`, du_dt and d2u_dt2 are per axis the tighter of the
+    configured values and the vehicle's bounds (`mission.limits.input_bounds`); a desired path
+    beyond them raises `mission.limits.LimitsError`.
     """
     lcfg = cfg.learner if isinstance(cfg, Config) else cfg
     if not isinstance(lcfg, LearnerConfig):
@@ -104,10 +119,15 @@ def build_learner(
             first = np.asarray(grid.start)[list(grid.axes)]
         if lcfg.last_equality:
             last = np.asarray(grid.hold)[list(grid.axes)]
+    du_dt, d2u_dt2 = lcfg.du_dt, lcfg.d2u_dt2
+    if isinstance(grid, IlcGrid):
+        du_dt, d2u_dt2 = input_bounds(lcfg, grid.axes, limits)
+        if limits is not None and lcfg.limits == "vehicle":
+            check_desired(grid.y_desired, dt, du_dt, d2u_dt2, grid.axes)
     constraints = InputConstraints(
         u_abs=lcfg.u_abs,
-        du_dt=lcfg.du_dt,
-        d2u_dt2=lcfg.d2u_dt2,
+        du_dt=du_dt,
+        d2u_dt2=d2u_dt2,
         dt=dt,
         first=first,
         last=last,

@@ -22,6 +22,13 @@ mock PX4's default parameters, position steps of 0.5 m from hover, second order 
 1.70 / (s^2 + 1.46 s + 1.74) with a 0.144 s delay for N and E, 5.29 / (s^2 + 4.65 s + 5.35) with a
 0.044 s delay for D. Identify your own vehicle with `gcs identify` and set `model.file`.
 `px4_nominal_model` is the textbook PX4 default-gain loop the project started from.
+
+Feed-forward mode: the closed loop depends on what is sent with each setpoint
+(`trajectory.feedforward`, see `mission.setpoints`): with velocity (and acceleration)
+feed-forward PX4 no longer lags the setpoint, so a position-only model predicts a path the
+vehicle does not fly. A file records its mode as `meta.feedforward` ("none" when absent);
+`check_mode` refuses a model of another mode, and `default_model(mode)` is the shipped model
+of each mode.
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ VERSION = 1
 AXIS_NAMES = ("n", "e", "d")
 MAX_DELAY = 2.0
 """Largest accepted input delay [s]."""
+FEEDFORWARD_MODES = ("none", "velocity", "velocity+acceleration")
+"""Values of `meta.feedforward` (the `trajectory.feedforward` the model was identified in)."""
 
 Scalar = float | int | str | bool
 
@@ -125,8 +134,37 @@ class ModelFile:
             )
         return cls(axes=axes, meta=dict(meta or {}))
 
+    @property
+    def feedforward(self) -> str:
+        """The feed-forward mode the model describes (`meta.feedforward`, "none" if absent)."""
+        return str(self.meta.get("feedforward", "none"))
 
-def default_model() -> ModelFile:
+
+def check_mode(model: ModelFile, feedforward: str) -> None:
+    """ModelFileError unless `model` describes flights with `feedforward` (its
+    `meta.feedforward`): the learner and the deviation monitor would otherwise predict the path
+    of another closed loop."""
+    if feedforward not in FEEDFORWARD_MODES:
+        raise ValueError(f"feedforward: must be one of {FEEDFORWARD_MODES}, got {feedforward!r}")
+    if model.feedforward != feedforward:
+        raise ModelFileError(
+            "meta.feedforward",
+            f'the model was identified with trajectory.feedforward = "{model.feedforward}", '
+            f'this campaign flies "{feedforward}": identify the vehicle in this mode '
+            f"(gcs identify --set trajectory.feedforward={feedforward}) or set model.file to "
+            "a model of this mode",
+        )
+
+
+def default_model(feedforward: str = "none") -> ModelFile:
+    """The shipped model of the feed-forward mode `feedforward` (see `default_model_none` and
+    `default_feedforward_model`)."""
+    if feedforward == "none":
+        return default_model_none()
+    return default_feedforward_model(feedforward)
+
+
+def default_model_none() -> ModelFile:
     """The shipped model, identified on the simulated vehicle; identify your own vehicle with
     `gcs identify`.
 
@@ -146,6 +184,37 @@ def default_model() -> ModelFile:
         meta={
             "source": "default: identified on the simulated vehicle (tools.sim, mock PX4 "
             "default parameters); identify your own vehicle with gcs identify",
+        },
+    )
+
+
+def default_feedforward_model(feedforward: str) -> ModelFile:
+    """The shipped model of a feed-forward mode ("velocity" or "velocity+acceleration"),
+    identified on the simulated vehicle like `default_model_none` but with quintic 0.5 m steps
+    of 1 s sent with their exact derivatives (`mission.setpoints.smooth_steps`), structure
+    "third" (the feed-forward adds a zero), a pole faster than 100 rad/s removed (DC gain
+    kept), three digits. VAF > 99.9 % on every axis.
+
+    velocity: N, E (28.8 s + 29.3) / (s^3 + 18.0 s^2 + 25.8 s + 29.7), delay 0.083 s; D
+    (4.37 s + 5.62) / (s^2 + 3.99 s + 5.60), delay 0.034 s. velocity+acceleration: N, E
+    (7.01 s + 3.09) / (s^2 + 7.00 s + 3.14), delay 0.020 s (nearly 1: the vehicle flies the
+    setpoint, with a slow velocity-integrator tail); D (15.3 s + 251) / (s^2 + 19.7 s + 249),
+    no delay. Position-only the same vehicle lags by 0.14 s plus a 1.3 rad/s second order."""
+    if feedforward == "velocity":
+        ne = AxisModel((28.8, 29.3), (1.0, 18.0, 25.8, 29.7), 0.083)
+        d = AxisModel((4.37, 5.62), (1.0, 3.99, 5.60), 0.034)
+    elif feedforward == "velocity+acceleration":
+        ne = AxisModel((7.01, 3.09), (1.0, 7.00, 3.14), 0.020)
+        d = AxisModel((15.3, 251.0), (1.0, 19.7, 249.0), 0.0)
+    else:
+        raise ValueError(f"feedforward: must be one of {FEEDFORWARD_MODES}, got {feedforward!r}")
+    return ModelFile(
+        axes={"n": ne, "e": ne, "d": d},
+        meta={
+            "source": f"default: identified on the simulated vehicle with {feedforward} "
+            "feed-forward (tools.sim, mock PX4 default parameters); identify your own vehicle "
+            "with gcs identify",
+            "feedforward": feedforward,
         },
     )
 

@@ -80,7 +80,7 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
             f"the trajectory's top speed {vmax:.3f} m/s needs steps of {step:.4f} m at "
             f"{tr.stream_rate:g} Hz, above max_step {gf.max_step:g} m",
         )
-    if tr.feedforward == "velocity" and vmax > cfg.safety.max_speed:
+    if tr.feedforward != "none" and vmax > cfg.safety.max_speed:
         raise ConfigError(
             "safety.max_speed",
             f"the trajectory's top speed {vmax:.3f} m/s exceeds max_speed "

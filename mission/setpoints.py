@@ -29,6 +29,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from mission.grid import IlcGrid
+from mission.trajectory import Trajectory, follow_heading
 
 FEEDFORWARD = ("none", "velocity", "velocity+acceleration")
 INTERPOLATION = ("linear", "pchip", "cubic")
@@ -108,6 +109,7 @@ def stream_series(
     rate_hz: float = 50.0,
     feedforward: str = "none",
     interpolation: str = "linear",
+    lag: float | None = None,
 ) -> SetpointSeries:
     """NED setpoints at `rate_hz` from the series U (N, ny) of the learning axes at `grid.t_u`.
 
@@ -133,24 +135,26 @@ def stream_series(
         )
     full = grid.full_setpoints(U)  # (N, 3) at t_u, checked
     t_u = grid.t_u
+    if lag is None:
+        lag = stream_lag(grid, feedforward)
     t_end = float(t_u[-1])
-    m = int(np.ceil(t_end * rate_hz - 1e-9)) + 1
-    t = np.arange(m) / rate_hz
-    after = t > t_end
+    t = stream_times(grid, rate_hz, lag)
+    ts = np.maximum(t - lag, 0.0)  # where on U each setpoint is
+    after = ts > t_end
     vel = acc = None
     if interpolation == "linear":
-        pos = np.stack([np.interp(t, t_u, full[:, i]) for i in range(3)], axis=1)
+        pos = np.stack([np.interp(ts, t_u, full[:, i]) for i in range(3)], axis=1)
         if feedforward != "none":
             slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
             # segment of each tick (a tick on a knot belongs to the segment after it)
-            k = np.clip(np.floor(t / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
+            k = np.clip(np.floor(ts / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
             vel = slopes[k]
     else:
         if interpolation == "pchip":
             spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
         else:
             spline = CubicSpline(t_u, full, axis=0, bc_type="clamped", extrapolate=False)
-        tc = np.minimum(t, t_end)
+        tc = np.minimum(ts, t_end)
         pos = spline(tc)
         if feedforward != "none":
             vel = spline.derivative()(tc)
@@ -158,8 +162,40 @@ def stream_series(
             acc = spline.derivative(2)(tc)
     for d in (vel, acc):
         if d is not None:
-            d[after] = 0.0
+            d[after | (t < lag)] = 0.0
     return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
+
+
+def stream_lag(grid: IlcGrid, feedforward: str) -> float:
+    """How late the stream plays U [s]: 0 position-only, one ILC period with feed-forward.
+
+    The lifted model's one-step shift (u(k) -> y(k+1), section 2.2 of the reference) assumes
+    the vehicle needs at least one ILC period to respond. Position-only PX4 lags by more
+    (0.14 s delay plus a second-order loop). With feed-forward it flies the setpoint almost
+    without lag, so y(t_{k+1}) would depend on u(k+1): a feedthrough the causal model cannot
+    hold, and the learner would slowly diverge. Played one period late, u(k) is the setpoint
+    due at t_{k+1}, where y(k+1) is measured: the shift is exact and U_0 = Y_d flies the
+    desired path on time. The model adds the lag (`mission.learning.model_from_file`)."""
+    return 0.0 if feedforward == "none" else float(grid.dt)
+
+
+def stream_times(grid: IlcGrid, rate_hz: float, lag: float = 0.0) -> np.ndarray:
+    """Times (M,) [s] of the setpoints of a trial: every 1 / rate_hz s from u(0) at t = 0 to
+    the first tick at or after t_u[N-1] + lag."""
+    m = int(np.ceil((float(grid.t_u[-1]) + lag) * rate_hz - 1e-9)) + 1
+    return np.arange(m) / rate_hz
+
+
+def follow_yaw(
+    traj: Trajectory, grid: IlcGrid, rate_hz: float, max_rate_deg: float, feedforward: str
+) -> np.ndarray:
+    """Yaw following for a trial's stream in the mode `feedforward` (`stream_times`): the
+    heading (M,) [rad, NED] along the desired path's tangent at each setpoint's time, the yaw
+    rate bounded by `max_rate_deg` [deg/s] (`mission.trajectory.follow_heading`). The same in
+    every trial: it depends on the desired path, not on U_j, so the learning problem stays
+    repetitive."""
+    t = stream_times(grid, rate_hz, stream_lag(grid, feedforward))
+    return follow_heading(traj, t, np.radians(max_rate_deg))
 
 
 def with_yaw(series: SetpointSeries, yaw: np.ndarray | None) -> SetpointSeries:
@@ -169,6 +205,55 @@ def with_yaw(series: SetpointSeries, yaw: np.ndarray | None) -> SetpointSeries:
         if yaw.shape != series.t.shape or not np.all(np.isfinite(yaw)):
             raise ValueError(f"yaw: expected {series.t.size} finite headings [rad]")
     return SetpointSeries(series.t, series.pos, series.vel, series.rate_hz, series.acc, yaw)
+
+
+def smooth_steps(
+    start: Sequence[float],
+    axis: int,
+    levels: Sequence[float],
+    ramp: float,
+    hold: float,
+    rate_hz: float,
+    feedforward: str = "none",
+    pre: float = 1.0,
+) -> SetpointSeries:
+    """Identification setpoints from rest at `start` (3,) NED [m]: `pre` s at `start`, then on
+    `axis` (0, 1, 2 = N, E, D) each offset of `levels` [m] in turn, each reached by a quintic
+    ramp of `ramp` s (at rest at both ends: bounded velocity 1.875 h / ramp and acceleration
+    5.77 h / ramp^2 for a step h) and held `hold` s. With feed-forward the velocity (and
+    acceleration) are the exact derivatives of the position, as `stream_series` sends them, so
+    a model identified on these flights describes that mode."""
+    if feedforward not in FEEDFORWARD:
+        raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
+    for name, v in (("ramp", ramp), ("hold", hold), ("rate_hz", rate_hz)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be > 0, got {v!r}")
+    n_pre, n_ramp, n_hold = (max(1, round(x * rate_hz)) for x in (pre, ramp, hold))
+    ramp = n_ramp / rate_hz  # whole ticks
+    tau = np.arange(1, n_ramp + 1) / n_ramp  # (0, 1]
+    shape = tau**3 * (10 - 15 * tau + 6 * tau**2)  # quintic at rest at both ends
+    d1 = 30 * tau**2 * (1 - tau) ** 2 / ramp
+    d2 = 60 * tau * (1 - tau) * (1 - 2 * tau) / ramp**2
+    p, v, a = [np.zeros(n_pre)], [np.zeros(n_pre)], [np.zeros(n_pre)]
+    prev = 0.0
+    for level in levels:
+        h = float(level) - prev
+        p += [prev + h * shape, np.full(n_hold, float(level))]
+        v += [h * d1, np.zeros(n_hold)]
+        a += [h * d2, np.zeros(n_hold)]
+        prev = float(level)
+    off = [np.concatenate(x) for x in (p, v, a)]
+    pos = np.tile(np.asarray(start, dtype=float), (off[0].size, 1))
+    pos[:, axis] += off[0]
+    vel = acc = None
+    if feedforward != "none":
+        vel = np.zeros_like(pos)
+        vel[:, axis] = off[1]
+    if feedforward == "velocity+acceleration":
+        acc = np.zeros_like(pos)
+        acc[:, axis] = off[2]
+    t = np.arange(pos.shape[0]) / rate_hz
+    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
 
 
 def check_setpoint(

@@ -375,6 +375,59 @@ def lissajous(
 
 
 # --------------------------------------------------------------------------------------------
+# yaw following
+
+
+def follow_heading(
+    traj: Trajectory, t: np.ndarray, max_rate: float, min_speed: float = 0.05
+) -> np.ndarray:
+    """Yaw following (the reference's "yaw following" toggle): the heading along the path
+    tangent, psi = atan2(v_east, v_north) [rad, NED, 0 = north], at the uniform times `t` (M,)
+    [s], unwrapped (continuous, may leave [-pi, pi]).
+
+    The yaw rate is bounded by `max_rate` [rad/s]: each step turns towards the tangent by at
+    most max_rate * dt, so the heading equals the tangent wherever the tangent turns no faster
+    than the bound (after catching up with a faster turn). Where the horizontal speed is below
+    `min_speed` [m/s] (at rest at the hover point) the tangent is undefined and the heading is
+    held; before the path first moves it is the first tangent, so the vehicle turns to it
+    before the trial starts, at rest.
+    """
+    tt = np.asarray(t, dtype=float).reshape(-1)
+    if tt.size == 0 or not np.all(np.isfinite(tt)):
+        raise ValueError("t: expected finite times")
+    if tt.size > 1 and not np.allclose(np.diff(tt), tt[1] - tt[0], rtol=1e-6, atol=1e-9):
+        raise ValueError("t: expected uniform times")
+    _check_positive("max_rate", max_rate)
+    _, vel, _ = traj.at(tt)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    moving = speed >= min_speed
+    if not np.any(moving):
+        raise ValueError(f"traj: the path never moves faster than min_speed {min_speed} m/s")
+    tangent = np.arctan2(vel[:, 1], vel[:, 0])
+    step = max_rate * (tt[1] - tt[0]) if tt.size > 1 else 0.0
+    psi = np.empty(tt.size)
+    prev = float(tangent[np.argmax(moving)])
+    for k in range(tt.size):
+        if moving[k]:
+            turn = (tangent[k] - prev + np.pi) % (2 * np.pi) - np.pi
+            prev += float(np.clip(turn, -step, step)) if k > 0 else turn
+        psi[k] = prev
+    return psi
+
+
+def max_yaw_rate(traj: Trajectory, min_speed: float = 0.05) -> float:
+    """Largest turn rate of the path tangent [rad/s] (|v x a| / |v|^2, horizontal), over the
+    samples faster than `min_speed` [m/s]: the yaw rate yaw following needs to stay on it."""
+    v, a = traj.vel, traj.acc
+    sp2 = v[:, 0] ** 2 + v[:, 1] ** 2
+    moving = sp2 >= min_speed**2
+    if not np.any(moving):
+        return 0.0
+    rate = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0])[moving] / sp2[moving]
+    return float(rate.max())
+
+
+# --------------------------------------------------------------------------------------------
 # waypoints
 
 

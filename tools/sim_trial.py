@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,15 @@ from mission.config import Config
 from mission.gate import InitialStateGate
 from mission.grid import IlcGrid, resample
 from mission.learning import initial_state
-from mission.setpoints import Geofence, SetpointError, check_series, stream_series
+from mission.setpoints import (
+    Geofence,
+    SetpointError,
+    check_series,
+    follow_yaw,
+    smooth_steps,
+    stream_series,
+    with_yaw,
+)
 from tools.sim import SimConfig, Simulator
 
 TAKEOFF_TIMEOUT_S = 30.0
@@ -97,6 +106,14 @@ class SimRig:
         self.mocap_period = 1.0 / cfg.sim.mocap_rate
         self.geofence = Geofence.from_config(cfg.geofence)
         self._t_next_mocap = 0.0
+        self.yaw: np.ndarray | None = None  # heading series [rad] with trajectory.yaw "follow"
+        tcfg = cfg.trajectory
+        if tcfg.yaw == "follow":
+            from mission.plan import build_trajectory
+
+            csv = Path(tcfg.file).read_text(encoding="utf-8") if tcfg.shape == "csv" else None
+            traj = build_trajectory(tcfg, csv)
+            self.yaw = follow_yaw(traj, grid, tcfg.stream_rate, tcfg.max_yaw_rate, tcfg.feedforward)
         self._takeoff()
 
     # ------------------------------------------------------------------ flight phases
@@ -123,7 +140,8 @@ class SimRig:
         gate = InitialStateGate.from_config(g)
         t0 = self.sim.state.t
         gate.reset(t0, target)
-        self.sim.set_target(pos=target, vel=np.zeros(3))
+        yaw = None if self.yaw is None else float(self.yaw[0])  # turn at rest before the trial
+        self.sim.set_target(pos=target, vel=np.zeros(3), yaw=yaw)
         while True:
             self.sim.step(self.mocap_period)
             _, pos, _ = self._mocap()
@@ -147,6 +165,8 @@ class SimRig:
             feedforward=tcfg.feedforward,
             interpolation=tcfg.interpolation,
         )
+        if self.yaw is not None:
+            series = with_yaw(series, self.yaw)
         try:  # the same checks as the GCS before it streams a series
             check_series(
                 series,
@@ -168,6 +188,8 @@ class SimRig:
         t_sp = np.asarray(series.t, dtype=float)
         pos_sp = np.asarray(series.pos, dtype=float)
         vel_sp = None if series.vel is None else np.asarray(series.vel, dtype=float)
+        acc_sp = None if series.acc is None else np.asarray(series.acc, dtype=float)
+        yaw_sp = None if series.yaw is None else np.asarray(series.yaw, dtype=float)
         t_end = float(t_sp[-1]) + grid.dt + TAIL_S
         # event times on the trial clock: setpoint changes and mocap samples
         n_mocap = int(np.floor(t_end / self.mocap_period)) + 1
@@ -183,7 +205,9 @@ class SimRig:
                 self.sim.step(float(e - now))
             if i_sp != last_sp and i_sp >= 0:
                 vel = None if vel_sp is None else vel_sp[i_sp]
-                self.sim.set_target(pos=pos_sp[i_sp], vel=vel)
+                acc = None if acc_sp is None else acc_sp[i_sp]
+                yaw = None if yaw_sp is None else float(yaw_sp[i_sp])
+                self.sim.set_target(pos=pos_sp[i_sp], vel=vel, acc=acc, yaw=yaw)
                 last_sp = int(i_sp)
             if is_mocap:
                 t, p, q = self._mocap()
@@ -193,7 +217,7 @@ class SimRig:
         t_m, p_m, q_m = np.array(ts), np.array(ps), np.array(qs)
         Y = resample(t_m, p_m, grid, max_gap=max(0.1, 3 * self.mocap_period))
         hold = np.asarray(grid.y_desired_full[-1], dtype=float)
-        self.sim.set_target(pos=hold, vel=np.zeros(3))
+        self.sim.set_target(pos=hold, vel=np.zeros(3), yaw=None if yaw_sp is None else yaw_sp[-1])
         return FlownTrial(
             Y, t_m, p_m, q_m, t_sp, pos_sp, vel_sp, start_pos, start_vel, float(gate_s)
         )
@@ -305,39 +329,62 @@ def identify_model(
     seed: int | None = None,
     amplitude: float = 0.5,
     duration: float = 5.0,
-    structure: str = "second",
+    structure: str | None = None,
+    ramp: float = 1.0,
 ) -> Any:
-    """Identify the closed loop setpoint -> position per NED axis on the simulator, as
-    `gcs identify --sim` does on the mock: from hover, a position step of `amplitude` [m] on each
-    axis in turn (then back), mocap recorded every `IDENT_PERIOD` s for `duration` [s] per step and
-    fitted with `learner.identification.fit_axis` (both steps of an axis as two segments).
-    Returns a `mission.model_file.ModelFile` (source "sim identification")."""
+    """Identify the closed loop setpoint -> position per NED axis on the simulator, in the
+    feed-forward mode of `cfg.trajectory.feedforward`, as `gcs identify --sim` does on the mock.
+
+    Position only ("none"): from hover, a position step of `amplitude` [m] on each axis in turn
+    (then back), mocap recorded every `IDENT_PERIOD` s for `duration` [s] per step, structure
+    "second". With feed-forward: the same steps as quintic ramps of `ramp` s sent with their
+    exact derivatives (`mission.setpoints.smooth_steps`), structure "third" (the feed-forward
+    adds a zero). Fitted with `learner.identification.fit_axis` (both steps of an axis as two
+    segments). Returns a `mission.model_file.ModelFile` (source "sim identification", meta
+    feedforward = the mode)."""
     from learner.identification import fit_axis
     from mission.model_file import AXIS_NAMES, ModelFile
     from mission.plan import build_grid
 
+    mode = cfg.trajectory.feedforward
+    if structure is None:
+        structure = "second" if mode == "none" else "third"
     _, grid = build_grid(cfg)
     rig = SimRig(cfg, grid, seed=seed)
     hover = np.asarray(grid.start, dtype=float)
+    rate = 1.0 / IDENT_PERIOD
     fits = {}
     for axis, name in enumerate(AXIS_NAMES):
         segs_t, segs_u, segs_y = [], [], []
         for sign in (1.0, -1.0):
             base = hover.copy()
             rig.gate(base)
-            target = base.copy()
-            target[axis] += sign * amplitude
+            if mode == "none":
+                n = round(duration * rate)
+                u = np.concatenate([[0.0], np.full(n, sign * amplitude)])
+                pos = np.tile(base, (n + 1, 1))
+                pos[:, axis] += u
+                vel = acc = None
+            else:
+                sp = smooth_steps(base, axis, [sign * amplitude], ramp, duration, rate, mode,
+                                  pre=IDENT_PERIOD)  # fmt: skip
+                pos, vel, acc = sp.pos, sp.vel, sp.acc
+                u = pos[:, axis] - base[axis]
             t0 = rig.sim.state.t
-            ts, us, ys = [0.0], [0.0], [rig._mocap()[1][axis] - base[axis]]
-            rig.sim.set_target(pos=target, vel=np.zeros(3))
-            while rig.sim.state.t - t0 < duration - 1e-9:
+            ts, ys = [0.0], [rig._mocap()[1][axis] - base[axis]]
+            for k in range(1, u.size):
+                rig.sim.set_target(
+                    pos=pos[k - 1] if mode != "none" else pos[k],
+                    vel=np.zeros(3) if vel is None else vel[k - 1],
+                    acc=None if acc is None else acc[k - 1],
+                )
                 rig.sim.step(IDENT_PERIOD)
                 t, p, _ = rig._mocap()
                 ts.append(round((t - t0) / IDENT_PERIOD) * IDENT_PERIOD)
-                us.append(sign * amplitude)
                 ys.append(p[axis] - base[axis])
+            rig.sim.set_target(pos=base + 0.0, vel=np.zeros(3))
             segs_t.append(np.array(ts))
-            segs_u.append(np.array(us))
+            segs_u.append(u)
             segs_y.append(np.array(ys))
         n = min(len(s) for s in segs_t)
         fits[name] = fit_axis(
@@ -346,4 +393,11 @@ def identify_model(
             [s[:n] for s in segs_y],
             structure=structure,
         )
-    return ModelFile.from_fits(fits, meta={"source": "sim identification (tools.sim_trial)"})
+    meta = {"source": "sim identification (tools.sim_trial)", "feedforward": mode}
+    return ModelFile.from_fits(fits, meta=meta)
+
+
+def vehicle_params(cfg: Config) -> dict[str, float]:
+    """The PX4 parameters of the simulated vehicle of `cfg` (name -> value), as the mock would
+    answer them over MAVLink (e.g. the MPC_* limits of `mission.limits`)."""
+    return dict(Simulator(sim_config(cfg), seed=0).params)
