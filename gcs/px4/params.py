@@ -9,8 +9,9 @@ params_magnetometer.yaml` (EKF2_MAG_TYPE 5 = none, reboot_required), and
 `src/modules/commander/commander_params.yaml` (COM_OF_LOSS_T [s]; COM_OBL_RC_ACT 0 position,
 1 altitude, 2 stabilized, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm; NAV_DLL_ACT
 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm; COM_RCL_EXCEPT bits 0 mission,
-1 auto modes, 2 offboard; COM_ARM_WO_GPS 0 deny, 1 allow with warning, 2 allow;
-COM_RC_IN_MODE 4 = manual control disabled), and PX4's guide "Using Vision or Motion Capture
+1 auto modes, 2 offboard; COM_ARM_WO_GPS 0 deny, 1 allow with warning, 2 allow; an RC link
+is optional for arming, `HealthAndArmingChecks/checks/rcAndDataLinkCheck.cpp`, so
+COM_RC_IN_MODE is left alone), and PX4's guide "Using Vision or Motion Capture
 Systems for Position Estimation" (docs.px4.io, ros/external_position_estimation): fuse vision
 position, height and yaw, vision as the height reference, GPS and barometer off, the
 magnetometer off when vision gives the heading, EKF2_EV_DELAY set to the measured latency.
@@ -73,9 +74,6 @@ PARAMS: tuple[Requirement, ...] = (
     Requirement("COM_RCL_EXCEPT", int, 4, "bit 2 (offboard)",
                 "no RC indoors: offboard flight must not fail over RC loss", _bits(0b100)),
     Requirement("COM_ARM_WO_GPS", int, 1, "1 or 2", "arm without GPS", _in(1, 2)),
-    Requirement("COM_RC_IN_MODE", int, 4, "4 (no manual control)",
-                "no RC link indoors (keep a safety pilot's RC if there is one)", _in(4),
-                required=False),
 )  # fmt: skip
 """The table of `gcs px4 check` and `setup`, in display order."""
 

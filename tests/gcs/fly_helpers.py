@@ -164,3 +164,55 @@ def table_row(text: str, item: str) -> list[str]:
         if line.startswith(item + " "):
             return re.split(r"\s{2,}", line.strip())
     raise AssertionError(f"no row {item!r} in:\n{text}")
+
+
+class MavlinkRelay:
+    """A transparent UDP relay in front of the mock, on its side of the loopback (what the
+    vehicle receives is what passes here): the mock sends to `mock_port` (bound here), which
+    forwards to the GCS at `gcs_port`; the GCS's datagrams go back to the mock. `arrivals[name]`
+    are the arrival times (monotonic s) of each MAVLink message type from the GCS."""
+
+    def __init__(self, mock_port: int, gcs_port: int):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mock_port, self.gcs = mock_port, ("127.0.0.1", gcs_port)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.mock_addr = None
+        self.arrivals: dict[str, list[float]] = {}
+        self.transport = None
+
+    async def start(self) -> None:
+        import asyncio
+
+        relay = self
+
+        class Proto(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr) -> None:
+                relay._on(data, addr)
+
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_datagram_endpoint(
+            Proto, local_addr=("127.0.0.1", self.mock_port)
+        )
+
+    def _on(self, data: bytes, addr) -> None:
+        if addr == self.gcs:
+            if self.mock_addr is not None:
+                self.transport.sendto(data, self.mock_addr)
+            now = time.monotonic()
+            for msg in self.parser.parse_buffer(data) or []:
+                self.arrivals.setdefault(msg.get_type(), []).append(now)
+        else:
+            self.mock_addr = addr
+            self.transport.sendto(data, self.gcs)
+
+    def rate(self, name: str, t0: float, t1: float) -> float:
+        """Messages `name` per second that arrived in [t0, t1]."""
+        n = sum(1 for t in self.arrivals.get(name, ()) if t0 <= t <= t1)
+        return n / (t1 - t0)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

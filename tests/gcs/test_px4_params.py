@@ -18,7 +18,7 @@ from gcs.safety.policy import POLICY, cause_of
 FRESH = {
     "EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_BARO_CTRL": 1,
     "EKF2_MAG_TYPE": 0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 0,
-    "COM_RCL_EXCEPT": 0, "COM_ARM_WO_GPS": 1, "COM_RC_IN_MODE": 3, "EKF2_EV_DELAY": 0.0,
+    "COM_RCL_EXCEPT": 0, "COM_ARM_WO_GPS": 1, "EKF2_EV_DELAY": 0.0,
 }  # fmt: skip
 LAB = {**FRESH, **params.changes(FRESH)}
 
@@ -30,7 +30,6 @@ def test_px4_defaults_are_not_ready_and_name_what_is_wrong():
         "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_BARO_CTRL", "EKF2_MAG_TYPE",
         "COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_RCL_EXCEPT",
     }  # fmt: skip
-    assert rows["COM_RC_IN_MODE"].status == "advice"  # never blocks: a safety pilot's RC
     assert rows["COM_OF_LOSS_T"].status == rows["COM_ARM_WO_GPS"].status == "ok"
 
 

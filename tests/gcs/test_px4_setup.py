@@ -36,13 +36,13 @@ async def test_fresh_vehicle_check_setup_fly_restore(tmp_path):
         assert "rebooting the autopilot" in out and "the autopilot is back" in out, out
         saved = json.loads(backup.read_text())["params"]
         assert saved["EKF2_EV_CTRL"]["value"] == 0 and saved["EKF2_HGT_REF"]["value"] == 1
-        # ready now; the mocap forwarding reaches the vehicle at mocap.forward_rate
+        # ready now
         rc, out, err = await run_gcs_async("px4", "check", *cfg_args)
         assert rc == 0, (rc, out, err)
         assert out.splitlines()[-1] == "ready"
         assert table_row(out, "EKF2_EV_CTRL")[1] == "11"
-        rate = table_row(out, "mocap rate at the vehicle")[1]
-        assert rate.endswith("Hz") and abs(float(rate.split()[0]) - 50.0) <= 2.0, rate
+        rate = table_row(out, "mocap rate at the vehicle")  # measured in test_forwarding.py
+        assert rate[3] == "ok" and "50 Hz" in rate[1], rate
         # and a campaign flies
         rc, out, err = await run_gcs_async("fly", *cfg_args, "--trials", "2", timeout=200)
         assert rc == 0, (rc, out, err)
