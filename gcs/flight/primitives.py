@@ -76,7 +76,7 @@ class FlightMixin:
         self.pilot_control = False
         self.events.emit("vehicle", f"offboard control active (heading {px4_yaw:.0f} deg)")
         target = self.cfg.trajectory.yaw
-        if target != "entry":
+        if isinstance(target, int | float):  # "entry" (and "follow") start from the entry
             latest = self.mocap.latest
             offset = 0.0
             if latest is not None and np.all(np.isfinite(st.attitude)):
