@@ -104,3 +104,59 @@ def test_attitude_gap_and_yaw():
     assert attitude_gap_deg(q_yaw(170.0), q_yaw(-170.0)) == pytest.approx(20.0)
     assert attitude_gap_deg(q_yaw(5.0), np.negative(q_yaw(5.0))) == pytest.approx(0.0, abs=1e-6)
     assert math.isnan(attitude_gap_deg(q_yaw(0.0), (math.nan,) * 4))
+
+
+def _q_yaw(deg):
+    h = math.radians(deg) / 2
+    return np.array([math.cos(h), 0.0, 0.0, math.sin(h)])
+
+
+class _Mocap:
+    """The two things the monitor reads of a `gcs.mocap.MocapClient`."""
+
+    def __init__(self, sample, t):
+        self.latest, self._t = sample, t
+
+    def age_s(self, now):
+        return now - self._t
+
+
+class _Vehicle:
+    def __init__(self, status):
+        self.status = status
+
+
+def test_flight_monitor_names_the_cause():
+    from dataclasses import replace
+
+    from gcs.mocap import MocapSample
+    from gcs.safety.monitor import FlightMonitor
+    from gcs.vehicle import VehicleStatus
+    from mission.config import load_config
+
+    cfg = load_config()
+    sample = MocapSample(t=0.0, pos=np.array([1.0, 0.0, -1.5]), q=_q_yaw(20.0))
+    ok = VehicleStatus(connected=True, landed_state="IN_AIR", position=(1.02, 0.0, -1.5),
+                       attitude=tuple(_q_yaw(22.0)))  # fmt: skip
+
+    def check(mon, status, now, mocap_age=0.01, telemetry_age=0.02):
+        status = replace(status, t_position=now - telemetry_age, t_attitude=now - telemetry_age)
+        return mon.problem(_Vehicle(status), _Mocap(sample, now - mocap_age), now)
+
+    mon = FlightMonitor(cfg)
+    assert check(mon, ok, 100.0) is None
+    # a gap counts only once it persists (GAP_PERSIST_S)
+    far = replace(ok, position=(1.6, 0.0, -1.5))
+    assert check(mon, far, 100.0) is None
+    why = check(mon, far, 100.35)
+    assert why.startswith("estimate gap") and "0.60 m" in why, why
+    mon.reset()
+    turned = replace(ok, attitude=tuple(_q_yaw(60.0)))
+    assert check(mon, turned, 100.0) is None
+    assert check(mon, turned, 100.35).startswith("attitude gap")
+    # PX4 stopped sending its position but still its attitude: the position is lost
+    stale = VehicleStatus(**{**ok.__dict__, "t_position": 98.5, "t_attitude": 99.99})
+    assert mon.problem(_Vehicle(stale), _Mocap(sample, 99.99), 100.0).startswith("position lost")
+    # nothing at all for over a second: the link
+    assert check(mon, ok, 100.0, telemetry_age=1.5).startswith("link lost")
+    assert check(mon, ok, 100.0, mocap_age=0.5).startswith("mocap lost")
