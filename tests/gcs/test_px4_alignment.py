@@ -64,3 +64,20 @@ async def test_misdefined_rigid_body_is_refused_before_arming(tmp_path):
     assert "attitude gap mocap - PX4" in msg and "90 deg" in msg, msg
     assert "<= 10 deg" in msg, msg
     assert not armed and phase != "takeoff"
+
+
+@pytest.mark.timeout(90)
+async def test_a_refused_command_shows_px4s_reason(tmp_path):
+    """Arming a vehicle out of the box (no origin, no vision fusion): PX4 refuses and the error
+    carries the reason PX4 sent with the refusal (STATUSTEXT)."""
+    from gcs.vehicle import VehicleError
+
+    async with flying(tmp_path, 1, **{"sim.profile": "fresh"}) as c:
+        await asyncio.sleep(1.0)
+        with pytest.raises(VehicleError) as err:
+            await c.vehicle.arm()
+        armed = c.vehicle.status.armed
+    msg = str(err.value)
+    assert msg.startswith("arm refused") and "(autopilot: " in msg, msg
+    assert "Preflight Fail" in msg, msg
+    assert not armed
