@@ -245,8 +245,10 @@ class Campaign(FlightMixin, TrialMixin):
         if self.session is not None:
             try:
                 self.session.append_event(event.to_dict())
-            except Exception:
-                log.exception("writing an event to the session failed")
+            except Exception as exc:  # e.g. a full disk: said once (the trial write then stops)
+                if not getattr(self, "_event_write_failed", False):
+                    self._event_write_failed = True
+                    log.error("writing events to the session failed: %s", exc)
 
     # ------------------------------------------------------------------ connect / preflight
     async def connect(self) -> None:

@@ -8,15 +8,17 @@ the client's ingest path (so every mocap source gets the same checks). A sample 
   [s, GCS monotonic] by more than ``stamp_window_s`` beyond the smallest lag seen so far (the
   clock offset plus the network's best latency): a replay, a stalled source, or a stamp from
   another epoch (1970, 2038) in a running stream. A stamp *ahead* of the offset by more than
-  the window is refused the same way (a source clock that jumped);
+  the window is refused the same way (a source clock that jumped). Late samples raise no
+  alarm: a stalled computer delivers them too, and the mocap age check acts on staleness;
 - ``duplicate``: its ``t_source`` (or rmw_zenoh sequence number) does not increase;
 - ``rejected``: it comes from a publisher other than the pinned one, or it jumps: the position
   moved more than ``max_jump * max(1, dt / jump_dt)`` [m] from the last accepted sample, ``dt``
   [s] apart (source stamps when both have one, else receive times).
 
 Only accepted samples reach listeners, recorders and the vehicle. An *alarm* (latched, the
-first reason kept) is raised by ``burst`` or more jumps / late / duplicate samples within
-``burst_window_s``, and by a second publisher on the key (identified by Zenoh source info or
+first reason kept) is raised by ``burst`` or more jumps or re-stamped poses (a stamp that does
+not increase on a pose that moved) within ``burst_window_s``, and by a second publisher on the
+key (identified by Zenoh source info or
 the rmw_zenoh GID; publishers that send neither cannot be told apart, see the README's
 "Security" section). The campaign aborts the trial on an alarm (cause "mocap implausible").
 
@@ -54,7 +56,7 @@ class Limits:
     bounds_max: tuple[float, float, float] = (1e3, 1e3, 1e3)
     max_jump: float = 0.15
     jump_dt: float = 1.0 / 30.0
-    stamp_window_s: float = 0.25
+    stamp_window_s: float = 0.5
     burst: int = 5
     burst_window_s: float = 1.0
     publisher: str = ""
@@ -156,20 +158,22 @@ class Plausibility:
                 return Verdict("rejected", f"publisher {publisher} is not mocap.publisher")
         elif len(self.publishers) > 1:
             self._raise(f"more than one publisher on the key: {', '.join(sorted(self.publishers))}")
+        # a repeated pose is harmless (refused, counted); the same stamp on another pose is not
+        moved = self._last_pos is not None and bool(np.any(p != self._last_pos))
         if seq is not None and publisher is not None:
             last = self._last_seq.get(publisher)
             if last is not None and seq <= last:
-                return self._implausible(t, "duplicate", f"sequence number {seq} after {last}")
+                why = f"sequence number {seq} after {last}"
+                return self._implausible(t, "duplicate", why, burst=moved)
         if t_source is not None:
             if self._last_ts is not None and t_source <= self._last_ts:
-                return self._implausible(
-                    t, "duplicate", f"source stamp {t_source:.6f} s not after {self._last_ts:.6f} s"
-                )
+                why = f"source stamp {t_source:.6f} s not after {self._last_ts:.6f} s"
+                return self._implausible(t, "duplicate", why, burst=moved)
             lag = t - t_source
             if self._lag is not None and abs(lag - self._lag) > lim.stamp_window_s:
                 return self._implausible(
                     t, "late", f"source stamp off by {lag - self._lag:+.3g} s "
-                    f"(mocap.stamp_window_s {lim.stamp_window_s:g} s)",
+                    f"(mocap.stamp_window_s {lim.stamp_window_s:g} s)", burst=False,
                 )  # fmt: skip
         if self._last_pos is not None:
             if t_source is not None and self._last_ts is not None:
@@ -196,7 +200,9 @@ class Plausibility:
             self._last_seq[publisher] = seq
         return _OK
 
-    def _implausible(self, t: float, kind: str, why: str) -> Verdict:
+    def _implausible(self, t: float, kind: str, why: str, burst: bool = True) -> Verdict:
+        if not burst:
+            return Verdict(kind, why)
         lim = self.limits
         recent = self._recent
         recent.append(t)

@@ -304,7 +304,7 @@ class TrialMixin:
                 if exc.saved:
                     self.results.append(result)
                     self.next_j = result.j + 1
-                self._warn("storage", storage_lost(exc), j=result.j)
+                self._warn("storage", storage_lost(exc))
                 raise CampaignError(storage_lost(exc)) from None
         self.results.append(result)
         self.next_j = result.j + 1
