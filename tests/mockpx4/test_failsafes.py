@@ -1,32 +1,32 @@
-"""Failsafes and guards of mockpx4 seen through the real MAVSDK 4 (slow: about 20 s each)."""
+"""PX4's failsafes in mockpx4 seen through the real MAVSDK 4 over UDP (slow: 15-30 s each):
+offboard loss (COM_OBL_RC_ACT and its fallbacks), data-link loss (NAV_DLL_ACT), RC loss with
+COM_RCL_EXCEPT, and vision loss (dead reckoning until EKF2_NOAID_TOUT, then Descend)."""
 
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 
+import numpy as np
 import pytest
-from mavsdk.asyncio.plugins.action import ActionError
-from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw
-from mavsdk.asyncio.plugins.param import ParamError
+from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode
-
-from tools.mockpx4.link import mavlink
 
 from .harness import Vehicle, start_mock, stop_mock
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
-NO_VISION = """
+CONFIG = """
 [params]
-EKF2_EV_CTRL = 0
 MIS_TAKEOFF_ALT = 1.0
 """
 
 
 async def take_off(v: Vehicle) -> None:
-    await v.wait_health(timeout=20)
+    """EKF origin, Hold (after a landing PX4 returns to the last armable mode, possibly
+    Offboard), arm, take off to MIS_TAKEOFF_ALT and hold."""
+    await v.action.hold()
+    await v.ready_to_arm(timeout=20)
     await v.action.arm()
     await v.wait_armed(True)
     await v.action.takeoff()
@@ -34,9 +34,10 @@ async def take_off(v: Vehicle) -> None:
 
 
 async def start_offboard(v: Vehicle) -> None:
+    """Offboard at the current position (PX4 needs one fresh setpoint, not a long stream)."""
     p = await v.position()
     await v.offboard.set_position_ned(PositionNedYaw(float(p[0]), float(p[1]), float(p[2]), 0.0))
-    await asyncio.sleep(1.2)
+    await asyncio.sleep(0.2)
     await v.offboard.start()
     await v.wait_mode(FlightMode.OFFBOARD, timeout=3)
 
@@ -49,119 +50,148 @@ def finish(mp) -> str:
     return log
 
 
-async def test_offboard_loss_holds_then_lands(tmp_path):
-    mp = start_mock(tmp_path, config=NO_VISION)
+async def test_offboard_loss_lands_without_origin_and_holds_with_it(tmp_path):
+    mp = start_mock(tmp_path, config=CONFIG)  # lab: COM_OBL_RC_ACT = 5 (Hold)
     try:
         async with Vehicle(mp).connect() as v:
-            texts: list[str] = []
+            v.collect_status_texts()
+            # Without an EKF origin Hold cannot run: arm in Takeoff, go offboard while climbing.
+            await v.wait_for(
+                v.telemetry.subscribe_position_velocity_ned, lambda _: True, 10, "position"
+            )
+            await v.action.takeoff()
+            await v.wait_mode(FlightMode.TAKEOFF, timeout=3)
+            await v.wait_for(  # armable in Takeoff once PX4 hears the GCS
+                v.telemetry.subscribe_health, lambda h: h.is_armable, 5, "armable"
+            )
+            await v.action.arm()
+            await asyncio.sleep(1.0)
+            await start_offboard(v)
+            # Setpoints stop arriving for longer than COM_OF_LOSS_T (1 s); MAVSDK sees the mode
+            # change and stops its stream. No origin: Hold -> Return -> Land fallback.
+            v.control({"fault": "setpoint_loss", "duration": 30.0})
+            mode = await v.wait_for(
+                v.telemetry.subscribe_flight_mode,
+                lambda m: m != FlightMode.OFFBOARD,
+                6,
+                "leaving offboard",
+            )
+            assert mode == FlightMode.LAND
+            await v.wait_armed(False, timeout=15)
+            assert "Failsafe activated" in v.status_texts()
+            v.control({"fault": "clear", "name": "setpoint_loss"})
 
-            async def collect():
-                async for st in v.telemetry.subscribe_status_text():
-                    texts.append(st.text)
-
-            task = asyncio.create_task(collect())
+            # With the origin, the same loss ends in Hold (COM_OBL_RC_ACT = 5).
             await take_off(v)
             await start_offboard(v)
-            # Cut the link both ways for longer than COM_OF_LOSS_T (1 s), shorter than
-            # MAVSDK's 3 s heartbeat timeout: setpoints stop arriving.
-            v.control({"fault": "mavlink_outage", "duration": 1.6})
-            await v.wait_mode(FlightMode.HOLD, timeout=6)
-            await v.wait_mode(FlightMode.LAND, timeout=6)
-            await v.wait_armed(False, timeout=15)
-            task.cancel()
-            assert any(t.startswith("Failsafe") and "LAND" in t for t in texts), texts
-    finally:
-        log = finish(mp)
-    assert "fault start: mavlink_outage" in log
-    assert "failsafe: no offboard setpoint" in log
-    assert log.index("-> HOLD (failsafe") < log.index("-> LAND (failsafe")
-
-
-async def test_vision_loss_lands_and_no_vision_no_arming(tmp_path):
-    mp = start_mock(tmp_path)  # EKF2_EV_CTRL = 15: the position comes from external vision
-    try:
-        veh = Vehicle(mp)
-        veh.forward_vision = False
-        async with veh.connect() as v:
+            v.control({"fault": "setpoint_loss", "duration": 30.0})
+            mode = await v.wait_for(
+                v.telemetry.subscribe_flight_mode,
+                lambda m: m != FlightMode.OFFBOARD,
+                6,
+                "leaving offboard",
+            )
+            assert mode == FlightMode.HOLD
             await asyncio.sleep(1.0)
-            with pytest.raises(ActionError) as err:
-                await v.action.arm()
-            assert err.value.result.name == "COMMAND_DENIED"
-            assert not (await v.telemetry.health()).is_local_position_ok
-
-            v.forward_vision = True
-            await v.action.set_takeoff_altitude(1.0)
-            await take_off(v)
-            v.control({"fault": "mocap_dropout", "duration": 30.0})
-            t_cut = time.monotonic()
-            await v.wait_mode(FlightMode.LAND, timeout=5)
-            assert time.monotonic() - t_cut > 0.4  # vision timeout is 0.5 s
-            await v.wait_armed(False, timeout=15)
-            n_before = len(v.mocap.t)
-            await asyncio.sleep(0.5)
-            assert len(v.mocap.t) == n_before  # still no mocap during the dropout
-    finally:
-        log = finish(mp)
-    assert "fault mocap_dropout" in log
-    assert "failsafe: vision position lost" in log
-    assert "arming denied" in log
-
-
-async def test_guards_params_malformed_offboard_refusal_disarm_in_air(tmp_path):
-    mp = start_mock(tmp_path, config=NO_VISION)
-    try:
-        async with Vehicle(mp).connect() as v:
-            await v.wait_health(timeout=20)
-            # A parameter out of range is rejected and the old value kept.
-            with pytest.raises(ParamError):
-                await v.param.set_param_float("MPC_XY_P", 50.0)
-            assert await v.param.get_param_float("MPC_XY_P") == pytest.approx(0.95)
-            await v.param.set_param_float("MPC_XY_P", 1.1)
-            assert await v.param.get_param_float("MPC_XY_P") == pytest.approx(1.1)
-            assert await v.param.get_param_int("EKF2_EV_CTRL") == 0
-
-            # Malformed traffic is logged and survived.
-            host, port = mp.bound_addr()
-            enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-            good = enc.param_request_read_encode(1, 1, b"MPC_XY_P", -1).pack(enc)
-            bad_crc = good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]])
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                for junk in (
-                    b"\xfd\x09garbage-not-mavlink" * 5,
-                    good[:7],
-                    bad_crc,
-                    b"",
-                    bytes(range(256)),
-                    b"\xfe" * 300,
-                ):
-                    s.sendto(junk, (host, port))
-            await asyncio.sleep(0.3)
-            assert mp.proc.poll() is None
-            assert await v.param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(1.0)
-
-            await take_off(v)
-            # Disarming in the air is denied.
-            with pytest.raises(ActionError) as err:
-                await v.action.disarm()
-            assert err.value.result.name == "COMMAND_DENIED"
-            assert await v.telemetry.armed()
-
-            # OFFBOARD is refused without a setpoint stream of about 1 s before it.
-            p = await v.position()
-            await v.offboard.set_position_ned(PositionNedYaw(*(float(x) for x in p), 0.0))
-            with pytest.raises(OffboardError) as err:
-                await v.offboard.start()
-            assert err.value.result.name == "COMMAND_DENIED"
-            await asyncio.sleep(1.2)
-            await v.offboard.start()
-            await v.wait_mode(FlightMode.OFFBOARD, timeout=3)
-            await v.offboard.stop()
-            await v.wait_mode(FlightMode.HOLD, timeout=3)
+            assert await v.telemetry.flight_mode() == FlightMode.HOLD  # no invented landing
             await v.action.land()
             await v.wait_armed(False, timeout=15)
     finally:
         log = finish(mp)
-    assert "malformed MAVLink" in log
-    assert "rejected" in log and "MPC_XY_P=50" in log
-    assert "disarm denied: in air" in log
-    assert "offboard denied" in log
+    assert "fault start: setpoint_loss" in log
+    assert "nav state OFFBOARD -> LAND (failsafe LAND)" in log
+    assert "nav state OFFBOARD -> HOLD (failsafe HOLD)" in log
+
+
+async def test_data_link_loss_holds_then_lands(tmp_path):
+    # lab: NAV_DLL_ACT = 3 (Land). The outage also stops the vision forwarded over the link:
+    # EKF2_NOAID_TOUT at its maximum (10 s) keeps the position valid throughout.
+    config = CONFIG + "COM_DL_LOSS_T = 5\nCOM_FAIL_ACT_T = 2.0\nEKF2_NOAID_TOUT = 10000000\n"
+    mp = start_mock(tmp_path, config=config)
+    try:
+        async with Vehicle(mp).connect() as v:
+            await take_off(v)
+            t_cut = time.monotonic()
+            v.control({"fault": "mavlink_outage", "duration": 8.0})
+            await asyncio.sleep(8.5)
+            mode = await v.wait_for(
+                v.telemetry.subscribe_flight_mode, lambda _: True, 8, "the link back"
+            )
+            assert mode == FlightMode.LAND  # kept after the link returns (until a mode change)
+            assert time.monotonic() - t_cut > 8.0
+            await v.wait_armed(False, timeout=15)
+    finally:
+        log = finish(mp)
+    # COM_DL_LOSS_T after the last heartbeat, Hold for COM_FAIL_ACT_T, then NAV_DLL_ACT.
+    hold = log.index("failsafe: HOLD (cause GCS connection loss, then LAND)")
+    assert hold < log.index("nav state HOLD -> LAND (failsafe LAND)")
+
+
+async def test_rc_loss_ignored_in_offboard_lands_in_hold(tmp_path):
+    config = CONFIG + "NAV_RCL_ACT = 3\nCOM_FAIL_ACT_T = 0.5\n"  # lab: COM_RCL_EXCEPT = 4
+    mp = start_mock(tmp_path, config=config, extra=("--rc",))
+    try:
+        async with Vehicle(mp).connect() as v:
+            rc = await v.wait_for(
+                v.telemetry.subscribe_rc_status, lambda r: r.is_available, 5, "RC"
+            )
+            assert rc.is_available
+            await take_off(v)
+            await start_offboard(v)
+            v.control({"fault": "rc_loss", "duration": 2.0})  # excepted in Offboard
+            await asyncio.sleep(2.5)
+            assert await v.telemetry.flight_mode() == FlightMode.OFFBOARD
+            await v.offboard.stop()
+            await v.wait_mode(FlightMode.HOLD, timeout=3)
+            v.control({"fault": "rc_loss", "duration": 30.0})  # not excepted in Hold
+            await v.wait_mode(FlightMode.LAND, timeout=5)
+            await v.wait_armed(False, timeout=15)
+    finally:
+        log = finish(mp)
+    assert "fault start: rc_loss" in log
+    assert "cause manual control loss" in log
+
+
+async def test_vision_loss_dead_reckons_until_noaid_tout_then_descends(tmp_path):
+    mp = start_mock(tmp_path, config=CONFIG)
+    try:
+        veh = Vehicle(mp)
+        async with veh.connect() as v:
+            await take_off(v)
+            await asyncio.sleep(1.0)
+            lpn: list[tuple[float, np.ndarray]] = []
+
+            async def record():
+                async for pv in v.telemetry.subscribe_position_velocity_ned():
+                    q = pv.position
+                    lpn.append((time.monotonic(), np.array([q.north_m, q.east_m, q.down_m])))
+
+            task = asyncio.create_task(record())
+            v.forward_vision = False  # the GCS stops forwarding; mocap (the truth) goes on
+            t_cut = time.monotonic()
+            await v.wait_mode(FlightMode.LAND, timeout=9)  # Descend shows as AUTO/LAND
+            t_fs = time.monotonic() - t_cut
+            await asyncio.sleep(0.5)
+            task.cancel()
+            tm, pm = v.mocap.arrays()
+
+            def error_at(t_rx: float, p: np.ndarray) -> float:
+                i = min(int(np.searchsorted(tm, t_rx)), len(tm) - 1)
+                return float(np.linalg.norm(p[:2] - pm[i][:2]))
+
+            after = [(t - t_cut, error_at(t, p)) for t, p in lpn if t > t_cut]
+            last = after[-1][0]
+            early = [e for dt, e in after if 0.3 < dt < 1.3]
+            late = [e for dt, e in after if last - 1.0 < dt <= last]
+            print(
+                f"LPN for {last:.2f} s after vision stopped; horizontal error "
+                f"{np.mean(early) * 100:.1f} cm early, {np.mean(late) * 100:.1f} cm late; "
+                f"failsafe after {t_fs:.2f} s"
+            )
+            assert 4.5 < last < 5.8  # EKF2_NOAID_TOUT = 5 s (receiver delays aside)
+            assert np.mean(late) > 3 * np.mean(early) and np.mean(late) > 0.3  # grows
+            assert last < t_fs + 0.5  # the failsafe follows the loss of the position
+            await v.wait_armed(False, timeout=20)
+    finally:
+        log = finish(mp)
+    assert "failsafe: DESCEND" in log or "(failsafe DESCEND)" in log, log

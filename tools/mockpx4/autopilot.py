@@ -7,6 +7,8 @@ true NED frame by ``est.delta``; the simulator's controller uses the true attitu
 estimate and the target are rotated by ``-delta`` before they reach it. The controller then
 commands the same thrust directions PX4's controller would with its own (possibly wrong)
 heading, and a vehicle whose vision frame disagrees with its heading flies a rotated frame.
+Simplification: in Descend without a position (PX4 flies it level at a fixed descent thrust),
+the controller uses the simulator's own velocity, i.e. an ideal level descent.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from tools.sim.frames import quat_from_yaw, quat_mul, yaw_of
 from .battery import Battery
 from .commander import Commander, Links
 from .estimator import Estimate, VisionEstimator, rotate_xy
+from .modes import FlightMode
 from .px4params import ParamTable
 
 GRAVITY = 9.80665
@@ -84,9 +87,10 @@ class Autopilot:
         est = self.estimator.update(st.t, st.pos, st.vel, yaw_of(st.q))
         self.est = est
         d = est.delta
-        if np.all(np.isfinite(est.pos)):
+        descend = self.commander.mode == FlightMode.DESCEND and not self.est_valid
+        if np.all(np.isfinite(est.pos)) and not descend:
             sim.set_position_estimate(rotate_xy(est.pos, -d), rotate_xy(est.vel, -d))
-        else:
+        else:  # no estimate yet, or Descend on the IMU alone: the simulator's own
             sim.set_position_estimate(None)
         target = self.commander.update(st.t, est, self.links, bool(st.landed))
         if target is not None:

@@ -24,7 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
         "ROS 2 PoseStamped (ENU) over Zenoh.",
         epilog="Fault SPEC: NAME[:KEY=VALUE,...], e.g. mocap_dropout:at=5,duration=2; names: "
         "hover_offset(n,e,d) mocap_dropout mavlink_outage wind_gust(n,e,d) deny_offboard "
-        "param_echo_off battery_low(level) rc_loss; keys at, duration in s of simulated time.",
+        "param_echo_off battery_low(level) rc_loss setpoint_loss; keys at, duration in s of "
+        "simulated time.",
     )
     p.add_argument(
         "--mavlink-out",

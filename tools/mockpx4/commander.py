@@ -173,6 +173,7 @@ class Commander:
         self._touching = True
         self._last_reject = -math.inf
         self._in_failsafe = False
+        self._fs_shown: tuple[Action, Action] | None = None
         self._after_disarm = FlightMode.HOLD  # UserModeIntention::_nav_state_after_disarming
 
     # --- helpers -------------------------------------------------------------------------
@@ -397,7 +398,8 @@ class Commander:
         if not self.armed:
             return None
         descending = self._commanded_vz() >= 1.1 * self._param("LNDMC_Z_VEL_MAX", 0.25)
-        landed = self.land.update(t, True, touching, descending, float(self._vel[2]), self.params)
+        vz = float(self._vel[2]) if est.z_valid else None
+        landed = self.land.update(t, True, touching, descending, vz, self.params)
         reason = self.auto_disarm.update(t, landed, self.params)
         if reason is not None:
             self._disarm(reason)
@@ -408,8 +410,10 @@ class Commander:
         """Run the failsafe state machine and fly the nav state it selects."""
         d = self.failsafe.update(dt, self.armed, self.user_mode, self.flags, self.params)
         self.decision = d
-        active = d.action > Action.WARN and d.mode != self.user_mode
+        active = d.action > Action.WARN and (d.mode != self.user_mode or d.delayed > Action.WARN)
         if active and not self._in_failsafe:
+            self._notice(SEVERITY_CRITICAL, "Failsafe activated")
+        if active and (d.action, d.delayed) != self._fs_shown:
             log.info(
                 "t=%.3f failsafe: %s (cause %s, then %s)",
                 self._t,
@@ -417,7 +421,7 @@ class Commander:
                 d.cause,
                 d.delayed.name,
             )
-            self._notice(SEVERITY_CRITICAL, "Failsafe activated")
+        self._fs_shown = (d.action, d.delayed) if active else None
         self._in_failsafe = active
         if d.action == Action.DISARM and self.armed:
             self._disarm("failsafe")

@@ -204,9 +204,10 @@ class VisionEstimator:
             p_e, p_n = self._anchor_xy
             pos[:2] = (p_e + rotate_xy(p_true - p_n, d))[:2]
             tau = t - self.t_fused_xy
-            if tau > EV_ACTIVE_S:  # dead reckoning: the error grows
-                pos[:2] += 0.5 * DEAD_RECKON_ACC * tau * tau * self._dr_dir[:2]
-                vel[:2] += DEAD_RECKON_ACC * tau * self._dr_dir[:2]
+            if tau > EV_ACTIVE_S:  # dead reckoning: the error grows (until declared invalid)
+                tr = min(tau, noaid)
+                pos[:2] += 0.5 * DEAD_RECKON_ACC * tr * tr * self._dr_dir[:2]
+                vel[:2] += DEAD_RECKON_ACC * tr * self._dr_dir[:2]
             xy_valid = tau <= noaid
         ev_z = self._anchor_z is not None and t - self.t_fused_z <= EV_ACTIVE_S
         baro = int(self._p("EKF2_BARO_CTRL")) == 1
@@ -219,9 +220,10 @@ class VisionEstimator:
             pos[2] = self._baro_z(t, z_true)
         elif self._anchor_z is not None:  # vertical dead reckoning
             tau = t - self.t_fused_z
+            tr = min(tau, noaid)
             pos[2] = self._anchor_z[0] + (z_true - self._anchor_z[1])
-            pos[2] += 0.5 * DEAD_RECKON_ACC * tau * tau * self._dr_dir[2]
-            vel[2] += DEAD_RECKON_ACC * tau * self._dr_dir[2]
+            pos[2] += 0.5 * DEAD_RECKON_ACC * tr * tr * self._dr_dir[2]
+            vel[2] += DEAD_RECKON_ACC * tr * self._dr_dir[2]
             z_valid = tau <= noaid
         else:
             z_valid = False

@@ -5,6 +5,7 @@ Grammar of ``--fault SPEC`` (one fault per flag, the flag may repeat)::
     SPEC  := NAME [":" KEY "=" VALUE ("," KEY "=" VALUE)*]
     NAME  := hover_offset | mocap_dropout | mavlink_outage | wind_gust
            | deny_offboard | param_echo_off | battery_low | rc_loss
+           | setpoint_loss
     VALUE := a decimal number
 
 Common keys: ``at`` (start, seconds of simulated time since the process started; default 0 from
@@ -20,6 +21,8 @@ Fault-specific keys (all SI units):
 - ``param_echo_off``: PARAM_SET is applied but no PARAM_VALUE is sent back.
 - ``battery_low``: ``level`` (0..1, default 0.15) reported battery remaining.
 - ``rc_loss``: the RC link (``--rc``) is lost.
+- ``setpoint_loss``: incoming offboard setpoints are dropped (the GCS's stream stops
+  reaching the autopilot while the rest of the link works).
 
 Examples: ``mocap_dropout:at=5,duration=2``, ``wind_gust:at=3,duration=1.5,n=2``,
 ``hover_offset:n=0.3,e=-0.2``.
@@ -45,6 +48,7 @@ FAULT_KEYS: dict[str, dict[str, float]] = {
     "param_echo_off": {},
     "battery_low": {"level": 0.15},
     "rc_loss": {},
+    "setpoint_loss": {},
 }
 
 

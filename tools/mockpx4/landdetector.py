@@ -8,6 +8,7 @@ immediate (lift-off). ``Commander.cpp`` auto-disarm: COM_DISARM_LAND after a lan
 vehicle has flown, COM_DISARM_PRFLT after arming when it never took off (both disabled when
 <= 0), with PX4's "Disarmed by landing" / "Disarmed by auto preflight disarming".
 
+Without a vertical velocity estimate PX4 declares "maybe landed" after 8 s at minimum thrust.
 Simplification: "low thrust and touching the ground" is the simulator's ground contact with
 a setpoint that does not ask to climb (``sim.landed``), not a thrust threshold.
 """
@@ -15,6 +16,8 @@ a setpoint that does not ask to climb (``sim.landed``), not a thrust threshold.
 from __future__ import annotations
 
 import math
+
+NO_VZ_TRIGGER_S = 8.0  # _minimum_thrust_8s_hysteresis: landed without a vertical estimate
 
 
 class LandDetector:
@@ -25,21 +28,23 @@ class LandDetector:
         self._contact_since: float | None = None
 
     def update(
-        self, t: float, armed: bool, touching: bool, descending: bool, vz: float, params
+        self, t: float, armed: bool, touching: bool, descending: bool, vz: float | None, params
     ) -> bool:
-        """``touching``: on the ground with low thrust; ``descending``: a descent (or no climb)
-        is commanded; ``vz`` [m/s] the estimated vertical speed. Returns ``landed``."""
+        """``touching``: on the ground with low thrust; ``descending``: a descent is commanded;
+        ``vz`` [m/s] the estimated vertical speed, None without a vertical estimate (then PX4
+        needs 8 s of minimum thrust instead). Returns ``landed``."""
         if not armed:
             self.landed, self._contact_since = True, None
             return True
         vmax = float(params.get("LNDMC_Z_VEL_MAX", 0.25)) * (2.5 if self.landed else 1.0)
-        contact = touching and (descending or self.landed) and abs(vz) < vmax
+        still = vz is None or abs(vz) < vmax
+        contact = touching and (descending or self.landed) and still
         if not contact:
             self.landed, self._contact_since = False, None
             return False
         if self._contact_since is None:
             self._contact_since = t
-        trig = float(params.get("LNDMC_TRIG_TIME", 1.0))
+        trig = float(params.get("LNDMC_TRIG_TIME", 1.0)) if vz is not None else NO_VZ_TRIGGER_S
         if t - self._contact_since >= trig - 1e-9:
             self.landed = True
         return self.landed

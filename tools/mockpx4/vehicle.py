@@ -448,6 +448,8 @@ class MockVehicle:
                     msg.coordinate_frame,
                 )
                 return
+            if self.faults.active("setpoint_loss", self.t) is not None:
+                return
             sp = parse_setpoint(t_rx, msg)
             if sp is None:
                 self._warn_once(
@@ -628,8 +630,16 @@ class MockVehicle:
             reply = build() if build is not None else None
             if build is None:
                 result, text = UNSUPPORTED, f"message {p[0]} not available"
-            elif reply is None:
-                result, text = FAILED, f"message {p[0]} has no data yet"
+            elif reply is None:  # e.g. HOME_POSITION before there is a global position
+                self._info_once(
+                    f"nodata{p[0]}", "t=%.3f message %d requested, none yet", self.t, int(p[0])
+                )
+                self.link.send(
+                    self.link.mav.command_ack_encode(
+                        msg.command, FAILED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                )
+                return
             else:
                 self._ack(msg, ACCEPTED)
                 self.link.send(reply)
