@@ -73,7 +73,7 @@ def sim_config_toml(sim: Mapping[str, Any]) -> str:
     -> `[mocap] pos_std, att_std_deg, delay`; an optional `params` table passes PX4 parameter
     overrides. `seed`, `mocap_rate`, `profile`, `yaw0`,
     `mocap_yaw`, `body_yaw` and `rc` go on the command line (`--profile`, `--yaw0`,
-    `--mocap-yaw`, `--body-yaw`, `--no-rc`).
+    `--mocap-yaw`, `--body-yaw`, `--rc` / `--no-rc`).
     """
     doc: dict[str, Any] = {}
     if "vehicle" in sim:
@@ -164,8 +164,7 @@ class SimProcess:
                           ("body_yaw", "--body-yaw")):  # fmt: skip
             if float(self.sim.get(key, 0.0)) != 0.0:
                 args += [flag, str(float(self.sim[key]))]
-        if not self.sim.get("rc", False):
-            args += ["--no-rc"]
+        args += ["--rc" if self.sim.get("rc", False) else "--no-rc"]
         for fault in self.faults:
             args += ["--fault", fault]
         self._log_file = open(log_path, "ab")  # noqa: SIM115 (closed in stop())

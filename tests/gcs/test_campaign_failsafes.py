@@ -78,7 +78,8 @@ async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learne
 
 @pytest.mark.timeout(150)
 async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
-    async with flying(tmp_path, 2) as c:
+    # a safety pilot's RC link: PX4 allows Position mode only with manual control
+    async with flying(tmp_path, 2, **{"sim.rc": True}) as c:
         port = mock_mavlink_port(tmp_path / "mockpx4.log")
         loop = asyncio.get_running_loop()
         taken: list[float] = []
