@@ -399,7 +399,12 @@ class Commander:
             return None
         descending = self._commanded_vz() >= 1.1 * self._param("LNDMC_Z_VEL_MAX", 0.25)
         vz = float(self._vel[2]) if est.z_valid else None
+        was, contact = self.land.landed, self.land.contact_since
         landed = self.land.update(t, True, touching, descending, vz, self.params)
+        if contact is None and self.land.contact_since is not None and not was:
+            log.info("t=%.3f land detector: ground contact", t)
+        if landed != was:
+            log.info("t=%.3f land detector: %s", t, "landed" if landed else "lift-off")
         reason = self.auto_disarm.update(t, landed, self.params)
         if reason is not None:
             self._disarm(reason)

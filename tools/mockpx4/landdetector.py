@@ -25,7 +25,7 @@ class LandDetector:
 
     def __init__(self) -> None:
         self.landed = True
-        self._contact_since: float | None = None
+        self.contact_since: float | None = None
 
     def update(
         self, t: float, armed: bool, touching: bool, descending: bool, vz: float | None, params
@@ -34,18 +34,18 @@ class LandDetector:
         ``vz`` [m/s] the estimated vertical speed, None without a vertical estimate (then PX4
         needs 8 s of minimum thrust instead). Returns ``landed``."""
         if not armed:
-            self.landed, self._contact_since = True, None
+            self.landed, self.contact_since = True, None
             return True
         vmax = float(params.get("LNDMC_Z_VEL_MAX", 0.25)) * (2.5 if self.landed else 1.0)
         still = vz is None or abs(vz) < vmax
         contact = touching and (descending or self.landed) and still
         if not contact:
-            self.landed, self._contact_since = False, None
+            self.landed, self.contact_since = False, None
             return False
-        if self._contact_since is None:
-            self._contact_since = t
+        if self.contact_since is None:
+            self.contact_since = t
         trig = float(params.get("LNDMC_TRIG_TIME", 1.0)) if vz is not None else NO_VZ_TRIGGER_S
-        if t - self._contact_since >= trig - 1e-9:
+        if t - self.contact_since >= trig - 1e-9:
             self.landed = True
         return self.landed
 
