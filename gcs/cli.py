@@ -103,9 +103,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 def fly_options(args: argparse.Namespace):
     from gcs.runner import FlyOptions, parse_overrides
+    from mission.config import check_trials
 
-    if args.trials < 1:
-        raise ValueError(f"--trials: must be >= 1, got {args.trials}")
+    check_trials(args.trials)  # [1, MAX_TRIALS]: ConfigError naming --trials
     return FlyOptions(
         config=args.config,
         out=args.out,

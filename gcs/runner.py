@@ -55,11 +55,12 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def read_text(path: str | Path, what: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"{what}: cannot read {str(path)!r}: {exc.strerror}") from None
+def read_text(path: str | Path, what: str, parse=None) -> str:
+    """Bounded, UTF-8 only, checked by `parse` if given; errors name `what` and the file
+    (`gcs.textfiles`), never its content."""
+    from gcs import textfiles
+
+    return textfiles.read_text(path, what, parse=parse)
 
 
 def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None):
@@ -68,30 +69,35 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
     Raises `mission.config.ConfigError` naming the key, or ValueError for unreadable files."""
     from mission.config import load_config
 
-    text = None
+    text, source = None, "<config>"
     if options.resume:
         from gcs.session import Session
 
-        text = Session.open(options.resume).config_text()
+        session = Session.open(options.resume)
+        text, source = session.config_text(), str(session.path / "config.toml")
     elif options.config:
-        text = read_text(options.config, "--config")
+        text, source = read_text(options.config, "--config"), f"--config {options.config}"
     overrides = dict(options.overrides)
     if extra:
         for table, values in extra.items():
             for key, value in values.items():
                 overrides[f"{table}.{key}"] = value
-    return load_config(text, overrides)
+    return load_config(text, overrides, source=source)
 
 
 def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]:
     from gcs.session_io import resume_model_text
+    from mission.model_file import parse_model
+    from mission.trajectory import from_csv
 
     csv_text = None
     if cfg.trajectory.shape == "csv":
-        csv_text = read_text(cfg.trajectory.file, "trajectory.file")
+        csv_text = read_text(cfg.trajectory.file, "trajectory.file", parse=from_csv)
     if resume:  # the session's own model.toml, never model.file (it may have changed)
         return csv_text, resume_model_text(resume)
-    model_text = read_text(cfg.model.file, "model.file") if cfg.model.file else None
+    model_text = None
+    if cfg.model.file:
+        model_text = read_text(cfg.model.file, "model.file", parse=parse_model)
     return csv_text, model_text
 
 

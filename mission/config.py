@@ -452,19 +452,37 @@ def default_toml() -> str:
     return resources.files("mission").joinpath("defaults.toml").read_text(encoding="utf-8")
 
 
-def load_config(text: str | None = None, overrides: dict | None = None) -> Config:
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest configuration text accepted [bytes of UTF-8]."""
+MAX_NESTING = 16
+"""Deepest nesting of arrays / inline tables accepted (the schema needs 2)."""
+MAX_TRIALS = 1000
+"""Most trials one campaign may fly (`--trials`)."""
+
+
+def check_trials(n: int, key: str = "--trials") -> int:
+    """`n` if it is an integer in [1, MAX_TRIALS], else ConfigError naming `key`."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TRIALS:
+        raise ConfigError(key, f"expected an integer in [1, {MAX_TRIALS}], got {n!r}")
+    return n
+
+
+def load_config(
+    text: str | None = None, overrides: dict | None = None, *, source: str = "<config>"
+) -> Config:
     """The validated configuration: shipped defaults <- TOML `text` <- `overrides`.
 
     Args:
         text: a user TOML document (str), only the keys it changes; None for the defaults.
         overrides: nested `{table: {key: value}}` or dotted `{"table.key": value}` values.
+        source: where `text` came from, for messages (e.g. "--config lab.toml").
 
     Raises:
         ConfigError naming the dotted key (unknown table or key, wrong type, out of range,
         inconsistent values) and what is allowed.
     """
     base = _parse("defaults.toml", default_toml())
-    user = _parse("<config>", text) if text is not None else {}
+    user = _parse(source, text) if text is not None else {}
     over = _nest(overrides or {})
     for layer in (user, over):
         _check_known(layer)
@@ -504,12 +522,59 @@ def config_to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
 
 
 def _parse(where: str, text: str) -> dict:
+    """The TOML document `text`, its size and nesting bounded before it is parsed (messages
+    name `where` and the position, never the content)."""
     if not isinstance(text, str):
         raise ConfigError(where, f"expected TOML text (str), got {type(text).__name__}")
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(where, f"larger than {MAX_CONFIG_BYTES} bytes")
+    if "\x00" in text:
+        raise ConfigError(where, "not a text file (NUL bytes)")
+    depth, line = _nesting(text)
+    if depth > MAX_NESTING:
+        raise ConfigError(where, f"nested {depth} deep at line {line}, more than {MAX_NESTING}")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(where, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(where, "nested too deeply") from None
+
+
+def _nesting(text: str) -> tuple[int, int]:
+    """(deepest nesting of [ ] and { } outside strings and comments, its line) of TOML text.
+    Table headers count like arrays ([[a.b]] is 2), which is harmless for the bound."""
+    depth = best = 0
+    line = best_line = 1
+    quote = ""
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+            if quote in ('"', "'"):
+                quote = ""  # a basic / literal string cannot span lines (tomllib says so)
+        elif quote:
+            if c == "\\" and quote in ('"', '"""'):
+                i += 1
+            elif text.startswith(quote, i):
+                i += len(quote) - 1
+                quote = ""
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "\"'":
+            quote = c * 3 if text.startswith(c * 3, i) else c
+            i += len(quote) - 1
+        elif c in "[{":
+            depth += 1
+            if depth > best:
+                best, best_line = depth, line
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return best, best_line
 
 
 def _nest(overrides: dict) -> dict[str, dict[str, Any]]:
@@ -559,6 +624,32 @@ def _build(table: str, cls: type, values: dict) -> Any:
 
 # --------------------------------------------------------------------------------------------
 # consistency
+
+MAX_DURATION_S = 3600.0
+"""Longest trajectory accepted [s] (checked from the keys, before anything is sampled)."""
+
+
+def fence_key(tr: TrajectoryConfig, axis: int, lo, hi) -> str:
+    """The key to blame when the trajectory leaves the geofence minus margin (`lo`, `hi` (3,)
+    NED [m]) on `axis` (0 n, 1 e, 2 d): the hover point's own key (trajectory.hover_ne,
+    trajectory.altitude) when the hover point is already outside, else trajectory.scale."""
+    hover = (tr.hover_ne[0], tr.hover_ne[1], -tr.altitude)[axis]
+    if not lo[axis] <= hover <= hi[axis]:
+        return "trajectory.altitude" if axis == 2 else "trajectory.hover_ne"
+    return "trajectory.scale"
+
+
+def _check_duration(tr: TrajectoryConfig) -> None:
+    """ConfigError naming trajectory.omega or trajectory.loops when the periodic shape would
+    last longer than MAX_DURATION_S: 2 spline_time + loops 2 pi / omega."""
+    duration = 2 * tr.spline_time + tr.loops * 2 * math.pi / tr.omega
+    if duration > MAX_DURATION_S:
+        key = "trajectory.loops" if tr.loops > 1 else "trajectory.omega"
+        raise ConfigError(
+            key,
+            f"the trajectory would last {duration:.4g} s (loops {tr.loops} x 2 pi / omega "
+            f"{tr.omega:g} rad/s), more than {MAX_DURATION_S:g} s",
+        )
 
 
 def _check_consistency(cfg: Config) -> None:
@@ -627,6 +718,7 @@ def _check_consistency(cfg: Config) -> None:
         )
     if tr.shape == "csv":
         return  # the file is read by the caller; mission.plan checks the built trajectory
+    _check_duration(tr)  # before anything is sampled
     from mission.plan import build_trajectory, check_trajectory
 
     try:

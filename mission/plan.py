@@ -57,7 +57,7 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
     """ConfigError unless `traj` fits `cfg`: inside the geofence minus its margin, steps between
     setpoints at the stream rate below `geofence.max_step`, speed below `safety.max_speed` when
     velocity feed-forward is on, the desired path within `learner.u_abs`, grid size bounded."""
-    from mission.config import ConfigError
+    from mission.config import ConfigError, fence_key
 
     tr, gf = cfg.trajectory, cfg.geofence
     fine = traj.sample(max(tr.stream_rate, 100.0))
@@ -67,7 +67,7 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
         below, above = fine.pos[:, i].min(), fine.pos[:, i].max()
         if below < lo[i] - 1e-9 or above > hi[i] + 1e-9:
             raise ConfigError(
-                "trajectory.scale",
+                fence_key(tr, i, lo, hi),
                 f"the {traj.name or 'trajectory'} spans {axis} [{below:.3f}, {above:.3f}] m, "
                 f"outside the geofence minus margin [{lo[i]:g}, {hi[i]:g}] m "
                 "(shrink trajectory.scale / altitude or widen geofence.min/max)",

@@ -488,13 +488,15 @@ def from_csv(text: str | os.PathLike, dt: float = DEFAULT_DT) -> Trajectory:
         names = [aliases.get(c) for c in first]
         missing = [c for c in "tned" if c not in names]
         if missing:
-            raise ValueError(f"text: the CSV header {first} lacks column(s) {missing}")
+            raise ValueError(  # the header is not echoed: the file may be anything
+                f"text: the CSV header ({len(first)} column(s)) lacks column(s) {missing}"
+            )
         order = [names.index(c) for c in "tned"]
         lines = lines[1:]
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines)), delimiter=",", ndmin=2)
-    except ValueError as exc:
-        raise ValueError(f"text: the CSV rows are not numbers: {exc}") from None
+    except ValueError:
+        raise ValueError("text: the CSV rows are not all numbers (t, n, e, d)") from None
     if data.shape[1] < 4:
         raise ValueError(f"text: expected 4 columns t, n, e, d, got {data.shape[1]}")
     data = data[:, order]

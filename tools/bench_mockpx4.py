@@ -36,6 +36,9 @@ import zenoh
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from tools.mockpx4.mocap import decode_pose_stamped
+from tools.sim import enu_to_ned, q_enu_flu_to_ned_frd
+
 REPO = Path(__file__).resolve().parents[1]
 LPN_ID = 32
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
@@ -77,15 +80,30 @@ def bench_rtf(seconds: float = 10.0) -> float:
 def bench_autopilot_rtf(seconds: float = 10.0) -> float:
     """Real-time factor of the mock's flight stack (estimator + commander + battery + sim)."""
     from tools.mockpx4.autopilot import Autopilot
-    from tools.mockpx4.commander import Setpoint
+    from tools.mockpx4.commander import Links, Setpoint
+    from tools.mockpx4.estimator import EV_FRAME_FRD
     from tools.mockpx4.modes import FlightMode
+    from tools.mockpx4.px4params import ParamTable
     from tools.sim import SimConfig, Simulator
+    from tools.sim.frames import yaw_of
 
-    sim = Simulator(SimConfig.from_dict({"params": {"EKF2_EV_CTRL": 0, "MIS_TAKEOFF_ALT": 1.5}}))
-    ap = Autopilot(sim)
-    ap.commander.cmd_arm(True, False, position_ok=True)
+    sim = Simulator(SimConfig.from_dict({"params": {"MIS_TAKEOFF_ALT": 1.5}}))
+    ap = Autopilot(sim, ParamTable("lab"))
+    ap.links = Links(rc=False, gcs=True)
+
+    def vision(k: int) -> None:  # 50 Hz of vision, as a GCS forwards mocap
+        if k % 5 == 0:
+            st = sim.state
+            ap.add_vision(st.t, st.pos, yaw_of(st.q), EV_FRAME_FRD)
+
+    for k in range(int(0.5 / sim.dt)):
+        vision(k)
+        ap.step()
+    ap.commander.set_origin(47.4, 8.5, 488.0)
+    ap.commander.cmd_arm(True, False)
     ap.commander.cmd_takeoff()
-    for _ in range(int(4.0 / sim.dt)):
+    for k in range(int(4.0 / sim.dt)):
+        vision(k)
         ap.step()
     n = int(seconds / sim.dt)
     t0 = time.perf_counter()
@@ -96,6 +114,7 @@ def bench_autopilot_rtf(seconds: float = 10.0) -> float:
         )
         if k == 300:
             ap.commander.cmd_set_mode(FlightMode.OFFBOARD)
+        vision(k)
         ap.step()
     return seconds / (time.perf_counter() - t0)
 
@@ -174,6 +193,20 @@ class Link:
     def mode(self) -> int:
         return (self.heartbeat.custom_mode >> 16) & 0xFF if self.heartbeat else -1
 
+    def gcs_heartbeat(self) -> None:
+        self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4))
+
+    def vision(self, pos, q) -> None:
+        """The mocap pose as ODOMETRY (LOCAL_FRD, estimator VISION), as the GCS forwards it."""
+        nan21 = [math.nan] * 21
+        self.send(
+            self.mav.odometry_encode(
+                0, mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_BODY_FRD,
+                *(float(x) for x in pos), [float(x) for x in q], *[math.nan] * 6,
+                nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
+            )
+        )  # fmt: skip
+
     def setpoint(self, pos, vel) -> None:
         self.send(
             self.mav.set_position_target_local_ned_encode(
@@ -190,7 +223,7 @@ def fly(duration: float, mocap_rate: float, realtime: bool) -> dict:
     key = "bench/vehicle/pose"
     tmp = tempfile.TemporaryDirectory()
     cfg = Path(tmp.name) / "bench_mockpx4.toml"
-    cfg.write_text("[params]\nEKF2_EV_CTRL = 0\nMIS_TAKEOFF_ALT = 1.5\n")
+    cfg.write_text("[params]\nMIS_TAKEOFF_ALT = 1.5\n")
     link = Link(udp)
     proc = subprocess.Popen(
         [
@@ -207,6 +240,8 @@ def fly(duration: float, mocap_rate: float, realtime: bool) -> dict:
             str(mocap_rate),
             "--config",
             str(cfg),
+            "--profile",
+            "lab",
             "--log-level",
             "INFO",
             *(["--realtime"] if realtime else []),
@@ -225,14 +260,31 @@ def fly(duration: float, mocap_rate: float, realtime: bool) -> dict:
         session = zenoh.open(conf)
         mocap_t: list[float] = []
         recording = threading.Event()
+        latest: list = []
 
-        def on_pose(_sample) -> None:
+        def on_pose(sample) -> None:
             if recording.is_set():
                 mocap_t.append(time.perf_counter())
+            _, p_enu, q_enu, _ = decode_pose_stamped(sample.payload.to_bytes())
+            latest[:] = [enu_to_ned(p_enu), q_enu_flu_to_ned_frd(q_enu)]
+
+        def feed() -> None:  # GCS heartbeat 1 Hz, vision 50 Hz
+            k = 0
+            while not link.stop:
+                if k % 50 == 0:
+                    link.gcs_heartbeat()
+                if latest:
+                    link.vision(*latest)
+                k += 1
+                time.sleep(0.02)
 
         sub = session.declare_subscriber(key, on_pose)
         while link.heartbeat is None:
             time.sleep(0.05)
+        threading.Thread(target=feed, daemon=True).start()
+        time.sleep(1.5)  # vision fused, the GCS heard
+        link.send(link.mav.set_gps_global_origin_encode(1, 473977420, 85455940, 488000, 0))
+        time.sleep(0.3)
         assert link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert link.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == 0
         time.sleep(4.0)

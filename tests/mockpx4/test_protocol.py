@@ -160,6 +160,20 @@ def test_protocol_and_faults(tmp_path):
         assert FlightMode.from_custom_mode(hb.custom_mode) is FlightMode.HOLD
         gcs.feed(veh.mocap)
         assert gcs.wait("LOCAL_POSITION_NED", timeout=5) is not None
+        # SYS_STATUS as PX4's stream fills it: the local position estimate is
+        # XY_POSITION_CONTROL, no VISION_POSITION bit, PREARM_CHECK only as a health bit (can
+        # arm in the current mode: not in Hold without the origin).
+        t = time.monotonic()
+        sys_status = gcs.wait("SYS_STATUS", since=t + 0.01)
+        present, health = (
+            sys_status.onboard_control_sensors_present,
+            sys_status.onboard_control_sensors_health,
+        )
+        assert present & mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        assert not present & mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        assert not present & mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER  # --no-rc
+        assert not present & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        assert not health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
         # No HOME_POSITION without a global position: the EKF origin first.
         assert gcs.command(512, 242).result == mavlink.MAV_RESULT_FAILED
         t = time.monotonic()
@@ -167,6 +181,11 @@ def test_protocol_and_faults(tmp_path):
         origin = gcs.wait("GPS_GLOBAL_ORIGIN", since=t)
         assert (origin.latitude, origin.longitude, origin.altitude) == (473977420, 85455940, 488000)
         assert gcs.wait("GLOBAL_POSITION_INT", since=t) is not None
+        assert gcs.wait(
+            "SYS_STATUS",
+            lambda m: m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK,
+            since=t,
+        )
 
         # Unknown command: UNSUPPORTED, addressed to the sender.
         ack = gcs.command(31000)
