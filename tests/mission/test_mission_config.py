@@ -130,7 +130,7 @@ def test_round_trip() -> None:
         ('[trajectory]\nshape = "csv"\n', "trajectory.file", "CSV"),
         ("[gate]\ntimeout = 0.5\n", "gate.timeout", "gate.dwell"),
         ("[trajectory]\nscale = 10.0\n", "trajectory.scale", "geofence"),
-        ("[trajectory]\naltitude = 3.9\n", "trajectory.scale", "d ["),
+        ("[trajectory]\naltitude = 3.9\n", "trajectory.altitude", "d ["),
         ("[vehicle]\ntakeoff_altitude = 5.0\n", "vehicle.takeoff_altitude", "geofence"),
         ("[geofence]\nmax_step = 0.01\n", "geofence.max_step", "max_step 0.01"),
         (

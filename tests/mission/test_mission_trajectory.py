@@ -189,7 +189,7 @@ def test_csv_and_waypoint_errors() -> None:
         from_csv("0,0,0,-1\n1,1,0,-1\n1,2,0,-1\n")
     with pytest.raises(ValueError, match="lacks column"):
         from_csv("t,n,e\n0,0,0\n1,1,1\n")
-    with pytest.raises(ValueError, match="not numbers"):
+    with pytest.raises(ValueError, match="not all numbers"):
         from_csv("t,n,e,d\n0,0,0,x\n1,1,1,1\n")
     with pytest.raises(ValueError, match="no rows"):
         from_csv("# nothing\n")
