@@ -332,8 +332,18 @@ class Campaign(FlightMixin, TrialMixin):
         while problems := self._preflight_problems():
             if time.monotonic() > deadline:
                 msg = "refusing to arm: " + "; ".join(problems)
-                self._warn("preflight", msg)
-                raise PreflightError(msg)
+                table = ""
+                if self.vehicle.status.connected:  # the readiness table says why
+                    with contextlib.suppress(Exception):
+                        rep = await run_check(
+                            self.vehicle, self.mocap, self.cfg,
+                            params=self.cfg.safety.px4_checks, measure=False,
+                        )  # fmt: skip
+                        table = rep.table()
+                        if rep.problems:
+                            msg += "; " + rep.summary()
+                self._warn("preflight", msg, table=table)
+                raise PreflightError(msg + (f"\n{table}" if table else ""))
             await asyncio.sleep(0.2)
         rep = await run_check(
             self.vehicle, self.mocap, self.cfg, params=self.cfg.safety.px4_checks, measure=False
