@@ -26,6 +26,10 @@ async def test_fresh_vehicle_check_setup_fly_restore(tmp_path):
         assert "NOT READY" in out and "EKF2_EV_CTRL" in out.splitlines()[-1]
         # the GCS set the EKF origin the vehicle lacked (no GPS)
         assert table_row(out, "EKF origin")[3] == "ok", out
+        # gcs fly refuses before arming, with the same table
+        rc, out, err = await run_gcs_async("fly", *cfg_args, "--trials", "1")
+        assert rc == 1 and "refusing to arm" in err, (rc, out, err)
+        assert table_row(err.split("refusing to arm", 1)[1], "EKF2_EV_CTRL")[3] == "wrong", err
         # setup shows, then writes (backup first, reboot included)
         rc, out, err = await run_gcs_async("px4", "setup", *cfg_args)
         assert rc == 0 and "EKF2_EV_CTRL: 0 -> 11" in out and "--apply" in out, (out, err)
