@@ -111,6 +111,8 @@ class Campaign(FlightMixin, TrialMixin):
         self._abort_reason: str | None = None
         self._stop_requested = False
         self._offboard_confirmed = False
+        self._takeover_pending = False  # an unconfirmed mode change (gcs.mavlink_lock)
+        self._takeover_task: asyncio.Future | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread: int | None = None
         self._current_path: np.ndarray = np.zeros((0, 3))
@@ -306,18 +308,58 @@ class Campaign(FlightMixin, TrialMixin):
             if value == "OFFBOARD":
                 self._offboard_confirmed = True
             elif self._offboard_confirmed and self._pump_task is not None:
-                # Someone else changed the mode (pilot, failsafe): stop streaming, never fight.
-                self._offboard_confirmed = False
-                self.pilot_control = self.phase not in ("land", "landed", "hold")
-                self._warn("failsafe", f"vehicle left offboard (mode {value}): setpoints stopped")
-                self.abort_trial(f"vehicle left offboard (mode {value})")
-                self._stop_pump_nowait()
+                lock = self.vehicle.sender_lock if self.vehicle is not None else None
+                if lock is None:
+                    self._left_offboard(value)
+                elif not self._takeover_pending:  # believed once the heartbeats confirm it
+                    self._takeover_pending = True
+                    self._takeover_task = asyncio.ensure_future(
+                        self._confirm_left_offboard(lock, value)
+                    )
+        elif kind == "impostor":
+            self._warn("link", f"MAVLink: {value}")
         elif kind == "armed":
             self.events.emit("vehicle", "armed" if value else "disarmed", armed=bool(value))
         elif kind == "landed_state":
             self.events.emit("vehicle", f"landed state {value}", landed_state=value)
         elif kind == "status_text":
             self.events.emit("vehicle", f"autopilot: {value}")
+
+    def _left_offboard(self, mode: str) -> None:
+        """Someone else changed the mode (pilot, failsafe): stop streaming, never fight."""
+        self._offboard_confirmed = False
+        self.pilot_control = self.phase not in ("land", "landed", "hold")
+        self._warn("failsafe", f"vehicle left offboard (mode {mode}): setpoints stopped")
+        self.abort_trial(f"vehicle left offboard (mode {mode})")
+        self._stop_pump_nowait()
+
+    async def _confirm_left_offboard(self, lock, mode: str) -> None:
+        """A mode change nobody here commanded is a pilot or PX4 failsafe only once the
+        autopilot's own heartbeats confirm it (`gcs.mavlink_lock.mode_change_confirmed`);
+        until then the setpoints keep streaming (PX4 ignores them outside offboard)."""
+        from gcs.mavlink_lock import mode_change_confirmed
+
+        try:
+            confirmed = await mode_change_confirmed(lock)
+        finally:
+            self._takeover_pending = False
+        if not confirmed:
+            self._warn("link", f"flight mode {mode} not confirmed by the autopilot's heartbeats")
+        elif self._offboard_confirmed and self._pump_task is not None:
+            self._left_offboard(self.vehicle.status.flight_mode)
+
+    async def _settle_takeover(self, reason: str) -> str:
+        """The abort reason once a pending mode change is decided: a trial stopped meanwhile
+        (e.g. by the deviation the pilot's own flying causes) was a pilot takeover if the
+        heartbeats confirm one, and is handled as such (hand-over, never a return flight)."""
+        task = self._takeover_task if self._takeover_pending else None
+        if task is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.shield(task)
+        if self.pilot_control and not reason.startswith("vehicle left offboard"):
+            mode = self.vehicle.status.flight_mode
+            return f"vehicle left offboard (mode {mode}); the trial had stopped: {reason}"
+        return reason
 
     async def preflight(self, wait_s: float = 10.0) -> None:
         """Before arming: link, mocap rate and age, PX4's local position (waiting up to

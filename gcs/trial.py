@@ -247,6 +247,7 @@ class TrialMixin:
         if self._recording is not None:
             self._recording.stop()
             self._recording = None
+        reason = await self._settle_takeover(reason)  # a pending mode change decided first
         interrupted = self._stop_requested and reason == "interrupted"
         attempts = self._attempts.get(j, 0) + 1
         self._attempts[j] = attempts

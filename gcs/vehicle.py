@@ -151,6 +151,7 @@ class Vehicle:
         self.forward_rate_hz = float(forward_rate_hz)
         self.timestamp = timestamp
         self.status_texts: list[tuple[float, str]] = []  # (monotonic s, text), the last 50
+        self.sender_lock = None  # gcs.mavlink_lock.SenderLock on udpin:// links
         self.status = VehicleStatus()
         self._mavsdk: Mavsdk | None = None
         self._system = None
@@ -176,7 +177,7 @@ class Vehicle:
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(cfg)
         try:
-            await self._mavsdk.add_any_connection(self.url)
+            await self._mavsdk.add_any_connection(self._lock_sender())
         except MavsdkError as exc:
             raise VehicleError(f"cannot open MAVLink connection {self.url!r}: {exc}") from exc
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
@@ -203,6 +204,31 @@ class Vehicle:
             await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
         self._start_streams()
 
+    def _lock_sender(self) -> str:
+        """The URL MAVSDK connects to: a udpin:// link goes through `gcs.mavlink_lock`, which
+        believes only the autopilot first heard (impostors reported as kind "impostor")."""
+        from gcs.mavlink_lock import SenderLock, parse_udpin
+
+        if parse_udpin(self.url) is None or self.sender_lock is not None:
+            return self.url if self.sender_lock is None else self.sender_lock.inner_url
+        loop = asyncio.get_running_loop()
+
+        def impostor(addr, sysid) -> None:  # on the lock's thread
+            why = f"{addr[0]}:{addr[1]} claims system {sysid}: ignored (not the autopilot)"
+            loop.call_soon_threadsafe(self._notify, "impostor", why)
+
+        self.sender_lock = SenderLock(self.url, on_impostor=impostor)
+        try:
+            return self.sender_lock.start()
+        except OSError as exc:
+            self.sender_lock = None
+            raise VehicleError(str(exc)) from exc
+
+    def _notify(self, kind: str, value: Any) -> None:
+        for cb in list(self._listeners):
+            with contextlib.suppress(Exception):
+                cb(kind, value)
+
     async def close(self) -> None:
         """Stop telemetry tasks and release MAVSDK (safe to call twice)."""
         for task in self._tasks:
@@ -226,6 +252,9 @@ class Vehicle:
             self._mavsdk = None
         self._listeners.clear()
         self._set(connected=False)
+        if self.sender_lock is not None:
+            self.sender_lock.close()
+            self.sender_lock = None
 
     def add_listener(self, cb: Listener) -> None:
         self._listeners.append(cb)

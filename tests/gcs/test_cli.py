@@ -63,7 +63,7 @@ def test_config_show_prints_the_effective_configuration(tmp_path):
     doc = tomllib.loads(proc.stdout)
     assert doc["learner"]["sigma"] == 0.25
     assert doc["gate"]["dwell"] == 0.5
-    assert doc["vehicle"]["url"] == "udpin://0.0.0.0:14540"
+    assert doc["vehicle"]["url"] == "udpin://127.0.0.1:14540"
 
 
 def _wait_for_line(proc: subprocess.Popen, prefix: str, timeout: float) -> list[str]:

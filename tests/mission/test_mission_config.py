@@ -32,7 +32,7 @@ TABLE_3_1 = {
 def test_shipped_defaults() -> None:
     cfg = load_config()
     assert isinstance(cfg, Config)
-    assert cfg.vehicle.url == "udpin://0.0.0.0:14540"
+    assert cfg.vehicle.url == "udpin://127.0.0.1:14540"
     assert cfg.mocap.format == "ros2-posestamped" and cfg.mocap.frame == "enu"
     assert cfg.mocap.multicast is False
     tr = cfg.trajectory
