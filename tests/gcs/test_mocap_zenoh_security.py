@@ -178,3 +178,44 @@ def _pin(publisher: str):
     from gcs.mocap_checks import Limits
 
     return Limits(publisher=publisher)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+async def test_a_03_m_spoof_during_a_trial_aborts_it_and_lands(tmp_path) -> None:
+    """The red team's case in flight: a second publisher on the simulator's Zenoh republishes
+    every pose 0.3 m off. The trial is aborted (mocap implausible), the vehicle lands, and no
+    spoofed pose was recorded or used."""
+    from fly_helpers import flying
+
+    async with flying(tmp_path, 2) as c:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([c.sim.endpoints.zenoh_endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        spoofer = zenoh.open(conf)
+        fake = spoofer.declare_publisher(c.cfg.mocap.key)
+        spoofed = []
+
+        def spoof(sample) -> None:  # after every real pose: the same pose 0.3 m north
+            if c.phase == "trial":
+                p = sample.pos  # NED; published as ENU (x = e, y = n, z = -d)
+                fake.put(posestamped_cdr((p[1], p[0] + 0.3, -p[2]), Q, stamp=(0, 0)))
+                spoofed.append(sample.t)
+
+        c.mocap.add_listener(spoof)
+        try:
+            results = await c.run()
+        finally:
+            spoofer.close()
+        assert spoofed, "the spoofer never ran"
+        assert len(results) == 1
+        assert results[0].status.startswith("aborted: mocap implausible: "), results[0].status
+        assert c.mocap.stats.rejected >= 5 and c.mocap.alarm is not None
+        assert c.phase == "landed"
+        recorded = [f / "mocap.npz" for f in [*c.session.interrupted(), c.session.trial_dir(0)]]
+        recorded = [f for f in recorded if f.is_file()]
+        assert recorded
+        for f in recorded:  # the aborted trial's recording: only real poses, no 0.3 m jumps
+            jumps = np.linalg.norm(np.diff(np.load(f)["pos"], axis=0), axis=1)
+            assert jumps.max() < 0.1, f"a spoofed pose was recorded in {f}"
