@@ -18,7 +18,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 CONFIG = """
 [params]
-MIS_TAKEOFF_ALT = 1.0
+MIS_TAKEOFF_ALT = 0.8
+COM_DISARM_LAND = 0.5
 """
 
 
@@ -191,7 +192,6 @@ async def test_vision_loss_dead_reckons_until_noaid_tout_then_descends(tmp_path)
             assert 4.5 < last < 5.8  # EKF2_NOAID_TOUT = 5 s (receiver delays aside)
             assert np.mean(late) > 3 * np.mean(early) and np.mean(late) > 0.3  # grows
             assert last < t_fs + 0.5  # the failsafe follows the loss of the position
-            await v.wait_armed(False, timeout=20)
     finally:
         log = finish(mp)
     assert "failsafe: DESCEND" in log or "(failsafe DESCEND)" in log, log

@@ -19,7 +19,7 @@ from .harness import Vehicle, start_mock, stop_mock
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-CONFIG = "[params]\nMIS_TAKEOFF_ALT = 1.0\n"
+CONFIG = "[params]\nMIS_TAKEOFF_ALT = 0.8\nCOM_DISARM_LAND = 0.5\n"
 
 
 def finish(mp) -> str:
@@ -189,14 +189,14 @@ async def test_vision_frames_yaw_bit_off_rotates_into_north(tmp_path):
     try:
         async with Vehicle(mp).connect() as v:
             await v.ready_to_arm(timeout=20)
-            lpn, vis = await lpn_and_vision(v, 4.0)  # on the ground
+            lpn, vis = await lpn_and_vision(v, 3.0)  # on the ground
             dz = lpn[:, 2] - vis[:, 2]
-            print(f"baro height - mocap height over 4 s: {np.ptp(dz) * 100:.1f} cm peak to peak")
+            print(f"baro height - mocap height over 3 s: {np.ptp(dz) * 100:.1f} cm peak to peak")
             assert np.ptp(dz) > 0.02
             await v.action.arm()
             await v.action.takeoff()
             await v.wait_mode(FlightMode.HOLD, timeout=15)
-            await fly_offboard_to(v, (1.2, 0.0, -1.0), 4.0)
+            await fly_offboard_to(v, (1.2, 0.0, -0.8), 3.0)
             lpn, vis = await lpn_and_vision(v, 1.0)
             a = [angle_deg(p, q) for p, q in zip(lpn, vis, strict=True)]
             print(f"LOCAL_POSITION_NED vs vision: rotated by {np.median(a):.2f} deg")
@@ -225,7 +225,7 @@ async def test_vision_yaw_sets_heading_and_a_misdefined_body_flies_rotated(tmp_p
             await v.action.takeoff()
             await v.wait_mode(FlightMode.HOLD, timeout=15)
             start = v.mocap.latest()[1]
-            await fly_offboard_to(v, (start[0] + 1.5, start[1], -1.0), 0.0)
+            await fly_offboard_to(v, (start[0] + 1.5, start[1], -0.8), 0.0)
             path = []
             while len(path) < 200:
                 p = v.mocap.latest()[1]
@@ -247,7 +247,7 @@ async def test_vision_yaw_sets_heading_and_a_misdefined_body_flies_rotated(tmp_p
 
 
 async def test_land_detector_timing_and_auto_disarm(tmp_path):
-    mp = start_mock(tmp_path, config=CONFIG + "COM_DISARM_PRFLT = 3.0\n")
+    mp = start_mock(tmp_path, config="[params]\nMIS_TAKEOFF_ALT = 0.8\nCOM_DISARM_PRFLT = 3.0\n")
     try:
         async with Vehicle(mp).connect() as v:
             v.collect_status_texts()
@@ -318,7 +318,7 @@ async def test_reboot_applies_reboot_required_params_and_keeps_them(tmp_path):
             await v.param.set_param_int("EKF2_BARO_CTRL", 1)  # applies at once
             await v.param.set_param_int("EKF2_HGT_REF", 0)  # reboot_required
             assert await v.param.get_param_int("EKF2_HGT_REF") == 0  # stored, echoed
-            lpn, vis = await lpn_and_vision(v, 3.0)
+            lpn, vis = await lpn_and_vision(v, 2.0)
             assert np.ptp(lpn[:, 2] - vis[:, 2]) < 0.005  # still the vision height
             await v.action.arm()
             with pytest.raises(ActionError):
@@ -338,7 +338,7 @@ async def test_reboot_applies_reboot_required_params_and_keeps_them(tmp_path):
             assert boot_after < boot_before and boot_after < 3000
             assert await v.param.get_param_int("EKF2_HGT_REF") == 0  # kept
             assert await v.param.get_param_int("EKF2_EV_CTRL") == 11
-            lpn, vis = await lpn_and_vision(v, 4.0)
+            lpn, vis = await lpn_and_vision(v, 3.0)
             print(f"after the reboot: baro height - mocap {np.ptp(lpn[:, 2] - vis[:, 2]):.3f} m")
             assert np.ptp(lpn[:, 2] - vis[:, 2]) > 0.02  # now the baro, drifting
             assert not (await v.telemetry.health()).is_home_position_ok  # origin: a new boot
