@@ -228,6 +228,8 @@ class Campaign(FlightMixin, TrialMixin):
             rate_hz=float(m.rate_hz),
             age_s=float(age),
             pos=pos,
+            refused={k: v for k, v in m.stats.as_dict().items() if k in REFUSED},
+            alarm=m.alarm,
         )
 
     def _set_phase(self, phase: str, message: str = "") -> None:
@@ -801,6 +803,8 @@ class Campaign(FlightMixin, TrialMixin):
 LIVE_ITEMS = ("position gap mocap - PX4", "attitude gap mocap - PX4", "PX4 local position",
               "mocap rate at the GCS")  # fmt: skip
 """Rows of the readiness check that may settle by waiting."""
+REFUSED = ("bad", "rejected", "duplicate", "late")
+"""Mocap counters of refused samples shown to the operator (gcs.mocap.MocapStats)."""
 LINK_RETURN_S = 30.0
 """Longest wait for the MAVLink link to return after a loss [s]."""
 LINK_FRESH_S = 0.5

@@ -137,8 +137,10 @@ def write_trial(
     learner_state: dict[str, np.ndarray] | None,
     history: Sequence,
     grid=None,
+    mocap_stats: dict[str, int] | None = None,
 ) -> Path:
-    """Write trial `result.j` atomically (see `Session.write_trial`)."""
+    """Write trial `result.j` atomically (see `Session.write_trial`); `mocap_stats` the mocap
+    client's counters so far (`gcs.mocap.MocapStats.as_dict`: accepted and refused samples)."""
     U = np.asarray(arrays["U"], dtype=float)
     axes = None
     if grid is not None:
@@ -166,7 +168,11 @@ def write_trial(
         setpoints=_setpoints(prog),
         gate_log=_gate_rows(gate_log),
         events=[e.to_dict() for e in history if e.j == result.j],
-        meta={**result_meta(result, prog), "provenance": provenance(session, grid, learner_state)},
+        meta={
+            **result_meta(result, prog),
+            "provenance": provenance(session, grid, learner_state),
+            **({} if mocap_stats is None else {"mocap_counters": dict(mocap_stats)}),
+        },
     )
     return session.write_trial(record)
 

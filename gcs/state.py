@@ -44,6 +44,8 @@ class MocapStatus:
     rate_hz: float = 0.0
     age_s: float = math.inf
     pos: tuple[float, float, float] | None = None
+    refused: dict[str, int] = field(default_factory=dict)  # bad/rejected/duplicate/late counts
+    alarm: str | None = None  # gcs.mocap_checks: why the stream is not trusted
 
 
 @dataclass(frozen=True)

@@ -298,9 +298,11 @@ class TrialMixin:
             arrays = dict(arrays, U_next=np.asarray(U_next, dtype=float))
             arrays.setdefault("window_mask", np.asarray(self.grid.window_mask))
             state = dict(self.ilc.state_dict())
+            counters = self.mocap.stats.as_dict() if self.mocap is not None else None
             try:  # a trial counts ("ok" in the table) only once it is on disk
                 write_trial(self.session, result, arrays, trace, prog, gate_log, state,
-                            self.events.history, grid=self.grid)  # fmt: skip
+                            self.events.history, grid=self.grid,
+                            mocap_stats=counters)  # fmt: skip
             except StorageError as exc:  # stop before the next trial; shutdown lands
                 if exc.saved:
                     self.results.append(result)

@@ -195,6 +195,10 @@ class MocapPanel(_Panel):
         ]
         for name, i in (("N", 0), ("E", 1), ("D", 2)):
             rows.append((name, "-" if pos is None else f"{pos[i]:+.3f} m"))
+        if any(m.refused.values()) or m.alarm:  # refused samples (gcs.mocap_checks)
+            rows.append(("refused", " ".join(f"{k} {v}" for k, v in m.refused.items() if v)))
+        if m.alarm:
+            rows.append(("alarm", _flag(False, "", "NOT TRUSTED")))
         return _rows(rows)
 
 

@@ -154,3 +154,35 @@ def test_monitor_rules_alarm_and_measured_position_outside_the_geofence_mean_lan
     mc.plausibility.alarm = "2 publishers"
     why = flight_problem(mc, cfg, in_air=True)
     assert cause_of(why) == "mocap-implausible" and policy_for(why).action == "land"
+
+
+def test_refused_counters_reach_the_console_state_and_the_trial_record(tmp_path) -> None:
+    from gcs.campaign import Campaign
+    from gcs.session import Session
+    from gcs.session_io import write_trial
+    from gcs.state import TrialResult
+    from gcs.tui.widgets import MocapPanel
+    from mission.config import config_to_toml
+
+    cfg = load_config()
+    camp = Campaign(cfg)
+    camp.mocap = mc = client()
+    t, epoch = stream(mc, 3)
+    feed(mc, t, (0.0, 0.0, 1e300), epoch + t)
+    feed(mc, t + 0.01, (0.0, 0.5, -1.0), epoch + t + 0.01)
+    st = camp.state.mocap
+    assert st.refused == {"bad": 1, "rejected": 1, "duplicate": 0, "late": 0}
+    assert st.alarm is None
+
+    class View:
+        state = camp.state
+
+    text = MocapPanel.describe(None, View).plain
+    assert "refused" in text and "bad 1 rejected 1" in text
+    s = Session.create(tmp_path, config_to_toml(cfg), name="s")
+    g = camp.grid
+    arrays = {"t_u": g.t_u, "t_y": g.t_y, "U": camp.U, "y_desired": g.y_desired}
+    write_trial(s, TrialResult(j=0, status="ok"), arrays, None, None, [], None, [], grid=g,
+                mocap_stats=mc.stats.as_dict())  # fmt: skip
+    meta = Session.open(s.path).trial_info(0)["meta"]
+    assert meta["mocap_counters"]["bad"] == 1 and meta["mocap_counters"]["decoded"] == 3
