@@ -35,9 +35,8 @@ class FlightParams:
         self.sim_params = sim_params
 
     def get(self, name: str, default: float | None = None) -> float | None:
-        if name in self.table:
-            return self.table[name]
-        return self.sim_params.get(name, default)
+        v = self.table.active.get(name)
+        return v if v is not None else self.sim_params.get(name, default)
 
     def __getitem__(self, name: str) -> float:
         v = self.get(name)

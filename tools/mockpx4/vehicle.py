@@ -119,6 +119,9 @@ class MockVehicle:
         self.t_sim_offset = 0.0  # wall time skipped after an overrun [s]
         self.sched = Scheduler()
         self.mocap_sent = 0
+        self.mocap_skipped = 0  # frames not sent: the physics had not advanced
+        self._mocap_clock = 0.0  # mocap time minus simulated time [s] (grows at a reboot)
+        self._mocap_last = -math.inf
         self.mocap_lateness: deque[float] = deque(maxlen=100_000)  # send - deadline [s]
         self.lpn_lateness: deque[float] = deque(maxlen=100_000)
         self.overruns = 0
@@ -237,13 +240,14 @@ class MockVehicle:
             self._session.close()
         log.info(
             "stopped at t=%.2f s: %d MAVLink sent, %d received, %d malformed, %d mocap, "
-            "%d overruns",
+            "%d overruns, %d mocap frames skipped",
             self.t,
             self.link.sent,
             self.link.received,
             self.link.bad_packets,
             self.mocap_sent,
             self.overruns,
+            self.mocap_skipped,
         )
 
     # --- the loop --------------------------------------------------------------------------
@@ -695,6 +699,7 @@ class MockVehicle:
         self._reboot_at = None
         self._rebooting = False
         self.table.reboot()
+        self._mocap_clock += self.t
         st = self.sim.state
         self.sim.reset(pos_ned=(float(st.pos[0]), float(st.pos[1]), 0.0), yaw=yaw_of(st.q))
         self._new_autopilot()
@@ -732,9 +737,16 @@ class MockVehicle:
         if self.faults.active("mocap_dropout", self.t):
             return
         pose = self.sim.mocap_pose()
+        # The mocap system's own clock: it runs on through an autopilot reboot, and a frame is
+        # never sent twice (when the physics has not advanced since the last one, skip it).
+        stamp = pose.t + self._mocap_clock
+        if stamp <= self._mocap_last:
+            self.mocap_skipped += 1
+            return
+        self._mocap_last = stamp
         p, q = self.mocap_frame(pose.pos, pose.q)
         try:
-            self._pub.put(encode_pose_stamped(pose.t, ned_to_enu(p), q_ned_frd_to_enu_flu(q)))
+            self._pub.put(encode_pose_stamped(stamp, ned_to_enu(p), q_ned_frd_to_enu_flu(q)))
             self.mocap_sent += 1
         except Exception as exc:
             self._warn_once("mocap-put", "mocap publish failed: %s", exc)
