@@ -194,7 +194,7 @@ async def run_check(vehicle, mocap, cfg, *, set_origin: bool = True, params: boo
                 else "ok")
         )  # fmt: skip
     st = vehicle.status
-    gap, att = estimate_gaps(mocap.latest if mocap is not None else None, st)
+    gap, att = estimate_gaps(mocap.latest if mocap is not None else None, st, time.monotonic())
     rep.rows.append(
         Row("position gap mocap - PX4", "?" if math.isnan(gap) else f"{gap:.2f} m",
             f"<= {sf.max_estimate_gap:g} m", "PX4 must fly where mocap says it is",

@@ -13,12 +13,14 @@ import numpy as np
 
 from gcs import mocap_checks
 
-__all__ = ["attitude_gap_deg", "estimate_gaps", "flight_problem", "yaw_deg"]
+__all__ = ["FlightMonitor", "attitude_gap_deg", "estimate_gaps", "yaw_deg"]
 
 TELEMETRY_TIMEOUT_S = 1.0
 """No LOCAL_POSITION_NED for this long while heartbeats come: the position is lost [s]."""
 HEARTBEAT_GAP_S = 1.0
 """Neither position nor attitude for this long: the link is lost [s]."""
+TELEMETRY_FRESH_S = 0.2
+"""PX4's estimate older than this is not compared with mocap [s] (50 Hz telemetry: 10 periods)."""
 GAP_PERSIST_S = 0.3
 """A gap must persist this long in flight before it aborts (one stale sample is not) [s]."""
 
@@ -41,16 +43,25 @@ def yaw_deg(q) -> float:
     return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
-def estimate_gaps(mocap_sample, status) -> tuple[float, float]:
+def estimate_gaps(mocap_sample, status, now: float | None = None) -> tuple[float, float]:
     """(position gap [m], attitude gap [deg]) between the newest mocap sample and PX4's own
-    estimate (LOCAL_POSITION_NED, ATTITUDE_QUATERNION); NaN where either is unknown."""
+    estimate (LOCAL_POSITION_NED moved on with its velocity to the sample's time,
+    ATTITUDE_QUATERNION); NaN where either is unknown or, with `now` [s, monotonic], older
+    than TELEMETRY_FRESH_S (a stalled link is the link monitor's business, not a gap)."""
     if mocap_sample is None:
         return math.nan, math.nan
     pos = np.asarray(status.position, float)
-    gap = math.nan
-    if np.all(np.isfinite(pos)):
+    gap = att = math.nan
+    fresh_pos = now is None or now - status.t_position <= TELEMETRY_FRESH_S
+    if np.all(np.isfinite(pos)) and fresh_pos:
+        vel = np.asarray(status.velocity, float)
+        dt = mocap_sample.t - status.t_position
+        if np.all(np.isfinite(vel)) and math.isfinite(dt) and abs(dt) <= TELEMETRY_FRESH_S:
+            pos = pos + vel * dt
         gap = float(np.linalg.norm(np.asarray(mocap_sample.pos, float) - pos))
-    return gap, attitude_gap_deg(mocap_sample.q, status.attitude)
+    if now is None or now - status.t_attitude <= TELEMETRY_FRESH_S:
+        att = attitude_gap_deg(mocap_sample.q, status.attitude)
+    return gap, att
 
 
 class FlightMonitor:
@@ -92,7 +103,7 @@ class FlightMonitor:
         if why := mocap_checks.flight_problem(mocap, self.cfg, st.in_air):  # plausibility, fence
             return why
         sf = self.cfg.safety
-        gap, att = estimate_gaps(latest, st)
+        gap, att = estimate_gaps(latest, st, now)
         why = None
         if math.isfinite(gap) and gap > sf.max_estimate_gap:
             why = (
@@ -110,7 +121,3 @@ class FlightMonitor:
         if self._gap_since is None:
             self._gap_since = now
         return why if now - self._gap_since >= GAP_PERSIST_S else None
-
-
-def flight_problem(monitor: FlightMonitor, vehicle, mocap) -> str | None:
-    return monitor.problem(vehicle, mocap)
