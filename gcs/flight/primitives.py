@@ -126,6 +126,11 @@ class FlightMixin:
             self._set_phase("takeoff")
             alt = self.cfg.vehicle.takeoff_altitude
             try:
+                if st.flight_mode not in ARM_MODES:
+                    # PX4 arms only in a mode fit for it (a landing left Land or Offboard as
+                    # the intended mode); a mode change is always accepted while disarmed
+                    await self.vehicle.hold()
+                    await self.vehicle.wait_for(lambda s: s.flight_mode == "HOLD", 3.0, "HOLD")
                 await self.vehicle.set_takeoff_altitude(alt)
                 await self.vehicle.arm()
                 await self.vehicle.takeoff()
