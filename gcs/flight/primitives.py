@@ -20,6 +20,8 @@ __all__ = ["YAW_RATE_DPS", "FlightMixin"]
 
 YAW_RATE_DPS = 30.0
 """Turn rate of the setpoints' heading towards a fixed `trajectory.yaw` [deg/s]."""
+ARM_MODES = ("HOLD", "POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "TAKEOFF")
+"""Flight modes (MAVSDK names) PX4 arms in; from any other the GCS switches to Hold first."""
 
 
 def _wrap(deg: float) -> float:
