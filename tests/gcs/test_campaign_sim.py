@@ -136,7 +136,8 @@ async def test_setpoint_series_is_refused_before_anything_connects(tmp_path):
     c = Campaign(cfg, n_trials=1)
     bad = np.array(c.U, copy=True)
     bad[len(bad) // 2, 0] += 1.0  # a 1 m jump in the middle of the series
-    with pytest.raises(SetpointError, match="step"):
+    # refused as a step, or (safety.max_accel) as the acceleration that jump would take
+    with pytest.raises(SetpointError, match=r"step|acceleration"):
         c._checked_series(bad)
 
 
