@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from mission.trajectory import MAX_DURATION_S
+
 
 class ConfigError(ValueError):
     """A configuration value is wrong: `key` is the dotted key, `message` says what is allowed."""
@@ -625,8 +627,6 @@ def _build(table: str, cls: type, values: dict) -> Any:
 # --------------------------------------------------------------------------------------------
 # consistency
 
-MAX_DURATION_S = 3600.0
-"""Longest trajectory accepted [s] (checked from the keys, before anything is sampled)."""
 
 
 def fence_key(tr: TrajectoryConfig, axis: int, lo, hi) -> str:

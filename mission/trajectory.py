@@ -26,6 +26,8 @@ Curve = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 DEFAULT_DT = 0.01
 """Sample period [s] of the stored samples of a trajectory (evaluate at any time with `at`)."""
+MAX_DURATION_S = 3600.0
+"""Longest trajectory accepted [s], refused before anything is sampled."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -453,6 +455,8 @@ def from_waypoints(
         i = int(np.argmax(np.diff(tt) <= 0))
         raise ValueError(f"t: times must be strictly increasing (row {i + 1}: {tt[i + 1]} s)")
     tt = tt - tt[0]
+    if tt[-1] > MAX_DURATION_S:  # before anything is sampled
+        raise ValueError(f"t: the waypoints span {tt[-1]:.4g} s, more than {MAX_DURATION_S:g} s")
     zero = [(1, np.zeros(3)), (2, np.zeros(3))]
     spline = make_interp_spline(tt, p, k=5, bc_type=(zero, zero))
     d1, d2 = spline.derivative(1), spline.derivative(2)

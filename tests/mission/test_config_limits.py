@@ -110,6 +110,8 @@ def test_gcs_fly_refuses_hostile_input_with_exit_2_quickly(tmp_path) -> None:
     deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\x00\x01\x02\x03\xff")
+    long_csv = tmp_path / "long.csv"
+    long_csv.write_text("t,n,e,d\n0,0,0,-1\n1e7,0,0,-1\n")  # 10^7 s: never sampled
     secret = tmp_path / "passwd"
     secret.write_text("root:x:0:0:hunter2:/root:/bin/bash\n")
     cases = [
@@ -119,6 +121,10 @@ def test_gcs_fly_refuses_hostile_input_with_exit_2_quickly(tmp_path) -> None:
         (["--config", str(binary)], f"--config: '{binary}' is not a text file"),
         (["--config", "/dev/zero"], "--config: cannot read '/dev/zero': not a regular file"),
         (["--trials", "100000"], "--trials: expected an integer in [1, 1000]"),
+        (
+            ["--set", 'trajectory.shape="csv"', "--set", f'trajectory.file="{long_csv}"'],
+            "the waypoints span 1e+07 s, more than 3600 s",
+        ),
         (["--set", f'model.file="{secret}"'], "model.file"),
         (["--set", 'trajectory.shape="csv"', "--set", f'trajectory.file="{secret}"'], "CSV header"),
     ]
