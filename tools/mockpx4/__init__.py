@@ -1,7 +1,12 @@
 """Mock PX4 autopilot: MAVLink 2 over UDP, mocap over Zenoh, physics from ``tools.sim``.
 
-Run it as ``mockpx4`` or ``python -m tools.mockpx4`` (see ``cli``); embed with
-``MockVehicle(Options(...))``.
+It behaves as PX4 v1.15/v1.16 does in a GPS-free mocap lab, derived from PX4's source (each
+module names the files it follows): ``requirements`` (mode requirements and arming checks),
+``failsafe`` (the failsafe framework), ``estimator`` (EKF2's use of external vision),
+``landdetector``, ``commander`` (modes, commands, navigator), ``px4params`` (parameters,
+profiles ``fresh``/``lab``, reboot_required), ``messages`` (telemetry streams).
+
+Run it as ``python -m tools.mockpx4`` (see ``cli``); embed with ``MockVehicle(Options(...))``.
 """
 
 from .faults import Clear, Fault, FaultError, parse_control, parse_fault
