@@ -218,6 +218,11 @@ class Commander:
         self._fly(self.user_mode, "disarmed")
 
     @property
+    def in_failsafe(self) -> bool:
+        """A failsafe action (beyond a warning) is in effect."""
+        return self._in_failsafe
+
+    @property
     def in_air(self) -> bool:
         """Armed and not landed (land detector)."""
         return self.armed and not self.land.landed

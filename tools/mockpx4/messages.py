@@ -26,8 +26,12 @@ class Messages:
         self.boot_ms = boot_ms
 
     def heartbeat(self):
+        """HEARTBEAT (``streams/HEARTBEAT.hpp``): STANDBY disarmed, ACTIVE armed, CRITICAL in
+        a failsafe."""
         cm = self.ap.commander
         status = S.MAV_STATE_ACTIVE if cm.armed else S.MAV_STATE_STANDBY
+        if cm.armed and cm.in_failsafe:
+            status = S.MAV_STATE_CRITICAL
         return self.mav.heartbeat_encode(
             S.MAV_TYPE_QUADROTOR,
             S.MAV_AUTOPILOT_PX4,
