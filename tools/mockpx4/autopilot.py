@@ -13,6 +13,8 @@ the controller uses the simulator's own velocity, i.e. an ideal level descent.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tools.sim.frames import quat_from_yaw, quat_mul, yaw_of
@@ -87,7 +89,8 @@ class Autopilot:
         self.est = est
         d = est.delta
         descend = self.commander.mode == FlightMode.DESCEND and not self.est_valid
-        if np.all(np.isfinite(est.pos)) and not descend:
+        p = est.pos
+        if math.isfinite(p[0] + p[1] + p[2]) and not descend:
             sim.set_position_estimate(rotate_xy(est.pos, -d), rotate_xy(est.vel, -d))
         else:  # no estimate yet, or Descend on the IMU alone: the simulator's own
             sim.set_position_estimate(None)

@@ -238,13 +238,13 @@ class Commander:
             return LANDED_LANDING
         return LANDED_IN_AIR
 
-    def offboard_signal(self, t: float) -> bool:
+    def offboard_signal(self, t: float, local_position: bool) -> bool:
         """offboardCheck.cpp: a setpoint within COM_OF_LOSS_T, and a local position when it
         commands a position or velocity."""
         sp = self.setpoint
         if sp is None or t - sp.t > self._param("COM_OF_LOSS_T", 1.0):
             return False
-        return self.flags.local_position or (sp.pos is None and sp.vel is None)
+        return local_position or (sp.pos is None and sp.vel is None)
 
     def _change_mode(self, mode: FlightMode, why: str) -> bool:
         """UserModeIntention::change: always while disarmed, else only if ``mode`` can run."""
@@ -379,8 +379,9 @@ class Commander:
         """
         self._dt = min(max(t - self._t, 0.0), 0.1)
         self._t = t
-        if np.all(np.isfinite(est.pos)):
-            self._pos = np.asarray(est.pos, float)
+        p = est.pos
+        if math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]):
+            self._pos = p
         self._vel = np.asarray(est.vel, float)
         self._yaw = float(est.yaw)
         self._touching = touching
@@ -391,12 +392,11 @@ class Commander:
             local_position_relaxed=local,
             global_position=local and self.origin_set,
             local_alt=bool(est.z_valid),
-            offboard_signal=False,
+            offboard_signal=self.offboard_signal(t, local),
             home_position=self.home_set and self.origin_set,
             manual_control=links.rc,
             gcs_link=links.gcs,
         )
-        self.flags = Flags(**{**self.flags.__dict__, "offboard_signal": self.offboard_signal(t)})
         if not self.armed and not self.home_set and local and self._param("COM_HOME_EN", 1) > 0:
             self.home, self.home_yaw, self.home_set = self._pos.copy(), self._yaw, True
         self._decide(self._dt)
