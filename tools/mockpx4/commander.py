@@ -444,17 +444,14 @@ class Commander:
         self._fly(d.mode, f"failsafe {d.action.name}" if active else "intended mode")
 
     def _commanded_vz(self) -> float:
-        """Vertical speed the current mode asks for [m/s, down positive]; 0 when holding."""
+        """The trajectory setpoint's vertical speed [m/s, down positive] as the land detector
+        reads it (NaN-free: 0 when the mode commands none, e.g. a position-only setpoint)."""
         if self.mode in (FlightMode.LAND, FlightMode.DESCEND):
             return self._param("MPC_LAND_SPEED", 0.7)
-        if self.mode == FlightMode.TAKEOFF:
-            return -1.0
         if self.mode == FlightMode.OFFBOARD and self.setpoint is not None:
-            sp = self.setpoint
-            if sp.vel is not None and math.isfinite(sp.vel[2]) and sp.vel[2] < -0.1:
-                return float(sp.vel[2])
-            if sp.pos is not None and math.isfinite(sp.pos[2]) and sp.pos[2] < self._pos[2] - 0.1:
-                return -1.0
+            vel = self.setpoint.vel
+            if vel is not None and math.isfinite(vel[2]):
+                return float(vel[2])
         return 0.0
 
     def _target(self, t: float) -> Target:

@@ -8,8 +8,9 @@ Grammar of ``--fault SPEC`` (one fault per flag, the flag may repeat)::
            | setpoint_loss
     VALUE := a decimal number
 
-Common keys: ``at`` (start, seconds of simulated time since the process started; default 0 from
-``--fault``, "now" from the control channel) and ``duration`` (seconds; default forever).
+Common keys: ``at`` (start, seconds of simulated time since the autopilot booted - a reboot
+starts it again at 0; default 0 from ``--fault``, "now" from the control channel) and
+``duration`` (seconds; default forever).
 Fault-specific keys (all SI units):
 
 - ``hover_offset``: ``n``, ``e``, ``d`` [m] added to the position the vehicle holds after a
