@@ -589,6 +589,17 @@ class Vehicle:
             f"switching to offboard refused: {last}" + (f" (autopilot: {reason})" if reason else "")
         )
 
+    def release_setpoints(self) -> None:
+        """Stop every setpoint to the vehicle at once, without a mode command: MAVSDK's offboard
+        plugin re-sends the last setpoint on its own (20 Hz) until stopped, which would take PX4
+        back to offboard, at a stale point, the moment a lost link returns. The plugin is
+        released and a fresh one (with no setpoint to repeat) takes its place."""
+        if self._offboard is None or self._system is None:
+            return
+        old, self._offboard = self._offboard, OffboardAsync(self._system)
+        with contextlib.suppress(Exception):
+            old.destroy()
+
     async def stop_offboard(self) -> None:
         """Leave offboard for Hold."""
         assert self._offboard is not None
