@@ -582,6 +582,7 @@ class Campaign(FlightMixin, TrialMixin):
             # Stop streaming (setpoints into a dead link only confuse PX4's offboard-loss
             # failsafe when it returns) and command nothing until telemetry flows again.
             await self._stop_pump()
+            self.vehicle.release_setpoints()  # MAVSDK's own re-sending too
             self._offboard_confirmed = False
             self._set_phase("link-lost", "link lost: PX4's failsafe acts; waiting for the link")
             try:
@@ -609,6 +610,7 @@ class Campaign(FlightMixin, TrialMixin):
             return
         if action == "hand-over":
             await self._stop_pump()
+            self.vehicle.release_setpoints()
             self.pilot_control = True
             self._set_phase("pilot", "the vehicle left offboard: not commanding it")
             return
