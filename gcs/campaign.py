@@ -593,6 +593,8 @@ class Campaign(FlightMixin, TrialMixin):
             except VehicleError:
                 self._warn("link", f"the link did not return within {LINK_RETURN_S:g} s")
                 return
+            # still commanding nothing: a heartbeat or two tells what PX4's failsafe chose
+            await asyncio.sleep(LINK_SETTLE_S)
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self.vehicle.refresh_flight_mode(), 3.0)
             st = self.vehicle.status
@@ -809,6 +811,9 @@ REFUSED = ("bad", "rejected", "duplicate", "late")
 """Mocap counters of refused samples shown to the operator (gcs.mocap.MocapStats)."""
 LINK_RETURN_S = 30.0
 """Longest wait for the MAVLink link to return after a loss [s]."""
+LINK_SETTLE_S = 1.5
+"""After the link returns, the GCS waits this long before it commands again [s] (PX4's
+heartbeat comes at 1 Hz: its mode is known by then)."""
 LINK_FRESH_S = 0.5
 """Telemetry younger than this counts as a working link [s]."""
 
