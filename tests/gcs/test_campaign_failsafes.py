@@ -45,7 +45,7 @@ async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learne
         c.events.add_listener(on_event)
         results = await c.run()
         learned = c.all_learned
-        status = c.vehicle.status
+    status = c.vehicle.status  # after the campaign's shutdown: landed and disarmed
     ph = phases(c)
     modes = [(e.t, e.data.get("mode")) for e in c.events.history if e.kind == "vehicle"]
     assert cut, "trial 1 never started"
