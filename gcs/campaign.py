@@ -83,6 +83,7 @@ class Campaign(FlightMixin, TrialMixin):
         self.events = EventBus()
         self.traj, self.grid = plan.build_grid(cfg, csv_text)
         self.model, self.ilc = _build_learner(cfg, self.grid, model_text)
+        self.vehicle_limits = None  # mission.limits.VehicleLimits once read from the autopilot
         self.geofence = setpoints.Geofence.from_config(cfg.geofence)
         self.U = np.asarray(self.ilc.initial_input(), dtype=float)
         self.series = self._checked_series(self.U)  # raises before anything connects
@@ -129,9 +130,12 @@ class Campaign(FlightMixin, TrialMixin):
             self.grid, U, tc.stream_rate, feedforward=tc.feedforward,
             interpolation=tc.interpolation,
         )  # fmt: skip
+        if tc.yaw == "follow":  # the heading along the desired path (the same every trial)
+            series = setpoints.with_yaw(series, setpoints.follow_yaw(
+                self.traj, self.grid, tc.stream_rate, tc.max_yaw_rate))  # fmt: skip
         setpoints.check_series(
             series, self.geofence, gf.margin, gf.max_step, max_speed=self.cfg.safety.max_speed,
-            start=self.grid.start,
+            start=self.grid.start, max_accel=self.cfg.safety.max_accel,
         )  # fmt: skip
         return series
 
@@ -281,12 +285,40 @@ class Campaign(FlightMixin, TrialMixin):
             with contextlib.suppress(Exception):
                 await self.vehicle.refresh_flight_mode()
             self.events.emit("link", f"autopilot connected on {self.cfg.vehicle.url}")
+            await self._apply_vehicle_limits()
             self._set_phase("ready")
         except VehicleError as exc:
             self._set_phase("error", str(exc))
             raise CampaignError(str(exc)) from exc
         finally:
             self.busy = None
+
+    # Limits as constraints (README "Aggressive flight"): MPC_* read from the autopilot bound
+    # the learner's du_dt / d2u_dt2 per axis (mission.limits); learner.limits = "config" skips.
+    async def _apply_vehicle_limits(self) -> None:
+        """Read PX4's limits (MAVSDK Param) and rebuild the learner with them, keeping its
+        state. CampaignError if the desired path exceeds them (nothing has flown yet)."""
+        from mission.limits import PARAMS, LimitsError, vehicle_limits
+
+        lcfg = self.cfg.learner
+        if lcfg.limits != "vehicle":
+            return
+        params = {}
+        for name in PARAMS:
+            try:
+                params[name] = float(await self.vehicle.get_param(name, float))
+            except VehicleError as exc:
+                self._warn("limits", f"{name} not read from the autopilot: {exc}")
+        try:
+            limits = vehicle_limits(lcfg, params, "the autopilot")
+            state = self.ilc.state_dict() if int(getattr(self.ilc, "iteration", 0)) else None
+            _, ilc = _build_learner(self.cfg, self.grid, None, model=self.model, limits=limits)
+        except LimitsError as exc:
+            raise CampaignError(f"vehicle limits: {exc}") from exc
+        if state is not None:
+            ilc.load_state_dict(dict(state))
+        self.ilc, self.vehicle_limits = ilc, limits
+        self.events.emit("limits", f"input bounded by the vehicle's limits: {limits.describe()}")
 
     def _on_mocap(self, sample) -> None:
         """Mocap listener (on the event loop): forward the pose to the vehicle."""
@@ -457,7 +489,7 @@ class Campaign(FlightMixin, TrialMixin):
         last = self.pump.last_sent if self.pump is not None else None
         return self._check(last, pos, vel, ticks)
 
-    def _check(self, last, pos, vel, ticks) -> str | None:
+    def _check(self, last, pos, vel, ticks, acc=None) -> str | None:
         """The pump's setpoint check (see `SetpointPump`)."""
         from mission import setpoints
 
@@ -465,7 +497,7 @@ class Campaign(FlightMixin, TrialMixin):
         try:
             setpoints.check_setpoint(
                 last, pos, self.geofence, gf.margin, gf.max_step * max(1, ticks), vel=vel,
-                max_speed=self.cfg.safety.max_speed,
+                max_speed=self.cfg.safety.max_speed, acc=acc, max_accel=self.cfg.safety.max_accel,
             )  # fmt: skip
         except setpoints.SetpointError as exc:
             return str(exc)
@@ -730,7 +762,7 @@ class Campaign(FlightMixin, TrialMixin):
             raise CampaignError(f"busy: {self.busy}")
         overrides = {f"learner.{k}": v for k, v in values.items()}
         cfg = load_config(config_to_toml(self.cfg), overrides)
-        _, ilc = _build_learner(cfg, self.grid, None, model=self.model)
+        _, ilc = _build_learner(cfg, self.grid, None, model=self.model, limits=self.vehicle_limits)
         if int(getattr(self.ilc, "iteration", 0)) > 0:
             ilc.load_state_dict(self.ilc.state_dict())
         self.cfg, self.ilc = cfg, ilc
@@ -823,12 +855,14 @@ def _fresh(t: float, max_age_s: float) -> bool:
     return math.isfinite(t) and time.monotonic() - t <= max_age_s
 
 
-def _build_learner(cfg, grid, model_text, model=None):
+def _build_learner(cfg, grid, model_text, model=None, limits=None):
+    """The model of the feed-forward mode flown (`trajectory.feedforward`) and the learner,
+    bounded by the vehicle's `limits` (`mission.limits.VehicleLimits`) once they are read."""
     from mission import learning
 
     if model is None:
-        model = learning.build_model(cfg.model, grid, model_text=model_text)
-    ilc = learning.build_learner(cfg.learner, model, grid)
+        model = learning.build_model(cfg, grid, model_text=model_text)
+    ilc = learning.build_learner(cfg, model, grid, limits=limits)
     return model, ilc
 
 

@@ -15,9 +15,18 @@ Each experiment must start from rest. The fit itself is :func:`learner.identific
 the result is written with :mod:`mission.model_file`, the file ``[model] file`` of ``gcs fly``
 loads.
 
+Feed-forward mode: the model describes the closed loop of ``trajectory.feedforward`` (the mode
+the campaign will fly). With feed-forward the steps are quintic ramps of ``--ramp`` s sent with
+their exact velocity (and acceleration), as the trial stream sends the derivatives of U_j, and
+the default structure is "third" (the feed-forward adds a zero). The model file records the
+mode (``meta.feedforward``); ``gcs fly`` refuses a model of another mode. Recordings carry
+their mode (``steps.npz`` ``feedforward``, a session's config); a ULog is taken to be of the
+configured mode.
+
 ``steps.npz`` (read with numpy alone): ``count`` (number of experiments), and per experiment k
 ``t_k`` (M,) monotonic s, ``u_k`` (M, 3) NED setpoints [m] held from each sample to the next,
-``y_k`` (M, 3) NED mocap positions [m], ``axis_k`` (index 0/1/2 of the stepped axis, -1 for all).
+``y_k`` (M, 3) NED mocap positions [m], ``axis_k`` (index 0/1/2 of the stepped axis, -1 for all),
+``feedforward`` (the mode flown; "none" when absent).
 """
 
 from __future__ import annotations
@@ -60,6 +69,25 @@ class Experiment:
 # ------------------------------------------------------------------------------- loading data
 
 
+def recorded_mode(path: Path) -> str | None:
+    """The feed-forward mode a recording was flown in: ``steps.npz`` ``feedforward`` or a
+    session's ``trajectory.feedforward`` ("none" for recordings from before the modes); None
+    for a ULog (the configured mode applies)."""
+    path = Path(path)
+    if path.is_dir() and (path / STEPS_FILE).exists():
+        path = path / STEPS_FILE
+    if path.is_file() and path.suffix == ".npz":
+        with np.load(path) as z:
+            return str(z["feedforward"]) if "feedforward" in z.files else "none"
+    if path.is_dir():
+        from mission.config import load_config
+
+        cfg_file = path / "config.toml"
+        if cfg_file.exists():
+            return load_config(cfg_file.read_text(encoding="utf-8")).trajectory.feedforward
+    return None
+
+
 def load_steps(path: Path) -> list[Experiment]:
     """Experiments from a ``steps.npz`` written by :func:`save_steps`."""
     with np.load(path) as z:
@@ -73,9 +101,13 @@ def load_steps(path: Path) -> list[Experiment]:
     return out
 
 
-def save_steps(path: Path, experiments: Sequence[Experiment]) -> None:
-    """Write experiments to ``path`` (``steps.npz`` layout of the module docstring), atomically."""
-    arrays: dict[str, np.ndarray] = {"count": np.array(len(experiments))}
+def save_steps(path: Path, experiments: Sequence[Experiment], feedforward: str = "none") -> None:
+    """Write experiments to ``path`` (``steps.npz`` layout of the module docstring), flown in
+    the mode ``feedforward``, atomically."""
+    arrays: dict[str, np.ndarray] = {
+        "count": np.array(len(experiments)),
+        "feedforward": np.array(feedforward),
+    }
     for k, ex in enumerate(experiments):
         arrays[f"t_{k}"] = np.asarray(ex.t, dtype=float)
         arrays[f"u_{k}"] = np.asarray(ex.u, dtype=float)
@@ -277,14 +309,20 @@ def fit_table(fits: dict[str, idf.TransferFunctionFit]) -> str:
 
 
 def model_toml(
-    fits: dict[str, idf.TransferFunctionFit], source: str, base_text: str | None = None
+    fits: dict[str, idf.TransferFunctionFit],
+    source: str,
+    base_text: str | None = None,
+    feedforward: str = "none",
 ) -> str:
-    """The model file text (``mission.model_file``) for ``fits``; axes not fitted keep the model
-    of ``base_text`` (a model file) or the default model. Fit metadata per axis: structure,
-    nrmse, vaf, n_samples, dt and the physical parameters."""
+    """The model file text (``mission.model_file``) for ``fits`` identified in the mode
+    ``feedforward`` (``meta.feedforward``); axes not fitted keep the model of ``base_text`` (a
+    model file of the same mode) or the default model of the mode. Fit metadata per axis:
+    structure, nrmse, vaf, n_samples, dt and the physical parameters."""
     from mission import model_file as mf
 
-    base = mf.parse_model(base_text) if base_text else mf.default_model()
+    base = mf.parse_model(base_text) if base_text else mf.default_model(feedforward)
+    if len(fits) < 3:
+        mf.check_mode(base, feedforward)
     axes = dict(base.axes)
     for name, fit in fits.items():
         info = dict(fitted_meta(fit))
@@ -293,6 +331,7 @@ def model_toml(
         "source": f"gcs identify from {source}",
         "fitted_axes": "".join(fits),
         "kept_axes_from": "" if len(fits) == 3 else str(base.meta.get("source", "default")),
+        "feedforward": feedforward,
     }
     return mf.model_to_toml(mf.ModelFile(axes=axes, meta=meta))
 
@@ -349,22 +388,32 @@ def step_series(
 
 def plan_experiments(cfg, start: np.ndarray, axes: str, args: argparse.Namespace) -> list:
     """(axis index, series) of every experiment, each checked like a ``gcs fly`` series
-    (finite, inside the geofence minus its margin, bounded steps) before anything flies."""
+    (finite, inside the geofence minus its margin, bounded steps, speed and acceleration)
+    before anything flies. Position-only: the steepest steps the checks allow; with
+    ``trajectory.feedforward``: quintic ramps of ``args.ramp`` s carrying their derivatives."""
     from mission import setpoints
 
-    gf = cfg.geofence
+    gf, sf = cfg.geofence, cfg.safety
+    mode = cfg.trajectory.feedforward
     fence = setpoints.Geofence.from_config(gf)
+    rate = cfg.trajectory.stream_rate
     plan = []
     for name in axes:
         i = AXES.index(name)
         # Steps on D go up (negative down) first: away from the floor.
         amp = -args.amplitude if name == "d" else args.amplitude
         for _ in range(args.repeats):
-            series = step_series(
-                start, i, amp, args.hold, cfg.trajectory.stream_rate, gf.max_step, args.doublet
-            )
+            if mode == "none":
+                series = step_series(start, i, amp, args.hold, rate, gf.max_step, args.doublet)
+            else:
+                levels = [amp, -amp, 0.0] if args.doublet else [amp, 0.0]
+                ramp = getattr(args, "ramp", 1.0)
+                series = setpoints.smooth_steps(start, i, levels, ramp, args.hold, rate, mode)
             try:
-                setpoints.check_series(series, fence, gf.margin, gf.max_step, start=start)
+                setpoints.check_series(
+                    series, fence, gf.margin, gf.max_step, max_speed=sf.max_speed, start=start,
+                    max_accel=sf.max_accel,
+                )  # fmt: skip
             except setpoints.SetpointError as exc:
                 raise IdentifyError(
                     f"the {name.upper()} step of {amp:+.2f} m from {np.round(start, 2)} is "
@@ -412,7 +461,7 @@ async def fly_experiments(
                     return f"deviation {dev:.2f} m from the setpoint > {limit:.2f} m"
             return None
 
-        prog = gc._Program(series.pos, None, monitor=monitor, record=True)
+        prog = gc._Program(series.pos, series.vel, monitor=monitor, record=True, acc=series.acc)
         try:
             reason = await campaign._run_program(prog)
         finally:
@@ -480,7 +529,7 @@ async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], s
             await sim.stop()
         if experiments:  # keep what was flown, also after an abort
             record.mkdir(parents=True, exist_ok=True)
-            save_steps(record / STEPS_FILE, experiments)
+            save_steps(record / STEPS_FILE, experiments, cfg.trajectory.feedforward)
             if len(experiments) < len(plan):
                 print(
                     f"identify: {len(experiments)} of {len(plan)} experiments kept in {record}",
@@ -520,7 +569,18 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         help="axes to identify, letters of 'ned' (default: ned for a flight, the axes the "
         "recorded setpoints move for --from)",
     )
-    p.add_argument("--structure", default="second", choices=idf.STRUCTURES, help="model structure")
+    p.add_argument(
+        "--structure",
+        default=None,
+        choices=idf.STRUCTURES,
+        help='model structure (default: "second" position-only, "third" with feed-forward)',
+    )
+    p.add_argument(
+        "--ramp",
+        type=float,
+        default=1.0,
+        help="s of each quintic step ramp with feed-forward (trajectory.feedforward; default 1)",
+    )
     p.add_argument("--amplitude", type=float, default=0.5, help="step size [m] (default 0.5)")
     p.add_argument("--hold", type=float, default=6.0, help="s to hold each step (default 6)")
     p.add_argument("--doublet", action="store_true", help="fly doublets (+a, -a, 0) not steps")
@@ -563,22 +623,33 @@ def run_identify(args: argparse.Namespace) -> int:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {value}")
         if args.repeats < 1:
             raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+        ramp = getattr(args, "ramp", 1.0)
+        if not np.isfinite(ramp) or ramp <= 0:
+            raise ValueError(f"--ramp must be > 0, got {ramp}")
+        mode = _configured_mode(args)
         if args.source is not None:
             experiments = load_source(args.source, window=args.window)
             source = str(args.source)
+            mode = recorded_mode(args.source) or mode
             if axes is None:
                 axes = excited_axes(experiments)
         else:
             axes = axes or AXES
             experiments, source, _ = asyncio.run(_fly(args, axes))
-        print(f"identify: {len(experiments)} experiment(s) from {source}")
+        structure = getattr(args, "structure", None) or ("second" if mode == "none" else "third")
+        print(
+            f"identify: {len(experiments)} experiment(s) from {source}, feed-forward {mode!r}, "
+            f"structure {structure!r}"
+        )
         fits = fit_experiments(
-            experiments, axes, structure=args.structure, dt=args.dt, delay_max=args.delay_max
+            experiments, axes, structure=structure, dt=args.dt, delay_max=args.delay_max
         )
         print(fit_table(fits))
         base_text = _current_model_text(args)
-        print(_compare_current(experiments, fits, base_text, args.dt))
-        text = model_toml(fits, source=source, base_text=base_text)
+        if base_text is not None and _mode_of(base_text) != mode:
+            base_text = None  # the configured model describes another mode: compare the default
+        print(_compare_current(experiments, fits, base_text, args.dt, mode))
+        text = model_toml(fits, source=source, base_text=base_text, feedforward=mode)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
@@ -607,16 +678,34 @@ def _current_model_text(args: argparse.Namespace) -> str | None:
     return read_text(cfg.model.file, "model.file") if cfg.model.file else None
 
 
+def _configured_mode(args: argparse.Namespace) -> str:
+    """The configuration's ``trajectory.feedforward``."""
+    from gcs.runner import FlyOptions, load_effective_config, parse_overrides
+
+    options = FlyOptions(
+        config=str(args.config) if getattr(args, "config", None) else None,
+        overrides=parse_overrides(getattr(args, "overrides", None) or []),
+    )
+    return load_effective_config(options).trajectory.feedforward
+
+
+def _mode_of(model_text: str) -> str:
+    from mission import model_file as mf
+
+    return mf.parse_model(model_text).feedforward
+
+
 def _compare_current(
     experiments: Sequence[Experiment],
     fits: dict[str, idf.TransferFunctionFit],
     base_text: str | None,
     dt: float,
+    feedforward: str = "none",
 ) -> str:
-    """One line: the NRMSE of the current model on the same data, per fitted axis."""
+    """One line: the NRMSE of the current model (of the mode) on the same data, per axis."""
     from mission import model_file as mf
 
-    base = mf.parse_model(base_text) if base_text else mf.default_model()
+    base = mf.parse_model(base_text) if base_text else mf.default_model(feedforward)
     parts = []
     for name in fits:
         ts, us, ys = axis_segments(experiments, AXES.index(name), dt)

@@ -159,5 +159,9 @@ def _open_session(options: FlyOptions, cfg, model_text: str | None):
     if options.resume:
         return Session.open(options.resume)
     root = options.out or cfg.session.root
-    model_toml = model_text if model_text is not None else model_to_toml(default_model())
+    model_toml = (
+        model_text
+        if model_text is not None
+        else model_to_toml(default_model(cfg.trajectory.feedforward))
+    )
     return Session.create(root, config_to_toml(cfg), model_toml)

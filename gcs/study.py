@@ -282,8 +282,14 @@ def _build(cfg: Any, model_toml: str | None):
     if cfg.trajectory.shape == "csv":
         csv_text = Path(cfg.trajectory.file).read_text(encoding="utf-8")
     traj, grid = build_grid(cfg, csv_text)
-    model = build_model(cfg.model, grid, model_text=model_toml)
-    learner = build_learner(cfg.learner, model, grid)
+    model = build_model(cfg, grid, model_text=model_toml)  # the model of the mode flown
+    limits = None  # the simulated vehicle's PX4 limits bound the input (learner.limits)
+    if cfg.learner.limits == "vehicle":
+        from mission.limits import vehicle_limits
+        from tools.sim_trial import vehicle_params
+
+        limits = vehicle_limits(cfg.learner, vehicle_params(cfg), "the simulated vehicle")
+    learner = build_learner(cfg, model, grid, limits=limits)
     return traj, grid, model, learner
 
 
@@ -460,7 +466,7 @@ class SessionWriter:
         from mission.model_file import default_model, model_to_toml
 
         if model_toml is None:
-            model_toml = model_to_toml(default_model())
+            model_toml = model_to_toml(default_model(cfg.trajectory.feedforward))
         self.session = Session.create(
             out.parent, config_to_toml(cfg), model_toml, name=out.name or "study"
         )

@@ -53,6 +53,8 @@ class TrialMixin:
         try:
             if self._hold_pos is None or np.linalg.norm(self._hold_pos - start) > 0.01:
                 await self._goto(start)
+            if self.series.yaw is not None:  # yaw following: at the first heading, at rest
+                await self._turn_to(_wrap_deg(self._trial_yaw_deg(0) + self._yaw_offset))
             gate_wait = await self._gate(j, gate_log)
         except TrialAborted as exc:
             return await self._finish_aborted(j, exc.reason, gate_log, None, None)
@@ -80,7 +82,9 @@ class TrialMixin:
                     )
             return None
 
-        prog = Program(self.series.pos, self.series.vel, monitor=monitor, record=True)
+        s = self.series  # feed-forward and heading (degrees, the autopilot's frame) per sample
+        yaw = None if s.yaw is None else np.degrees(s.yaw) + self._yaw_offset
+        prog = Program(s.pos, s.vel, monitor=monitor, record=True, acc=s.acc, yaw=yaw)
         reason = await self._run_program(prog)
         if reason is None:
             self._set_phase("return", f"trial {j}: back at the hover point")
@@ -330,6 +334,10 @@ class TrialMixin:
         self.events.emit("abort", f"trial {j} stopped; its recording is kept as partial",
                          level="warning", j=j)  # fmt: skip
 
+
+def _wrap_deg(deg: float) -> float:
+    """An angle in [-180, 180) [deg]."""
+    return (deg + 180.0) % 360.0 - 180.0
 
 
 def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from mavsdk.asyncio.plugins.mocap import (
     SpeedBody,
 )
 from mavsdk.asyncio.plugins.offboard import (
+    AccelerationNed,
     OffboardAsync,
     OffboardError,
     PositionNedYaw,
@@ -534,22 +535,48 @@ class Vehicle:
         await self._act("kill", self._action.kill())
 
     # ------------------------------------------------------------------ offboard
+    # Feed-forward and per-setpoint heading (trajectory.feedforward, trajectory.yaw = "follow"):
+    # one SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration, yaw in rad.
+    def _setpoint(self, pos, vel, acc, yaw_deg) -> tuple:
+        """The MAVSDK method name and arguments of one setpoint: position (3,) NED m, velocity
+        (3,) m/s and acceleration (3,) m/s^2 feed-forward or None, heading [deg] (None: the
+        held `yaw_deg`). Acceleration needs a velocity (MAVSDK has no position+acceleration)."""
+        yaw = self.yaw_deg if yaw_deg is None else float(yaw_deg)
+        p = PositionNedYaw(float(pos[0]), float(pos[1]), float(pos[2]), yaw)
+        if vel is None:
+            return "set_position_ned", (p,)
+        v = VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), yaw)
+        if acc is None:
+            return "set_position_velocity_ned", (p, v)
+        a = AccelerationNed(float(acc[0]), float(acc[1]), float(acc[2]))
+        return "set_position_velocity_acceleration_ned", (p, v, a)
+
     def _pos(self, pos: np.ndarray) -> PositionNedYaw:
         return PositionNedYaw(float(pos[0]), float(pos[1]), float(pos[2]), self.yaw_deg)
 
-    async def set_position(self, pos: np.ndarray, vel: np.ndarray | None = None) -> None:
-        """Send one offboard setpoint: position (3,) NED m, optional velocity feed-forward (3,)."""
+    async def set_position(
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray | None = None,
+        acc: np.ndarray | None = None,
+        yaw_deg: float | None = None,
+    ) -> None:
+        """Send one offboard setpoint: position (3,) NED m, optional velocity (3,) m/s and
+        acceleration (3,) m/s^2 feed-forward, heading [deg] (None: `yaw_deg`)."""
         assert self._offboard is not None
+        name, args = self._setpoint(pos, vel, acc, yaw_deg)
         try:
-            if vel is None:
-                await self._offboard.set_position_ned(self._pos(pos))
-            else:
-                v = VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), self.yaw_deg)
-                await self._offboard.set_position_velocity_ned(self._pos(pos), v)
+            await getattr(self._offboard, name)(*args)
         except MavsdkError as exc:
             raise VehicleError(f"offboard setpoint failed: {exc}") from exc
 
-    def send_position_now(self, pos: np.ndarray, vel: np.ndarray | None = None) -> None:
+    def send_position_now(
+        self,
+        pos: np.ndarray,
+        vel: np.ndarray | None = None,
+        acc: np.ndarray | None = None,
+        yaw_deg: float | None = None,
+    ) -> None:
         """`set_position` without leaving the calling thread: the MAVSDK C call that packs and
         sends the SET_POSITION_TARGET_LOCAL_NED (microseconds; ctypes releases the GIL) is made
         directly instead of through the default executor, whose thread hop (shared with every
@@ -557,12 +584,9 @@ class Vehicle:
         plugin = getattr(self._offboard, "_plugin", None)
         if plugin is None:  # another MAVSDK build: no synchronous plugin underneath
             raise VehicleError("offboard: no synchronous plugin (use set_position)")
+        name, args = self._setpoint(pos, vel, acc, yaw_deg)
         try:
-            if vel is None:
-                plugin.set_position_ned(self._pos(pos))
-            else:
-                v = VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), self.yaw_deg)
-                plugin.set_position_velocity_ned(self._pos(pos), v)
+            getattr(plugin, name)(*args)
         except Exception as exc:  # OffboardError, or a plugin already released
             raise VehicleError(f"offboard setpoint failed: {exc}") from exc
 

@@ -251,7 +251,7 @@ class TrajectoryConfig:
     stream_rate: float = _f(10.0, 250.0)
     axes: str = _c("ne", "ned")
     feedforward: str = _c("none", "velocity", "velocity+acceleration")
-    interpolation: str = _c("linear", "pchip", "cubic")
+    interpolation: str = _c("auto", "linear", "pchip", "cubic", "bspline")
     file: str = _s()
     lissajous_amplitude: tuple[float, float, float] = _fl(3, 0.0, 50.0)
     lissajous_frequency: tuple[int, int, int] = _il(3, 0, 20)
@@ -326,7 +326,8 @@ class GeofenceConfig:
 class SafetyConfig:
     """[safety]: max_deviation [m] from the reference, min_mocap_rate [Hz] before arming,
     mocap_loss ("land" at once, or "hold" and land after mocap_recover_s [s]), max_speed [m/s]
-    of velocity setpoints, max_estimate_gap [m] between mocap and the autopilot's position and
+    of velocity setpoints, max_accel [m/s^2] of acceleration setpoints,
+    max_estimate_gap [m] between mocap and the autopilot's position and
     max_attitude_gap [deg] between their attitudes (before arming and in flight),
     max_retries: re-flights of a trial aborted by a transient cause, px4_checks: check the
     autopilot's parameters before arming."""
@@ -336,6 +337,7 @@ class SafetyConfig:
     mocap_loss: str = _c("land", "hold")
     mocap_recover_s: float = _f(0.0, 30.0)
     max_speed: float = _f(0.0, 20.0, lo_open=True)
+    max_accel: float = _f(0.0, 50.0, lo_open=True)
     max_estimate_gap: float = _f(0.0, 5.0, lo_open=True)
     max_attitude_gap: float = _f(0.0, 180.0, lo_open=True)
     max_retries: int = _i(0, 10)
@@ -442,6 +444,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 """`default`: Table 3.1 except w_du (see the module docstring), with the iteration-varying
 sigma_j and the initial-state correction that `gcs study` shows are better (README, "Learning
 beyond the reference")."""
+FEEDFORWARD_PRESET = {"w_du": 0.6, "eta": 0.1}
+"""What `default` changes when `trajectory.feedforward` is not "none" (README, "Aggressive
+flight"): with feed-forward the vehicle follows U_j closely, also its sample-to-sample
+roughness, so the update is damped more (Table 3.1's w_du = 0.6) and trusts a single trial's
+measurement less (eta = 0.1); `tools/bench_aggressive.py` measures it."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -496,9 +503,12 @@ def load_config(
         "learner.preset", merged["learner"].get("preset", "default")
     )
     explicit = set(user.get("learner", {})) | set(over.get("learner", {}))
+    values = dict(PRESETS[preset])
+    if preset == "default" and merged["trajectory"].get("feedforward", "none") != "none":
+        values.update(FEEDFORWARD_PRESET)
     for key in PRESET_KEYS:
         if key not in explicit:
-            merged["learner"][key] = PRESETS[preset][key]
+            merged["learner"][key] = values[key]
     tables = {name: _build(name, cls, merged[name]) for name, cls in TABLES.items()}
     cfg = Config(**tables)
     _check_consistency(cfg)
@@ -696,8 +706,8 @@ def _check_consistency(cfg: Config) -> None:
     if tr.feedforward == "velocity+acceleration" and tr.interpolation == "linear":
         raise ConfigError(
             "trajectory.interpolation",
-            'acceleration feed-forward needs "cubic" (or "pchip"): a linear interpolation of '
-            "U_j has no acceleration",
+            'acceleration feed-forward needs "auto", "bspline", "cubic" or "pchip": a linear '
+            "interpolation of U_j has no acceleration",
         )
     if tr.shape == "csv" and not tr.file.strip():
         raise ConfigError("trajectory.file", 'needs a CSV file when trajectory.shape = "csv"')

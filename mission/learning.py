@@ -30,7 +30,6 @@ from mission.grid import IlcGrid
 from mission.limits import VehicleLimits, check_desired, input_bounds
 from mission.model_file import ModelFile, check_mode, default_model, parse_model
 from mission.plan import build_grid, build_trajectory
-from mission.setpoints import stream_lag
 
 __all__ = [
     "build_grid",
@@ -75,12 +74,10 @@ def build_model(
 
 
 def model_from_file(model_file: ModelFile, grid: IlcGrid) -> LiftedModel:
-    """The lifted model of `model_file` on the learning axes of `grid`: each axis's transfer
-    function with its delay plus the stream's lag in the file's feed-forward mode
-    (`mission.setpoints.stream_lag`: U is played one ILC period late with feed-forward)."""
-    lag = stream_lag(grid, model_file.feedforward)
-    tfs = [(num, den, delay + lag) for num, den, delay in model_file.transfer_functions(grid.axes)]
-    return LiftedModel.from_transfer_functions(tfs, dt=grid.dt, n_samples=grid.n_samples)
+    """The lifted model of `model_file` on the learning axes of `grid`."""
+    return LiftedModel.from_transfer_functions(
+        model_file.transfer_functions(grid.axes), dt=grid.dt, n_samples=grid.n_samples
+    )
 
 
 def build_learner(
@@ -100,7 +97,10 @@ def build_learner(
     shift (-1: the model's delay), cutoff [Hz] (0: no Q-filter). With `learner.limits =
     "vehicle"` and the vehicle's `limits`, du_dt and d2u_dt2 are per axis the tighter of the
     configured values and the vehicle's bounds (`mission.limits.input_bounds`); a desired path
-    beyond them raises `mission.limits.LimitsError`.
+    beyond them raises `mission.limits.LimitsError`. Given a Config flying feed-forward, the
+    setpoint checks' safety.max_speed and max_accel bound them too (a learned input is never
+    refused); flying position-only the vehicle's limits do not apply (the vehicle lags U_j, whose
+    derivatives are not sent: they are not what it is asked to fly).
     """
     lcfg = cfg.learner if isinstance(cfg, Config) else cfg
     if not isinstance(lcfg, LearnerConfig):
@@ -120,8 +120,13 @@ def build_learner(
         if lcfg.last_equality:
             last = np.asarray(grid.hold)[list(grid.axes)]
     du_dt, d2u_dt2 = lcfg.du_dt, lcfg.d2u_dt2
+    caps = None
+    if isinstance(cfg, Config) and cfg.trajectory.feedforward != "none":
+        caps = (cfg.safety.max_speed, cfg.safety.max_accel)
+    elif isinstance(cfg, Config):
+        limits = None  # position-only: U_j's derivatives are not what the vehicle is asked to fly
     if isinstance(grid, IlcGrid):
-        du_dt, d2u_dt2 = input_bounds(lcfg, grid.axes, limits)
+        du_dt, d2u_dt2 = input_bounds(lcfg, grid.axes, limits, caps)
         if limits is not None and lcfg.limits == "vehicle":
             check_desired(grid.y_desired, dt, du_dt, d2u_dt2, grid.axes)
     constraints = InputConstraints(

@@ -17,6 +17,10 @@ derivatives of U_j (`learner.InputConstraints.du_dt`, `d2u_dt2`, per axis) by wh
   `learner.acc_max_xy`.
 - D acceleration: `learner.d2u_dt2` (the thrust range; no MPC parameter bounds it in offboard).
 
+The bounds apply in the feed-forward modes, where U_j's derivatives are sent as the velocity and
+acceleration the vehicle is asked to fly (`mission.learning.build_learner`); position-only, the
+vehicle lags U_j and its own velocity and acceleration stay below U_j's.
+
 Each bound is a box per axis (the QP constrains the axes separately), scaled by
 `learner.limits_margin`; the horizontal vector may then reach sqrt(2) times a limit when both
 axes are at their bound together (limits_margin 0.71 makes it a strict bound on the norm). The
@@ -128,15 +132,31 @@ def vehicle_limits(lcfg, params: Mapping[str, float] | None, source: str) -> Veh
     return VehicleLimits(**values, source=where, acc_bound=acc_bound)
 
 
-def input_bounds(lcfg, axes: tuple[int, ...], limits: VehicleLimits | None):
+def input_bounds(
+    lcfg,
+    axes: tuple[int, ...],
+    limits: VehicleLimits | None,
+    caps: tuple[float, float] | None = None,
+):
     """(du_dt, d2u_dt2) for `learner.InputConstraints`: the configured `lcfg.du_dt`,
     `lcfg.d2u_dt2` (scalars) with `limits = "config"` or no limits; per axis (ny,) the tighter
     of those and the vehicle's bounds (`VehicleLimits.bounds` times `lcfg.limits_margin`)
-    with `limits = "vehicle"`."""
+    with `limits = "vehicle"`.
+
+    `caps` = (max_speed [m/s], max_accel [m/s^2]) of the setpoint checks (`safety.*`) when the
+    stream sends U_j's derivatives: each axis is then also bounded by cap / sqrt(ny), so the
+    norm of a feed-forward whose components stay within the bounds (the B-spline's do,
+    `mission.setpoints`) never exceeds the check: a learned input is never refused."""
     if lcfg.limits == "config" or limits is None:
-        return lcfg.du_dt, lcfg.d2u_dt2
-    du, d2 = limits.bounds(axes, lcfg.limits_margin)
-    return np.minimum(du, lcfg.du_dt), np.minimum(d2, lcfg.d2u_dt2)
+        du, d2 = lcfg.du_dt, lcfg.d2u_dt2
+    else:
+        du_v, d2_v = limits.bounds(axes, lcfg.limits_margin)
+        du, d2 = np.minimum(du_v, lcfg.du_dt), np.minimum(d2_v, lcfg.d2u_dt2)
+    if caps is not None:
+        k = math.sqrt(len(axes))
+        du = np.minimum(np.broadcast_to(du, (len(axes),)), caps[0] / k)
+        d2 = np.minimum(np.broadcast_to(d2, (len(axes),)), caps[1] / k)
+    return du, d2
 
 
 def check_desired(

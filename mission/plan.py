@@ -86,6 +86,13 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
             f"the trajectory's top speed {vmax:.3f} m/s exceeds max_speed "
             f"{cfg.safety.max_speed:g} m/s",
         )
+    amax = float(np.max(np.linalg.norm(fine.acc, axis=1)))
+    if tr.feedforward == "velocity+acceleration" and amax > cfg.safety.max_accel:
+        raise ConfigError(
+            "safety.max_accel",
+            f"the trajectory's top acceleration {amax:.3f} m/s^2 exceeds max_accel "
+            f"{cfg.safety.max_accel:g} m/s^2",
+        )
     n = int(np.ceil(traj.duration * tr.f_ilc))
     if n > MAX_SAMPLES:
         raise ConfigError(

@@ -32,7 +32,7 @@ from mission.grid import IlcGrid
 from mission.trajectory import Trajectory, follow_heading
 
 FEEDFORWARD = ("none", "velocity", "velocity+acceleration")
-INTERPOLATION = ("linear", "pchip", "cubic")
+INTERPOLATION = ("auto", "linear", "pchip", "cubic", "bspline")
 
 
 class SetpointError(ValueError):
@@ -109,7 +109,6 @@ def stream_series(
     rate_hz: float = 50.0,
     feedforward: str = "none",
     interpolation: str = "linear",
-    lag: float | None = None,
 ) -> SetpointSeries:
     """NED setpoints at `rate_hz` from the series U (N, ny) of the learning axes at `grid.t_u`.
 
@@ -118,8 +117,9 @@ def stream_series(
     `feedforward="velocity"` the velocity is the exact time derivative of the interpolated
     series, with `"velocity+acceleration"` also the acceleration its exact second derivative
     (both zero after the end); with "none" `vel` and `acc` are None. Acceleration feed-forward
-    needs an interpolation with a second derivative ("cubic" or "pchip"; ValueError for
-    "linear", whose acceleration is zero between samples and impulses at them).
+    needs an interpolation with a second derivative ("bspline", "cubic" or "pchip"; ValueError
+    for "linear", whose acceleration is zero between samples and impulses at them). "auto" is
+    "linear" position-only and "bspline" with feed-forward.
     """
     if feedforward not in FEEDFORWARD:
         raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
@@ -127,22 +127,25 @@ def stream_series(
         raise ValueError(f"interpolation: must be one of {INTERPOLATION}, got {interpolation!r}")
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz: must be > 0 [Hz], got {rate_hz!r}")
+    if interpolation == "auto":
+        interpolation = "linear" if feedforward == "none" else "bspline"
     with_acc = feedforward == "velocity+acceleration"
     if with_acc and interpolation == "linear":
         raise ValueError(
-            'interpolation: acceleration feed-forward needs "cubic" or "pchip" (a linear '
-            "interpolant has no acceleration)"
+            'interpolation: acceleration feed-forward needs "bspline", "cubic" or "pchip" (a '
+            "linear interpolant has no acceleration)"
         )
     full = grid.full_setpoints(U)  # (N, 3) at t_u, checked
     t_u = grid.t_u
-    if lag is None:
-        lag = stream_lag(grid, feedforward)
     t_end = float(t_u[-1])
-    t = stream_times(grid, rate_hz, lag)
-    ts = np.maximum(t - lag, 0.0)  # where on U each setpoint is
+    t = ts = stream_times(grid, rate_hz)
     after = ts > t_end
     vel = acc = None
-    if interpolation == "linear":
+    if interpolation == "bspline":
+        pos, d1, d2 = _bspline(full, grid.dt, np.minimum(ts, t_end))
+        vel = d1 if feedforward != "none" else None
+        acc = d2 if with_acc else None
+    elif interpolation == "linear":
         pos = np.stack([np.interp(ts, t_u, full[:, i]) for i in range(3)], axis=1)
         if feedforward != "none":
             slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
@@ -162,40 +165,41 @@ def stream_series(
             acc = spline.derivative(2)(tc)
     for d in (vel, acc):
         if d is not None:
-            d[after | (t < lag)] = 0.0
+            d[after] = 0.0
     return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
 
 
-def stream_lag(grid: IlcGrid, feedforward: str) -> float:
-    """How late the stream plays U [s]: 0 position-only, one ILC period with feed-forward.
+def _bspline(P: np.ndarray, dt: float, t: np.ndarray):
+    """The uniform cubic B-spline with control points P (N, 3) one per ILC sample (P[k] at
+    k dt; the ends repeated, so it starts and ends at rest) and its first two derivatives at
+    the times t (M,) in [0, (N-1) dt]: three (M, 3) arrays [m, m/s, m/s^2]."""
+    n = P.shape[0]
+    Q = np.vstack([P[:1], P, P[-1:], P[-1:]])  # Q[i + 1] = P[i]
+    x = np.asarray(t, dtype=float) / dt
+    k = np.clip(np.floor(x + 1e-9).astype(int), 0, n - 1)
+    u = (x - k)[:, None]
+    a, b, c, d = Q[k], Q[k + 1], Q[k + 2], Q[k + 3]  # P[k-1], P[k], P[k+1], P[k+2]
+    pos = ((1 - u) ** 3 * a + (3 * u**3 - 6 * u**2 + 4) * b
+           + (-3 * u**3 + 3 * u**2 + 3 * u + 1) * c + u**3 * d) / 6  # fmt: skip
+    vel = (-3 * (1 - u) ** 2 * a + (9 * u**2 - 12 * u) * b + (-9 * u**2 + 6 * u + 3) * c
+           + 3 * u**2 * d) / (6 * dt)  # fmt: skip
+    acc = ((1 - u) * a + (3 * u - 2) * b + (1 - 3 * u) * c + u * d) / dt**2
+    return pos, vel, acc
 
-    The lifted model's one-step shift (u(k) -> y(k+1), section 2.2 of the reference) assumes
-    the vehicle needs at least one ILC period to respond. Position-only PX4 lags by more
-    (0.14 s delay plus a second-order loop). With feed-forward it flies the setpoint almost
-    without lag, so y(t_{k+1}) would depend on u(k+1): a feedthrough the causal model cannot
-    hold, and the learner would slowly diverge. Played one period late, u(k) is the setpoint
-    due at t_{k+1}, where y(k+1) is measured: the shift is exact and U_0 = Y_d flies the
-    desired path on time. The model adds the lag (`mission.learning.model_from_file`)."""
-    return 0.0 if feedforward == "none" else float(grid.dt)
 
-
-def stream_times(grid: IlcGrid, rate_hz: float, lag: float = 0.0) -> np.ndarray:
+def stream_times(grid: IlcGrid, rate_hz: float) -> np.ndarray:
     """Times (M,) [s] of the setpoints of a trial: every 1 / rate_hz s from u(0) at t = 0 to
-    the first tick at or after t_u[N-1] + lag."""
-    m = int(np.ceil((float(grid.t_u[-1]) + lag) * rate_hz - 1e-9)) + 1
+    the first tick at or after t_u[N-1]."""
+    m = int(np.ceil(float(grid.t_u[-1]) * rate_hz - 1e-9)) + 1
     return np.arange(m) / rate_hz
 
 
-def follow_yaw(
-    traj: Trajectory, grid: IlcGrid, rate_hz: float, max_rate_deg: float, feedforward: str
-) -> np.ndarray:
-    """Yaw following for a trial's stream in the mode `feedforward` (`stream_times`): the
-    heading (M,) [rad, NED] along the desired path's tangent at each setpoint's time, the yaw
-    rate bounded by `max_rate_deg` [deg/s] (`mission.trajectory.follow_heading`). The same in
-    every trial: it depends on the desired path, not on U_j, so the learning problem stays
-    repetitive."""
-    t = stream_times(grid, rate_hz, stream_lag(grid, feedforward))
-    return follow_heading(traj, t, np.radians(max_rate_deg))
+def follow_yaw(traj: Trajectory, grid: IlcGrid, rate_hz: float, max_rate_deg: float) -> np.ndarray:
+    """Yaw following for a trial's stream (`stream_times`): the heading (M,) [rad, NED]
+    along the desired path's tangent at each setpoint's time, the yaw rate bounded by
+    `max_rate_deg` [deg/s] (`mission.trajectory.follow_heading`). The same in every trial: it
+    depends on the desired path, not on U_j, so the learning problem stays repetitive."""
+    return follow_heading(traj, stream_times(grid, rate_hz), np.radians(max_rate_deg))
 
 
 def with_yaw(series: SetpointSeries, yaw: np.ndarray | None) -> SetpointSeries:

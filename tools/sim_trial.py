@@ -113,7 +113,7 @@ class SimRig:
 
             csv = Path(tcfg.file).read_text(encoding="utf-8") if tcfg.shape == "csv" else None
             traj = build_trajectory(tcfg, csv)
-            self.yaw = follow_yaw(traj, grid, tcfg.stream_rate, tcfg.max_yaw_rate, tcfg.feedforward)
+            self.yaw = follow_yaw(traj, grid, tcfg.stream_rate, tcfg.max_yaw_rate)
         self._takeoff()
 
     # ------------------------------------------------------------------ flight phases

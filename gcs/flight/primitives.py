@@ -40,6 +40,7 @@ class FlightMixin:
     """Primitives on `self.vehicle`, `self.mocap` and `self.pump`."""
 
     _yaw_task: asyncio.Task | None = None
+    _yaw_offset: float = 0.0
 
     def _mocap_pos(self) -> np.ndarray | None:
         latest = self.mocap.latest if self.mocap is not None else None
@@ -78,12 +79,19 @@ class FlightMixin:
         self.pilot_control = False
         self.events.emit("vehicle", f"offboard control active (heading {px4_yaw:.0f} deg)")
         target = self.cfg.trajectory.yaw
-        if isinstance(target, int | float):  # "entry" (and "follow") start from the entry
-            latest = self.mocap.latest
-            offset = 0.0
-            if latest is not None and np.all(np.isfinite(st.attitude)):
-                offset = _wrap(px4_yaw - yaw_deg(latest.q))
-            self._yaw_task = asyncio.create_task(self._turn_to(_wrap(float(target) + offset)))
+        latest = self.mocap.latest
+        self._yaw_offset = 0.0  # PX4's heading minus mocap's [deg], for headings in mocap frame
+        if latest is not None and np.all(np.isfinite(st.attitude)):
+            self._yaw_offset = _wrap(px4_yaw - yaw_deg(latest.q))
+        if isinstance(target, int | float):  # "entry" and "follow" start from the entry
+            self._yaw_task = asyncio.create_task(
+                self._turn_to(_wrap(float(target) + self._yaw_offset))
+            )
+
+    def _trial_yaw_deg(self, k: int) -> float:
+        """Heading [deg, mocap frame] of the trial's setpoint k with trajectory.yaw = "follow"
+        (the trial turns to its first heading at rest before the gate)."""
+        return math.degrees(float(self.series.yaw[k]))
 
     async def _turn_to(self, yaw_target: float) -> None:
         """Turn the setpoints' heading to `yaw_target` [deg, PX4's frame] at YAW_RATE_DPS."""

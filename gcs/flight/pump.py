@@ -30,7 +30,9 @@ PUMP_SWITCH_INTERVAL_S = 0.001
 
 @dataclass(eq=False)
 class Program:
-    """A series the pump sends sample by sample: pos (M, 3) NED m, vel (M, 3) m/s or None.
+    """A series the pump sends sample by sample: pos (M, 3) NED m, vel (M, 3) m/s or None;
+    acc (M, 3) m/s^2 or None (feed-forward), yaw (M,) heading [deg, the autopilot's frame] or
+    None (the vehicle's held heading).
 
     `monitor(k, now)` returns an abort reason or None at every tick; `t0` is the loop time
     sample 0 was sent. With `record`, `sent_*` collect (t, pos, vel) of what was sent."""
@@ -38,6 +40,8 @@ class Program:
     pos: np.ndarray
     vel: np.ndarray | None
     monitor: Callable[[int, float], str | None] | None = None
+    acc: np.ndarray | None = None
+    yaw: np.ndarray | None = None
     t0: float | None = None
     record: bool = False
     sent_t: list[float] = field(default_factory=list)
@@ -51,8 +55,9 @@ class Program:
             self.done.set_result(reason)
 
 
-Check = Callable[[np.ndarray | None, np.ndarray, np.ndarray | None, int], str | None]
-"""`check(last_sent, pos, vel, ticks)`: why `pos` may not follow `last_sent` (None: it may)."""
+Check = Callable[..., str | None]
+"""`check(last_sent, pos, vel, ticks, acc=None)`: why `pos` (with feed-forward `vel`, `acc`)
+may not follow `last_sent` (None: it may)."""
 
 
 class SetpointPump:
@@ -138,24 +143,26 @@ class SetpointPump:
             if delay > 0:
                 await asyncio.sleep(delay)
             now = loop.time()
-            pos, vel, prog = plan
+            pos, vel, acc, yaw, prog = plan
             if (
                 now - nxt > 0.5 * period
                 or prog is not self.program
                 or (prog is not None and prog.done.done())
                 or (prog is None and pos is not self.hold_pos)
             ):
-                pos, vel, prog = self._plan_tick(now, last_send)
+                pos, vel, acc, yaw, prog = self._plan_tick(now, last_send)
             if pos is not None:
                 try:
                     if direct:
-                        vehicle.send_position_now(pos, vel)
+                        vehicle.send_position_now(pos, vel, acc, yaw)
                     else:
-                        await vehicle.set_position(pos, vel)
+                        await vehicle.set_position(pos, vel, acc, yaw)
                 except Exception as exc:  # VehicleError: the stream goes on
                     self.on_error(str(exc))
                 self.last_sent = np.asarray(pos, dtype=float)
                 self.hold_pos = self.last_sent
+                if yaw is not None:  # the hold keeps the last heading sent
+                    vehicle.yaw_deg = yaw
                 last_send = now
                 if prog is not None and prog.record and not prog.done.done():
                     prog.sent_t.append(now)
@@ -170,13 +177,13 @@ class SetpointPump:
             plan = self._plan_tick(nxt, last_send)
 
     def _plan_tick(self, t: float, last_send: float | None):
-        """(pos (3,) | None, vel (3,) | None, program | None) to send at loop time `t`: the
-        running program's sample due then (after its monitor and the setpoint check), else
-        the hold point. Finishes the program when it ends, its monitor aborts or a sample is
-        refused."""
+        """(pos (3,) | None, vel (3,) | None, acc (3,) | None, yaw [deg] | None, program |
+        None) to send at loop time `t`: the running program's sample due then (after its
+        monitor and the setpoint check), else the hold point. Finishes the program when it
+        ends, its monitor aborts or a sample is refused."""
         period = self.period
         prog = self.program
-        pos, vel = self.hold_pos, None
+        pos, vel, acc, yaw = self.hold_pos, None, None, None
         if prog is not None and not prog.done.done():
             if prog.t0 is None:
                 prog.t0 = t
@@ -193,10 +200,12 @@ class SetpointPump:
                 else:
                     pos = prog.pos[k]
                     vel = prog.vel[k] if prog.vel is not None else None
+                    acc = prog.acc[k] if prog.acc is not None else None
+                    yaw = float(prog.yaw[k]) if prog.yaw is not None else None
         ticks = 1 if last_send is None else max(1, round((t - last_send) / period))
-        why = None if pos is None else self.check(self.last_sent, pos, vel, ticks)
+        why = None if pos is None else self.check(self.last_sent, pos, vel, ticks, acc=acc)
         if why is not None:
             if prog is not None:
                 prog.finish(f"setpoint refused: {why}")
-            pos, vel = self.last_sent, None
-        return pos, vel, prog
+            pos, vel, acc, yaw = self.last_sent, None, None, None
+        return pos, vel, acc, yaw, prog

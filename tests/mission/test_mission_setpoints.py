@@ -62,12 +62,11 @@ def test_velocity_feedforward_is_the_derivative_of_the_interpolated_U(grid) -> N
             np.testing.assert_allclose(dp, v_mid * 0.01, atol=2e-5)
         else:
             np.testing.assert_allclose(dp, s.vel[:-1][inside[1:]] * 0.01, atol=1e-9)
-        # and tracks the trajectory's own velocity (U = Y_d is the path one sample ahead,
-        # played one ILC period late with feed-forward: on time)
-        traj_vel = figure_eight().at(s.t)[1]
+        # and tracks the trajectory's own velocity (U = Y_d is the path one sample ahead)
+        traj_vel = figure_eight().at(s.t + grid.dt)[1]
         err = np.abs(s.vel[inside] - traj_vel[inside]).max()
         assert err < 0.1, method
-        np.testing.assert_allclose(s.vel[s.t > grid.t_u[-1] + grid.dt], 0.0)
+        np.testing.assert_allclose(s.vel[s.t > grid.t_u[-1]], 0.0)
         np.testing.assert_allclose(s.vel[:, 2], 0.0, atol=1e-12)
     # pchip velocity is continuous, linear is piecewise constant with jumps
     lin = stream_series(grid, U, 100.0, "velocity", "linear")
