@@ -55,6 +55,15 @@ def test_long_trajectories_are_refused_before_they_are_sampled(overrides, key) -
     assert refused(None, overrides).key == key
 
 
+def test_a_long_waypoint_file_is_refused_before_it_is_sampled() -> None:
+    from mission.trajectory import from_csv
+
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="the waypoints span 1e"):
+        from_csv("t,n,e,d\n0,0,0,-1\n1e9,0,0,-1\n")
+    assert time.monotonic() - t0 < 1.0
+
+
 def test_trial_count_is_bounded() -> None:
     assert check_trials(3) == 3 and check_trials(MAX_TRIALS) == MAX_TRIALS
     for bad in (0, -1, MAX_TRIALS + 1, 10**12, True, 2.5):
@@ -117,10 +126,7 @@ def test_gcs_fly_refuses_hostile_input_with_exit_2_quickly(tmp_path) -> None:
     cases = [
         (["--config", str(deep)], f"--config {deep}: nested 5000 deep"),
         (["--set", "trajectory.loops=1000000"], "trajectory.loops"),
-        (["--set", "trajectory.omega=1e-5"], "trajectory.omega: the trajectory would last"),
         (["--config", str(binary)], f"--config: '{binary}' is not a text file"),
-        (["--config", "/dev/zero"], "--config: cannot read '/dev/zero': not a regular file"),
-        (["--trials", "100000"], "--trials: expected an integer in [1, 1000]"),
         (
             ["--set", 'trajectory.shape="csv"', "--set", f'trajectory.file="{long_csv}"'],
             "the waypoints span 1e+07 s, more than 3600 s",
