@@ -285,6 +285,13 @@ def test_protocol_and_faults(tmp_path):
         assert dev > 0.03, dev
         assert max(abs(x[0] - hold[0]) for x in after) < dev / 2
 
+        # Vision samples closer than EKF2's minimum observation interval are dropped.
+        p_now = veh.mocap.latest()[1]
+        for _ in range(3):
+            gcs.send(gcs.mav.odometry_encode(
+                0, 20, 12, *(float(x) for x in p_now), [1, 0, 0, 0], *[math.nan] * 6,
+                [math.nan] * 21, [math.nan] * 21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
+            ))  # fmt: skip
         # ODOMETRY with estimator MOCAP is ignored, as by EKF2 (logged, not fatal).
         gcs.send(
             gcs.mav.odometry_encode(
@@ -330,5 +337,6 @@ def test_protocol_and_faults(tmp_path):
         "fault wind_gust",
         "estimator_type 6 ignored",
         "not sent (fault param_echo_off)",
+        "vision sample dropped: EV data too fast",
     ):
         assert word in log, word
