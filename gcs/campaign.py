@@ -460,6 +460,8 @@ class Campaign(FlightMixin, TrialMixin):
         if not st.connected:
             problems.append("no MAVLink link")
         ms = self._mocap_status()
+        if ms.alarm:  # latched (gcs.mocap_checks): never arm on an untrusted stream
+            problems.append(f"mocap implausible: {ms.alarm}")
         if ms.pos is None:
             problems.append(f"no mocap received on {mc.key!r} from {list(mc.endpoints)}")
         else:

@@ -186,3 +186,18 @@ def test_refused_counters_reach_the_console_state_and_the_trial_record(tmp_path)
                 mocap_stats=mc.stats.as_dict())  # fmt: skip
     meta = Session.open(s.path).trial_info(0)["meta"]
     assert meta["mocap_counters"]["bad"] == 1 and meta["mocap_counters"]["decoded"] == 3
+
+
+def test_a_latched_alarm_refuses_arming() -> None:
+    from gcs.campaign import Campaign
+    from gcs.vehicle import Vehicle
+
+    camp = Campaign(load_config())
+    camp.vehicle = Vehicle("udpin://127.0.0.1:14540")  # not connected: its own problem too
+    camp.mocap = mc = client()
+    stream(mc, 3)
+    assert not any("mocap implausible" in p for p in camp._preflight_problems())
+    feed(mc, 101.0, (0.0, 0.0, -1.0), 1.7e9 + 101.0, publisher="a/1")
+    feed(mc, 101.01, (0.0, 0.0, -1.0), 1.7e9 + 101.01, publisher="b/2")
+    assert any(p.startswith("mocap implausible: more than one publisher")
+               for p in camp._preflight_problems())  # fmt: skip
