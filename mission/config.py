@@ -638,7 +638,6 @@ def _build(table: str, cls: type, values: dict) -> Any:
 # consistency
 
 
-
 def fence_key(tr: TrajectoryConfig, axis: int, lo, hi) -> str:
     """The key to blame when the trajectory leaves the geofence minus margin (`lo`, `hi` (3,)
     NED [m]) on `axis` (0 n, 1 e, 2 d): the hover point's own key (trajectory.hover_ne,
