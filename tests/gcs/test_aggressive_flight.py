@@ -56,12 +56,12 @@ async def fly_one_trial(tmp_path, **overrides):
         try:
             await c.connect()
             await c.takeoff()
+            series = c.series  # the trial's (the campaign moves on to U_1's after learning)
             result = await c.run_trial()
-            trace_t0 = c.results[-1]
         finally:
             await c.shutdown()
             relay.close()
-    return c, result, relay, trace_t0
+    return c, result, relay, series
 
 
 def trial_setpoints(relay, series):
@@ -89,13 +89,12 @@ async def test_setpoints_carry_the_derivatives_and_the_prediction_holds(tmp_path
     extra = {"trajectory.feedforward": mode, "trajectory.interpolation": interp}
     if mode == "velocity+acceleration":
         extra["trajectory.yaw"] = "follow"
-    c, result, relay, _ = await fly_one_trial(tmp_path, **extra)
+    c, result, relay, s = await fly_one_trial(tmp_path, **extra)
     # a clean trial: no abort, and the deviation monitor's prediction (the model of the mode
     # flown) stayed well within its bound; a position-only model flying feed-forward deviates
     # by about half a metre on this path
     assert result.status == "ok", result.status
     assert result.max_deviation < 0.5 * c.cfg.safety.max_deviation, result.max_deviation
-    s = c.series
     got = trial_setpoints(relay, s)
     assert len(got) > 0.9 * len(s), (len(got), len(s))
     ks = np.array([k for k, _ in got])
