@@ -4,6 +4,7 @@ real Zenoh mocap on loopback, each test on its own free ports. Slow (about 20-50
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 
 import numpy as np
@@ -80,7 +81,8 @@ async def test_mocap_stopped_mid_trial_lands_at_once_inside_the_fence_keeping_tr
 ):
     """Mocap stops during trial 1: the GCS lands at once (safety.mocap_loss = "land", no Hold
     that PX4 might refuse), the vehicle is on the ground within a few seconds, inside the
-    geofence, and trial 0 is kept."""
+    geofence, and trial 0 is kept. (PX4's landed state comes later: without vision its land
+    detector waits for the position to be lost, then 8 s.)"""
     async with flying(tmp_path, 2, **{"gate.dwell": 0.5}) as c:
         ep = c.sim.endpoints
         loop = asyncio.get_running_loop()
@@ -114,8 +116,19 @@ async def test_mocap_stopped_mid_trial_lands_at_once_inside_the_fence_keeping_tr
     assert results[1].status.startswith("aborted: mocap lost"), results[1].status
     after = ph[ph.index("trial") :]
     assert "land" in after and "landed" in after and "hold" not in after[after.index("land") :]
+    # PX4 descends at once (its LANDING state within 2 s of the cut)...
+    descending = [t for t, _, ls in track if t > t_cut and ls == "LANDING"]
+    assert descending and descending[0] - t_cut < 2.0, "the landing did not start at once"
+    # ...touches the ground within a few seconds (the simulated vehicle's own land detector:
+    # PX4's estimate, dead-reckoning without vision, cannot show it)...
+    log = (tmp_path / "mockpx4.log").read_text()
+    t_fault = float(re.search(r"fault start: mocap_dropout\(\) at t=([\d.]+)", log).group(1))
+    contacts = [float(x) for x in re.findall(r"t=([\d.]+) land detector: ground contact", log)]
+    contact = [t for t in contacts if t > t_fault]
+    assert contact and contact[0] - t_fault < 4.0, (t_fault, contacts)
+    # ...and PX4's landed state follows (slower without a position: 8 s after it is lost)
     down = [t for t, _, ls in track if t > t_cut and ls == "ON_GROUND"]
-    assert down and down[0] - t_cut < 8.0, "not on the ground within a few seconds"
+    assert down and down[0] - t_cut < 25.0, "PX4 never detected the landing"
     lo, hi = np.array(c.cfg.geofence.min), np.array(c.cfg.geofence.max)
     seen = np.array([p for t, p, _ in track if t > t_cut and np.all(np.isfinite(p))])
     assert len(seen) and np.all(seen >= lo) and np.all(seen <= hi), "left the geofence"
