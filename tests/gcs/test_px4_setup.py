@@ -50,7 +50,7 @@ async def test_fresh_vehicle_check_setup_fly_restore(tmp_path):
         # and a campaign flies
         rc, out, err = await run_gcs_async("fly", *cfg_args, "--trials", "2", timeout=200)
         assert rc == 0, (rc, out, err)
-        session = next(p for p in (tmp_path / "sessions").iterdir() if p.is_dir())
+        session = max(p for p in (tmp_path / "sessions").iterdir() if p.is_dir())  # the last
         assert [t["status"] for t in read_summary(session)["trials"]] == ["ok", "ok"]
         # restore: the old values are back, the vehicle is not ready again
         rc, out, err = await run_gcs_async("px4", "restore", str(backup), *cfg_args, timeout=180)
