@@ -8,16 +8,21 @@ position, `"velocity+acceleration"` also its exact second derivative. PX4's posi
 its velocity-loop output, so the vehicle no longer lags the setpoint: the learner's model must be
 the model of that mode (`mission.model_file`).
 
-Interpolation between ILC samples: piecewise linear by default. It is exact at the ILC samples,
-local (u(k) only moves the setpoints within one ILC period of t_k, so the causal structure the
-lifted model assumes is kept), never leaves the convex hull of neighbouring samples (no
-overshoot past the geofence or past `u_abs`), and bounds the step between setpoints by
-max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity (for feed-forward) is piecewise constant.
-`"pchip"` (shape-preserving cubic Hermite, scipy) is the smooth alternative: also local and
-without overshoot between monotone samples, with a continuous velocity feed-forward (but its
-slopes depend non-linearly on U). `"cubic"` (scipy CubicSpline, clamped: at rest at both ends)
-is linear in U and twice continuously differentiable: continuous velocity and acceleration,
-the interpolation acceleration feed-forward needs (a linear interpolant has no acceleration).
+Interpolation between ILC samples ("auto": linear position-only, bspline with feed-forward).
+Piecewise linear is exact at the ILC samples, local (u(k) only moves the setpoints within one
+ILC period of t_k, so the causal structure the lifted model assumes is kept), never leaves the
+convex hull of neighbouring samples (no overshoot past the geofence or past `u_abs`), and
+bounds the step between setpoints by max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity is
+piecewise constant and it has no acceleration. `"bspline"` is the uniform cubic B-spline with
+U's samples as control points: linear in U, local (four samples per segment), twice
+continuously differentiable, inside the convex hull of U, and its velocity and acceleration
+are convex combinations of U's first and second differences / dt, so the learner's bounds on
+those (`learner.InputConstraints`) bound the feed-forward sent. It smooths U slightly (a
+sample sits at (u(k-1) + 4 u(k) + u(k+1)) / 6), which the learner corrects like any lag; on a
+rough U its accelerations are half those of the interpolating cubics or less. `"pchip"`
+(shape-preserving cubic Hermite, scipy) and `"cubic"` (scipy CubicSpline, clamped) interpolate
+U exactly; pchip's slopes depend non-linearly on U and both amplify sample-to-sample
+roughness in the acceleration.
 """
 
 from __future__ import annotations
