@@ -8,7 +8,9 @@
 e_pos_j/e_pos_0, change, update time, status) and the final table. `--trials N` is the total
 number of trials of the campaign: with `--resume DIR` the remaining ones are flown. Ctrl-C (or
 SIGTERM) ends the running trial, lands, disarms and keeps every completed trial.
-Exit codes: 0 campaign flown, 1 error, 2 bad configuration, 3 some trial aborted,
+A trial aborted by a transient cause (link outage, gust, mocap glitch) is flown again up to
+`safety.max_retries` times. Exit codes: 0 every trial learned, 1 error (a refused preflight
+prints PX4's readiness table), 2 bad configuration, 3 some trial aborted for good,
 130 interrupted.
 """
 
@@ -55,7 +57,7 @@ EXTRA_COMMANDS = ("tui", "identify", "report", "study", "mocap", "export", "px4"
 """Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
 `run_<name>(args) -> int`."""
 
-EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap", "px4": "px4_logs"}
+EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap"}
 """Commands whose module is not `gcs.<name>`."""
 
 
@@ -105,9 +107,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 def fly_options(args: argparse.Namespace):
     from gcs.runner import FlyOptions, parse_overrides
+    from mission.config import check_trials
 
-    if args.trials < 1:
-        raise ValueError(f"--trials: must be >= 1, got {args.trials}")
+    check_trials(args.trials)  # [1, MAX_TRIALS]: ConfigError naming --trials
     return FlyOptions(
         config=args.config,
         out=args.out,
@@ -179,15 +181,15 @@ async def _fly(args: argparse.Namespace) -> int:
                 print(final_table(campaign.results), flush=True)
     if interrupted:
         return 130
-    if any(not r.ok for r in campaign.results):
+    if not campaign.all_learned:
         return 3
     return 0
 
 
 async def _fetch_px4_logs(campaign) -> None:
-    """PX4's logs of the campaign's flights into SESSION/px4/ (gcs.px4_logs), once landed and
+    """PX4's logs of the campaign's flights into SESSION/px4/ (gcs.px4.logs), once landed and
     disarmed at the campaign's end; never fatal."""
-    from gcs.px4_logs import LogDownloadError, fetch_campaign_logs
+    from gcs.px4.logs import LogDownloadError, fetch_campaign_logs
 
     try:
         files = await fetch_campaign_logs(campaign)

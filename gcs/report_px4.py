@@ -1,4 +1,4 @@
-"""PX4's own estimate in ``gcs report``: the ULog files in ``SESSION/px4/`` (gcs.px4_logs)
+"""PX4's own estimate in ``gcs report``: the ULog files in ``SESSION/px4/`` (gcs.px4.logs)
 overlaid on the path mocap recorded.
 
 Clocks: a ULog's timestamps are the autopilot's boot time, the session's the GCS monotonic
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from gcs.px4_logs import PX4_DIR
+from gcs.px4.logs import PX4_DIR
 
 
 def load_estimates(session_dir: Path, armed_t: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -34,6 +34,7 @@ class FlyOptions:
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted key -> value
     sim_faults: Sequence[str] = ()  # `mockpx4 --fault` specs (tests, demos)
     sim_log: str | None = None  # where the simulator's log goes
+    record: bool = True  # False: no session folder (gcs px4)
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -54,11 +55,12 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def read_text(path: str | Path, what: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"{what}: cannot read {str(path)!r}: {exc.strerror}") from None
+def read_text(path: str | Path, what: str, parse=None) -> str:
+    """Bounded, UTF-8 only, checked by `parse` if given; errors name `what` and the file
+    (`gcs.textfiles`), never its content."""
+    from gcs import textfiles
+
+    return textfiles.read_text(path, what, parse=parse)
 
 
 def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None):
@@ -67,27 +69,45 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
     Raises `mission.config.ConfigError` naming the key, or ValueError for unreadable files."""
     from mission.config import load_config
 
-    text = None
+    text, source = None, "<config>"
     if options.resume:
         from gcs.session import Session
 
-        text = Session.open(options.resume).config_text()
+        session = Session.open(options.resume)
+        text, source = session.config_text(), str(session.path / "config.toml")
     elif options.config:
-        text = read_text(options.config, "--config")
+        text, source = read_text(options.config, "--config"), f"--config {options.config}"
     overrides = dict(options.overrides)
     if extra:
         for table, values in extra.items():
             for key, value in values.items():
                 overrides[f"{table}.{key}"] = value
-    return load_config(text, overrides)
+    return load_config(text, overrides, source=source)
 
 
-def _side_texts(cfg) -> tuple[str | None, str | None]:
+def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]:
+    from gcs.session_io import resume_model_text
+    from mission.model_file import parse_model
+    from mission.trajectory import from_csv
+
     csv_text = None
     if cfg.trajectory.shape == "csv":
-        csv_text = read_text(cfg.trajectory.file, "trajectory.file")
-    model_text = read_text(cfg.model.file, "model.file") if cfg.model.file else None
+        csv_text = read_text(cfg.trajectory.file, "trajectory.file", parse=from_csv)
+    if resume:  # the session's own model.toml, never model.file (it may have changed)
+        return csv_text, resume_model_text(resume)
+    model_text = None
+    if cfg.model.file:
+        model_text = read_text(cfg.model.file, "model.file", parse=parse_model)
     return csv_text, model_text
+
+
+def _check_session(options: FlyOptions, cfg, grid) -> None:
+    from gcs.session import Session
+    from gcs.session_io import check_resume, check_storage_for
+
+    if options.resume:
+        check_resume(Session.open(options.resume), grid)
+    check_storage_for(cfg, grid, options.resume or options.out or cfg.session.root, options.sim)
 
 
 @contextlib.asynccontextmanager
@@ -96,8 +116,10 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
     from mission.config import config_to_dict
 
     cfg = load_effective_config(options)  # everything validated before anything starts
-    csv_text, model_text = _side_texts(cfg)
-    Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)  # dry run
+    csv_text, model_text = _side_texts(cfg, options.resume)
+    dry = Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)
+    if options.record:  # storage and resume checks (gcs.session_io) before anything starts
+        _check_session(options, cfg, dry.grid)
     sim = None
     try:
         if options.sim and cfg.mocap.source == "motioncapture":
@@ -114,7 +136,7 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
             )  # fmt: skip
             endpoints = await sim.start()
             cfg = load_effective_config(options, endpoints.config_overrides())
-        session = _open_session(options, cfg, model_text)
+        session = _open_session(options, cfg, model_text) if options.record else None
         campaign = Campaign(
             cfg, session=session, n_trials=options.trials,
             land_between_trials=options.land_between_trials, csv_text=csv_text,
@@ -144,5 +166,9 @@ def _open_session(options: FlyOptions, cfg, model_text: str | None):
     if options.resume:
         return Session.open(options.resume)
     root = options.out or cfg.session.root
-    model_toml = model_text if model_text is not None else model_to_toml(default_model())
+    model_toml = (
+        model_text
+        if model_text is not None
+        else model_to_toml(default_model(cfg.trajectory.feedforward))
+    )
     return Session.create(root, config_to_toml(cfg), model_toml)

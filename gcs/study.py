@@ -316,7 +316,8 @@ def with_inputs(runs: list[RunSpec]) -> list[RunSpec]:
         text = None
         if spec.options["model"] == "identify":
             d = config_to_dict(cfg)
-            key = json.dumps([d["sim"], cfg.trajectory.altitude, list(cfg.trajectory.hover_ne)])
+            key = json.dumps([d["sim"], cfg.trajectory.altitude, list(cfg.trajectory.hover_ne),
+                              cfg.trajectory.feedforward])  # fmt: skip
             if key not in cache:
                 cache[key] = model_to_toml(identify_model(cfg, seed=spec.seed))
             text = cache[key]
@@ -362,8 +363,14 @@ def _build(cfg: Any, model_toml: str | None, csv_text: str | None):
     from mission.plan import build_grid
 
     traj, grid = build_grid(cfg, csv_text)
-    model = build_model(cfg.model, grid, model_text=model_toml)
-    learner = build_learner(cfg.learner, model, grid)
+    model = build_model(cfg, grid, model_text=model_toml)  # the model of the mode flown
+    limits = None  # the simulated vehicle's PX4 limits bound the input (learner.limits)
+    if cfg.learner.limits == "vehicle":
+        from mission.limits import vehicle_limits
+        from tools.sim_trial import vehicle_params
+
+        limits = vehicle_limits(cfg.learner, vehicle_params(cfg), "the simulated vehicle")
+    learner = build_learner(cfg, model, grid, limits=limits)
     return traj, grid, model, learner
 
 

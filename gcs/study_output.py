@@ -45,10 +45,12 @@ def _tmp_prefix(out: Path) -> str:
 def write_run(spec: RunSpec, result: RunResult) -> Path:
     """Write the session of a finished run at ``spec.out`` (which must not exist); returns it."""
     from gcs.session import Session
+    from mission.config import load_config
     from mission.model_file import default_model, model_to_toml
 
     out = Path(spec.out)
-    model_toml = spec.model_toml or model_to_toml(default_model())
+    mode = load_config(spec.config_toml).trajectory.feedforward  # the default model of the mode
+    model_toml = spec.model_toml or model_to_toml(default_model(mode))
     session = Session.create(
         out.parent, spec.config_toml, model_toml, name=f"{_tmp_prefix(out)}{os.getpid()}"
     )

@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from mission.trajectory import MAX_DURATION_S
+
 
 class ConfigError(ValueError):
     """A configuration value is wrong: `key` is the dotted key, `message` says what is allowed."""
@@ -75,6 +77,8 @@ class Spec:
             return "true or false"
         if self.kind == "numtable":
             return "a table of numbers (NAME = value)"
+        if self.kind == "heading":
+            return '"entry", "follow" or a heading in degrees in [-360, 360]'
         if self.kind == "strs":
             return "a list of strings" + (" (at least one)" if self.nonempty else "")
         return "a string" + (" (not empty)" if self.nonempty else "")
@@ -82,6 +86,12 @@ class Spec:
     def check(self, key: str, value: Any) -> Any:
         """The validated value (floats as float, lists as tuples) or ConfigError."""
         k = self.kind
+        if k == "heading":
+            if value in ("entry", "follow"):
+                return value
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
+            return Spec("float", -360.0, 360.0)._scalar(key, value, self)
         if k == "numtable":
             if not isinstance(value, dict):
                 raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
@@ -184,19 +194,26 @@ ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """[vehicle]: url (MAVSDK connection URL), takeoff_altitude [m], connect_timeout [s]."""
+    """[vehicle]: url (MAVSDK connection URL), takeoff_altitude [m], connect_timeout [s],
+    origin: the EKF origin [lat deg, lon deg, alt m AMSL] the GCS sets when the autopilot has
+    no global position (no GPS indoors), so Hold and RTL work."""
 
     url: str = _s(nonempty=True)
     takeoff_altitude: float = _f(0.3, 20.0)
     connect_timeout: float = _f(1.0, 600.0)
+    origin: tuple[float, float, float] = _fl(3, -1000.0, 9000.0)
 
 
 @dataclass(frozen=True)
 class MocapConfig:
     """[mocap]: Zenoh endpoints and key, payload format, world frame of the poses, max_age_s [s],
-    forward_to_vehicle (ODOMETRY to PX4), multicast scouting; source (zenoh | ros2 |
-    motioncapture) with the ros2 topic and domain_id, the motioncapture system, hostname and
-    rigid_body."""
+    forward_to_vehicle (ODOMETRY to PX4) at forward_rate [Hz] with ODOMETRY time_usec
+    timestamp "arrival" (0: PX4 stamps on arrival) or "capture" (Unix capture time, MAVSDK
+    timesync on), multicast scouting; source (zenoh | ros2 | motioncapture) with the ros2 topic
+    and domain_id, the motioncapture system, hostname and rigid_body; plausibility: max_jump [m
+    per sample at safety.min_mocap_rate, scaled by dt], stamp_window_s [s], bounds_margin [m
+    beyond the geofence], publisher (pinned Zenoh source id or rmw_zenoh GID, "" any one);
+    zenoh_config: a Zenoh JSON5 file (TLS, authentication) under the session's configuration."""
 
     endpoints: tuple[str, ...] = _sl()
     key: str = _s(nonempty=True)
@@ -204,6 +221,8 @@ class MocapConfig:
     frame: str = _c("enu", "ned")
     max_age_s: float = _f(0.0, 2.0, lo_open=True)
     forward_to_vehicle: bool = _b()
+    forward_rate: float = _f(10.0, 200.0)
+    timestamp: str = _c("arrival", "capture")
     multicast: bool = _b()
     # -- mocap.source and the keys of the ros2 / motioncapture sources (gcs.mocap_sources) --
     source: str = _c("zenoh", "ros2", "motioncapture")
@@ -212,12 +231,22 @@ class MocapConfig:
     system: str = _c("optitrack", "vicon", "qualisys", "vrpn")
     hostname: str = _s()
     rigid_body: str = _s()
+    # plausibility (gcs.mocap_checks) and transport security
+    max_jump: float = _f(0.0, 10.0, lo_open=True)
+    stamp_window_s: float = _f(0.0, 10.0, lo_open=True)
+    bounds_margin: float = _f(0.0, 100.0)
+    publisher: str = _s()
+    zenoh_config: str = _s()
 
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
     """[trajectory]: shape and its parameters (m, rad/s, s), ILC rate f_ilc and setpoint
-    stream_rate [Hz], learning axes, feed-forward and interpolation of U_j, CSV file."""
+    stream_rate [Hz], learning axes, feed-forward ("none", "velocity",
+    "velocity+acceleration": the exact derivatives of the streamed U_j sent with each setpoint)
+    and interpolation of U_j, CSV file, yaw: the heading held while flying ("entry": the
+    heading when offboard starts; or degrees, NED, 0 = north, in the mocap frame; "follow":
+    along the path tangent, turning at most max_yaw_rate [deg/s])."""
 
     shape: str = _c("figure_eight", "circle", "lissajous", "csv")
     scale: float = _f(0.0, 50.0, lo_open=True)
@@ -229,19 +258,26 @@ class TrajectoryConfig:
     f_ilc: float = _f(1.0, 100.0)
     stream_rate: float = _f(10.0, 250.0)
     axes: str = _c("ne", "ned")
-    feedforward: str = _c("none", "velocity")
-    interpolation: str = _c("linear", "pchip")
+    feedforward: str = _c("none", "velocity", "velocity+acceleration")
+    interpolation: str = _c("auto", "linear", "pchip", "cubic", "bspline")
     file: str = _s()
     lissajous_amplitude: tuple[float, float, float] = _fl(3, 0.0, 50.0)
     lissajous_frequency: tuple[int, int, int] = _il(3, 0, 20)
     lissajous_phase: tuple[float, float, float] = _fl(3, -2 * math.pi, 2 * math.pi)
+    yaw: Any = field(metadata={"spec": Spec("heading")})
+    max_yaw_rate: float = _f(1.0, 360.0)
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
     """[learner]: algorithm, preset and the K-ILC design parameters of Table 3.1 (sigma, eta, p0,
     weights w_e, w_du, w_u, w_v; constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf
-    disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz]."""
+    disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz];
+    limits: "vehicle" bounds du_dt and d2u_dt2 per axis by the vehicle's limits (PX4's
+    MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR; read from the
+    autopilot, or the vel_max_xy [m/s], vel_max_up/dn [m/s], acc_max_xy [m/s^2], tilt_max
+    [deg] set here, inf = read), times limits_margin (mission.limits), "config": du_dt and
+    d2u_dt2 alone."""
 
     algorithm: str = _c("kilc", "qilc", "ptype")
     preset: str = _c("reference", "default")
@@ -265,6 +301,13 @@ class LearnerConfig:
     ptype_gain: float = _f(0.0, 2.0, lo_open=True)
     ptype_shift: int = _i(-1, 20)
     ptype_cutoff: float = _f(0.0, 50.0)
+    limits: str = _c("vehicle", "config")
+    limits_margin: float = _f(0.1, 1.0)
+    vel_max_xy: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    vel_max_up: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    vel_max_dn: float = _f(0.0, 50.0, lo_open=True, allow_inf=True)
+    acc_max_xy: float = _f(0.0, 100.0, lo_open=True, allow_inf=True)
+    tilt_max: float = _f(0.0, 89.0, lo_open=True, allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -290,12 +333,23 @@ class GeofenceConfig:
 @dataclass(frozen=True)
 class SafetyConfig:
     """[safety]: max_deviation [m] from the reference, min_mocap_rate [Hz] before arming,
-    mocap_recover_s [s] of stale mocap before landing, max_speed [m/s] of velocity setpoints."""
+    mocap_loss ("land" at once, or "hold" and land after mocap_recover_s [s]), max_speed [m/s]
+    of velocity setpoints, max_accel [m/s^2] of acceleration setpoints,
+    max_estimate_gap [m] between mocap and the autopilot's position and
+    max_attitude_gap [deg] between their attitudes (before arming and in flight),
+    max_retries: re-flights of a trial aborted by a transient cause, px4_checks: check the
+    autopilot's parameters before arming."""
 
     max_deviation: float = _f(0.0, 5.0, lo_open=True)
     min_mocap_rate: float = _f(1.0, 1000.0)
+    mocap_loss: str = _c("land", "hold")
     mocap_recover_s: float = _f(0.0, 30.0)
     max_speed: float = _f(0.0, 20.0, lo_open=True)
+    max_accel: float = _f(0.0, 50.0, lo_open=True)
+    max_estimate_gap: float = _f(0.0, 5.0, lo_open=True)
+    max_attitude_gap: float = _f(0.0, 180.0, lo_open=True)
+    max_retries: int = _i(0, 10)
+    px4_checks: bool = _b()
 
 
 @dataclass(frozen=True)
@@ -309,8 +363,16 @@ class ModelConfig:
 class SimConfig:
     """[sim]: seed, vehicle preset, steady wind_ned [m/s], mocap noise [m, deg], rate [Hz],
     delay [s], turbulence [m/s], params: PX4 parameter overrides of the simulated vehicle
-    (names and ranges are checked by the simulator)."""
+    (names and ranges are checked by the simulator); profile "lab" (configured for mocap, as
+    `gcs px4 setup` leaves it) or "fresh" (PX4's defaults), yaw0 [deg] initial heading,
+    mocap_yaw [deg] mocap frame rotated from north, body_yaw [deg] rigid body's forward axis
+    misdefined, rc: an RC link."""
 
+    profile: str = _c("lab", "fresh")
+    yaw0: float = _f(-360.0, 360.0)
+    mocap_yaw: float = _f(-360.0, 360.0)
+    body_yaw: float = _f(-360.0, 360.0)
+    rc: bool = _b()
     seed: int = _i(0, 2**32 - 1)
     vehicle: str = _c("micro270", "sih")
     wind_ned: tuple[float, float, float] = _fl(3, -15.0, 15.0)
@@ -390,6 +452,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 """`default`: Table 3.1 except w_du (see the module docstring), with the iteration-varying
 sigma_j and the initial-state correction that `gcs study` shows are better (README, "Learning
 beyond the reference")."""
+FEEDFORWARD_PRESET = {"w_du": 0.6, "eta": 0.1}
+"""What `default` changes when `trajectory.feedforward` is not "none" (README, "Aggressive
+flight"): with feed-forward the vehicle follows U_j closely, also its sample-to-sample
+roughness, so the update is damped more (Table 3.1's w_du = 0.6) and trusts a single trial's
+measurement less (eta = 0.1); `tools/bench_aggressive.py` measures it."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -402,19 +469,37 @@ def default_toml() -> str:
     return resources.files("mission").joinpath("defaults.toml").read_text(encoding="utf-8")
 
 
-def load_config(text: str | None = None, overrides: dict | None = None) -> Config:
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest configuration text accepted [bytes of UTF-8]."""
+MAX_NESTING = 16
+"""Deepest nesting of arrays / inline tables accepted (the schema needs 2)."""
+MAX_TRIALS = 1000
+"""Most trials one campaign may fly (`--trials`)."""
+
+
+def check_trials(n: int, key: str = "--trials") -> int:
+    """`n` if it is an integer in [1, MAX_TRIALS], else ConfigError naming `key`."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TRIALS:
+        raise ConfigError(key, f"expected an integer in [1, {MAX_TRIALS}], got {n!r}")
+    return n
+
+
+def load_config(
+    text: str | None = None, overrides: dict | None = None, *, source: str = "<config>"
+) -> Config:
     """The validated configuration: shipped defaults <- TOML `text` <- `overrides`.
 
     Args:
         text: a user TOML document (str), only the keys it changes; None for the defaults.
         overrides: nested `{table: {key: value}}` or dotted `{"table.key": value}` values.
+        source: where `text` came from, for messages (e.g. "--config lab.toml").
 
     Raises:
         ConfigError naming the dotted key (unknown table or key, wrong type, out of range,
         inconsistent values) and what is allowed.
     """
     base = _parse("defaults.toml", default_toml())
-    user = _parse("<config>", text) if text is not None else {}
+    user = _parse(source, text) if text is not None else {}
     over = _nest(overrides or {})
     for layer in (user, over):
         _check_known(layer)
@@ -426,9 +511,12 @@ def load_config(text: str | None = None, overrides: dict | None = None) -> Confi
         "learner.preset", merged["learner"].get("preset", "default")
     )
     explicit = set(user.get("learner", {})) | set(over.get("learner", {}))
+    values = dict(PRESETS[preset])
+    if preset == "default" and merged["trajectory"].get("feedforward", "none") != "none":
+        values.update(FEEDFORWARD_PRESET)
     for key in PRESET_KEYS:
         if key not in explicit:
-            merged["learner"][key] = PRESETS[preset][key]
+            merged["learner"][key] = values[key]
     tables = {name: _build(name, cls, merged[name]) for name, cls in TABLES.items()}
     cfg = Config(**tables)
     _check_consistency(cfg)
@@ -454,12 +542,59 @@ def config_to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
 
 
 def _parse(where: str, text: str) -> dict:
+    """The TOML document `text`, its size and nesting bounded before it is parsed (messages
+    name `where` and the position, never the content)."""
     if not isinstance(text, str):
         raise ConfigError(where, f"expected TOML text (str), got {type(text).__name__}")
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(where, f"larger than {MAX_CONFIG_BYTES} bytes")
+    if "\x00" in text:
+        raise ConfigError(where, "not a text file (NUL bytes)")
+    depth, line = _nesting(text)
+    if depth > MAX_NESTING:
+        raise ConfigError(where, f"nested {depth} deep at line {line}, more than {MAX_NESTING}")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(where, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(where, "nested too deeply") from None
+
+
+def _nesting(text: str) -> tuple[int, int]:
+    """(deepest nesting of [ ] and { } outside strings and comments, its line) of TOML text.
+    Table headers count like arrays ([[a.b]] is 2), which is harmless for the bound."""
+    depth = best = 0
+    line = best_line = 1
+    quote = ""
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+            if quote in ('"', "'"):
+                quote = ""  # a basic / literal string cannot span lines (tomllib says so)
+        elif quote:
+            if c == "\\" and quote in ('"', '"""'):
+                i += 1
+            elif text.startswith(quote, i):
+                i += len(quote) - 1
+                quote = ""
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "\"'":
+            quote = c * 3 if text.startswith(c * 3, i) else c
+            i += len(quote) - 1
+        elif c in "[{":
+            depth += 1
+            if depth > best:
+                best, best_line = depth, line
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return best, best_line
 
 
 def _nest(overrides: dict) -> dict[str, dict[str, Any]]:
@@ -511,6 +646,29 @@ def _build(table: str, cls: type, values: dict) -> Any:
 # consistency
 
 
+def fence_key(tr: TrajectoryConfig, axis: int, lo, hi) -> str:
+    """The key to blame when the trajectory leaves the geofence minus margin (`lo`, `hi` (3,)
+    NED [m]) on `axis` (0 n, 1 e, 2 d): the hover point's own key (trajectory.hover_ne,
+    trajectory.altitude) when the hover point is already outside, else trajectory.scale."""
+    hover = (tr.hover_ne[0], tr.hover_ne[1], -tr.altitude)[axis]
+    if not lo[axis] <= hover <= hi[axis]:
+        return "trajectory.altitude" if axis == 2 else "trajectory.hover_ne"
+    return "trajectory.scale"
+
+
+def _check_duration(tr: TrajectoryConfig) -> None:
+    """ConfigError naming trajectory.omega or trajectory.loops when the periodic shape would
+    last longer than MAX_DURATION_S: 2 spline_time + loops 2 pi / omega."""
+    duration = 2 * tr.spline_time + tr.loops * 2 * math.pi / tr.omega
+    if duration > MAX_DURATION_S:
+        key = "trajectory.loops" if tr.loops > 1 else "trajectory.omega"
+        raise ConfigError(
+            key,
+            f"the trajectory would last {duration:.4g} s (loops {tr.loops} x 2 pi / omega "
+            f"{tr.omega:g} rad/s), more than {MAX_DURATION_S:g} s",
+        )
+
+
 def _check_consistency(cfg: Config) -> None:
     """Checks between keys; each error names the key to change."""
     v, m, tr, lr, g, gf = (
@@ -523,6 +681,11 @@ def _check_consistency(cfg: Config) -> None:
     )
     if not v.url.startswith(URL_SCHEMES) or len(v.url.split("://", 1)[1]) == 0:
         raise ConfigError("vehicle.url", f"expected a URL starting with one of {URL_SCHEMES}")
+    lat, lon, _ = v.origin
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ConfigError(
+            "vehicle.origin", f"expected [lat in [-90, 90], lon in [-180, 180], alt]: {v.origin}"
+        )
     # -- mocap.source: the ros2 / motioncapture sources --
     if m.source == "ros2" and m.format not in ("ros2-posestamped", "ros2-odometry"):
         raise ConfigError(
@@ -566,6 +729,12 @@ def _check_consistency(cfg: Config) -> None:
             "trajectory.stream_rate",
             f"must be >= trajectory.f_ilc ({tr.f_ilc:g} Hz), got {tr.stream_rate:g}",
         )
+    if tr.feedforward == "velocity+acceleration" and tr.interpolation == "linear":
+        raise ConfigError(
+            "trajectory.interpolation",
+            'acceleration feed-forward needs "auto", "bspline", "cubic" or "pchip": a linear '
+            "interpolation of U_j has no acceleration",
+        )
     if tr.shape == "csv" and not tr.file.strip():
         raise ConfigError("trajectory.file", 'needs a CSV file when trajectory.shape = "csv"')
     if g.timeout <= g.dwell:
@@ -585,6 +754,7 @@ def _check_consistency(cfg: Config) -> None:
         )
     if tr.shape == "csv":
         return  # the file is read by the caller; mission.plan checks the built trajectory
+    _check_duration(tr)  # before anything is sampled
     from mission.plan import build_trajectory, check_trajectory
 
     try:

@@ -57,7 +57,7 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
     """ConfigError unless `traj` fits `cfg`: inside the geofence minus its margin, steps between
     setpoints at the stream rate below `geofence.max_step`, speed below `safety.max_speed` when
     velocity feed-forward is on, the desired path within `learner.u_abs`, grid size bounded."""
-    from mission.config import ConfigError
+    from mission.config import ConfigError, fence_key
 
     tr, gf = cfg.trajectory, cfg.geofence
     fine = traj.sample(max(tr.stream_rate, 100.0))
@@ -67,7 +67,7 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
         below, above = fine.pos[:, i].min(), fine.pos[:, i].max()
         if below < lo[i] - 1e-9 or above > hi[i] + 1e-9:
             raise ConfigError(
-                "trajectory.scale",
+                fence_key(tr, i, lo, hi),
                 f"the {traj.name or 'trajectory'} spans {axis} [{below:.3f}, {above:.3f}] m, "
                 f"outside the geofence minus margin [{lo[i]:g}, {hi[i]:g}] m "
                 "(shrink trajectory.scale / altitude or widen geofence.min/max)",
@@ -80,11 +80,18 @@ def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
             f"the trajectory's top speed {vmax:.3f} m/s needs steps of {step:.4f} m at "
             f"{tr.stream_rate:g} Hz, above max_step {gf.max_step:g} m",
         )
-    if tr.feedforward == "velocity" and vmax > cfg.safety.max_speed:
+    if tr.feedforward != "none" and vmax > cfg.safety.max_speed:
         raise ConfigError(
             "safety.max_speed",
             f"the trajectory's top speed {vmax:.3f} m/s exceeds max_speed "
             f"{cfg.safety.max_speed:g} m/s",
+        )
+    amax = float(np.max(np.linalg.norm(fine.acc, axis=1)))
+    if tr.feedforward == "velocity+acceleration" and amax > cfg.safety.max_accel:
+        raise ConfigError(
+            "safety.max_accel",
+            f"the trajectory's top acceleration {amax:.3f} m/s^2 exceeds max_accel "
+            f"{cfg.safety.max_accel:g} m/s^2",
         )
     n = int(np.ceil(traj.duration * tr.f_ilc))
     if n > MAX_SAMPLES:

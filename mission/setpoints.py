@@ -1,15 +1,28 @@
 """The offboard setpoint stream of a trial and the checks every setpoint passes before it is sent.
 
 `stream_series` turns the learner's series U_j (at f_ILC, on the learning axes) into NED position
-setpoints at the stream rate, optionally with velocity feed-forward (the reference's ILC-mode 2).
+setpoints at the stream rate, optionally with feed-forward (the reference's ILC-mode 2,
+"input_uj_der1/der2"): `feedforward = "velocity"` sends the exact time derivative of the streamed
+position, `"velocity+acceleration"` also its exact second derivative. PX4's position controller
+(mc_pos_control PositionControl) adds the velocity to its P-loop output and the acceleration to
+its velocity-loop output, so the vehicle no longer lags the setpoint: the learner's model must be
+the model of that mode (`mission.model_file`).
 
-Interpolation between ILC samples: piecewise linear by default. It is exact at the ILC samples,
-local (u(k) only moves the setpoints within one ILC period of t_k, so the causal structure the
-lifted model assumes is kept), never leaves the convex hull of neighbouring samples (no
-overshoot past the geofence or past `u_abs`), and bounds the step between setpoints by
-max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity (for feed-forward) is piecewise constant.
-`"pchip"` (shape-preserving cubic Hermite, scipy) is the smooth alternative: also local and
-without overshoot between monotone samples, with a continuous velocity feed-forward.
+Interpolation between ILC samples ("auto": linear position-only, bspline with feed-forward).
+Piecewise linear is exact at the ILC samples, local (u(k) only moves the setpoints within one
+ILC period of t_k, so the causal structure the lifted model assumes is kept), never leaves the
+convex hull of neighbouring samples (no overshoot past the geofence or past `u_abs`), and
+bounds the step between setpoints by max |u(k+1) - u(k)| * f_ILC / stream_rate. Its velocity is
+piecewise constant and it has no acceleration. `"bspline"` is the uniform cubic B-spline with
+U's samples as control points: linear in U, local (four samples per segment), twice
+continuously differentiable, inside the convex hull of U, and its velocity and acceleration
+are convex combinations of U's first and second differences / dt, so the learner's bounds on
+those (`learner.InputConstraints`) bound the feed-forward sent. It smooths U slightly (a
+sample sits at (u(k-1) + 4 u(k) + u(k+1)) / 6), which the learner corrects like any lag; on a
+rough U its accelerations are half those of the interpolating cubics or less. `"pchip"`
+(shape-preserving cubic Hermite, scipy) and `"cubic"` (scipy CubicSpline, clamped) interpolate
+U exactly; pchip's slopes depend non-linearly on U and both amplify sample-to-sample
+roughness in the acceleration.
 """
 
 from __future__ import annotations
@@ -18,12 +31,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
+from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from mission.grid import IlcGrid
+from mission.trajectory import Trajectory, follow_heading
 
-FEEDFORWARD = ("none", "velocity")
-INTERPOLATION = ("linear", "pchip")
+FEEDFORWARD = ("none", "velocity", "velocity+acceleration")
+INTERPOLATION = ("auto", "linear", "pchip", "cubic", "bspline")
 
 
 class SetpointError(ValueError):
@@ -39,12 +53,16 @@ class SetpointError(ValueError):
 @dataclass(frozen=True, eq=False)
 class SetpointSeries:
     """Setpoints to stream: t (M,) [s] from the first setpoint (u(0) at t = 0), every
-    1 / rate_hz s; pos (M, 3) NED [m]; vel (M, 3) NED [m/s] feed-forward or None."""
+    1 / rate_hz s; pos (M, 3) NED [m]; vel (M, 3) NED [m/s] and acc (M, 3) NED [m/s^2]
+    feed-forward or None; yaw (M,) heading [rad, NED, 0 = north] or None (the vehicle's held
+    heading)."""
 
     t: np.ndarray
     pos: np.ndarray
     vel: np.ndarray | None
     rate_hz: float
+    acc: np.ndarray | None = None
+    yaw: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -101,8 +119,12 @@ def stream_series(
 
     The other axes follow the desired path (`grid.full_setpoints`). The stream runs from t = 0
     (u(0)) to the first tick at or after t_u[N-1], holding the last sample after it. With
-    `feedforward="velocity"` the velocity is the time derivative of the interpolated series
-    (zero after the end); with "none" `vel` is None.
+    `feedforward="velocity"` the velocity is the exact time derivative of the interpolated
+    series, with `"velocity+acceleration"` also the acceleration its exact second derivative
+    (both zero after the end); with "none" `vel` and `acc` are None. Acceleration feed-forward
+    needs an interpolation with a second derivative ("bspline", "cubic" or "pchip"; ValueError
+    for "linear", whose acceleration is zero between samples and impulses at them). "auto" is
+    "linear" position-only and "bspline" with feed-forward.
     """
     if feedforward not in FEEDFORWARD:
         raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
@@ -110,29 +132,140 @@ def stream_series(
         raise ValueError(f"interpolation: must be one of {INTERPOLATION}, got {interpolation!r}")
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz: must be > 0 [Hz], got {rate_hz!r}")
+    if interpolation == "auto":
+        interpolation = "linear" if feedforward == "none" else "bspline"
+    with_acc = feedforward == "velocity+acceleration"
+    if with_acc and interpolation == "linear":
+        raise ValueError(
+            'interpolation: acceleration feed-forward needs "bspline", "cubic" or "pchip" (a '
+            "linear interpolant has no acceleration)"
+        )
     full = grid.full_setpoints(U)  # (N, 3) at t_u, checked
     t_u = grid.t_u
     t_end = float(t_u[-1])
-    m = int(np.ceil(t_end * rate_hz - 1e-9)) + 1
-    t = np.arange(m) / rate_hz
-    after = t > t_end
-    vel = None
-    if interpolation == "linear":
-        pos = np.stack([np.interp(t, t_u, full[:, i]) for i in range(3)], axis=1)
-        if feedforward == "velocity":
+    t = ts = stream_times(grid, rate_hz)
+    after = ts > t_end
+    vel = acc = None
+    if interpolation == "bspline":
+        pos, d1, d2 = _bspline(full, grid.dt, np.minimum(ts, t_end))
+        vel = d1 if feedforward != "none" else None
+        acc = d2 if with_acc else None
+    elif interpolation == "linear":
+        pos = np.stack([np.interp(ts, t_u, full[:, i]) for i in range(3)], axis=1)
+        if feedforward != "none":
             slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
             # segment of each tick (a tick on a knot belongs to the segment after it)
-            k = np.clip(np.floor(t / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
+            k = np.clip(np.floor(ts / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
             vel = slopes[k]
     else:
-        spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
-        tc = np.minimum(t, t_end)
+        if interpolation == "pchip":
+            spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
+        else:
+            spline = CubicSpline(t_u, full, axis=0, bc_type="clamped", extrapolate=False)
+        tc = np.minimum(ts, t_end)
         pos = spline(tc)
-        if feedforward == "velocity":
+        if feedforward != "none":
             vel = spline.derivative()(tc)
-    if vel is not None:
-        vel[after] = 0.0
-    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz))
+        if with_acc:
+            acc = spline.derivative(2)(tc)
+    for d in (vel, acc):
+        if d is not None:
+            d[after] = 0.0
+    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
+
+
+def _bspline(P: np.ndarray, dt: float, t: np.ndarray):
+    """The uniform cubic B-spline with control points P (N, 3) one per ILC sample (P[k] at
+    k dt) and its first two derivatives at the times t (M,) in [0, (N-1) dt]: three (M, 3)
+    arrays [m, m/s, m/s^2]. The control points are extended linearly past both ends, so the
+    curve passes through P[0] and P[N-1] and every second difference of the extended points is
+    one of P's (or zero): the acceleration stays within P's second differences / dt^2 up to
+    the ends (repeating the end points would turn a first difference into an acceleration)."""
+    n = P.shape[0]
+    Q = np.vstack([2 * P[:1] - P[1:2], P, 2 * P[-1:] - P[-2:-1], 3 * P[-1:] - 2 * P[-2:-1]])
+    x = np.asarray(t, dtype=float) / dt
+    k = np.clip(np.floor(x + 1e-9).astype(int), 0, n - 1)
+    u = (x - k)[:, None]
+    a, b, c, d = Q[k], Q[k + 1], Q[k + 2], Q[k + 3]  # P[k-1], P[k], P[k+1], P[k+2]
+    pos = ((1 - u) ** 3 * a + (3 * u**3 - 6 * u**2 + 4) * b
+           + (-3 * u**3 + 3 * u**2 + 3 * u + 1) * c + u**3 * d) / 6  # fmt: skip
+    vel = (-3 * (1 - u) ** 2 * a + (9 * u**2 - 12 * u) * b + (-9 * u**2 + 6 * u + 3) * c
+           + 3 * u**2 * d) / (6 * dt)  # fmt: skip
+    acc = ((1 - u) * a + (3 * u - 2) * b + (1 - 3 * u) * c + u * d) / dt**2
+    return pos, vel, acc
+
+
+def stream_times(grid: IlcGrid, rate_hz: float) -> np.ndarray:
+    """Times (M,) [s] of the setpoints of a trial: every 1 / rate_hz s from u(0) at t = 0 to
+    the first tick at or after t_u[N-1]."""
+    m = int(np.ceil(float(grid.t_u[-1]) * rate_hz - 1e-9)) + 1
+    return np.arange(m) / rate_hz
+
+
+def follow_yaw(traj: Trajectory, grid: IlcGrid, rate_hz: float, max_rate_deg: float) -> np.ndarray:
+    """Yaw following for a trial's stream (`stream_times`): the heading (M,) [rad, NED]
+    along the desired path's tangent at each setpoint's time, the yaw rate bounded by
+    `max_rate_deg` [deg/s] (`mission.trajectory.follow_heading`). The same in every trial: it
+    depends on the desired path, not on U_j, so the learning problem stays repetitive."""
+    return follow_heading(traj, stream_times(grid, rate_hz), np.radians(max_rate_deg))
+
+
+def with_yaw(series: SetpointSeries, yaw: np.ndarray | None) -> SetpointSeries:
+    """`series` with the heading series `yaw` (M,) [rad] (None: the vehicle's held heading)."""
+    if yaw is not None:
+        yaw = np.asarray(yaw, dtype=float)
+        if yaw.shape != series.t.shape or not np.all(np.isfinite(yaw)):
+            raise ValueError(f"yaw: expected {series.t.size} finite headings [rad]")
+    return SetpointSeries(series.t, series.pos, series.vel, series.rate_hz, series.acc, yaw)
+
+
+def smooth_steps(
+    start: Sequence[float],
+    axis: int,
+    levels: Sequence[float],
+    ramp: float,
+    hold: float,
+    rate_hz: float,
+    feedforward: str = "none",
+    pre: float = 1.0,
+) -> SetpointSeries:
+    """Identification setpoints from rest at `start` (3,) NED [m]: `pre` s at `start`, then on
+    `axis` (0, 1, 2 = N, E, D) each offset of `levels` [m] in turn, each reached by a quintic
+    ramp of `ramp` s (at rest at both ends: bounded velocity 1.875 h / ramp and acceleration
+    5.77 h / ramp^2 for a step h) and held `hold` s. With feed-forward the velocity (and
+    acceleration) are the exact derivatives of the position, as `stream_series` sends them, so
+    a model identified on these flights describes that mode."""
+    if feedforward not in FEEDFORWARD:
+        raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
+    for name, v in (("ramp", ramp), ("hold", hold), ("rate_hz", rate_hz)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be > 0, got {v!r}")
+    n_pre, n_ramp, n_hold = (max(1, round(x * rate_hz)) for x in (pre, ramp, hold))
+    ramp = n_ramp / rate_hz  # whole ticks
+    tau = np.arange(1, n_ramp + 1) / n_ramp  # (0, 1]
+    shape = tau**3 * (10 - 15 * tau + 6 * tau**2)  # quintic at rest at both ends
+    d1 = 30 * tau**2 * (1 - tau) ** 2 / ramp
+    d2 = 60 * tau * (1 - tau) * (1 - 2 * tau) / ramp**2
+    p, v, a = [np.zeros(n_pre)], [np.zeros(n_pre)], [np.zeros(n_pre)]
+    prev = 0.0
+    for level in levels:
+        h = float(level) - prev
+        p += [prev + h * shape, np.full(n_hold, float(level))]
+        v += [h * d1, np.zeros(n_hold)]
+        a += [h * d2, np.zeros(n_hold)]
+        prev = float(level)
+    off = [np.concatenate(x) for x in (p, v, a)]
+    pos = np.tile(np.asarray(start, dtype=float), (off[0].size, 1))
+    pos[:, axis] += off[0]
+    vel = acc = None
+    if feedforward != "none":
+        vel = np.zeros_like(pos)
+        vel[:, axis] = off[1]
+    if feedforward == "velocity+acceleration":
+        acc = np.zeros_like(pos)
+        acc[:, axis] = off[2]
+    t = np.arange(pos.shape[0]) / rate_hz
+    return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
 
 
 def check_setpoint(
@@ -144,14 +277,19 @@ def check_setpoint(
     vel: Sequence[float] | None = None,
     max_speed: float | None = None,
     index: int | None = None,
+    acc: Sequence[float] | None = None,
+    max_accel: float | None = None,
 ) -> None:
     """SetpointError (naming `index` and why) unless the NED setpoint `pos` (3,) [m] is finite,
     inside `geofence` minus `margin` [m], within `max_step` [m] of `prev` (skipped when None),
-    and its feed-forward `vel` (3,) [m/s], if any, finite and at most `max_speed`."""
+    its feed-forward `vel` (3,) [m/s], if any, finite and at most `max_speed`, and its
+    feed-forward `acc` (3,) [m/s^2], if any, finite and at most `max_accel`."""
     p = np.asarray(pos, dtype=float).reshape(1, 3)
     pr = None if prev is None else np.asarray(prev, dtype=float).reshape(1, 3)
     v = None if vel is None else np.asarray(vel, dtype=float).reshape(1, 3)
-    bad = _first_failure(p, v, pr, geofence, margin, max_step, max_speed)
+    a = None if acc is None else np.asarray(acc, dtype=float).reshape(1, 3)
+    bad = _first_failure(p, v, pr, geofence, margin, max_step, max_speed, acc=a,
+                         max_accel=max_accel)  # fmt: skip
     if bad is not None:
         raise SetpointError(index, bad[1])
 
@@ -163,6 +301,7 @@ def check_series(
     max_step: float,
     max_speed: float | None = None,
     start: Sequence[float] | None = None,
+    max_accel: float | None = None,
 ) -> None:
     """Check every setpoint of `series` (see `check_setpoint`); the step bound applies between
     consecutive setpoints and, if `start` (3,) NED [m] is given, from `start` to the first.
@@ -177,6 +316,8 @@ def check_series(
         max_step,
         max_speed,
         consecutive=True,
+        acc=None if series.acc is None else np.asarray(series.acc, dtype=float),
+        max_accel=max_accel,
     )
     if bad is not None:
         raise SetpointError(*bad)
@@ -191,8 +332,10 @@ def _first_failure(
     max_step: float,
     max_speed: float | None,
     consecutive: bool = False,
+    acc: np.ndarray | None = None,
+    max_accel: float | None = None,
 ) -> tuple[int, str] | None:
-    """The first (index, reason) failing a check, or None. pos (M, 3); vel (M, 3) or None;
+    """The first (index, reason) failing a check, or None. pos (M, 3); vel, acc (M, 3) or None;
     prev (1, 3) or None: the setpoint before pos[0]; with `consecutive`, pos[i-1] precedes
     pos[i]."""
     if not (np.isfinite(max_step) and max_step > 0):
@@ -201,8 +344,12 @@ def _first_failure(
         raise ValueError(f"max_speed: must be > 0 [m/s], got {max_speed!r}")
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos: expected shape (M, 3), got {pos.shape}")
+    if max_accel is not None and not (np.isfinite(max_accel) and max_accel > 0):
+        raise ValueError(f"max_accel: must be > 0 [m/s^2], got {max_accel!r}")
     if vel is not None and vel.shape != pos.shape:
         raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
+    if acc is not None and acc.shape != pos.shape:
+        raise ValueError(f"acc: expected shape {pos.shape}, got {acc.shape}")
     lo, hi = geofence.inner(margin)
     m = pos.shape[0]
     failures: list[tuple[np.ndarray, object]] = []
@@ -244,6 +391,17 @@ def _first_failure(
             failures.append(
                 (fast, lambda i: f"velocity feed-forward {speed[i]:.3f} m/s > {max_speed} m/s")
             )
+    if acc is not None:
+        afinite = np.all(np.isfinite(acc), axis=1)
+        failures.append((~afinite, lambda i: f"acceleration {acc[i].tolist()} is not finite"))
+        if max_accel is not None:
+            accel = np.linalg.norm(acc, axis=1)
+            with np.errstate(invalid="ignore"):
+                hard = afinite & (accel > max_accel)
+            failures.append(
+                (hard, lambda i: f"acceleration feed-forward {accel[i]:.3f} m/s^2 > "
+                 f"{max_accel} m/s^2")
+            )  # fmt: skip
     first = None
     for mask, reason in failures:
         idx = np.flatnonzero(mask)

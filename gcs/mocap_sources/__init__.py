@@ -30,12 +30,12 @@ def _get(mc: Any, name: str, default: Any) -> Any:
 
 def make_client(mc: Any, **kwargs: Any) -> MocapClient:
     """The MocapClient for the ``[mocap]`` table ``mc`` (a ``MocapConfig``); ``kwargs`` go to
-    MocapClient (``rate_window_s``, ``connect_timeout_s``)."""
+    MocapClient (``rate_window_s``, ``connect_timeout_s``, ``limits``)."""
     source = _get(mc, "source", "zenoh")
     if source == "zenoh":
         return MocapClient(
             list(mc.endpoints), mc.key, mc.format, mc.frame, mc.max_age_s,
-            multicast=mc.multicast, **kwargs,
+            multicast=mc.multicast, zenoh_config=_get(mc, "zenoh_config", ""), **kwargs,
         )  # fmt: skip
     if source == "ros2":
         from gcs.mocap_sources.ros2 import Ros2Source

@@ -110,3 +110,109 @@ def send_set_mode(port: int, main_mode: int, sub_mode: int = 0) -> None:
     )  # fmt: skip
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.sendto(msg.pack(enc), ("127.0.0.1", port))
+
+
+@contextlib.asynccontextmanager
+async def standalone_mock(tmp_path, **sim):
+    """A `mockpx4` process that outlives single `gcs` commands (as a real vehicle does), with
+    the `[sim]` values `sim` (e.g. profile="fresh"); yields the path of a GCS config file
+    pointing at it (plus the short trajectory)."""
+    import tomli_w
+
+    from gcs.simproc import SimProcess
+
+    proc = SimProcess(sim, log_path=tmp_path / "mockpx4.log")
+    ep = await proc.start()
+    doc: dict = {
+        "vehicle": {"url": ep.mavlink_url},
+        "mocap": {"endpoints": [ep.zenoh_endpoint], "key": ep.mocap_key},
+        "session": {"root": str(tmp_path / "sessions")},
+    }
+    for key, value in SHORT.items():
+        table, name = key.split(".")
+        doc.setdefault(table, {})[name] = value
+    path = tmp_path / "gcs.toml"
+    path.write_text(tomli_w.dumps(doc))
+    try:
+        yield path
+    finally:
+        await proc.stop()
+
+
+async def run_gcs_async(*args: str, timeout: float = 120.0, stdin: str = ""):
+    """`python -m gcs ARGS` without blocking the event loop: (returncode, stdout, stderr)."""
+    import asyncio
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = await asyncio.create_subprocess_exec(
+        *gcs_cmd(*args), cwd=REPO, env=env, stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(stdin.encode()), timeout)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    return proc.returncode, out.decode(errors="replace"), err.decode(errors="replace")
+
+
+def table_row(text: str, item: str) -> list[str]:
+    """The cells of the row of `gcs px4 check`'s table whose item is `item` (split on 2+
+    spaces)."""
+    for line in text.splitlines():
+        if line.startswith(item + " "):
+            return re.split(r"\s{2,}", line.strip())
+    raise AssertionError(f"no row {item!r} in:\n{text}")
+
+
+class MavlinkRelay:
+    """A transparent UDP relay in front of the mock, on its side of the loopback (what the
+    vehicle receives is what passes here): the mock sends to `mock_port` (bound here), which
+    forwards to the GCS at `gcs_port`; the GCS's datagrams go back to the mock. `arrivals[name]`
+    are the arrival times (monotonic s) of each MAVLink message type from the GCS."""
+
+    def __init__(self, mock_port: int, gcs_port: int):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mock_port, self.gcs = mock_port, ("127.0.0.1", gcs_port)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.mock_addr = None
+        self.arrivals: dict[str, list[float]] = {}
+        self.transport = None
+
+    async def start(self) -> None:
+        import asyncio
+
+        relay = self
+
+        class Proto(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr) -> None:
+                relay._on(data, addr)
+
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_datagram_endpoint(
+            Proto, local_addr=("127.0.0.1", self.mock_port)
+        )
+
+    def _on(self, data: bytes, addr) -> None:
+        if addr == self.gcs:
+            if self.mock_addr is not None:
+                self.transport.sendto(data, self.mock_addr)
+            now = time.monotonic()
+            for msg in self.parser.parse_buffer(data) or []:
+                self.arrivals.setdefault(msg.get_type(), []).append(now)
+        else:
+            self.mock_addr = addr
+            self.transport.sendto(data, self.gcs)
+
+    def rate(self, name: str, t0: float, t1: float) -> float:
+        """Messages `name` per second that arrived in [t0, t1]."""
+        n = sum(1 for t in self.arrivals.get(name, ()) if t0 <= t <= t1)
+        return n / (t1 - t0)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

@@ -11,7 +11,7 @@ import pytest
 from fly_helpers import flying, run_gcs
 from pyulog import ULog
 
-from gcs.px4_logs import fetch_campaign_logs
+from gcs.px4.logs import fetch_campaign_logs
 
 pytestmark = pytest.mark.integration
 

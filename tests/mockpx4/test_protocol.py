@@ -21,7 +21,6 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 CONFIG = """
 [params]
-EKF2_EV_CTRL = 0
 MIS_TAKEOFF_ALT = 1.0
 """
 
@@ -57,7 +56,35 @@ class Gcs:
     def close(self) -> None:
         self.running = False
         self.thread.join(1)
+        if hasattr(self, "feeder"):
+            self.feeder.join(1)
         self.sock.close()
+
+    def feed(self, mocap) -> None:
+        """As a GCS does: HEARTBEAT at 1 Hz and the mocap pose as ODOMETRY (LOCAL_FRD,
+        VISION) at 50 Hz, once the vehicle's address is known."""
+
+        def run():
+            k = 0
+            while self.running:
+                time.sleep(0.02)
+                if self.remote is None:
+                    continue
+                if k % 50 == 0:
+                    self.send(self.mav.heartbeat_encode(6, 8, 0, 0, 4))
+                k += 1
+                latest = mocap.latest()
+                if latest is None:
+                    continue
+                _, p, q = latest
+                nan21 = [math.nan] * 21
+                self.send(self.mav.odometry_encode(
+                    0, 20, 12, *(float(x) for x in p), [float(x) for x in q],
+                    *[math.nan] * 6, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
+                ))  # fmt: skip
+
+        self.feeder = threading.Thread(target=run, daemon=True)
+        self.feeder.start()
 
     def send(self, msg) -> None:
         self.sock.sendto(msg.pack(self.mav), self.remote)
@@ -131,6 +158,34 @@ def test_protocol_and_faults(tmp_path):
         assert (hb.type, hb.autopilot, hb.base_mode) == (2, 12, 1)
         assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
         assert FlightMode.from_custom_mode(hb.custom_mode) is FlightMode.HOLD
+        gcs.feed(veh.mocap)
+        assert gcs.wait("LOCAL_POSITION_NED", timeout=5) is not None
+        # SYS_STATUS as PX4's stream fills it: the local position estimate is
+        # XY_POSITION_CONTROL, no VISION_POSITION bit, PREARM_CHECK only as a health bit (can
+        # arm in the current mode: not in Hold without the origin).
+        t = time.monotonic()
+        sys_status = gcs.wait("SYS_STATUS", since=t + 0.01)
+        present, health = (
+            sys_status.onboard_control_sensors_present,
+            sys_status.onboard_control_sensors_health,
+        )
+        assert present & mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        assert not present & mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        assert not present & mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER  # --no-rc
+        assert not present & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        assert not health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        # No HOME_POSITION without a global position: the EKF origin first.
+        assert gcs.command(512, 242).result == mavlink.MAV_RESULT_FAILED
+        t = time.monotonic()
+        gcs.send(gcs.mav.set_gps_global_origin_encode(1, 473977420, 85455940, 488000, 0))
+        origin = gcs.wait("GPS_GLOBAL_ORIGIN", since=t)
+        assert (origin.latitude, origin.longitude, origin.altitude) == (473977420, 85455940, 488000)
+        assert gcs.wait("GLOBAL_POSITION_INT", since=t) is not None
+        assert gcs.wait(
+            "SYS_STATUS",
+            lambda m: m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK,
+            since=t,
+        )
 
         # Unknown command: UNSUPPORTED, addressed to the sender.
         ack = gcs.command(31000)
@@ -211,7 +266,7 @@ def test_protocol_and_faults(tmp_path):
         hold = [p.x, p.y, p.z]
         veh.control({"fault": "deny_offboard", "duration": 30})
         stream(gcs, hold, 1.2)
-        assert gcs.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_DENIED
+        assert gcs.command(176, 129, 6, 0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         veh.control({"fault": "clear", "name": "deny_offboard"})
         stream(gcs, hold, 0.3)
         t = time.monotonic()
@@ -230,6 +285,13 @@ def test_protocol_and_faults(tmp_path):
         assert dev > 0.03, dev
         assert max(abs(x[0] - hold[0]) for x in after) < dev / 2
 
+        # Vision samples closer than EKF2's minimum observation interval are dropped.
+        p_now = veh.mocap.latest()[1]
+        for _ in range(3):
+            gcs.send(gcs.mav.odometry_encode(
+                0, 20, 12, *(float(x) for x in p_now), [1, 0, 0, 0], *[math.nan] * 6,
+                [math.nan] * 21, [math.nan] * 21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
+            ))  # fmt: skip
         # ODOMETRY with estimator MOCAP is ignored, as by EKF2 (logged, not fatal).
         gcs.send(
             gcs.mav.odometry_encode(
@@ -275,5 +337,6 @@ def test_protocol_and_faults(tmp_path):
         "fault wind_gust",
         "estimator_type 6 ignored",
         "not sent (fault param_echo_off)",
+        "vision sample dropped: EV data too fast",
     ):
         assert word in log, word

@@ -101,13 +101,6 @@ async def download_session_logs(
         return await download_logs(system, Path(session_dir) / PX4_DIR, n)
 
 
-def add_px4_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``gcs px4`` (with ``logs``) to ``gcs``'s subparsers."""
-    p = subparsers.add_parser("px4", help="PX4 tools")
-    add_logs_parser(p.add_subparsers(dest="px4_command", required=True))
-    return p
-
-
 def add_logs_parser(px4_sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``logs`` to the ``gcs px4`` subcommands."""
     p = px4_sub.add_parser("logs", help="download PX4's ULog files of a session's flights",
@@ -118,10 +111,6 @@ def add_logs_parser(px4_sub: argparse._SubParsersAction) -> argparse.ArgumentPar
         "--last", type=int, metavar="N", help="the N newest logs (default: one per arming)"
     )
     return p
-
-
-def run_px4(args: argparse.Namespace) -> int:
-    return run_logs(args)
 
 
 def run_logs(args: argparse.Namespace) -> int:
