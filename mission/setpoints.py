@@ -176,13 +176,10 @@ def stream_series(
 
 def _bspline(P: np.ndarray, dt: float, t: np.ndarray):
     """The uniform cubic B-spline with control points P (N, 3) one per ILC sample (P[k] at
-    k dt) and its first two derivatives at the times t (M,) in [0, (N-1) dt]: three (M, 3)
-    arrays [m, m/s, m/s^2]. The control points are extended linearly past both ends, so the
-    curve passes through P[0] and P[N-1] and every second difference of the extended points is
-    one of P's (or zero): the acceleration stays within P's second differences / dt^2 up to
-    the ends (repeating the end points would turn a first difference into an acceleration)."""
+    k dt; the ends repeated, so it starts and ends at rest) and its first two derivatives at
+    the times t (M,) in [0, (N-1) dt]: three (M, 3) arrays [m, m/s, m/s^2]."""
     n = P.shape[0]
-    Q = np.vstack([2 * P[:1] - P[1:2], P, 2 * P[-1:] - P[-2:-1], 3 * P[-1:] - 2 * P[-2:-1]])
+    Q = np.vstack([P[:1], P, P[-1:], P[-1:]])  # Q[i + 1] = P[i]
     x = np.asarray(t, dtype=float) / dt
     k = np.clip(np.floor(x + 1e-9).astype(int), 0, n - 1)
     u = (x - k)[:, None]

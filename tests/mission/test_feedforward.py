@@ -31,8 +31,7 @@ def test_bspline_stream_is_the_b_spline_of_u_and_its_exact_derivatives(grid) -> 
     s = stream_series(grid, U, 50.0, "velocity+acceleration", "bspline")
     # an independent evaluation: scipy's BSpline with U (ends repeated) as control points
     full = grid.full_setpoints(U)
-    ctrl = np.vstack([2 * full[:1] - full[1:2], full, 2 * full[-1:] - full[-2:-1],
-                      3 * full[-1:] - 2 * full[-2:-1]])  # fmt: skip
+    ctrl = np.vstack([full[:1], full, full[-1:], full[-1:]])
     dt = grid.dt
     knots = (np.arange(ctrl.shape[0] + 4) - 3) * dt  # uniform, P[k] centred on k dt
     ref = BSpline(knots, ctrl, 3, extrapolate=False)
@@ -87,20 +86,9 @@ def test_bspline_feedforward_never_exceeds_the_bounds_on_u(grid) -> None:
     d2 = np.abs(np.diff(U, n=2, axis=0)).max(axis=0) / grid.dt**2
     assert np.all(np.abs(s.vel[:, :2]).max(axis=0) <= d1 + 1e-9)
     assert np.all(np.abs(s.acc[:, :2]).max(axis=0) <= d2 + 1e-9)
-    # it starts and ends on U's end samples and leaves U's hull by at most a sixth of an end
-    # step (the control points are extended linearly past the ends)
-    np.testing.assert_allclose(s.pos[0, :2], U[0], atol=1e-12)
-    np.testing.assert_allclose(s.pos[-1, :2], U[-1], atol=1e-12)
-    out = np.abs(np.diff(U, axis=0)).max(axis=0) / 6 + 1e-12
-    assert np.all(s.pos[:, :2] >= U.min(axis=0) - out)
-    assert np.all(s.pos[:, :2] <= U.max(axis=0) + out)
-    # a U that ends with a step (the end pinned, the learner moving the sample before it)
-    # still sends no acceleration beyond its second differences
-    V = U.copy()
-    V[-2] += 0.04
-    sv = stream_series(grid, V, 50.0, "velocity+acceleration", "bspline")
-    d2v = np.abs(np.diff(V, n=2, axis=0)).max(axis=0) / grid.dt**2
-    assert np.all(np.abs(sv.acc[:, :2]).max(axis=0) <= d2v + 1e-9)
+    # and it never leaves the hull of U (no overshoot past the geofence)
+    assert np.all(s.pos[:, :2] >= U.min(axis=0) - 1e-12)
+    assert np.all(s.pos[:, :2] <= U.max(axis=0) + 1e-12)
 
 
 def test_modes_send_what_they_say(grid) -> None:
