@@ -175,6 +175,7 @@ class SimRig:
                 self.cfg.geofence.max_step,
                 max_speed=self.cfg.safety.max_speed,
                 start=grid.start,
+                max_accel=self.cfg.safety.max_accel,
             )
         except SetpointError as exc:
             return _aborted(f"aborted: setpoints refused: {exc}")
