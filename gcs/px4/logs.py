@@ -13,12 +13,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import shutil
 import sys
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 
 PX4_DIR = "px4"
+DISK_RESERVE_BYTES = 1 << 20  # left free on the session's disk after a log is downloaded
 
 
 class LogDownloadError(RuntimeError):
@@ -49,10 +51,18 @@ async def download_logs(system, dest: Path, last: int, timeout_s: float = 120.0)
         except (LogFilesError, TimeoutError) as exc:
             raise LogDownloadError(f"listing the autopilot's logs failed: {exc!r}") from None
         entries = sorted((e for e in entries if e.size_bytes > 0), key=lambda e: e.id)[-last:]
-        dest.mkdir(parents=True, exist_ok=True)
+        try:
+            dest.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise LogDownloadError(f"cannot create {dest}: {exc}") from None
         out = []
         for e in entries:
             path = dest / f"log_{e.id:03d}.ulg"
+            free = shutil.disk_usage(dest).free
+            if free < e.size_bytes + DISK_RESERVE_BYTES:  # a full disk: say so, never hang on it
+                raise LogDownloadError(
+                    f"no room for log {e.id} in {dest}: {e.size_bytes} bytes needed, {free} free"
+                )
 
             async def fetch(entry=e, path=path) -> None:
                 async for _result, _progress in lf.download_log_file(entry, str(path)):

@@ -363,27 +363,15 @@ class MockVehicle:
     def _log_tick(self) -> None:
         """One step of the flight log (tools/mockpx4/logs.py): boot time [us], estimate."""
         if self.commander.armed or self.logs.logging:
-            t_us = int((time.monotonic() - self.t0) * 1e6)
-            c = self.commander
-            self.logs.tick(
-                t_us, c.armed, c.mode.name, self.est_pos, self.est_vel, self.ap.sim.state.q
-            )
+            t_us = int((time.monotonic() - self.t_boot) * 1e6)  # boot time, as PX4's logger
+            c, est = self.commander, self.ap.est  # PX4 logs its estimate, in the EKF's frame
+            self.logs.tick(t_us, c.armed, c.mode.name, est.pos, est.vel, self.ap.attitude_q())
 
     def _send_notices(self) -> None:
         """The commander's notices (failsafes, arming denials) as STATUSTEXT, as PX4 does."""
         while self.commander.notices:
             severity, text = self.commander.notices.pop(0)
             self.link.send(self.link.mav.statustext_encode(severity, text[:50].encode()))
-
-    @property
-    def est_pos(self) -> np.ndarray:
-        """The autopilot's position estimate (3,) NED [m]."""
-        return self.ap.est_pos
-
-    @property
-    def est_vel(self) -> np.ndarray:
-        """The autopilot's velocity estimate (3,) NED [m/s]."""
-        return self.ap.est_vel
 
     @property
     def est_valid(self) -> bool:
