@@ -320,6 +320,23 @@ def check_series(
         raise SetpointError(*bad)
 
 
+def _derivative_failures(
+    v: np.ndarray | None, name: str, bound: float | None, unit: str
+) -> list[tuple[np.ndarray, object]]:
+    """(mask (M,), reason(i)) pairs of a feed-forward series ``v`` (M, 3) [unit]: a sample that
+    is not finite, or whose norm exceeds ``bound`` (None: unbounded); none when ``v`` is None."""
+    if v is None:
+        return []
+    finite = np.all(np.isfinite(v), axis=1)
+    out = [(~finite, lambda i: f"{name} {v[i].tolist()} is not finite")]
+    if bound is not None:
+        norm = np.linalg.norm(v, axis=1)
+        with np.errstate(invalid="ignore"):
+            over = finite & (norm > bound)
+        out.append((over, lambda i: f"{name} feed-forward {norm[i]:.3f} {unit} > {bound} {unit}"))
+    return out
+
+
 def _first_failure(
     pos: np.ndarray,
     vel: np.ndarray | None,
@@ -378,27 +395,8 @@ def _first_failure(
     failures.append(
         (too_far, lambda i: f"step of {step[i]:.4f} m from the previous setpoint > {max_step} m")
     )
-    if vel is not None:
-        vfinite = np.all(np.isfinite(vel), axis=1)
-        failures.append((~vfinite, lambda i: f"velocity {vel[i].tolist()} is not finite"))
-        if max_speed is not None:
-            speed = np.linalg.norm(vel, axis=1)
-            with np.errstate(invalid="ignore"):
-                fast = vfinite & (speed > max_speed)
-            failures.append(
-                (fast, lambda i: f"velocity feed-forward {speed[i]:.3f} m/s > {max_speed} m/s")
-            )
-    if acc is not None:
-        afinite = np.all(np.isfinite(acc), axis=1)
-        failures.append((~afinite, lambda i: f"acceleration {acc[i].tolist()} is not finite"))
-        if max_accel is not None:
-            accel = np.linalg.norm(acc, axis=1)
-            with np.errstate(invalid="ignore"):
-                hard = afinite & (accel > max_accel)
-            failures.append(
-                (hard, lambda i: f"acceleration feed-forward {accel[i]:.3f} m/s^2 > "
-                 f"{max_accel} m/s^2")
-            )  # fmt: skip
+    failures += _derivative_failures(vel, "velocity", max_speed, "m/s")
+    failures += _derivative_failures(acc, "acceleration", max_accel, "m/s^2")
     first = None
     for mask, reason in failures:
         idx = np.flatnonzero(mask)
