@@ -12,6 +12,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -47,6 +48,7 @@ __all__ = ["Vehicle", "VehicleError", "VehicleStatus"]
 
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
+_PROMPT = re.compile(r"(?:nsh|pxh)> $")  # the shell's prompt at the end of its output (NuttX, SITL)
 _routed = False
 
 
@@ -414,32 +416,31 @@ class Vehicle:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
 
-    async def shell(self, command: str, timeout_s: float = 3.0, quiet_s: float = 0.3) -> str | None:
+    async def shell(self, command: str, timeout_s: float = 6.0) -> str | None:
         """Run one command in the autopilot's MAVLink shell (SERIAL_CONTROL, device 10) and
-        return its output, or None when no shell answers within `timeout_s`."""
+        return what the shell printed (greeting, echo, output, screen codes) until its prompt
+        is back after the echoed command; what it printed so far when that takes longer than
+        `timeout_s` [s]; None when no shell answers."""
         assert self._shell is not None
         out: list[str] = []
-        first = asyncio.Event()
-        last = [time.monotonic()]
+        done = asyncio.Event()
 
         async def listen() -> None:
             async for msg in self._shell.subscribe_receive():
                 out.append(str(getattr(msg, "data", msg)))
-                last[0] = time.monotonic()
-                first.set()
+                text = "".join(out)
+                echo = text.find(command)
+                if echo >= 0 and _PROMPT.search(text, echo + len(command)):
+                    done.set()
 
         task = asyncio.create_task(listen())
         try:
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(0.05)  # subscribed before sending: PX4 replies only then
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._shell.send(command + "\n", 10), timeout_s)
-            try:
-                await asyncio.wait_for(first.wait(), timeout_s)
-            except TimeoutError:
-                return None
-            while time.monotonic() - last[0] < quiet_s:
-                await asyncio.sleep(0.05)
-            return "".join(out)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(done.wait(), timeout_s)
+            return "".join(out) or None
         finally:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):

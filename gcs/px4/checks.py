@@ -21,7 +21,14 @@ from dataclasses import dataclass, field
 from gcs.px4 import params as px4params
 from gcs.safety.monitor import estimate_gaps
 
-__all__ = ["CheckReport", "Row", "measure_latency_ms", "run_check", "vehicle_mocap_rate"]
+__all__ = [
+    "CheckReport",
+    "Row",
+    "measure_latency_ms",
+    "parse_uorb_top",
+    "run_check",
+    "vehicle_mocap_rate",
+]
 
 
 @dataclass(frozen=True)
@@ -90,21 +97,31 @@ async def read_params(vehicle, names=None) -> dict[str, float | int | None]:
 
 
 UORB_TOP = "uorb top -1 vehicle_visual_odometry"
+_SCREEN_CODES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")  # ESC[2J, ESC[K, ... of `uorb top`
+
+
+def parse_uorb_top(text: str) -> dict[str, float]:
+    """Topic -> RATE [Hz] from the output of PX4's `uorb top` (uORBDeviceMaster.cpp showTop:
+    a header `TOPIC NAME INST #SUB RATE #Q SIZE`, then one row per topic instance; every line
+    starts with the screen code ESC[K)."""
+    rates: dict[str, float] = {}
+    cols: list[str] | None = None
+    for line in _SCREEN_CODES.sub("", text).splitlines():
+        fields = line.split()
+        if line.startswith("TOPIC NAME"):
+            cols = fields[2:]
+        elif cols is not None and "RATE" in cols and len(fields) == len(cols) + 1:
+            with contextlib.suppress(ValueError):
+                rates.setdefault(fields[0], float(fields[1 + cols.index("RATE")]))
+    return rates
 
 
 async def vehicle_mocap_rate(vehicle) -> float | None:
-    """Vision samples per second arriving at the autopilot (the RATE column of PX4's
-    `uorb top` for vehicle_visual_odometry), None when the autopilot's shell does not say."""
+    """Vision samples per second arriving at the autopilot [Hz] (the RATE of
+    vehicle_visual_odometry in PX4's `uorb top -1`, sampled over 2 s), None when the
+    autopilot's shell does not say."""
     text = await vehicle.shell(UORB_TOP)
-    if not text:
-        return None
-    for line in text.splitlines():
-        fields = line.split()
-        if fields and fields[0] == "vehicle_visual_odometry" and len(fields) >= 4:
-            with contextlib.suppress(ValueError):
-                return float(fields[3])
-    m = re.search(r"vehicle_visual_odometry\s+\d+\s+\d+\s+([\d.]+)", text)
-    return float(m.group(1)) if m else None
+    return parse_uorb_top(text).get("vehicle_visual_odometry") if text else None
 
 
 async def measure_latency_ms(vehicle, mocap, forward_rate_hz: float, n: int = 5) -> float | None:

@@ -38,6 +38,7 @@ from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
 from .params import ParamStore, param_name
 from .px4params import AUTOPILOT_PARAMS, ParamTable
+from .shell import MavlinkShell
 from .telemetry import (
     AUTOPILOT_VERSION,
     DEFAULT_RATES,
@@ -45,6 +46,7 @@ from .telemetry import (
     LOCAL_POSITION_NED,
     Scheduler,
 )
+from .uorb import Topics
 
 log = logging.getLogger("mockpx4")
 
@@ -140,6 +142,8 @@ class MockVehicle:
         self.battery = self.ap.battery
         if hasattr(self, "msgs"):
             self.msgs.ap = self.ap
+        self.topics = Topics()  # uORB starts afresh with the flight stack
+        self.shell: MavlinkShell | None = None
         self._shown = (self.commander.mode, self.commander.armed)
 
     def _store_get(self, name: str) -> float:
@@ -319,6 +323,7 @@ class MockVehicle:
         t_wall = now - self.t0 - self.t_sim_offset
         self._faults_tick(self.t)
         self._drain_inputs()
+        self._shell_tick(now)
         behind = t_wall - self.t
         n = int(behind / self.dt + 1e-9)
         if n > 25:  # more than 0.1 s behind: skip the missed time rather than race
@@ -353,6 +358,8 @@ class MockVehicle:
     def _step_once(self) -> None:
         self.ap.links = self._links()
         self.ap.step()
+        self.topics.publish("vehicle_local_position")  # EKF2 publishes both each update
+        self.topics.publish("vehicle_attitude")
         self._log_tick()
         self._send_notices()
         shown = (self.commander.mode, self.commander.armed)
@@ -476,6 +483,9 @@ class MockVehicle:
             self._odometry(t_rx, msg)
         elif kind == "VISION_POSITION_ESTIMATE":  # LOCAL_NED, yaw in radians
             self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float), float(msg.yaw), EV_FRAME_NED)
+        elif kind == "SERIAL_CONTROL":
+            if self._for_us(msg):
+                self._serial_control(msg)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
@@ -504,6 +514,8 @@ class MockVehicle:
             self._warn_once(f"kind-{kind}", "ignoring %s (not handled by the mock)", kind)
 
     def _vision(self, t_rx: float, p: np.ndarray, yaw: float | None, frame: str) -> None:
+        """A vision sample for EKF2, as published on vehicle_visual_odometry."""
+        self.topics.publish("vehicle_visual_odometry")
         if self.estimator.samples == 0:
             log.info("t=%.3f first external vision sample", self.t)
         why = self.ap.add_vision(t_rx, p, yaw, frame)
@@ -522,6 +534,8 @@ class MockVehicle:
             )
             return
         if msg.estimator_type not in (S.MAV_ESTIMATOR_TYPE_VISION, S.MAV_ESTIMATOR_TYPE_VIO):
+            if msg.estimator_type == S.MAV_ESTIMATOR_TYPE_MOCAP:
+                self.topics.publish("vehicle_mocap_odometry")
             self._warn_once(
                 f"odomest{msg.estimator_type}",
                 "ODOMETRY estimator_type %d ignored (EKF2 takes VISION/VIO)",
@@ -531,6 +545,33 @@ class MockVehicle:
         q = np.array(msg.q, float)
         yaw = yaw_of(q) if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5 else None
         self._vision(t_rx, np.array([msg.x, msg.y, msg.z], float), yaw, frames[msg.frame_id])
+
+    def _serial_control(self, msg) -> None:
+        """SERIAL_CONTROL to the MAVLink shell (``shell.py``: mavlink_receiver.cpp
+        handle_message_serial_control): device 10 only, replies ignored; the first message
+        starts the shell, one without SERIAL_CONTROL_FLAG_RESPOND closes it."""
+        if msg.device != S.SERIAL_CONTROL_DEV_SHELL or msg.flags & S.SERIAL_CONTROL_FLAG_REPLY:
+            return
+        if self.shell is None:
+            log.info("t=%.3f starting the MAVLink shell", self.t)
+            self.shell = MavlinkShell(self.topics, time.monotonic())
+        if msg.count > 0:
+            self.shell.write(bytes(msg.data[: min(msg.count, len(msg.data))]))
+        if not msg.flags & S.SERIAL_CONTROL_FLAG_RESPOND:
+            log.info("t=%.3f stopping the MAVLink shell", self.t)
+            self.shell = None
+
+    def _shell_tick(self, now: float) -> None:
+        """Run the shell; send one SERIAL_CONTROL (REPLY, device 10, <= 70 bytes) of its output
+        per pass, as mavlink_main.cpp does."""
+        if self.shell is None:
+            return
+        self.shell.tick(now)
+        if self.shell.available():
+            data = self.shell.read()
+            padded = list(data) + [0] * (70 - len(data))
+            dev, reply = S.SERIAL_CONTROL_DEV_SHELL, S.SERIAL_CONTROL_FLAG_REPLY
+            self.link.send(self.link.mav.serial_control_encode(dev, reply, 0, 0, len(data), padded))
 
     def _set_origin(self, msg) -> None:
         """SET_GPS_GLOBAL_ORIGIN (mavlink_receiver.cpp -> EKF2 setEkfGlobalOrigin), answered
