@@ -101,9 +101,9 @@ _SCREEN_CODES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")  # ESC[2J, ESC[K, ... of `u
 
 
 def parse_uorb_top(text: str) -> dict[str, float]:
-    """Topic -> RATE [Hz] from the output of PX4's `uorb top` (uORBDeviceMaster.cpp showTop:
-    a header `TOPIC NAME INST #SUB RATE #Q SIZE`, then one row per topic instance; every line
-    starts with the screen code ESC[K)."""
+    """Topic -> RATE [Hz] of its first instance, from the output of PX4's `uorb top`
+    (uORBDeviceMaster.cpp showTop: a header `TOPIC NAME INST #SUB RATE #Q SIZE`, then one row
+    per topic instance; every line starts with the screen code ESC[K)."""
     rates: dict[str, float] = {}
     cols: list[str] | None = None
     for line in _SCREEN_CODES.sub("", text).splitlines():

@@ -6,6 +6,7 @@ then flies, and restore puts the old values back. Slow (about 2 minutes)."""
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from fly_helpers import read_summary, run_gcs_async, standalone_mock, table_row
@@ -45,8 +46,10 @@ async def test_fresh_vehicle_check_setup_fly_restore(tmp_path):
         assert rc == 0, (rc, out, err)
         assert out.splitlines()[-1] == "ready"
         assert table_row(out, "EKF2_EV_CTRL")[1] == "11"
-        rate = table_row(out, "mocap rate at the vehicle")  # measured in test_forwarding.py
-        assert rate[3] == "ok" and "50 Hz" in rate[1], rate
+        # measured at the vehicle: vehicle_visual_odometry in `uorb top` (its MAVLink shell)
+        rate = table_row(out, "mocap rate at the vehicle")
+        assert rate[3] == "ok" and re.fullmatch(r"\d+ Hz", rate[1]), rate
+        assert abs(int(rate[1].split()[0]) - 50) <= 2, rate  # mocap.forward_rate
         # and a campaign flies
         rc, out, err = await run_gcs_async("fly", *cfg_args, "--trials", "2", timeout=200)
         assert rc == 0, (rc, out, err)

@@ -524,7 +524,7 @@ class MockVehicle:
 
     def _odometry(self, t_rx: float, msg) -> None:
         """ODOMETRY as mavlink_receiver.cpp hands it to EKF2: frame LOCAL_NED or LOCAL_FRD,
-        estimator VISION or VIO (MOCAP goes to a topic EKF2 ignores)."""
+        estimator VISION or VIO (MOCAP goes to vehicle_mocap_odometry, which EKF2 ignores)."""
         frames = {S.MAV_FRAME_LOCAL_FRD: EV_FRAME_FRD, S.MAV_FRAME_LOCAL_NED: EV_FRAME_NED}
         if msg.frame_id not in frames:
             self._warn_once(
