@@ -1,5 +1,6 @@
 """Fast checks of mockpx4's pieces: fault grammar, parameter encoding, modes, mocap payload,
-setpoint masks, configuration errors, scheduler, battery (the PX4 logic: test_px4_logic.py)."""
+setpoint masks, configuration errors, scheduler, battery, the nsh shell (the PX4 logic:
+test_px4_logic.py)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,9 @@ from tools.mockpx4.params import (
     decode_value,
     encode_value,
 )
+from tools.mockpx4.shell import PROMPT, MavlinkShell
 from tools.mockpx4.telemetry import Scheduler, telemetry_rates
+from tools.mockpx4.uorb import Topics
 from tools.sim import PX4_PARAMS, SimConfig, Simulator
 
 
@@ -201,3 +204,25 @@ def test_battery_drains_faster_in_flight():
     assert flying.voltage < idle.voltage
     flying.override = 0.1
     assert flying.remaining == 0.1
+
+
+def test_nsh_line_editing_and_interactive_uorb_top():
+    """`uorb top` redraws every 1.4 s with the rate over the interval and quits on a key (which
+    it consumes); the line typed after it is then read, echoed (backspace edits) and run."""
+    topics = Topics()
+    sh = MavlinkShell(topics, now=0.0)
+    sh.write(b"uorb top vehicle_att\n")
+    sh.tick(0.0)
+    assert sh.read(1000).decode().endswith(PROMPT + "uorb top vehicle_att\n\033[2J\n")
+    for _ in range(14):  # 10 Hz for 1.4 s
+        topics.publish("vehicle_attitude")
+    sh.tick(1.0)
+    assert sh.available() == 0  # not due yet
+    sh.tick(1.4)
+    table = sh.read(1000).decode()
+    assert table.startswith("\033[H") and table.endswith("\033[0J")
+    row = [ln for ln in table.split("\033[K") if ln.startswith("vehicle_attitude")]
+    assert row and row[0].split()[3] == "10", table
+    sh.write(b"qfoi\x7fo\n")
+    sh.tick(1.5)
+    assert sh.read(1000).decode() == PROMPT + "foi\b \bo\nnsh: foo: command not found\n" + PROMPT
