@@ -38,7 +38,7 @@ from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
 from .params import ParamStore, param_name
 from .px4params import AUTOPILOT_PARAMS, ParamTable
-from .shell import MavlinkShell
+from .shell import CHUNK, MavlinkShell
 from .telemetry import (
     AUTOPILOT_VERSION,
     DEFAULT_RATES,
@@ -569,7 +569,7 @@ class MockVehicle:
         self.shell.tick(now)
         if self.shell.available():
             data = self.shell.read()
-            padded = list(data) + [0] * (70 - len(data))
+            padded = list(data) + [0] * (CHUNK - len(data))
             dev, reply = S.SERIAL_CONTROL_DEV_SHELL, S.SERIAL_CONTROL_FLAG_REPLY
             self.link.send(self.link.mav.serial_control_encode(dev, reply, 0, 0, len(data), padded))
 
