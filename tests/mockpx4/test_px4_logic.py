@@ -247,3 +247,37 @@ def test_commander_flies_px4s_sequence_in_the_lab():
     assert not p.cm.armed and p.cm.user_mode is M.OFFBOARD  # back to the last armable mode
     assert p.sim.state.pos[0] == pytest.approx(0.5, abs=0.15)  # landed where it held
     assert (6, "Disarmed by landing") in p.cm.notices
+
+
+def test_position_target_is_the_offboard_setpoint_then_the_new_modes():
+    """POSITION_TARGET_LOCAL_NED (streams/POSITION_TARGET_LOCAL_NED.hpp) reports the position
+    controller's input: the GCS's setpoint in Offboard, Hold's latched point after it."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from tools.mockpx4.messages import Messages
+
+    p = Plant()
+    msgs = Messages(mavlink.MAVLink(None, srcSystem=1, srcComponent=1), p.ap, lambda: 0)
+    assert msgs.position_target_local_ned() is None  # disarmed: no controller output
+    p.cm.set_origin(47.4, 8.5, 488.0)
+    p.run(0.5)
+    p.cm.cmd_arm(True, False)
+    p.cm.cmd_takeoff()
+    p.run(4.0)
+    p.run(0.1, setpoint=(0.5, 0.25, -1.0))
+    assert p.cm.cmd_set_mode(M.OFFBOARD)[0] == ACCEPTED
+    p.run(1.0, setpoint=(0.5, 0.25, -1.0))
+    m = msgs.position_target_local_ned()
+    assert (m.x, m.y, m.z) == (0.5, 0.25, -1.0)
+    assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and not m.type_mask & 0b111
+    at_switch = p.ap.est.pos.copy()  # still on its way to the setpoint
+    p.cm.cmd_set_mode(M.HOLD)
+    p.run(0.5)
+    m = msgs.position_target_local_ned()
+    held = np.array([m.x, m.y, m.z])
+    assert np.all(np.isfinite(held)) and not np.allclose(held, (0.5, 0.25, -1.0), atol=1e-3)
+    assert np.linalg.norm(held - at_switch) < 0.05  # the point where Hold began
+    p.cm.cmd_land()
+    p.run(0.2)
+    m = msgs.position_target_local_ned()
+    assert m.type_mask & mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE and m.vz > 0  # descending

@@ -51,7 +51,9 @@ class Autopilot:
     """EKF2 model + commander + battery over a ``tools.sim.Simulator``.
 
     ``est`` is the estimate after the last ``step`` (EKF frame: what LOCAL_POSITION_NED and
-    ATTITUDE report); ``links`` the RC / GCS links the commander sees.
+    ATTITUDE report); ``target`` the position controller's input of that step (EKF frame: what
+    POSITION_TARGET_LOCAL_NED reports, None while disarmed); ``links`` the RC / GCS links the
+    commander sees.
     """
 
     def __init__(self, sim, table: ParamTable | None = None, seed: int = 0) -> None:
@@ -64,6 +66,7 @@ class Autopilot:
         self.links = Links()
         st = sim.state
         self.est = Estimate(np.full(3, np.nan), np.zeros(3), yaw_of(st.q), False, False, 0.0)
+        self.target = None  # the commander's target of the last step (EKF frame), None disarmed
 
     @property
     def t(self) -> float:
@@ -95,6 +98,7 @@ class Autopilot:
         else:  # no estimate yet, or Descend on the IMU alone: the simulator's own
             sim.set_position_estimate(None)
         target = self.commander.update(st.t, est, self.links, bool(st.landed))
+        self.target = target
         if target is not None:
 
             def rot(v):

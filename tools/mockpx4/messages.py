@@ -142,6 +142,36 @@ class Messages:
             float(v[2]),
         )
 
+    def position_target_local_ned(self):
+        """POSITION_TARGET_LOCAL_NED (``streams/POSITION_TARGET_LOCAL_NED.hpp``): the position
+        controller's setpoint, uORB vehicle_local_position_setpoint, which
+        ``mc_pos_control/PositionControl`` fills from its input (``getLocalPositionSetpoint``):
+        in Offboard the GCS's last setpoint, in any other mode the setpoint of that mode (Hold's
+        and Position's latched point, Land's descent). Frame LOCAL_NED (EKF frame); a field that
+        is not finite is flagged in type_mask. None while disarmed (no controller output).
+        Simplification: the velocity fields carry the target's velocity (feed-forward); PX4
+        reports the velocity setpoint after its position loop."""
+        tgt = self.ap.target
+        if tgt is None:
+            return None
+        nan3 = (math.nan,) * 3
+
+        def vec(v):
+            return nan3 if v is None else tuple(float(x) for x in v)
+
+        pos, vel, acc = vec(tgt.pos), vec(tgt.vel), vec(tgt.acc)
+        yaw = math.nan if tgt.yaw is None else float(tgt.yaw)
+        mask = 0
+        for i, x in enumerate((*pos, *vel, *acc)):  # POSITION_TARGET_TYPEMASK_*_IGNORE bits 0-8
+            if not math.isfinite(x):
+                mask |= 1 << i
+        if not math.isfinite(yaw):
+            mask |= S.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        mask |= S.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        return self.mav.position_target_local_ned_encode(
+            self.boot_ms(), S.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, yaw, math.nan
+        )
+
     def attitude_quaternion(self):
         """The EKF's attitude (its heading may differ from the truth)."""
         st = self.ap.sim.state

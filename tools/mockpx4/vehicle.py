@@ -193,6 +193,7 @@ class MockVehicle:
             "ATTITUDE": self.msgs.attitude,
             "ATTITUDE_QUATERNION": self.msgs.attitude_quaternion,
             "LOCAL_POSITION_NED": self.msgs.local_position_ned,
+            "POSITION_TARGET_LOCAL_NED": self.msgs.position_target_local_ned,
             "BATTERY_STATUS": self.msgs.battery_status,
             "EXTENDED_SYS_STATE": self.msgs.extended_sys_state,
             "HOME_POSITION": self.msgs.home_position,
