@@ -115,6 +115,7 @@ class Campaign(FlightMixin, TrialMixin):
         self._offboard_confirmed = False
         self._takeover_pending = False  # an unconfirmed mode change (gcs.mavlink_lock)
         self._takeover_task: asyncio.Future | None = None
+        self._mode_doubt: str | None = None  # heartbeats the telemetry contradicts: land
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread: int | None = None
         self._current_path: np.ndarray = np.zeros((0, 3))
@@ -367,18 +368,58 @@ class Campaign(FlightMixin, TrialMixin):
 
     async def _confirm_left_offboard(self, lock, mode: str) -> None:
         """A mode change nobody here commanded is a pilot or PX4 failsafe only once the
-        autopilot's own heartbeats confirm it (`gcs.mavlink_lock.mode_change_confirmed`);
-        until then the setpoints keep streaming (PX4 ignores them outside offboard)."""
-        from gcs.mavlink_lock import mode_change_confirmed
+        autopilot's own heartbeats and its telemetry agree (`gcs.safety.takeover`): the
+        heartbeats report another mode, and PX4's target (or the position) no longer follows
+        the stream. Until then the setpoints keep streaming (PX4 ignores them outside
+        offboard). Heartbeats that the telemetry keeps contradicting for DOUBT_LAND_S end the
+        flight: the trial aborts and the vehicle lands (cause "mode-unconfirmed")."""
+        from gcs.safety import takeover as tk
 
+        t0 = time.monotonic()
+        told = False
         try:
-            confirmed = await mode_change_confirmed(lock)
+            while self._offboard_confirmed and self._pump_task is not None:
+                now = time.monotonic()
+                beats = lock.recent_beats()
+                st = self.vehicle.status
+                if tk.heartbeats_left(beats):
+                    since = tk.trailing_run(beats)[0][0]
+                    follows = tk.follows_stream(
+                        self.pump.sent, st, since, now, self.cfg.safety.max_deviation
+                    )
+                    if follows is False or (follows is None and not math.isfinite(st.t_target)):
+                        self._left_offboard(st.flight_mode)  # a target never heard: heartbeats
+                        return
+                    if follows and not told:
+                        told = True
+                        self._warn("link", f"flight mode {st.flight_mode} reported by the "
+                                   "autopilot's heartbeats, but its position target is still "
+                                   "the GCS's setpoint: not believed")  # fmt: skip
+                other = [t for t, m in beats if not tk.is_offboard(m)]
+                if (
+                    beats
+                    and tk.is_offboard(beats[-1][1])
+                    and (not other or now - other[-1] >= tk.DOUBT_CLEAR_S)
+                ):  # OFFBOARD alone for DOUBT_CLEAR_S: an odd heartbeat, not a mode change
+                    self._warn("link", f"flight mode {mode} not confirmed: the autopilot "
+                               "reports OFFBOARD")  # fmt: skip
+                    return
+                if now - t0 >= tk.DOUBT_LAND_S:
+                    why = (
+                        f"mode unconfirmed: heartbeats report {st.flight_mode} for "
+                        f"{now - t0:.0f} s but PX4 flies the GCS's setpoints (forged "
+                        "heartbeats?): landing"
+                    )
+                    self._warn("failsafe", why)
+                    self._mode_doubt = why  # every flight monitor stops on it
+                    self.abort_trial(why)
+                    if not self._lock.locked():  # nothing running (hovering idle): land now
+                        async with self._busy("land"):
+                            await self._after_abort(why)
+                    return
+                await asyncio.sleep(0.05)
         finally:
             self._takeover_pending = False
-        if not confirmed:
-            self._warn("link", f"flight mode {mode} not confirmed by the autopilot's heartbeats")
-        elif self._offboard_confirmed and self._pump_task is not None:
-            self._left_offboard(self.vehicle.status.flight_mode)
 
     async def _settle_takeover(self, reason: str) -> str:
         """The abort reason once a pending mode change is decided: a trial stopped meanwhile
@@ -391,6 +432,9 @@ class Campaign(FlightMixin, TrialMixin):
         if self.pilot_control and not reason.startswith("vehicle left offboard"):
             mode = self.vehicle.status.flight_mode
             return f"vehicle left offboard (mode {mode}); the trial had stopped: {reason}"
+        late = self._mode_doubt
+        if late is not None and late != reason:
+            return f"{late}; the trial had stopped: {reason}"
         return reason
 
     async def preflight(self, wait_s: float = 10.0) -> None:
@@ -561,6 +605,8 @@ class Campaign(FlightMixin, TrialMixin):
         """Reasons to stop whatever is being flown now (None: all well)."""
         if self._abort_reason is not None:
             return self._abort_reason
+        if self._mode_doubt is not None:
+            return self._mode_doubt
         if self._stop_requested:
             return "interrupted"
         return self._monitor.problem(self.vehicle, self.mocap)
@@ -658,6 +704,8 @@ class Campaign(FlightMixin, TrialMixin):
                 await self._land(reason)
             except CampaignError as exc:
                 self._warn("failsafe", f"landing failed: {exc}")
+            if cause == "mode-unconfirmed":
+                self._mode_doubt = None  # handled: landed
             return
         if action == "stop":
             return

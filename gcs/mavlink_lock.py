@@ -1,26 +1,37 @@
-"""Sender lock for a UDP MAVLink link: only the autopilot first heard is believed.
+"""Sender lock for a MAVLink link: only the autopilot first heard is believed.
 
 MAVLink 1/2 carries no sender authentication (unless signed, which MAVSDK 4 cannot do; see the
 README's "Security"), and MAVSDK answers and streams to every address that sends it packets of
-a known system id. :class:`SenderLock` sits between the network and MAVSDK on a ``udpin://``
-link: it listens on the configured address, locks onto the first address that sends a HEARTBEAT
-of a vehicle (not a ground station, MAV_TYPE_GCS = 6) and from then on passes to MAVSDK only
-that address's datagrams and sends MAVSDK's datagrams only to it. Datagrams from any other
-address are dropped and counted: ``impostors`` when they claim the locked system id, ``others``
-for other senders. The autopilot's HEARTBEAT custom modes are kept (``modes``), one per
-heartbeat, for the pilot-takeover confirmation.
+a known system id. :class:`SenderLock` sits between the network and MAVSDK: it opens the link
+of the configured URL itself (`gcs.mavlink_links`: ``udpin://``, ``udpout://``, ``tcpout://``,
+``serial://``) and relays it to MAVSDK over a loopback UDP socket (MAVSDK connects with
+``udpout://127.0.0.1:PORT``). Two locks:
+
+- the address: on ``udpin://`` the first address that sends a HEARTBEAT of an autopilot (not a
+  ground station, MAV_TYPE_GCS = 6) is locked; on ``udpout://`` only the URL's address is
+  believed; on TCP and serial the link is point-to-point and is the address. Datagrams from
+  any other address are dropped and counted: ``impostors`` when they claim the locked system
+  id, ``others`` for other senders. MAVSDK's datagrams go to the locked address only.
+- the component: within the locked address the first autopilot heard (system id, component
+  id) is locked; another component of that system whose HEARTBEAT claims to be an autopilot
+  (autopilot field not MAV_AUTOPILOT_INVALID = 8, not a GCS) is an impostor: its frames are
+  dropped and counted (``impostors``); other components (a camera, a gimbal) pass.
+
+The locked autopilot's HEARTBEAT custom modes are kept (``modes``, one per heartbeat) for the
+pilot-takeover check (`gcs.safety.takeover`).
 
 MAVLink framing (mavlink.io, "Packet serialization"): v2 starts 0xFD, len, incompat, compat,
-seq, sysid, compid, msgid (3 bytes, little endian); v1 starts 0xFE, len, seq, sysid, compid,
-msgid. HEARTBEAT (msgid 0) payload: custom_mode uint32, type, autopilot, base_mode,
-system_status, mavlink_version (v2 may truncate trailing zero bytes).
+seq, sysid, compid, msgid (3 bytes, little endian), payload, CRC (2), signature (13 when
+incompat & 1); v1 starts 0xFE, len, seq, sysid, compid, msgid, payload, CRC (2). HEARTBEAT
+(msgid 0) payload: custom_mode uint32, type, autopilot, base_mode, system_status,
+mavlink_version (v2 may truncate trailing zero bytes). Frames are split by their headers;
+MAVSDK checks their CRC.
 
-Runs on its own thread with blocking sockets, so a busy event loop never delays the link.
+Runs on its own thread with blocking calls, so a busy event loop never delays the link.
 """
 
 from __future__ import annotations
 
-import asyncio
 import collections
 import logging
 import select
@@ -30,195 +41,252 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-__all__ = ["LockStats", "SenderLock", "mode_change_confirmed", "parse_udpin"]
+from gcs.mavlink_links import parse_url
+
+__all__ = ["LockStats", "SenderLock", "lockable", "parse_udpin"]
 
 log = logging.getLogger(__name__)
 
 MAV_TYPE_GCS = 6
-MODES_KEPT = 16
-PX4_OFFBOARD = 6
-"""PX4 main mode OFFBOARD (custom_mode bits 16-23, `src/modules/commander/px4_custom_mode.h`)."""
-CONFIRM_HEARTBEATS = 2
-"""Consecutive heartbeats of the autopilot that must report a mode change before the GCS
-believes a pilot took over (PX4 sends one a second)."""
+MAV_AUTOPILOT_INVALID = 8
+MODES_KEPT = 32
+MAX_FRAME = 280  # v2: 10 + 255 + 2 + 13
 
 
 def parse_udpin(url: str) -> tuple[str, int] | None:
     """(host, port) of a ``udpin://host:port`` URL, None for any other URL."""
-    if not url.startswith("udpin://"):
-        return None
-    host, _, port = url[len("udpin://") :].rpartition(":")
-    return host or "0.0.0.0", int(port)
+    spec = parse_url(url) if url.startswith("udpin://") else None
+    return None if spec is None else (spec.host, spec.port)
+
+
+def lockable(url: str) -> bool:
+    """Whether the sender lock can relay `url` (ValueError names a malformed one)."""
+    return parse_url(url) is not None
+
+
+def split(data: bytes) -> tuple[list[tuple[int, int, int, bytes, bytes]], bytes]:
+    """The whole MAVLink frames in `data` as (sysid, compid, msgid, payload, frame bytes), and
+    the bytes of an unfinished last frame (kept for the next read of a stream). Bytes before a
+    start marker are skipped."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic not in (0xFD, 0xFE):
+            i += 1
+            continue
+        if i + 2 > n:
+            break
+        plen = data[i + 1]
+        if magic == 0xFD:
+            head, size = 10, 10 + plen + 2
+            if i + 3 <= n and data[i + 2] & 1:
+                size += 13
+        else:
+            head, size = 6, 6 + plen + 2
+        if i + max(size, head) > n:
+            break
+        if magic == 0xFD:
+            sysid, compid = data[i + 5], data[i + 6]
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        else:
+            sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
+        frame = data[i : i + size]
+        out.append((sysid, compid, msgid, frame[head : head + plen], frame))
+        i += size
+    return out, data[i:]
 
 
 def frames(data: bytes):
-    """(sysid, compid, msgid, payload) of each MAVLink frame in a datagram (stops at garbage)."""
-    i, n = 0, len(data)
-    while i + 8 <= n:
-        magic = data[i]
-        if magic == 0xFD:
-            plen, incompat = data[i + 1], data[i + 2]
-            sysid, compid = data[i + 5], data[i + 6]
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 if i + 10 <= n else -1
-            start = i + 10
-            size = 10 + plen + 2 + (13 if incompat & 1 else 0)
-        elif magic == 0xFE:
-            plen = data[i + 1]
-            sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
-            start = i + 6
-            size = 6 + plen + 2
-        else:
-            return
-        yield sysid, compid, msgid, data[start : start + plen]
-        i += size
+    """(sysid, compid, msgid, payload) of each whole MAVLink frame in a datagram."""
+    for sysid, compid, msgid, payload, _ in split(data)[0]:
+        yield sysid, compid, msgid, payload
 
 
-def heartbeat(payload: bytes) -> tuple[int, int] | None:
-    """(custom_mode, type) of a HEARTBEAT payload (zero-padded as MAVLink 2 truncates)."""
+def heartbeat(payload: bytes) -> tuple[int, int, int]:
+    """(custom_mode, type, autopilot) of a HEARTBEAT payload (zero-padded as MAVLink 2
+    truncates)."""
     p = payload.ljust(9, b"\0")
-    custom_mode, mav_type = struct.unpack_from("<IB", p)
-    return custom_mode, mav_type
+    custom_mode, mav_type, autopilot = struct.unpack_from("<IBB", p)
+    return custom_mode, mav_type, autopilot
+
+
+def _is_autopilot(payload: bytes) -> bool:
+    _, mav_type, autopilot = heartbeat(payload)
+    return mav_type != MAV_TYPE_GCS and autopilot != MAV_AUTOPILOT_INVALID
 
 
 @dataclass
 class LockStats:
-    """``locked`` (host, port) of the autopilot or None; ``sysid`` its system id; ``impostors``
-    datagrams from other addresses claiming that id; ``others`` datagrams of other senders;
-    ``impostor_addrs`` the addresses seen; ``modes`` (t monotonic [s], custom_mode) of the
-    autopilot's latest heartbeats."""
+    """``locked`` the autopilot's address ((host, port), or the link's name on a
+    point-to-point link) or None; ``sysid``, ``compid`` its ids; ``impostors`` datagrams
+    or frames dropped as claiming to be it; ``others`` datagrams of other senders;
+    ``impostor_addrs`` the addresses, ``impostor_components`` the (sysid, compid) seen;
+    ``modes`` (t monotonic [s], custom_mode) of the autopilot's latest heartbeats."""
 
-    locked: tuple[str, int] | None = None
+    locked: object = None
     sysid: int | None = None
+    compid: int | None = None
     heartbeats: int = 0
     impostors: int = 0
     others: int = 0
     impostor_addrs: set = field(default_factory=set)
+    impostor_components: set = field(default_factory=set)
     modes: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MODES_KEPT))
 
 
 class SenderLock:
-    """The relay (see the module docstring). ``start()`` returns the ``udpin://`` URL MAVSDK
-    must use instead of ``url``; ``close()`` stops it. ``on_impostor(addr, sysid)`` is called
-    (on the relay thread) for the first datagram of each impostor address."""
+    """The relay (see the module docstring). ``start()`` returns the URL MAVSDK must use
+    instead of ``url``; ``close()`` stops it. ``on_impostor(addr, sysid)`` is called (on the
+    relay thread) for the first datagram of each impostor address or component (``addr`` then
+    names the link and the component)."""
 
     def __init__(self, url: str, on_impostor=None) -> None:
-        bind = parse_udpin(url)
-        if bind is None:
-            raise ValueError(f"url: a sender lock needs a udpin:// URL, got {url!r}")
-        self.bind = bind
+        spec = parse_url(url)
+        if spec is None:
+            raise ValueError(f"url: the sender lock cannot relay {url!r}")
+        self.spec = spec
         self.stats = LockStats()
         self.on_impostor = on_impostor
-        self._net: socket.socket | None = None
+        self._link = None
         self._inner: socket.socket | None = None
         self._mavsdk_addr: tuple[str, int] | None = None
+        self._rest = b""
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.inner_url = ""
 
+    @property
+    def bind(self) -> tuple[str, int]:
+        return self.spec.host, self.spec.port
+
     def start(self) -> str:
-        net = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            net.bind(self.bind)
-        except OSError as exc:
-            net.close()
-            raise OSError(f"cannot listen on udpin://{self.bind[0]}:{self.bind[1]}: {exc}") from exc
+        """Open the link (OSError naming the URL) and start relaying."""
+        from gcs.mavlink_links import open_link
+
+        self._link = open_link(self.spec)
         inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         inner.bind(("127.0.0.1", 0))
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a free port for MAVSDK
-        probe.bind(("127.0.0.1", 0))
-        self._mavsdk_addr = probe.getsockname()
-        probe.close()
-        self._net, self._inner = net, inner
+        self._inner = inner
         self._thread = threading.Thread(target=self._run, name="mavlink-lock", daemon=True)
         self._thread.start()
-        self.inner_url = f"udpin://127.0.0.1:{self._mavsdk_addr[1]}"
+        self.inner_url = f"udpout://127.0.0.1:{inner.getsockname()[1]}"
         return self.inner_url
 
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for s in (self._net, self._inner):
-            if s is not None:
-                s.close()
+        if self._link is not None:
+            self._link.close()
+        if self._inner is not None:
+            self._inner.close()
 
     # -- relay thread ------------------------------------------------------------------------
     def _run(self) -> None:
-        net, inner = self._net, self._inner
+        link, inner = self._link, self._inner
         while not self._stop.is_set():
+            fd = link.fileno()
+            waiting = [inner] if fd is None else [inner, fd]
             try:
-                ready, _, _ = select.select([net, inner], [], [], 0.2)
+                ready, _, _ = select.select(waiting, [], [], 0.2)
             except (OSError, ValueError):
-                return
-            for sock in ready:
+                if self._stop.is_set():
+                    return
+                continue
+            for r in ready:
+                if r is inner:
+                    try:
+                        data, addr = inner.recvfrom(65535)
+                    except OSError:
+                        continue
+                    self._mavsdk_addr = addr  # MAVSDK speaks first (udpout)
+                    if self.stats.locked is not None or link.fixed is not None:
+                        link.write(data)
+                    continue
                 try:
-                    data, addr = sock.recvfrom(65535)
+                    chunks = link.read()
                 except OSError:
                     continue
-                if sock is inner:
-                    locked = self.stats.locked
-                    if locked is not None:
-                        net.sendto(data, locked)
-                elif self._accept(data, addr):
-                    inner.sendto(data, self._mavsdk_addr)
+                for data, addr in chunks:
+                    out = self._accept(data, addr, link.stream)
+                    if out and self._mavsdk_addr is not None:
+                        inner.sendto(out, self._mavsdk_addr)
 
-    def _accept(self, data: bytes, addr) -> bool:
+    def _accept(self, data: bytes, addr, stream: bool = False) -> bytes:
+        """What of `data` from `addr` goes on to MAVSDK (the address and component locks)."""
         st = self.stats
+        if stream:
+            data, self._rest = self._rest + data, b""
+        parsed, rest = split(data)
+        if stream:
+            self._rest = rest[-MAX_FRAME:]
+        fixed = self._link.fixed if self._link is not None else None
+        if fixed is not None and addr != fixed:
+            self._foreign(parsed, addr)
+            return b""
         if st.locked is None:
-            for sysid, _compid, msgid, payload in frames(data):
-                if msgid == 0 and heartbeat(payload)[1] != MAV_TYPE_GCS:
-                    st.locked, st.sysid = addr, sysid
-                    log.info("MAVLink: locked onto the autopilot at %s:%d (system %d)",
-                             addr[0], addr[1], sysid)  # fmt: skip
+            for sysid, compid, msgid, payload, _ in parsed:
+                if msgid == 0 and _is_autopilot(payload):
+                    st.locked, st.sysid, st.compid = addr, sysid, compid
+                    if self._link is not None and fixed is None:
+                        self._link.peer = addr
+                    log.info("MAVLink: locked onto the autopilot at %s (system %d, component %d)",
+                             _name(addr), sysid, compid)  # fmt: skip
                     break
             else:
                 st.others += 1
-                return False
-        if addr == st.locked:
-            for sysid, _compid, msgid, payload in frames(data):
-                if msgid == 0 and sysid == st.sysid:
-                    mode, mav_type = heartbeat(payload)
-                    if mav_type != MAV_TYPE_GCS:
-                        with self._lock:
-                            st.modes.append((time.monotonic(), mode))
-                            st.heartbeats += 1
-            return True
-        claims = any(sysid == st.sysid for sysid, *_ in frames(data))
-        if claims:
-            st.impostors += 1
-            if addr not in st.impostor_addrs:
-                st.impostor_addrs.add(addr)
-                log.warning("MAVLink: ignoring %s:%d, which claims system %d (locked onto %s:%d)",
-                            addr[0], addr[1], st.sysid, *st.locked)  # fmt: skip
-                if self.on_impostor is not None:
-                    self.on_impostor(addr, st.sysid)
-        else:
+                return b""
+        if addr != st.locked:
+            self._foreign(parsed, addr)
+            return b""
+        out = []
+        for sysid, compid, msgid, payload, frame in parsed:
+            if sysid == st.sysid and compid != st.compid:
+                comp = (sysid, compid)
+                if msgid == 0 and _is_autopilot(payload) and comp not in st.impostor_components:
+                    st.impostor_components.add(comp)
+                    log.warning("MAVLink: ignoring component %d on %s, which claims to be the "
+                                "autopilot of system %d (locked onto component %d)",
+                                compid, _name(addr), sysid, st.compid)  # fmt: skip
+                    if self.on_impostor is not None:
+                        self.on_impostor(f"{_name(addr)} component {compid}", sysid)
+                if comp in st.impostor_components:
+                    st.impostors += 1
+                    continue
+            elif sysid == st.sysid and msgid == 0 and _is_autopilot(payload):
+                with self._lock:
+                    st.modes.append((time.monotonic(), heartbeat(payload)[0]))
+                    st.heartbeats += 1
+            out.append(frame)
+        return b"".join(out)
+
+    def _foreign(self, parsed, addr) -> None:
+        """A datagram from an address that is not the autopilot's: counted, reported once."""
+        st = self.stats
+        claims = st.sysid is not None and any(f[0] == st.sysid for f in parsed)
+        if not claims:
             st.others += 1
-        return False
+            return
+        st.impostors += 1
+        if addr not in st.impostor_addrs:
+            st.impostor_addrs.add(addr)
+            log.warning("MAVLink: ignoring %s, which claims system %d (locked onto %s)",
+                        _name(addr), st.sysid, _name(st.locked))  # fmt: skip
+            if self.on_impostor is not None:
+                self.on_impostor(_name(addr), st.sysid)
 
     def recent_modes(self, n: int) -> list[int]:
         """The custom modes of the autopilot's last ``n`` heartbeats (oldest first)."""
+        return [m for _, m in self.recent_beats()[-n:]]
+
+    def recent_beats(self) -> list[tuple[float, int]]:
+        """(t monotonic [s], custom_mode) of the autopilot's latest heartbeats, oldest first."""
         with self._lock:
-            return [m for _, m in list(self.stats.modes)[-n:]]
+            return list(self.stats.modes)
 
 
-async def mode_change_confirmed(
-    lock: SenderLock, n: int = CONFIRM_HEARTBEATS, timeout_s: float = 2.0 + CONFIRM_HEARTBEATS
-) -> bool:
-    """Whether the autopilot really left OFFBOARD: True once its ``n`` heartbeats from now on
-    (counting the latest) all report another main mode, False as soon as one reports OFFBOARD
-    (a forged or corrupted heartbeat, not a pilot) or after ``timeout_s`` [s] without ``n``."""
-    with lock._lock:
-        start = max(0, lock.stats.heartbeats - 1)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with lock._lock:
-            count = lock.stats.heartbeats
-            modes = [m for _, m in lock.stats.modes][-(count - start) :] if count > start else []
-        if any((m >> 16) & 0xFF == PX4_OFFBOARD for m in modes):
-            return False
-        if len(modes) >= n:
-            return True
-        await asyncio.sleep(0.05)
-    return False
+def _name(addr) -> str:
+    """'host:port' of a UDP address, the link's name otherwise."""
+    return f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)

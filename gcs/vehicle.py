@@ -78,7 +78,9 @@ class VehicleStatus:
     `position`/`velocity` are the autopilot's own estimate (LOCAL_POSITION_NED), NED m and m/s,
     shape (3,), NaN until the first message. `t_position` is the monotonic receive time [s].
     `attitude` is the autopilot's attitude (ATTITUDE_QUATERNION), w x y z NED -> FRD, received
-    at `t_attitude` [s, monotonic].
+    at `t_attitude` [s, monotonic]. `target` is the position setpoint the autopilot's position
+    controller flies (POSITION_TARGET_LOCAL_NED), NED m, NaN where the mode sets none, received
+    at `t_target` [s, monotonic].
     """
 
     connected: bool = False
@@ -95,6 +97,8 @@ class VehicleStatus:
     last_status_text: str = ""
     attitude: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
     t_attitude: float = math.nan
+    target: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    t_target: float = math.nan
 
     @property
     def in_air(self) -> bool:
@@ -116,6 +120,11 @@ _HEALTH_FIELDS = (
 )
 
 Listener = Callable[[str, Any], None]
+
+POSITION_TARGET_LOCAL_NED = 85
+TARGET_RATE_HZ = 10.0
+"""POSITION_TARGET_LOCAL_NED asked of the autopilot (PX4 streams it at 1.5 Hz by default on a
+normal link, `mavlink_main.cpp`) for the pilot-takeover check (`gcs.safety.takeover`) [Hz]."""
 
 
 class Vehicle:
@@ -152,7 +161,7 @@ class Vehicle:
         self.forward_rate_hz = float(forward_rate_hz)
         self.timestamp = timestamp
         self.status_texts: list[tuple[float, str]] = []  # (monotonic s, text), the last 50
-        self.sender_lock = None  # gcs.mavlink_lock.SenderLock on udpin:// links
+        self.sender_lock = None  # gcs.mavlink_lock.SenderLock (every URL but tcpin://)
         self.status = VehicleStatus()
         self._mavsdk: Mavsdk | None = None
         self._system = None
@@ -203,19 +212,26 @@ class Vehicle:
             await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
+        await self.set_message_rate(POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)
         self._start_streams()
 
     def _lock_sender(self) -> str:
-        """The URL MAVSDK connects to: a udpin:// link goes through `gcs.mavlink_lock`, which
-        believes only the autopilot first heard (impostors reported as kind "impostor")."""
-        from gcs.mavlink_lock import SenderLock, parse_udpin
+        """The URL MAVSDK connects to: a udpin://, udpout://, tcpout:// or serial:// link goes
+        through `gcs.mavlink_lock`, which believes only the autopilot first heard (impostors
+        reported as kind "impostor"); any other URL goes to MAVSDK as it is."""
+        from gcs.mavlink_lock import SenderLock, lockable
 
-        if parse_udpin(self.url) is None or self.sender_lock is not None:
-            return self.url if self.sender_lock is None else self.sender_lock.inner_url
+        if self.sender_lock is not None:
+            return self.sender_lock.inner_url
+        try:
+            if not lockable(self.url):
+                return self.url
+        except ValueError as exc:
+            raise VehicleError(str(exc)) from exc
         loop = asyncio.get_running_loop()
 
-        def impostor(addr, sysid) -> None:  # on the lock's thread
-            why = f"{addr[0]}:{addr[1]} claims system {sysid}: ignored (not the autopilot)"
+        def impostor(who, sysid) -> None:  # on the lock's thread
+            why = f"{who} claims system {sysid}: ignored (not the autopilot)"
             loop.call_soon_threadsafe(self._notify, "impostor", why)
 
         self.sender_lock = SenderLock(self.url, on_impostor=impostor)
@@ -298,6 +314,15 @@ class Vehicle:
             del self.status_texts[:-50]
             self._set(last_status_text=text)
 
+        def target(msg):  # POSITION_TARGET_LOCAL_NED; type_mask bits 0-2 flag x, y, z unset
+            f = json.loads(msg.fields_json)
+            mask = int(f.get("type_mask", 0))
+            xyz = tuple(
+                math.nan if mask & (1 << i) else float(f.get(k, math.nan))
+                for i, k in enumerate(("x", "y", "z"))
+            )
+            self._set(target=xyz, t_target=time.monotonic())
+
         def battery(msg):
             self._set(battery_percent=float(msg.remaining_percent), battery_voltage=msg.voltage_v)
 
@@ -311,6 +336,7 @@ class Vehicle:
             (tel.subscribe_battery, battery),
             (tel.subscribe_status_text, status_text),
             (tel.subscribe_attitude_quaternion, attitude),
+            (lambda: self._direct.subscribe_message("POSITION_TARGET_LOCAL_NED"), target),
             (self._system.is_connected_state, lambda m: self._set(connected=bool(m))),
         ]
         for subscribe, handle in streams:
@@ -413,6 +439,23 @@ class Vehicle:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+
+    async def set_message_rate(self, msg_id: int, rate_hz: float, timeout_s: float = 2.0) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for `msg_id` at `rate_hz` [Hz]; False when it
+        was not sent (the autopilot's answer is not awaited: PX4 acks it)."""
+        assert self._direct is not None
+        fields = {"target_system": 1, "target_component": 1, "command": 511, "confirmation": 0,
+                  "param1": float(msg_id), "param2": 1e6 / rate_hz}  # fmt: skip
+        fields.update({f"param{i}": 0.0 for i in range(3, 8)})
+        cmd = MavlinkMessage(
+            message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
+            fields_json=json.dumps(fields),
+        )  # fmt: skip
+        try:
+            await asyncio.wait_for(self._direct.send_message(cmd), timeout_s)
+        except (MavsdkError, TimeoutError):
+            return False
+        return True
 
     async def shell(self, command: str, timeout_s: float = 3.0, quiet_s: float = 0.3) -> str | None:
         """Run one command in the autopilot's MAVLink shell (SERIAL_CONTROL, device 10) and

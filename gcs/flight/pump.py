@@ -12,6 +12,7 @@ held, so nothing unchecked is ever sent.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import sys
@@ -26,6 +27,8 @@ __all__ = ["PUMP_SWITCH_INTERVAL_S", "Program", "SetpointPump"]
 
 PUMP_SWITCH_INTERVAL_S = 0.001
 """Interpreter thread switch interval while streaming [s] (Python's default is 0.005)."""
+SENT_KEPT_S = 2.0
+"""The pump keeps the setpoints it sent over this long (`sent`) [s]."""
 
 
 @dataclass(eq=False)
@@ -68,6 +71,9 @@ class SetpointPump:
         rate_hz: stream rate [Hz].
         check: the setpoint check (finite, geofence, step, speed), see `Check`.
         on_error: called with a message when a send fails (the stream goes on).
+
+    `sent` holds (t [s, the loop's monotonic clock], pos (3,) NED m) of the setpoints sent over
+    the last SENT_KEPT_S (the pilot-takeover check compares PX4's target with them).
     """
 
     def __init__(self, vehicle, rate_hz: float, check: Check, on_error=None):
@@ -77,6 +83,7 @@ class SetpointPump:
         self.on_error = on_error or (lambda msg: log.warning("%s", msg))
         self.hold_pos: np.ndarray | None = None
         self.last_sent: np.ndarray | None = None
+        self.sent: collections.deque = collections.deque(maxlen=int(SENT_KEPT_S * rate_hz) + 1)
         self.program: Program | None = None
         self.late_ticks = 0
         self._task: asyncio.Task | None = None
@@ -160,6 +167,7 @@ class SetpointPump:
                 except Exception as exc:  # VehicleError: the stream goes on
                     self.on_error(str(exc))
                 self.last_sent = np.asarray(pos, dtype=float)
+                self.sent.append((now, self.last_sent))
                 self.hold_pos = self.last_sent
                 if yaw is not None:  # the hold keeps the last heading sent
                     vehicle.yaw_deg = yaw

@@ -17,6 +17,8 @@ Descend); the GCS never commands against that and never fights a pilot.
 | estimate         | land        | no       | mocap and PX4's position/attitude disagree          |
 | link             | wait-link   | yes      | stop commanding, wait for telemetry, then recover   |
 | pilot            | hand-over   | no       | the vehicle left offboard: command nothing          |
+| mode-unconfirmed | land        | no       | heartbeats report another mode that PX4's target    |
+|                  |             |          | contradicts (`gcs.safety.takeover`): not a pilot    |
 | deviation        | return      | yes      | a gust or an unexpected response: back to the start |
 | setpoint         | return      | no       | a refused setpoint (a learner output off bounds)    |
 | gate             | return      | no       | the vehicle did not settle at the start point       |
@@ -49,6 +51,7 @@ POLICY: dict[str, Policy] = {
     "estimate": Policy("land", False),
     "link": Policy("wait-link", True),
     "pilot": Policy("hand-over", False),
+    "mode-unconfirmed": Policy("land", False),
     "deviation": Policy("return", True),
     "setpoint": Policy("return", False),
     "gate": Policy("return", False),
@@ -67,6 +70,7 @@ _PREFIXES = (
     ("attitude gap", "estimate"),
     ("link lost", "link"),
     ("vehicle left offboard", "pilot"),
+    ("mode unconfirmed", "mode-unconfirmed"),
     ("deviation", "deviation"),
     ("setpoint refused", "setpoint"),
     ("setpoint stream stopped", "operator"),

@@ -170,7 +170,9 @@ class MavlinkRelay:
     """A transparent UDP relay in front of the mock, on its side of the loopback (what the
     vehicle receives is what passes here): the mock sends to `mock_port` (bound here), which
     forwards to the GCS at `gcs_port`; the GCS's datagrams go back to the mock. `arrivals[name]`
-    are the arrival times (monotonic s) of each MAVLink message type from the GCS."""
+    are the arrival times (monotonic s) of each MAVLink message type from the GCS. `rewrite`,
+    when set, replaces each of the mock's datagrams on its way to the GCS (a man in the middle,
+    or a forger sending from the autopilot's own address)."""
 
     def __init__(self, mock_port: int, gcs_port: int):
         os.environ.setdefault("MAVLINK20", "1")
@@ -181,6 +183,7 @@ class MavlinkRelay:
         self.parser.robust_parsing = True
         self.mock_addr = None
         self.arrivals: dict[str, list[float]] = {}
+        self.rewrite = None  # Callable[[bytes], bytes] | None
         self.transport = None
 
     async def start(self) -> None:
@@ -206,7 +209,7 @@ class MavlinkRelay:
                 self.arrivals.setdefault(msg.get_type(), []).append(now)
         else:
             self.mock_addr = addr
-            self.transport.sendto(data, self.gcs)
+            self.transport.sendto(data if self.rewrite is None else self.rewrite(data), self.gcs)
 
     def rate(self, name: str, t0: float, t1: float) -> float:
         """Messages `name` per second that arrived in [t0, t1]."""

@@ -1,12 +1,14 @@
 """Failsafes of a campaign against a real `mockpx4` process (real UDP MAVLink through MAVSDK 4,
 real Zenoh mocap): the MAVLink link lost mid-trial, and a pilot taking the vehicle out of
-offboard mid-trial. Slow (about 30-40 s each)."""
+offboard mid-trial (confirmed by its heartbeats and by PX4's position target, no longer the
+GCS's setpoint). Slow (about 30-40 s each)."""
 
 from __future__ import annotations
 
 import asyncio
 import time
 
+import numpy as np
 import pytest
 from fly_helpers import flying, mock_mavlink_port, phases, read_summary, send_set_mode
 
@@ -94,6 +96,11 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
 
         c.events.add_listener(on_event)
         results = await c.run()
+        # PX4's position target (POSITION_TARGET_LOCAL_NED) is the pilot's, not the stream's
+        st = c.vehicle.status
+        target_age = time.monotonic() - st.t_target
+        sent = np.array([p for _, p in c.pump.sent]).reshape(-1, 3)
+        off_stream = float(np.min(np.linalg.norm(sent - np.array(st.target), axis=1)))
         # the pilot flies on: for a while the GCS neither streams nor changes the mode, but
         # keeps forwarding mocap (the pilot's position mode needs it indoors)
         watch = []
@@ -111,6 +118,7 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
     aborts = _after(c, "abort", t0)
     assert aborts and aborts[0].t - t0 < 3.0, "the trial was not aborted promptly"
     assert state.pilot_control and c.phase == "pilot"
+    assert target_age < 0.5 and off_stream > 1e-3, (target_age, off_stream)
     assert all(w == ("POSCTL", True, True, True, "pilot") for w in watch), watch
     assert forwarded > 30 * 0.1 * c.cfg.safety.min_mocap_rate * 0.5, forwarded
     # never fought back: no offboard switch, no hold, no landing after the takeover

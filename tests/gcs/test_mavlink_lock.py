@@ -1,6 +1,8 @@
-"""The MAVLink sender lock (gcs.mavlink_lock) on real UDP sockets, and a forged HEARTBEAT sent
-to the GCS while it flies the real `mockpx4` (MAVSDK 4): ignored, counted, reported; the trial
-is flown and the vehicle lands at the end, never abandoned."""
+"""The MAVLink sender lock (gcs.mavlink_lock) on real UDP sockets, and forged HEARTBEATs sent
+to the GCS while it flies the real `mockpx4` (MAVSDK 4): from another address they are
+ignored, counted, reported and the trial is flown; from the autopilot's own address (a relay
+rewriting its heartbeats) PX4's position target contradicts them, so the GCS streams on and
+then lands, never abandoning the vehicle as if a pilot had it."""
 
 from __future__ import annotations
 
@@ -10,9 +12,13 @@ import socket
 import time
 
 import pytest
-from fly_helpers import flying
+from fly_helpers import SHORT, MavlinkRelay, flying
 
-from gcs.mavlink_lock import SenderLock, mode_change_confirmed, parse_udpin
+from gcs.campaign import Campaign
+from gcs.mavlink_lock import SenderLock, parse_udpin
+from gcs.safety.takeover import DOUBT_LAND_S, heartbeats_left, is_offboard, trailing_run
+from gcs.simproc import SimProcess, free_udp_port
+from mission.config import config_to_dict, load_config
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
@@ -36,6 +42,11 @@ def udp() -> socket.socket:
     return s
 
 
+def parse_url(url: str) -> tuple[str, int]:
+    host, _, port = url.split("://", 1)[1].rpartition(":")
+    return host, int(port)
+
+
 def free_port() -> int:
     with udp() as s:
         return s.getsockname()[1]
@@ -47,9 +58,8 @@ def relay():
     port = free_port()
     lock = SenderLock(f"udpin://127.0.0.1:{port}")
     inner = lock.start()
-    mavsdk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    mavsdk.bind(parse_udpin(inner))
-    mavsdk.settimeout(1.0)
+    mavsdk = udp()
+    mavsdk.sendto(heartbeat(255, 0, mavlink.MAV_TYPE_GCS), parse_url(inner))  # MAVSDK: udpout
     yield lock, ("127.0.0.1", port), mavsdk
     lock.close()
     mavsdk.close()
@@ -81,32 +91,25 @@ def test_the_first_autopilot_is_locked_and_impostors_are_dropped(relay) -> None:
     assert lock.recent_modes(5) == [OFFBOARD, OFFBOARD]
 
 
-async def test_a_mode_change_is_believed_only_after_consecutive_heartbeats(relay) -> None:
+async def test_a_mode_change_is_believed_only_after_heartbeats_over_more_than_a_period(
+    relay,
+) -> None:
     lock, addr, _ = relay
     autopilot = udp()
-    autopilot.sendto(heartbeat(1, OFFBOARD), addr)
-    await asyncio.sleep(0.1)
 
-    async def beats(modes, period=0.1):
+    async def beats(modes, period):
         for m in modes:
             autopilot.sendto(heartbeat(1, m), addr)
             await asyncio.sleep(period)
 
-    autopilot.sendto(heartbeat(1, POSCTL), addr)  # one odd heartbeat, then OFFBOARD again
-    await asyncio.sleep(0.05)
-    confirm = asyncio.ensure_future(mode_change_confirmed(lock, n=3, timeout_s=2.0))
-    await asyncio.sleep(0.01)  # it starts counting at the odd heartbeat
-    await beats([OFFBOARD, OFFBOARD])
-    assert await confirm is False
-    autopilot.sendto(heartbeat(1, POSCTL), addr)  # a real change: every heartbeat says so
-    await asyncio.sleep(0.05)
-    confirm = asyncio.ensure_future(mode_change_confirmed(lock, n=3, timeout_s=2.0))
-    await asyncio.sleep(0.01)
-    t0 = time.monotonic()
-    await beats([POSCTL, POSCTL])
-    assert await confirm is True and time.monotonic() - t0 >= 0.15
-    confirm = asyncio.ensure_future(mode_change_confirmed(lock, n=3, timeout_s=0.3))
-    assert await confirm is False  # no heartbeats at all: not confirmed
+    await beats([OFFBOARD, OFFBOARD], 0.05)
+    await beats([POSCTL] * 5, 0.05)  # a burst between two of the autopilot's heartbeats
+    assert not heartbeats_left(lock.recent_beats())  # 5 beats, but over 0.2 s only
+    await beats([OFFBOARD], 0.05)
+    assert trailing_run(lock.recent_beats()) == []
+    await beats([POSCTL] * 3, 0.65)  # every heartbeat over 1.3 s says Position
+    assert heartbeats_left(lock.recent_beats())
+    assert [is_offboard(m) for m in lock.recent_modes(4)] == [True, False, False, False]
 
 
 @pytest.mark.integration
@@ -139,3 +142,76 @@ async def test_a_forged_heartbeat_does_not_make_the_gcs_abandon_the_vehicle(tmp_
         vehicle = c.vehicle
     st = vehicle.status  # after shutdown: landed and disarmed, not left in the air
     assert c.phase in ("done", "landed") and not st.armed and st.on_ground
+
+
+def as_posctl(data: bytes) -> bytes:
+    """The datagram with every HEARTBEAT re-encoded as the same autopilot in Position mode
+    (armed flag, status and sequence kept)."""
+    parser = mavlink.MAVLink(None)
+    out = b""
+    for msg in parser.parse_buffer(data) or []:
+        if msg.get_type() != "HEARTBEAT":
+            return data
+        enc = mavlink.MAVLink(
+            None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent()
+        )
+        enc.seq = msg.get_seq()
+        forged = enc.heartbeat_encode(
+            msg.type, msg.autopilot, msg.base_mode, POSCTL, msg.system_status, msg.mavlink_version
+        )
+        out += forged.pack(enc)
+    return out or data
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tmp_path) -> None:
+    cfg0 = load_config(None, dict(SHORT))
+    async with SimProcess(config_to_dict(cfg0)["sim"], log_path=tmp_path / "mock.log") as ep:
+        gcs_port = free_udp_port()
+        relay = MavlinkRelay(int(ep.mavlink_url.rsplit(":", 1)[1]), gcs_port)
+        await relay.start()
+        cfg = load_config(None, {
+            **SHORT, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
+            "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key,
+        })  # fmt: skip
+        c = Campaign(cfg, n_trials=2)
+        loop = asyncio.get_running_loop()
+        forged: list[float] = []
+
+        def forge() -> None:  # from now on every heartbeat the GCS gets says Position mode
+            forged.append(time.monotonic())
+            relay.rewrite = as_posctl
+
+        def on_event(ev) -> None:
+            if ev.kind == "trial_start" and not forged:
+                loop.call_later(0.5, forge)
+
+        c.events.add_listener(on_event)
+        try:
+            await c.connect()
+            results = await c.run()
+            pilot = c.pilot_control
+            lock = c.vehicle.sender_lock.stats
+            vehicle = c.vehicle
+        finally:
+            await c.shutdown()
+            relay.close()
+    assert forged, "the trial never started"
+    t0 = forged[0]
+    statuses = [r.status for r in results]
+    assert any(s.startswith("aborted: mode unconfirmed") for s in statuses), statuses
+    assert not pilot and lock.impostors == 0  # the lock cannot tell: same address
+    warnings = [e for e in c.events.history if e.level == "warning" and e.t > t0]
+    assert any("not believed" in e.message for e in warnings), [e.message for e in warnings]
+    landing = [
+        e for e in c.events.history if e.kind == "failsafe" and "mode unconfirmed" in e.message
+    ]
+    assert landing and DOUBT_LAND_S <= landing[0].t - t0 <= DOUBT_LAND_S + 2.5
+    # until then the GCS streamed on: setpoints reached the vehicle at the stream rate
+    rate = relay.rate("SET_POSITION_TARGET_LOCAL_NED", t0 + 0.5, t0 + DOUBT_LAND_S - 0.5)
+    assert rate >= 0.8 * cfg.trajectory.stream_rate, rate
+    ph = [e.data["phase"] for e in c.events.history if e.kind == "phase"]
+    assert "pilot" not in ph and "land" in ph[ph.index("trial") :], ph
+    assert c.phase == "done" and ph[-2:] == ["landed", "done"], ph
+    assert not vehicle.status.armed and vehicle.status.on_ground  # landed, not abandoned
