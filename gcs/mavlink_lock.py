@@ -157,10 +157,6 @@ class SenderLock:
         self._lock = threading.Lock()
         self.inner_url = ""
 
-    @property
-    def bind(self) -> tuple[str, int]:
-        return self.spec.host, self.spec.port
-
     def start(self) -> str:
         """Open the link (OSError naming the URL) and start relaying."""
         from gcs.mavlink_links import open_link

@@ -188,7 +188,10 @@ def _sl(nonempty=False) -> Any:
 # --------------------------------------------------------------------------------------------
 # tables
 
-URL_SCHEMES = ("udpin://", "udpout://", "udp://", "tcpin://", "tcpout://", "tcp://", "serial://")
+URL_SCHEMES = (
+    "udpin://", "udpout://", "udp://", "tcpin://", "tcpout://", "tcp://", "serial://",
+    "serial_flowcontrol://",
+)  # fmt: skip
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 

@@ -13,7 +13,8 @@
    In Offboard that target is one of the setpoints the GCS sent (to float32 precision); a
    target that matches none of those sent in the last SENT_WINDOW_S is another mode's. Without
    a fresh target, LOCAL_POSITION_NED farther than the tracking bound from every setpoint sent
-   in that window also shows it.
+   in that window also shows it. An autopilot that never streamed a target leaves the
+   heartbeats alone to decide.
 
 Heartbeats that say "left" while PX4's target is still the GCS's setpoint are not a pilot (a
 pilot's mode would set its own target): forged or corrupted. The campaign keeps streaming and,
