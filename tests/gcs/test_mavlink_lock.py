@@ -1,8 +1,9 @@
 """The MAVLink sender lock (gcs.mavlink_lock) on real UDP sockets, and forged HEARTBEATs sent
 to the GCS while it flies the real `mockpx4` (MAVSDK 4): from another address they are
 ignored, counted, reported and the trial is flown; from the autopilot's own address (a relay
-rewriting its heartbeats) PX4's position target contradicts them, so the GCS streams on and
-then lands, never abandoning the vehicle as if a pilot had it."""
+injecting heartbeats among the autopilot's own, then rewriting them all) the heartbeats never
+confirm a change, or PX4's position target contradicts them, so the GCS streams on and then
+lands, never abandoning the vehicle as if a pilot had it."""
 
 from __future__ import annotations
 
@@ -178,14 +179,21 @@ async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tm
         c = Campaign(cfg, n_trials=2)
         loop = asyncio.get_running_loop()
         forged: list[float] = []
+        interleaved: list = []
 
-        def forge() -> None:  # from now on every heartbeat the GCS gets says Position mode
-            forged.append(time.monotonic())
-            relay.rewrite = as_posctl
+        def inject() -> None:  # 5 Hz "Position mode" among the autopilot's own heartbeats
+            if not forged:
+                forged.append(time.monotonic())
+            if time.monotonic() - forged[0] < 1.6:
+                relay.transport.sendto(heartbeat(1, POSCTL), relay.gcs)
+                loop.call_later(0.2, inject)
+            else:  # then a man in the middle: every heartbeat the GCS gets says Position mode
+                interleaved.extend(c.vehicle.sender_lock.recent_beats())
+                relay.rewrite = as_posctl
 
         def on_event(ev) -> None:
             if ev.kind == "trial_start" and not forged:
-                loop.call_later(0.5, forge)
+                loop.call_later(0.5, inject)
 
         c.events.add_listener(on_event)
         try:
@@ -202,6 +210,9 @@ async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tm
     statuses = [r.status for r in results]
     assert any(s.startswith("aborted: mode unconfirmed") for s in statuses), statuses
     assert not pilot and lock.impostors == 0  # the lock cannot tell: same address
+    # interleaved with the autopilot's own OFFBOARD heartbeats, the forged ones never made a run
+    beats = [(t, m) for t, m in interleaved if t >= t0]
+    assert {is_offboard(m) for _, m in beats} == {True, False} and not heartbeats_left(beats)
     warnings = [e for e in c.events.history if e.level == "warning" and e.t > t0]
     assert any("not believed" in e.message for e in warnings), [e.message for e in warnings]
     landing = [
