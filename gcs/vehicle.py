@@ -127,6 +127,18 @@ TARGET_RATE_HZ = 10.0
 normal link, `mavlink_main.cpp`) for the pilot-takeover check (`gcs.safety.takeover`) [Hz]."""
 
 
+def _command_long(command: int, *params: float) -> MavlinkMessage:
+    """A COMMAND_LONG to the autopilot (system 1, component 1); params 1.. (the rest 0)."""
+    fields = {"target_system": 1, "target_component": 1, "command": command, "confirmation": 0}
+    fields.update(
+        {f"param{i}": float(v) for i, v in enumerate((*params, 0, 0, 0, 0, 0, 0, 0)[:7], 1)}
+    )
+    return MavlinkMessage(
+        message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
+        fields_json=json.dumps(fields),
+    )  # fmt: skip
+
+
 class Vehicle:
     """One autopilot reached through MAVSDK 4.
 
@@ -422,13 +434,7 @@ class Vehicle:
         task = asyncio.create_task(listen())
         try:
             await asyncio.sleep(0.05)  # subscribed before the request goes out
-            fields = {"target_system": 1, "target_component": 1, "command": 512,
-                      "confirmation": 0, "param1": float(msg_id)}  # fmt: skip
-            fields.update({f"param{i}": 0.0 for i in range(2, 8)})
-            cmd = MavlinkMessage(
-                message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
-                fields_json=json.dumps(fields),
-            )  # fmt: skip
+            cmd = _command_long(512, float(msg_id))
             with contextlib.suppress(MavsdkError, TimeoutError):
                 await asyncio.wait_for(self._direct.send_command(cmd), timeout_s)
             try:
@@ -444,13 +450,7 @@ class Vehicle:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511) for `msg_id` at `rate_hz` [Hz]; False when it
         was not sent (the autopilot's answer is not awaited: PX4 acks it)."""
         assert self._direct is not None
-        fields = {"target_system": 1, "target_component": 1, "command": 511, "confirmation": 0,
-                  "param1": float(msg_id), "param2": 1e6 / rate_hz}  # fmt: skip
-        fields.update({f"param{i}": 0.0 for i in range(3, 8)})
-        cmd = MavlinkMessage(
-            message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
-            fields_json=json.dumps(fields),
-        )  # fmt: skip
+        cmd = _command_long(511, float(msg_id), 1e6 / rate_hz)
         try:
             await asyncio.wait_for(self._direct.send_message(cmd), timeout_s)
         except (MavsdkError, TimeoutError):
@@ -530,6 +530,7 @@ class Vehicle:
             await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
+        await self.set_message_rate(POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)
 
     # ------------------------------------------------------------------ actions
     def refusal_reason(self, since: float) -> str:
