@@ -81,6 +81,7 @@ def test_backup_round_trip_and_bad_files(tmp_path):
         ("mocap lost (age 0.40 s > mocap.max_age_s 0.3 s)", "mocap", "land", True),
         ("link lost (no telemetry for 1.2 s)", "link", "wait-link", True),
         ("vehicle left offboard (mode POSCTL)", "pilot", "hand-over", False),
+        ("mode unconfirmed: heartbeats report POSCTL for 5 s", "mode-unconfirmed", "land", False),
         ("deviation 0.61 m from the predicted path", "deviation", "return", True),
         ("attitude gap: PX4's attitude is 40 deg from mocap", "estimate", "land", False),
         ("position lost: no LOCAL_POSITION_NED for 1.1 s", "position", "land", False),
