@@ -21,6 +21,9 @@ HEARTBEAT_GAP_S = 1.0
 """Neither position nor attitude for this long: the link is lost [s]."""
 TELEMETRY_FRESH_S = 0.2
 """PX4's estimate older than this is not compared with mocap [s] (50 Hz telemetry: 10 periods)."""
+ATTITUDE_ALIVE_S = 0.3
+"""Attitude newer than this while the position is stale: the autopilot still talks, so the
+position alone is lost; older, both streams are stalling and the link monitor decides [s]."""
 GAP_PERSIST_S = 0.3
 """A gap must persist this long in flight before it aborts (one stale sample is not) [s]."""
 
@@ -90,7 +93,11 @@ class FlightMonitor:
         )
         if now - t_any > HEARTBEAT_GAP_S:
             return f"link lost (no telemetry for {now - t_any:.1f} s)"
-        if math.isfinite(st.t_position) and now - st.t_position > TELEMETRY_TIMEOUT_S:
+        if (
+            math.isfinite(st.t_position)
+            and now - st.t_position > TELEMETRY_TIMEOUT_S
+            and now - st.t_attitude <= ATTITUDE_ALIVE_S
+        ):
             return (
                 f"position lost: no LOCAL_POSITION_NED for {now - st.t_position:.1f} s while "
                 "the autopilot still reports attitude"

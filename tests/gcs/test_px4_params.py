@@ -158,6 +158,11 @@ def test_flight_monitor_names_the_cause():
     # PX4 stopped sending its position but still its attitude: the position is lost
     stale = VehicleStatus(**{**ok.__dict__, "t_position": 98.5, "t_attitude": 99.99})
     assert mon.problem(_Vehicle(stale), _Mocap(sample, 99.99), 100.0).startswith("position lost")
+    # both streams stopped together, the attitude's last sample a little later: not yet the
+    # position alone, and the link once nothing came for HEARTBEAT_GAP_S
+    stalling = VehicleStatus(**{**ok.__dict__, "t_position": 98.95, "t_attitude": 99.05})
+    assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.0) is None
+    assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.1).startswith("link lost")
     # nothing at all for over a second: the link
     assert check(mon, ok, 100.0, telemetry_age=1.5).startswith("link lost")
     assert check(mon, ok, 100.0, mocap_age=0.5).startswith("mocap lost")
