@@ -212,22 +212,38 @@ def _precheck(bounds: _Bounds, first: np.ndarray, last: np.ndarray, N: int, axis
             )
 
 
+def _implied_steps(bounds: _Bounds, N: int, i: int) -> np.ndarray:
+    """Steps k = 0..N-2 of axis ``i`` whose bound ``|u(k+1) - u(k)| <= du`` the other rows imply
+    (``(N - 1,)`` bool): with ``u(0)``, ``u(N-1)`` fixed, the steps average ``(u(N-1) - u(0)) /
+    (N - 1)`` and each lies within ``d2 |k - m|`` of step m, so ``|u(k+1) - u(k)| <= (|u(N-1) -
+    u(0)| + d2 S_k) / (N - 1)`` with ``S_k = sum_m |k - m|``. Such rows are left out."""
+    pinned = not isinstance(bounds.first, str) and not isinstance(bounds.last, str)
+    if not pinned or N < 3 or not np.isfinite(bounds.first[i] + bounds.last[i] + bounds.d2[i]):
+        return np.zeros(max(N - 1, 0), bool)
+    k = np.arange(N - 1)
+    s_k = (k * (k + 1) + (N - 2 - k) * (N - 1 - k)) / 2
+    reach = abs(bounds.last[i] - bounds.first[i]) + bounds.d2[i] * s_k
+    return reach <= (N - 1) * bounds.du[i]
+
+
 def _inequality_rows(
     bounds: _Bounds, N: int, nu: int
 ) -> tuple[sparse.csc_matrix, np.ndarray, list]:
-    """``G U <= h`` rows for the |u|, first- and second-difference bounds (lifted row-major U)."""
+    """``G U <= h`` rows for the |u|, first- and second-difference bounds (lifted row-major U),
+    less the step rows the others imply (``_implied_steps``)."""
     rows, cols, vals, h, labels = [], [], [], [], []
     r = 0
 
-    def add(name: str, i: int, stencil: list[float], bound: float) -> None:
+    def add(name: str, i: int, stencil: list[float], bound: float, implied=None) -> None:
         nonlocal r
-        n_rows = N - len(stencil) + 1
-        if n_rows <= 0 or not np.isfinite(bound):
+        k = np.arange(max(N - len(stencil) + 1, 0))  # first sample of each row
+        k = k if implied is None else k[~implied]
+        n_rows = k.size
+        if n_rows == 0 or not np.isfinite(bound):
             return
-        k = np.arange(n_rows)
         for sign in (1.0, -1.0):
             for off, coef in enumerate(stencil):
-                rows.append(r + k)
+                rows.append(r + np.arange(n_rows))
                 cols.append((k + off) * nu + i)
                 vals.append(np.full(n_rows, sign * coef))
             h.append(np.full(n_rows, bound))
@@ -236,7 +252,7 @@ def _inequality_rows(
 
     for i in range(nu):
         add("u_abs", i, [1.0], bounds.u_abs[i])
-        add("du_dt", i, [-1.0, 1.0], bounds.du[i])
+        add("du_dt", i, [-1.0, 1.0], bounds.du[i], _implied_steps(bounds, N, i))
         add("d2u_dt2", i, [1.0, -2.0, 1.0], bounds.d2[i])
     if r == 0:
         return sparse.csc_matrix((0, N * nu)), np.zeros(0), labels
@@ -411,8 +427,9 @@ class _AxisQP:
         cols = [k * nu + i for _, i, k in self.eq]
         E = sparse.csc_matrix((np.ones(len(cols)), (np.arange(len(cols)), cols)), (len(cols), nz))
         self.A = sparse.vstack([A_model, E], format="csc")  # A_model has nz columns
-        G, self.h, self.labels = _inequality_rows(bounds, N, nu)
-        self.G = sparse.hstack([G, sparse.csc_matrix((G.shape[0], nz - nU))], format="csc")
+        self.G_U, self.h, self.labels = _inequality_rows(bounds, N, nu)  # rows on U alone
+        self.G = sparse.hstack([self.G_U, sparse.csc_matrix((self.h.size, nz - nU))], format="csc")
+        self.h_scale = np.maximum(1.0, np.abs(self.h))
         self._lu: Any = None  # LU factor of the equality-only KKT matrix (False: singular)
         self._solver: clarabel.DefaultSolver | None = None
 
@@ -436,14 +453,13 @@ class _AxisQP:
         b = np.zeros(self.A.shape[0])
         b[b.size - len(self.eq) :] = [values[name][i] for name, i, _ in self.eq]
         x = self._equality_optimum(q, b)
-        tol = 1e-9 * np.maximum(1.0, np.abs(self.h))
-        if x is None or np.any(self.G @ x - self.h > tol):
+        if x is None or np.any(self.G_U @ x[:nU] - self.h > 1e-9 * self.h_scale):
             x = self._interior_point(q, b, axis_name)
         U = x[:nU].reshape(N, nu).copy()
         for name, i, k in self.eq:  # met to solver tolerance: snap them exactly
             U[k, i] = values[name][i]
-        slack = self.h - self.G[:, :nU] @ U.reshape(-1)
-        bad = np.flatnonzero(slack < -1e-6 * np.maximum(1.0, np.abs(self.h)))
+        slack = self.h - self.G_U @ U.reshape(-1)
+        bad = np.flatnonzero(slack < -1e-6 * self.h_scale)
         if bad.size:
             name = next(lab[0] for lab in self.labels if lab[2] <= bad[0] < lab[3])
             raise LearnerError(

@@ -330,6 +330,26 @@ def test_binding_campaign_matches_the_dense_reference(formulation):
         U = U_next
 
 
+def test_pinned_steps_bind_where_the_second_difference_bound_does_not_imply_them():
+    # U(0) = U(N-1) = 0 and an offset that wants +1 m: the steps bind at full du near both
+    # ends, while mid-series steps are implied by the d2 bound and the pins (and may be left
+    # out of the QP); the answer must still be the optimum of the whole constraint set
+    N = 60
+    model = nominal_model(N, n_axes=1)
+    w = Weights(e=1.0, du=0.1)
+    cons = InputConstraints(u_abs=4.0, du_dt=0.8, d2u_dt2=1.0, first=0.0, last=0.0)
+    qp = InputQP(model, w, cons)
+    rng = np.random.default_rng(5)
+    U_ref = np.zeros((N, 1))
+    for _ in range(2):
+        c = -1.0 + 0.05 * rng.normal(size=(N, 1))
+        U = qp.solve(c, U_ref, U_ref)
+        _check_against_reference(model, w, cons, c, U_ref, U_ref, U)
+        steps = np.abs(np.diff(U, axis=0))
+        assert np.all(steps[:5] >= 0.8 * DT - 1e-7) and np.all(steps[-5:] >= 0.8 * DT - 1e-7)
+        U_ref = U
+
+
 def test_coupled_mimo_state_form_matches_the_dense_reference():
     # a coupled 2x2 state space: the sparse QP keeps the states as variables
     N = 70
