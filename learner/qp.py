@@ -401,13 +401,14 @@ class _AxisQP:
         self.settings = _settings(solver_settings)
         self.N, self.nu, self.ny, self.we2, self.bounds, self.axis0 = N, nu, ny, we2, bounds, axis0
         nU = N * nu
-        self.Gy = self.F = None  # error term: E_hat = Gy w + c (sparse) or F U + c (dense)
+        self.GyT = self.F = None  # error term: E_hat = Gy w + c (sparse) or F U + c (dense)
         P = sparse.diags(2.0 * wd2.reshape(nU))
         A_model = sparse.csc_matrix((0, nU))
         if model is not None and np.any(we2):
             if formulation == "sparse":
-                self.Gy, (A_u, A_w) = _sparse_model_rows(model, N, nu, ny)
-                P_w = 2.0 * (self.Gy.T @ sparse.diags(we2.reshape(N * ny)) @ self.Gy)
+                Gy, (A_u, A_w) = _sparse_model_rows(model, N, nu, ny)
+                self.GyT = Gy.T.tocsr()
+                P_w = 2.0 * (self.GyT @ sparse.diags(we2.reshape(N * ny)) @ Gy)
                 P = sparse.block_diag([P, P_w])
                 A_model = sparse.hstack([A_u, A_w])
             else:
@@ -445,8 +446,8 @@ class _AxisQP:
         q = np.zeros(self.nz)
         q[:nU] = lin_U.reshape(nU)
         wc = 2.0 * (self.we2 * c).reshape(-1)
-        if self.Gy is not None:
-            q[nU:] = self.Gy.T @ wc
+        if self.GyT is not None:
+            q[nU:] = self.GyT @ wc
         elif self.F is not None:
             q[:nU] += self.F.T @ wc
         values = {"first": first, "last": last}
