@@ -17,6 +17,8 @@ backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}
 repeat forward-difference rows already present, so they are not added twice. These sets are
 feasible exactly when ``first`` and ``last`` lie inside ``u_abs`` and ``|last - first| <= (N - 1)
 du_dt dt`` (the straight line between them meets every bound); that is checked before solving.
+With both ends fixed to values, the step rows that the second-difference rows imply are left out
+of the QP (``_implied_steps``: fewer rows, the same optimum).
 
 Formulation (``_AxisQP.__init__``), over ``x = (U, w)``: ``min 1/2 x^T P x + q^T x`` subject to
 ``A x = b`` (model rows, equalities) and ``G x <= h`` (bounds). ``"sparse"`` (needs a state
