@@ -13,32 +13,38 @@ Kalman parameters. Constraint sets:
 - ``tight``: |u| <= 0.9 m, |du/dt| <= 0.8 m/s, |d2u/dt2| <= 1.5 m/s^2: binding over most samples.
 
 Each case is a campaign of ``--iterations`` updates of one learner (each trial flies the last
-input), as `gcs` runs one. Timed per update, in one process, on the same data:
+input), as `gcs` runs one, repeated ``--repeats`` times on the same data (the answers must be
+identical); per update the least wall time and the least process CPU time over the repeats are
+kept, which leaves out what other processes on a shared machine added as far as one repeat
+escaped it. Timed per update, in one process, on the same data:
 
 - ``seq``: the campaign's learner (factor and Clarabel solver set up at its first update, then
   only ``q`` and ``b`` change): the figure the targets are about (median and slowest of the
-  updates after the first);
+  updates after the first; ``cpu``: the same updates' process time);
 - ``fresh`` (baseline): a new learner loaded from the same state, so the update pays the set-up
   (factorisation, Clarabel's symbolic analysis) again: ``fresh/seq`` is what persistence saves;
-- ``slsqp`` (baseline, table3.1 at N <= ``--slsqp-max`` only): the same QP, dense, solved by
-  ``scipy.optimize.minimize(method="SLSQP")`` (the fmincon-like way).
+- ``slsqp`` (baseline, table3.1 at N <= ``--slsqp-max`` only, first repeat): the same QP, dense,
+  solved by ``scipy.optimize.minimize(method="SLSQP")`` (the fmincon-like way).
 
 Also printed: the binding rows of the last update (rows of |u|, du, d2u bounds with slack
 <= 1e-7 m (per sample) plus the pinned equalities) and the largest difference from the fresh
 learner's answer (both paths must agree to solver accuracy).
 
 Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--iterations 6]
-[--cases table3.1 pinned tight] [--threads 1] [--slsqp-max 300]``
+[--cases table3.1 pinned tight] [--threads 1] [--slsqp-max 300] [--repeats 3]``
 
-Measured (2-core Xeon VM, other work running, two runs at load average 4.4 and 5.8;
-``--iterations 5``; median / slowest update after the first [ms], binding rows):
+Measured (2-core AMD EPYC VM, other work running; two runs, load average 4.2 and 3.8 at
+their start; defaults; median / slowest update after the first [ms] wall, then CPU; binding
+rows):
 
-    N = 300 x 3   table3.1 2.2-3.5 (0);  pinned 27-37 / 43-44 (202);  tight 26-27 / 32-39 (560)
-    N = 3000 x 3  table3.1 5.4-12 (0);   pinned 267-367 / 314-449 (286);
-                  tight 189-262 / 237-389 (5694)
-    SLSQP at N = 300 x 3 (table3.1): 4158x the median update; fresh/seq 1.3-1.7
+    N = 300 x 3   table3.1 1.4 / 2.0-2.6 (0);  pinned 14.0-15.1 / 14.4-18.2, cpu 14.0-14.5 /
+                  14.4-14.6 (216);  tight 17.2-26.7 / 19.7-34.5, cpu 17.2-17.9 / 19.6-21.5 (571)
+    N = 3000 x 3  table3.1 3.3-3.4 / 3.6-4.2 (0);  pinned 166-271 / 170-335, cpu 166-174 /
+                  167-187 (304);  tight 207-270 / 263-364, cpu 167-186 / 217-218 (5756)
+    SLSQP at N = 300 x 3 (table3.1): 2535-3239x the median update; fresh/seq 1.4-1.7 (binding)
 
-About 85 % of a binding update is Clarabel's solve.
+Clarabel's solve is about 85 % of a binding update at N = 300 x 3 and 95 % at N = 3000 x 3
+(about 14 interior-point iterations per axis, each costing about linearly in the KKT rows).
 """
 
 from __future__ import annotations
