@@ -17,8 +17,7 @@ backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}
 repeat forward-difference rows already present, so they are not added twice. These sets are
 feasible exactly when ``first`` and ``last`` lie inside ``u_abs`` and ``|last - first| <= (N - 1)
 du_dt dt`` (the straight line between them meets every bound); that is checked before solving.
-With both ends fixed to values, the step rows that the second-difference rows imply are left out
-of the QP (``_implied_steps``: fewer rows, the same optimum).
+With both ends fixed, step rows implied by the d2 rows are left out (``_implied_steps``).
 
 Formulation (``_AxisQP.__init__``), over ``x = (U, w)``: ``min 1/2 x^T P x + q^T x`` subject to
 ``A x = b`` (model rows, equalities) and ``G x <= h`` (bounds). ``"sparse"`` (needs a state
@@ -215,31 +214,28 @@ def _precheck(bounds: _Bounds, first: np.ndarray, last: np.ndarray, N: int, axis
 
 
 def _implied_steps(bounds: _Bounds, N: int, i: int) -> np.ndarray:
-    """Steps k = 0..N-2 of axis ``i`` whose bound ``|u(k+1) - u(k)| <= du`` the other rows imply
-    (``(N - 1,)`` bool): with ``u(0)``, ``u(N-1)`` fixed, the steps average ``(u(N-1) - u(0)) /
-    (N - 1)`` and each lies within ``d2 |k - m|`` of step m, so ``|u(k+1) - u(k)| <= (|u(N-1) -
-    u(0)| + d2 S_k) / (N - 1)`` with ``S_k = sum_m |k - m|``. Such rows are left out."""
-    pinned = not isinstance(bounds.first, str) and not isinstance(bounds.last, str)
-    if not pinned or N < 3 or not np.isfinite(bounds.first[i] + bounds.last[i] + bounds.d2[i]):
-        return np.zeros(max(N - 1, 0), bool)
-    k = np.arange(N - 1)
-    s_k = (k * (k + 1) + (N - 2 - k) * (N - 1 - k)) / 2
-    reach = abs(bounds.last[i] - bounds.first[i]) + bounds.d2[i] * s_k
+    """Steps k = 0..N-2 of axis ``i`` (``(N - 1,)`` bool) whose bound ``|u(k+1) - u(k)| <= du``
+    the other rows imply: with ``u(0)``, ``u(N-1)`` fixed the steps average ``(u(N-1) - u(0)) /
+    (N - 1)`` and step k lies within ``d2 |k - m|`` of step m, so ``|u(k+1) - u(k)| <= (|u(N-1)
+    - u(0)| + d2 sum_m |k - m|) / (N - 1)`` (NaN: an end free, nothing implied)."""
+    k = np.arange(max(N - 1, 0))
+    if isinstance(bounds.first, str) or isinstance(bounds.last, str) or N < 3:
+        return k < 0
+    s_k = (k * (k + 1) + (N - 2 - k) * (N - 1 - k)) / 2  # sum_m |k - m|
+    reach = np.abs(bounds.last[i] - bounds.first[i]) + bounds.d2[i] * s_k
     return reach <= (N - 1) * bounds.du[i]
 
 
 def _inequality_rows(
     bounds: _Bounds, N: int, nu: int
 ) -> tuple[sparse.csc_matrix, np.ndarray, list]:
-    """``G U <= h`` rows for the |u|, first- and second-difference bounds (lifted row-major U),
-    less the step rows the others imply (``_implied_steps``)."""
+    """``G U <= h`` rows of the |u|, step and d2 bounds (lifted row-major U) but implied steps."""
     rows, cols, vals, h, labels = [], [], [], [], []
     r = 0
 
-    def add(name: str, i: int, stencil: list[float], bound: float, implied=None) -> None:
+    def add(name: str, i: int, stencil: list[float], bound: float, implied: Any = False) -> None:
         nonlocal r
-        k = np.arange(max(N - len(stencil) + 1, 0))  # first sample of each row
-        k = k if implied is None else k[~implied]
+        k = np.flatnonzero(~np.broadcast_to(implied, max(N - len(stencil) + 1, 0)))  # 1st samples
         n_rows = k.size
         if n_rows == 0 or not np.isfinite(bound):
             return
@@ -487,9 +483,8 @@ class _AxisQP:
         lu, K = self._lu
         rhs = np.concatenate([-q, b])
         sol = lu.solve(rhs)
-        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > 1e-9 * max(
-            1.0, np.max(np.abs(rhs))
-        ):
+        tol = 1e-9 * max(1.0, np.max(np.abs(rhs)))
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > tol:
             return None  # a near-singular factor: let the interior-point solver answer
         return sol[: self.nz]
 
@@ -502,14 +497,8 @@ class _AxisQP:
             if self._solver is None:
                 cones = [clarabel.ZeroConeT(n_eq)] if n_eq else []
                 cones += [clarabel.NonnegativeConeT(m)] if m else []
-                solver = clarabel.DefaultSolver(
-                    sparse.triu(self.P, format="csc"),
-                    q,
-                    sparse.vstack([self.A, self.G], format="csc"),
-                    b,
-                    cones,
-                    self.settings,
-                )
+                P, A = sparse.triu(self.P, format="csc"), sparse.vstack([self.A, self.G])
+                solver = clarabel.DefaultSolver(P, q, A.tocsc(), b, cones, self.settings)
                 self._solver = solver if solver.is_data_update_allowed() else None
             else:
                 solver = self._solver
@@ -518,11 +507,8 @@ class _AxisQP:
         except Exception as exc:  # the binding raises on malformed data or internal errors
             self._solver = None
             raise LearnerError(f"QP solver failed on {axis_name}: {exc}") from exc
-        status = sol.status
-        if status in (
-            clarabel.SolverStatus.PrimalInfeasible,
-            clarabel.SolverStatus.AlmostPrimalInfeasible,
-        ):
+        status, S = sol.status, clarabel.SolverStatus
+        if status in (S.PrimalInfeasible, S.AlmostPrimalInfeasible):
             names = sorted({lab[0] for lab in self.labels} | {name for name, _, _ in self.eq})
             raise LearnerError(
                 f"constraints infeasible on {axis_name} (solver status {status}); active "
@@ -532,7 +518,7 @@ class _AxisQP:
         x, zs = np.asarray(sol.x, dtype=float), np.asarray(sol.z, dtype=float)
         if x.shape != (self.nz,) or not np.all(np.isfinite(x)) or not np.all(np.isfinite(zs)):
             raise LearnerError(f"QP solver returned a non-finite answer on {axis_name} ({status})")
-        if status == clarabel.SolverStatus.Solved:
+        if status == S.Solved:
             return x
         res = kkt_residuals(self.P, q, self.A, b_eq, self.G, self.h, x, zs[:n_eq], zs[n_eq:])
         if max(res.values()) <= KKT_TOL:
@@ -638,8 +624,7 @@ def project_onto_constraints(
     bounds = resolve_constraints(constraints, nu, dt)
     out = np.empty_like(U)
     for i in range(nu):
-        b = bounds.axis(i)
-        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), b, "dense", i)
+        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), bounds.axis(i), "dense", i)
         out[:, [i]] = qp.solve(np.zeros((N, 1)), U_ref[:, [i]], -2.0 * U[:, [i]], f"axis {i}")
     return out
 
