@@ -17,6 +17,7 @@ backward differences at the last samples (2.77, 2.80, the ``Z_{N-2}``, ``Z_{N-1}
 repeat forward-difference rows already present, so they are not added twice. These sets are
 feasible exactly when ``first`` and ``last`` lie inside ``u_abs`` and ``|last - first| <= (N - 1)
 du_dt dt`` (the straight line between them meets every bound); that is checked before solving.
+With both ends fixed, step rows implied by the d2 rows are left out (``_implied_steps``).
 
 Formulation (``_AxisQP.__init__``), over ``x = (U, w)``: ``min 1/2 x^T P x + q^T x`` subject to
 ``A x = b`` (model rows, equalities) and ``G x <= h`` (bounds). ``"sparse"`` (needs a state
@@ -212,22 +213,35 @@ def _precheck(bounds: _Bounds, first: np.ndarray, last: np.ndarray, N: int, axis
             )
 
 
+def _implied_steps(bounds: _Bounds, N: int, i: int) -> np.ndarray:
+    """Steps k = 0..N-2 of axis ``i`` (``(N - 1,)`` bool) whose bound ``|u(k+1) - u(k)| <= du``
+    the other rows imply: with ``u(0)``, ``u(N-1)`` fixed the steps average ``(u(N-1) - u(0)) /
+    (N - 1)`` and step k lies within ``d2 |k - m|`` of step m, so ``|u(k+1) - u(k)| <= (|u(N-1)
+    - u(0)| + d2 sum_m |k - m|) / (N - 1)`` (NaN: an end free, nothing implied)."""
+    k = np.arange(max(N - 1, 0))
+    if isinstance(bounds.first, str) or isinstance(bounds.last, str) or N < 3:
+        return k < 0
+    s_k = (k * (k + 1) + (N - 2 - k) * (N - 1 - k)) / 2  # sum_m |k - m|
+    reach = np.abs(bounds.last[i] - bounds.first[i]) + bounds.d2[i] * s_k
+    return reach <= (N - 1) * bounds.du[i]
+
+
 def _inequality_rows(
     bounds: _Bounds, N: int, nu: int
 ) -> tuple[sparse.csc_matrix, np.ndarray, list]:
-    """``G U <= h`` rows for the |u|, first- and second-difference bounds (lifted row-major U)."""
+    """``G U <= h`` rows of the |u|, step and d2 bounds (lifted row-major U) but implied steps."""
     rows, cols, vals, h, labels = [], [], [], [], []
     r = 0
 
-    def add(name: str, i: int, stencil: list[float], bound: float) -> None:
+    def add(name: str, i: int, stencil: list[float], bound: float, implied: Any = False) -> None:
         nonlocal r
-        n_rows = N - len(stencil) + 1
-        if n_rows <= 0 or not np.isfinite(bound):
+        k = np.flatnonzero(~np.broadcast_to(implied, max(N - len(stencil) + 1, 0)))  # 1st samples
+        n_rows = k.size
+        if n_rows == 0 or not np.isfinite(bound):
             return
-        k = np.arange(n_rows)
         for sign in (1.0, -1.0):
             for off, coef in enumerate(stencil):
-                rows.append(r + k)
+                rows.append(r + np.arange(n_rows))
                 cols.append((k + off) * nu + i)
                 vals.append(np.full(n_rows, sign * coef))
             h.append(np.full(n_rows, bound))
@@ -236,7 +250,7 @@ def _inequality_rows(
 
     for i in range(nu):
         add("u_abs", i, [1.0], bounds.u_abs[i])
-        add("du_dt", i, [-1.0, 1.0], bounds.du[i])
+        add("du_dt", i, [-1.0, 1.0], bounds.du[i], _implied_steps(bounds, N, i))
         add("d2u_dt2", i, [1.0, -2.0, 1.0], bounds.d2[i])
     if r == 0:
         return sparse.csc_matrix((0, N * nu)), np.zeros(0), labels
@@ -385,13 +399,14 @@ class _AxisQP:
         self.settings = _settings(solver_settings)
         self.N, self.nu, self.ny, self.we2, self.bounds, self.axis0 = N, nu, ny, we2, bounds, axis0
         nU = N * nu
-        self.Gy = self.F = None  # error term: E_hat = Gy w + c (sparse) or F U + c (dense)
+        self.GyT = self.F = None  # error term: E_hat = Gy w + c (sparse) or F U + c (dense)
         P = sparse.diags(2.0 * wd2.reshape(nU))
         A_model = sparse.csc_matrix((0, nU))
         if model is not None and np.any(we2):
             if formulation == "sparse":
-                self.Gy, (A_u, A_w) = _sparse_model_rows(model, N, nu, ny)
-                P_w = 2.0 * (self.Gy.T @ sparse.diags(we2.reshape(N * ny)) @ self.Gy)
+                Gy, (A_u, A_w) = _sparse_model_rows(model, N, nu, ny)
+                self.GyT = Gy.T.tocsr()
+                P_w = 2.0 * (self.GyT @ sparse.diags(we2.reshape(N * ny)) @ Gy)
                 P = sparse.block_diag([P, P_w])
                 A_model = sparse.hstack([A_u, A_w])
             else:
@@ -411,8 +426,9 @@ class _AxisQP:
         cols = [k * nu + i for _, i, k in self.eq]
         E = sparse.csc_matrix((np.ones(len(cols)), (np.arange(len(cols)), cols)), (len(cols), nz))
         self.A = sparse.vstack([A_model, E], format="csc")  # A_model has nz columns
-        G, self.h, self.labels = _inequality_rows(bounds, N, nu)
-        self.G = sparse.hstack([G, sparse.csc_matrix((G.shape[0], nz - nU))], format="csc")
+        self.G_U, self.h, self.labels = _inequality_rows(bounds, N, nu)  # rows on U alone
+        self.G = sparse.hstack([self.G_U, sparse.csc_matrix((self.h.size, nz - nU))], format="csc")
+        self.h_scale = np.maximum(1.0, np.abs(self.h))
         self._lu: Any = None  # LU factor of the equality-only KKT matrix (False: singular)
         self._solver: clarabel.DefaultSolver | None = None
 
@@ -428,22 +444,21 @@ class _AxisQP:
         q = np.zeros(self.nz)
         q[:nU] = lin_U.reshape(nU)
         wc = 2.0 * (self.we2 * c).reshape(-1)
-        if self.Gy is not None:
-            q[nU:] = self.Gy.T @ wc
+        if self.GyT is not None:
+            q[nU:] = self.GyT @ wc
         elif self.F is not None:
             q[:nU] += self.F.T @ wc
         values = {"first": first, "last": last}
         b = np.zeros(self.A.shape[0])
         b[b.size - len(self.eq) :] = [values[name][i] for name, i, _ in self.eq]
         x = self._equality_optimum(q, b)
-        tol = 1e-9 * np.maximum(1.0, np.abs(self.h))
-        if x is None or np.any(self.G @ x - self.h > tol):
+        if x is None or np.any(self.G_U @ x[:nU] - self.h > 1e-9 * self.h_scale):
             x = self._interior_point(q, b, axis_name)
         U = x[:nU].reshape(N, nu).copy()
         for name, i, k in self.eq:  # met to solver tolerance: snap them exactly
             U[k, i] = values[name][i]
-        slack = self.h - self.G[:, :nU] @ U.reshape(-1)
-        bad = np.flatnonzero(slack < -1e-6 * np.maximum(1.0, np.abs(self.h)))
+        slack = self.h - self.G_U @ U.reshape(-1)
+        bad = np.flatnonzero(slack < -1e-6 * self.h_scale)
         if bad.size:
             name = next(lab[0] for lab in self.labels if lab[2] <= bad[0] < lab[3])
             raise LearnerError(
@@ -468,9 +483,8 @@ class _AxisQP:
         lu, K = self._lu
         rhs = np.concatenate([-q, b])
         sol = lu.solve(rhs)
-        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > 1e-9 * max(
-            1.0, np.max(np.abs(rhs))
-        ):
+        tol = 1e-9 * max(1.0, np.max(np.abs(rhs)))
+        if not np.all(np.isfinite(sol)) or np.max(np.abs(K @ sol - rhs)) > tol:
             return None  # a near-singular factor: let the interior-point solver answer
         return sol[: self.nz]
 
@@ -483,14 +497,8 @@ class _AxisQP:
             if self._solver is None:
                 cones = [clarabel.ZeroConeT(n_eq)] if n_eq else []
                 cones += [clarabel.NonnegativeConeT(m)] if m else []
-                solver = clarabel.DefaultSolver(
-                    sparse.triu(self.P, format="csc"),
-                    q,
-                    sparse.vstack([self.A, self.G], format="csc"),
-                    b,
-                    cones,
-                    self.settings,
-                )
+                P, A = sparse.triu(self.P, format="csc"), sparse.vstack([self.A, self.G])
+                solver = clarabel.DefaultSolver(P, q, A.tocsc(), b, cones, self.settings)
                 self._solver = solver if solver.is_data_update_allowed() else None
             else:
                 solver = self._solver
@@ -499,11 +507,8 @@ class _AxisQP:
         except Exception as exc:  # the binding raises on malformed data or internal errors
             self._solver = None
             raise LearnerError(f"QP solver failed on {axis_name}: {exc}") from exc
-        status = sol.status
-        if status in (
-            clarabel.SolverStatus.PrimalInfeasible,
-            clarabel.SolverStatus.AlmostPrimalInfeasible,
-        ):
+        status, S = sol.status, clarabel.SolverStatus
+        if status in (S.PrimalInfeasible, S.AlmostPrimalInfeasible):
             names = sorted({lab[0] for lab in self.labels} | {name for name, _, _ in self.eq})
             raise LearnerError(
                 f"constraints infeasible on {axis_name} (solver status {status}); active "
@@ -513,7 +518,7 @@ class _AxisQP:
         x, zs = np.asarray(sol.x, dtype=float), np.asarray(sol.z, dtype=float)
         if x.shape != (self.nz,) or not np.all(np.isfinite(x)) or not np.all(np.isfinite(zs)):
             raise LearnerError(f"QP solver returned a non-finite answer on {axis_name} ({status})")
-        if status == clarabel.SolverStatus.Solved:
+        if status == S.Solved:
             return x
         res = kkt_residuals(self.P, q, self.A, b_eq, self.G, self.h, x, zs[:n_eq], zs[n_eq:])
         if max(res.values()) <= KKT_TOL:
@@ -619,8 +624,7 @@ def project_onto_constraints(
     bounds = resolve_constraints(constraints, nu, dt)
     out = np.empty_like(U)
     for i in range(nu):
-        b = bounds.axis(i)
-        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), b, "dense", i)
+        qp = _AxisQP(None, N, 1, 1, np.zeros((N, 1)), np.ones((N, 1)), bounds.axis(i), "dense", i)
         out[:, [i]] = qp.solve(np.zeros((N, 1)), U_ref[:, [i]], -2.0 * U[:, [i]], f"axis {i}")
     return out
 
