@@ -17,7 +17,7 @@ from gcs.mocap import MocapError
 from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
 from gcs.simproc import free_dds_domain
 from mission.config import ConfigError, load_config
-from tests.tools.natnet_server import circle_pose
+from tests.tools.natnet_server import circle_frames, circle_pose
 
 REPO_ARGS = {"cwd": str(__import__("pathlib").Path(__file__).resolve().parents[2])}
 TOPIC = "/vrpn_mocap/cf1/pose"
@@ -127,15 +127,18 @@ async def test_motioncapture_source_reads_an_optitrack_natnet_server():
         proc.kill()
     assert "natnet sent 240" in out
     # 4 frames without the tracked body: counted as bad, never fatal; libmotioncapture keeps
-    # only the newest of frames that queue up, so allow a few skipped under load
+    # only the newest of frames that queue up, so a reader descheduled by a loaded computer
+    # for more than a period skips one: allow a few
     assert 1 <= client.stats.bad <= 4, client.stats
     assert len(trace) >= 200, (len(trace), client.stats)
-    # every pose is one the server sent (Z-up world as ENU -> NED), float32 on the wire
-    a = np.arctan2(trace.pos[:, 0], trace.pos[:, 1])
-    k = np.round(a * 2 * 120).astype(int)
+    # every pose is one the server sent (Z-up world as ENU -> NED), float32 on the wire, each
+    # once and in order, stamped by the reader process on the GCS's clock
+    k = circle_frames(trace.pos[:, 1], trace.pos[:, 0], 120.0)
+    assert np.all(np.diff(k) > 0) and k[0] >= 0 and k[-1] < 240
     expect = np.array([circle_pose(int(i), 120.0)[0] for i in k])
     np.testing.assert_allclose(trace.pos, expect[:, [1, 0, 2]] * [1, 1, -1], atol=1e-6)
     assert set(range(59, 240, 60)).isdisjoint(k), "untracked frames must not become poses"
+    assert np.all((trace.t_source <= trace.t) & (trace.t - trace.t_source < 1.0))
 
 
 async def test_motioncapture_source_fails_clearly_without_a_server():
@@ -146,6 +149,17 @@ async def test_motioncapture_source_fails_clearly_without_a_server():
     client = make_client(cfg.mocap)
     with pytest.raises(MocapError, match=r"no OptiTrack NatNet server answered at 127\.0\.0\.1:9"):
         await client.start()
+
+
+async def test_motioncapture_source_names_the_library_error_of_a_failed_connect():
+    cfg = load_config("", {
+        "mocap.source": "motioncapture", "mocap.system": "qualisys",
+        "mocap.hostname": "127.0.0.1:9", "mocap.rigid_body": "cf1",
+    })  # fmt: skip
+    client = make_client(cfg.mocap)
+    with pytest.raises(MocapError, match=r"cannot connect to qualisys .* Error connecting QTM"):
+        await client.start()
+    assert not client.running
 
 
 def test_the_readme_mocap_configs_load_and_build_their_source():

@@ -16,6 +16,8 @@ import struct
 import threading
 import time
 
+import numpy as np
+
 NAT_CONNECT, NAT_SERVERINFO, NAT_REQUEST_MODELDEF, NAT_MODELDEF, NAT_FRAMEOFDATA = 0, 1, 4, 5, 7
 NATNET_VERSION = (4, 1, 0, 0)
 CLOCK_HZ = 10_000_000  # ticks per second of the high-resolution timestamps
@@ -70,12 +72,25 @@ def circle_pose(k: int, rate_hz: float) -> tuple[tuple, tuple]:
     return (math.cos(a), math.sin(a), 1.5), (0.0, 0.0, math.sin(a / 2), math.cos(a / 2))
 
 
+def circle_frames(x: np.ndarray, y: np.ndarray, rate_hz: float) -> np.ndarray:
+    """The frame numbers ``k`` (int, shape (n,)) of :func:`circle_pose` positions ``x, y``
+    (Z-up world, shape (n,), in arrival order; gaps under half a turn)."""
+    return np.rint(np.unwrap(np.arctan2(y, x)) * 2 * rate_hz).astype(int)
+
+
 class NatNetServer:
     """Serve NatNet on ``127.0.0.1``: :attr:`command_port` answers the client, frames of
     ``body`` (id 1) go at ``rate_hz`` to the client's address on :attr:`data_port` once it has
     requested the model definitions. ``count`` frames (0: until :meth:`stop`); every
-    ``drop_every``-th frame (0: none) has the body untracked. :attr:`sent` counts frames,
-    :attr:`late` those sent more than half a period after their deadline."""
+    ``drop_every``-th frame (0: none) has the body untracked.
+
+    Pacing as a Motive server's: each frame leaves on its own deadline ``k / rate_hz`` (the
+    cameras' clock), one at a time. When this process was held up (a loaded computer), a late
+    frame still leaves at least ``min_gap`` (a quarter period) after the one before, never
+    back-to-back with it: libmotioncapture keeps only the newest of frames that arrive
+    together, so a burst would measure the server, not the client. :attr:`sent` counts frames,
+    :attr:`late` those sent more than half a period after their deadline, :attr:`closest` is
+    the shortest time between two sends [s]."""
 
     def __init__(
         self, body: str = "cf1", rate_hz: float = 240.0, count: int = 0, drop_every: int = 0
@@ -89,7 +104,9 @@ class NatNetServer:
             s.bind(("127.0.0.1", 0))
             self.data_port = s.getsockname()[1]
         self.sent = 0
-        self.late = 0  # frames sent more than half a period after their deadline
+        self.late = 0
+        self.closest = math.inf
+        self.min_gap = 0.5 / rate_hz
         self.started = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
@@ -125,19 +142,21 @@ class NatNetServer:
         time.sleep(0.05)  # the client binds its data socket after parsing the definitions
         self.started.set()
         t0 = time.monotonic()
-        k = 0
+        k, t_last = 0, -math.inf
         while not self._stop.is_set() and (self.count <= 0 or k < self.count):
-            target = t0 + k / self.rate_hz  # absolute deadlines, the last 0.5 ms spun: frames
-            while (delay := target - time.monotonic()) > 0:  # evenly spaced, as cameras send
+            deadline = t0 + k / self.rate_hz
+            target = max(deadline, t_last + self.min_gap)
+            while (delay := target - time.monotonic()) > 0:  # the last 0.5 ms spun
                 if delay > 0.0005:
                     time.sleep(delay - 0.0005)
             pos, q = circle_pose(k, self.rate_hz)
             tracked = not (self.drop_every and k % self.drop_every == self.drop_every - 1)
             ticks = int(k * CLOCK_HZ / self.rate_hz)
             data.sendto(frame(k, [(1, pos, q, tracked)], ticks), (client, self.data_port))
-            if time.monotonic() - target > 0.5 / self.rate_hz:
-                self.late += 1  # sent so late that it may queue behind the next frame
-            k += 1
+            t_send = time.monotonic()
+            self.closest = min(self.closest, t_send - t_last)
+            self.late += t_send - deadline > 0.5 / self.rate_hz
+            k, t_last = k + 1, t_send
             self.sent = k
         data.close()
 
@@ -145,8 +164,8 @@ class NatNetServer:
 def main(argv: list[str] | None = None) -> int:
     """``python -m tests.tools.natnet_server [--body cf1] [--rate 240] [--count N]
     [--drop-every K]``: prints ``natnet ready command=PORT data=PORT``, serves until the
-    frames are sent (then ``natnet sent N late M``) or SIGTERM. A process of its own: the bindings
-    hold the interpreter while they connect, so a server in the client's process would stall."""
+    frames are sent (then ``natnet sent N late M closest G ms``) or SIGTERM. A process of its
+    own, so that its pacing does not wait on the client's interpreter."""
     import argparse
     import signal
 
@@ -162,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     with srv:
         while srv._thread.is_alive():
             srv._thread.join(0.2)
-    print(f"natnet sent {srv.sent} late {srv.late}", flush=True)
+    print(f"natnet sent {srv.sent} late {srv.late} closest {srv.closest * 1e3:.3f} ms", flush=True)
     return 0
 
 
