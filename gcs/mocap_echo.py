@@ -14,6 +14,18 @@ import asyncio
 import json
 import sys
 
+EXAMPLES = {
+    "zenoh": "gcs mocap echo --set mocap.endpoints='[\"tcp/192.168.1.10:7447\"]' "
+    "--set mocap.key=vrpn_mocap/cf1/pose --count 20",
+    "ros2": "gcs mocap echo --set mocap.source=ros2 --set mocap.topic=/vrpn_mocap/cf1/pose "
+    "--set mocap.domain_id=0 --count 20",
+    "motioncapture": "gcs mocap echo --set mocap.source=motioncapture "
+    "--set mocap.system=optitrack --set mocap.hostname=192.168.1.20 "
+    "--set mocap.rigid_body=cf1 --count 20",
+}
+"""One command per ``mocap.source`` (shown by ``--help``), the README's configurations as
+``--set`` keys."""
+
 
 def add_mocap_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``gcs mocap echo`` to ``gcs``'s subparsers."""
@@ -23,6 +35,9 @@ def add_mocap_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         "echo",
         help="print the poses the GCS receives (NED/FRD)",
         description=__doc__.split("\n\n")[0],
+        epilog="per source (or the same keys in --config FILE):\n"
+        + "\n".join(f"  {source}: {cmd}" for source, cmd in EXAMPLES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     e.add_argument("--config", metavar="FILE", help="TOML configuration file")
     e.add_argument(

@@ -6,12 +6,14 @@ OptiTrack backend connects to. Both feed MocapClient.feed -> ingest like Zenoh."
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from fly_helpers import run_gcs
 
 from gcs.mocap import MocapError
 from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
@@ -163,15 +165,19 @@ async def test_motioncapture_source_names_the_library_error_of_a_failed_connect(
 
 
 def test_the_readme_mocap_configs_load_and_build_their_source():
+    import shlex
+
+    from gcs.mocap_echo import EXAMPLES
     from gcs.mocap_sources.motioncapture import MotionCaptureSource
     from gcs.mocap_sources.ros2 import Ros2Source
+    from gcs.runner import parse_overrides
 
     readme = (__import__("pathlib").Path(__file__).resolve().parents[2] / "README.md").read_text()
     section = readme[readme.index("### Mocap") : readme.index("### Flight data out")]
     blocks = [b.split("```")[0] for b in section.split("```toml\n")[1:]]
     assert len(blocks) == 3
     kinds = []
-    for text in blocks:
+    for text, (source, example) in zip(blocks, EXAMPLES.items(), strict=True):
         cfg = load_config(text)
         client = make_client(cfg.mocap)
         kinds.append(type(client.source).__name__ if client.source else "zenoh")
@@ -180,4 +186,27 @@ def test_the_readme_mocap_configs_load_and_build_their_source():
         if isinstance(client.source, MotionCaptureSource):
             assert client.source.connect_args() == {"hostname": "192.168.1.20",
                                                     "port_command": "1510"}  # fmt: skip
+        # gcs mocap echo --help: the same configuration as --set keys, copy-paste for a shell
+        words = shlex.split(example)
+        sets = [words[i + 1] for i, w in enumerate(words) if w == "--set"]
+        assert load_config("", parse_overrides(sets)).mocap == cfg.mocap, source
     assert kinds == ["zenoh", "Ros2Source", "MotionCaptureSource"]
+
+
+async def test_echo_prints_the_poses_of_an_optitrack_server():
+    """``gcs mocap echo`` through the motioncapture source, as an operator runs it."""
+    proc, port = natnet_server("--rate", "120", "--count", "1200")
+    try:
+        out = await asyncio.to_thread(
+            run_gcs, "mocap", "echo", "--set", "mocap.source=motioncapture", "--set",
+            "mocap.system=optitrack", "--set", f"mocap.hostname=127.0.0.1:{port}", "--set",
+            "mocap.rigid_body=cf1", "--count", "5", "--json", timeout=60,
+        )  # fmt: skip
+    finally:
+        proc.kill()
+        proc.wait()
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in out.stdout.splitlines()]
+    assert len(rows) == 5
+    for r in rows:  # the server's Z-up circle, 1.5 m up: NED radius 1, d = -1.5 (float32)
+        assert abs(np.hypot(r["n"], r["e"]) - 1.0) < 1e-6 and abs(r["d"] + 1.5) < 1e-6
