@@ -6,17 +6,20 @@ so a duplicate never hides a loss.
 
 Per source, through the same ``gcs.mocap.MocapClient`` (decode, frame change, state, one
 recorder, an asyncio listener), with the GCS's interpreter idle and then ``busy`` (its event
-loop runs pure Python in 4 ms slices, as a TUI redraw or a solver would, so every other thread
-waits up to ``sys.getswitchinterval()`` for the interpreter):
+loop holds the interpreter 10 ms in every 1/30 s, so every other thread of the GCS waits):
 
 - ``zenoh``: the publisher process below (this script with ``--publish``) sends
-  ``geometry_msgs/PoseStamped`` CDR on absolute deadlines, x = k, stamped with its
+  ``geometry_msgs/PoseStamped`` CDR on absolute deadlines, stamped with its
   ``time.monotonic()`` (the same system-wide clock as the receiver's on Linux);
 - ``ros2``: ``tools.dds_mocap publish`` in another process (cyclonedds, ROS 2 names, sensor-data
   QoS, DDS kept on loopback, unicast), stamped with its ``time.monotonic()``;
 - ``motioncapture``: the tests' fake OptiTrack NatNet server in another process (timed sends
   as a Motive server's, never two back-to-back), read by the motioncapture bindings in the
-  source's reader process; latency is from that process's receive (no source stamp).
+  source's reader process; latency is from that process's receive (no source stamp). The
+  baseline ``mc-thread``: the bindings read by a thread of this process, as a reader inside
+  the GCS would (not part of the target).
+
+Every publisher sends the same circle (ENU, 1 m radius, 1.5 m up, a = 0.5 k / rate rad).
 
 Printed per run: sent / received / lost, latency p50 / p99 from the stamp to the recorder.
 Then, for Zenoh alone: a bare Zenoh subscriber callback that only reads the stamp (transport
@@ -100,10 +103,10 @@ def tally(k: np.ndarray, sent: int) -> dict:
 @contextlib.asynccontextmanager
 async def load(kind: str):
     """``busy``: while the block runs, the event loop holds this process's interpreter for
-    5 ms in every 1/60 s (a TUI redraw of 5 ms at 60 Hz); ``idle``: nothing. The hold is libc's
-    ``usleep`` called through ``ctypes.PyDLL``, which keeps the GIL, so it stalls this process's
-    other threads as pure Python would without taking a CPU from the other processes (the
-    publishers), whose timing is not what is measured."""
+    10 ms in every 1/30 s (work that keeps the GIL, such as a solver call or a redraw);
+    ``idle``: nothing. The hold is libc's ``usleep`` called through ``ctypes.PyDLL``, which
+    keeps the GIL: it stalls this process's other threads as pure Python would, without
+    taking a CPU from the publishers' processes, whose timing is not what is measured."""
     import ctypes
 
     hold = ctypes.PyDLL(None).usleep
@@ -112,8 +115,8 @@ async def load(kind: str):
     async def spin() -> None:
         t = time.perf_counter()
         while not stop.is_set():
-            hold(5000)
-            t += 1 / 60
+            hold(10_000)
+            t += 1 / 30
             await asyncio.sleep(max(0.0, t - time.perf_counter()))
 
     task = asyncio.create_task(spin()) if kind == "busy" else None
