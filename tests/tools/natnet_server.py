@@ -86,7 +86,7 @@ class NatNetServer:
 
     Pacing as a Motive server's: each frame leaves on its own deadline ``k / rate_hz`` (the
     cameras' clock), one at a time. When this process was held up (a loaded computer), a late
-    frame still leaves at least ``min_gap`` (a quarter period) after the one before, never
+    frame still leaves at least ``min_gap`` (half a period) after the one before, never
     back-to-back with it: libmotioncapture keeps only the newest of frames that arrive
     together, so a burst would measure the server, not the client. :attr:`sent` counts frames,
     :attr:`late` those sent more than half a period after their deadline, :attr:`closest` is
