@@ -118,7 +118,11 @@ class MotionCaptureSource:
         if self.system == "optitrack":
             natnet_probe(args["hostname"], int(args["port_command"]), self.connect_timeout_s)
         cmd = [sys.executable, "-m", __name__, self.system, json.dumps(args), self.rigid_body]
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        # a session of its own: a Ctrl-C at the terminal stops the campaign, which lands on
+        # mocap, so it must not stop the reader too (it ends when its stdin closes)
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True
+        )
         self._stop.clear()
         self._ready.clear()
         self._first = None
