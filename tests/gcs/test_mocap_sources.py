@@ -153,6 +153,45 @@ async def test_motioncapture_source_fails_clearly_without_a_server():
         await client.start()
 
 
+CTRL_C = """
+import asyncio, os, signal, sys
+from mission.config import load_config
+from gcs.mocap_sources import make_client
+
+async def main():
+    cfg = load_config("", {"mocap.source": "motioncapture", "mocap.system": "optitrack",
+                           "mocap.hostname": sys.argv[1], "mocap.rigid_body": "cf1"})
+    client = make_client(cfg.mocap)
+    await client.start()
+    got = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGINT, got.set)  # as gcs fly does
+    os.killpg(os.getpgid(0), signal.SIGINT)  # a Ctrl-C at the terminal: the whole group
+    await asyncio.wait_for(got.wait(), 5)
+    await asyncio.sleep(0.3)
+    n = client.stats.received
+    await asyncio.sleep(0.5)
+    print("poses after Ctrl-C:", client.stats.received - n, "bad:", client.stats.bad)
+    await client.stop()
+
+asyncio.run(main())
+"""
+
+
+async def test_motioncapture_reader_outlives_a_ctrl_c_so_a_landing_keeps_mocap():
+    proc, port = natnet_server("--rate", "120", "--count", "1200")
+    try:
+        out = await asyncio.to_thread(
+            subprocess.run, [sys.executable, "-c", CTRL_C, f"127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60, start_new_session=True, **REPO_ARGS,
+        )  # fmt: skip
+    finally:
+        proc.kill()
+        proc.wait()
+    assert out.returncode == 0, out.stderr
+    words = out.stdout.split()
+    assert int(words[3]) >= 30 and words[5] == "0", out.stdout  # 0.5 s at 120 Hz: ~60
+
+
 async def test_motioncapture_source_names_the_library_error_of_a_failed_connect():
     cfg = load_config("", {
         "mocap.source": "motioncapture", "mocap.system": "qualisys",
