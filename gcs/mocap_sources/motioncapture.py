@@ -12,11 +12,12 @@ name) is counted as bad and logged, never fatal.
 Why a process: libmotioncapture's ``waitForNextFrame`` returns only the newest of the frames
 waiting in its socket (OptiTrack: ``do receive_from while socket.available() > 0``,
 ``src/optitrack.cpp``), so a reader that comes back late loses frames. A thread in the GCS
-comes back late whenever the GCS's interpreter is busy (up to ``sys.getswitchinterval()``,
-5 ms, per frame: more than the 4.2 ms between frames at 240 Hz); the reader process never
-waits for the GCS, and the pipe holds what the GCS has not read yet. The bindings also hold the
-interpreter while they connect, which no longer freezes the GCS. Frames that arrive together
-(less than the reader's ~0.1 ms per frame apart) are still collapsed by the library.
+must retake the interpreter after each frame and waits while another thread holds it (5 ms,
+``sys.getswitchinterval()``, for pure Python; as long as it lasts for C code that keeps it),
+longer than the 4.2 ms between frames at 240 Hz; the reader process waits for no one, and the
+pipe holds what the GCS has not read yet. The bindings also hold the interpreter while they
+connect, which no longer freezes the GCS. Frames are still collapsed by the library when they
+arrive together, or while the reader process waits for a CPU (a computer with none to spare).
 
 Frames: libmotioncapture passes on the system's world frame: Vicon, Qualisys and OptiTrack
 streaming with "Up Axis" = Z are right-handed Z-up (use ``frame = "enu"``: the system's x axis
@@ -176,7 +177,7 @@ class MotionCaptureSource:
                 self._ready.set()
         self._ready.set()
         if not self._stop.is_set() and self._first and self._first[0] == b"O":
-            client.reject(f"{self.describe()}: the reader process ended ({proc.poll()})")
+            client.reject(f"{self.describe()}: the reader process ended")
 
 
 def read_record(f: IO[bytes]) -> tuple[bytes, bytes] | None:
@@ -197,6 +198,7 @@ def reader(system: str, args: dict[str, str], rigid_body: str) -> int:
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)  # the library prints on stdout: not our pipe
 
     def send(kind: bytes, data: bytes) -> None:
+        data = data[:4000]  # a long library message, cut
         out.write(RECORD.pack(kind, len(data)) + data)
         out.flush()
 
@@ -211,7 +213,7 @@ def reader(system: str, args: dict[str, str], rigid_body: str) -> int:
 
         mc = motioncapture.connect(system, args)
     except Exception as exc:  # the bindings raise RuntimeError with the library's text
-        send(b"E", str(exc).encode()[:4000])
+        send(b"E", str(exc).encode())
         return 1
     send(b"O", b"")
     while True:
@@ -220,14 +222,14 @@ def reader(system: str, args: dict[str, str], rigid_body: str) -> int:
             t_ns = time.monotonic_ns()
             bodies = mc.rigidBodies
         except Exception as exc:  # a broken stream: counted, retried after a pause
-            send(b"B", f"{system}: {type(exc).__name__}: {exc}".encode()[:4000])
+            send(b"B", f"{system}: {type(exc).__name__}: {exc}".encode())
             time.sleep(0.1)
             continue
         body = bodies.get(rigid_body)
         if body is None:
             tracked = ", ".join(sorted(bodies)) or "none"
             why = f"{system} frame without rigid body {rigid_body!r} (tracked: {tracked})"
-            send(b"B", why.encode()[:4000])
+            send(b"B", why.encode())
             continue
         r = body.rotation
         send(b"P", encode_compact(t_ns, body.position, (r.w, r.x, r.y, r.z)))
