@@ -6,18 +6,20 @@ OptiTrack backend connects to. Both feed MocapClient.feed -> ingest like Zenoh."
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from fly_helpers import run_gcs
 
 from gcs.mocap import MocapError
 from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
 from gcs.simproc import free_dds_domain
 from mission.config import ConfigError, load_config
-from tests.tools.natnet_server import circle_pose
+from tests.tools.natnet_server import circle_frames, circle_pose
 
 REPO_ARGS = {"cwd": str(__import__("pathlib").Path(__file__).resolve().parents[2])}
 TOPIC = "/vrpn_mocap/cf1/pose"
@@ -127,15 +129,18 @@ async def test_motioncapture_source_reads_an_optitrack_natnet_server():
         proc.kill()
     assert "natnet sent 240" in out
     # 4 frames without the tracked body: counted as bad, never fatal; libmotioncapture keeps
-    # only the newest of frames that queue up, so allow a few skipped under load
+    # only the newest of frames that queue up, so a reader descheduled by a loaded computer
+    # for more than a period skips one: allow a few
     assert 1 <= client.stats.bad <= 4, client.stats
     assert len(trace) >= 200, (len(trace), client.stats)
-    # every pose is one the server sent (Z-up world as ENU -> NED), float32 on the wire
-    a = np.arctan2(trace.pos[:, 0], trace.pos[:, 1])
-    k = np.round(a * 2 * 120).astype(int)
+    # every pose is one the server sent (Z-up world as ENU -> NED), float32 on the wire, each
+    # once and in order, stamped by the reader process on the GCS's clock
+    k = circle_frames(trace.pos[:, 1], trace.pos[:, 0], 120.0)
+    assert np.all(np.diff(k) > 0) and k[0] >= 0 and k[-1] < 240
     expect = np.array([circle_pose(int(i), 120.0)[0] for i in k])
     np.testing.assert_allclose(trace.pos, expect[:, [1, 0, 2]] * [1, 1, -1], atol=1e-6)
     assert set(range(59, 240, 60)).isdisjoint(k), "untracked frames must not become poses"
+    assert np.all((trace.t_source <= trace.t) & (trace.t - trace.t_source < 1.0))
 
 
 async def test_motioncapture_source_fails_clearly_without_a_server():
@@ -148,16 +153,70 @@ async def test_motioncapture_source_fails_clearly_without_a_server():
         await client.start()
 
 
+CTRL_C = """
+import asyncio, os, signal, sys
+from mission.config import load_config
+from gcs.mocap_sources import make_client
+
+async def main():
+    cfg = load_config("", {"mocap.source": "motioncapture", "mocap.system": "optitrack",
+                           "mocap.hostname": sys.argv[1], "mocap.rigid_body": "cf1"})
+    client = make_client(cfg.mocap)
+    await client.start()
+    got = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGINT, got.set)  # as gcs fly does
+    os.killpg(os.getpgid(0), signal.SIGINT)  # a Ctrl-C at the terminal: the whole group
+    await asyncio.wait_for(got.wait(), 5)
+    await asyncio.sleep(0.3)
+    n = client.stats.received
+    await asyncio.sleep(0.5)
+    print("poses after Ctrl-C:", client.stats.received - n, "bad:", client.stats.bad)
+    await client.stop()
+
+asyncio.run(main())
+"""
+
+
+async def test_motioncapture_reader_outlives_a_ctrl_c_so_a_landing_keeps_mocap():
+    proc, port = natnet_server("--rate", "120", "--count", "1200")
+    try:
+        out = await asyncio.to_thread(
+            subprocess.run, [sys.executable, "-c", CTRL_C, f"127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60, start_new_session=True, **REPO_ARGS,
+        )  # fmt: skip
+    finally:
+        proc.kill()
+        proc.wait()
+    assert out.returncode == 0, out.stderr
+    words = out.stdout.split()
+    assert int(words[3]) >= 30 and words[5] == "0", out.stdout  # 0.5 s at 120 Hz: ~60
+
+
+async def test_motioncapture_source_names_the_library_error_of_a_failed_connect():
+    cfg = load_config("", {
+        "mocap.source": "motioncapture", "mocap.system": "qualisys",
+        "mocap.hostname": "127.0.0.1:9", "mocap.rigid_body": "cf1",
+    })  # fmt: skip
+    client = make_client(cfg.mocap)
+    with pytest.raises(MocapError, match=r"cannot connect to qualisys .* Error connecting QTM"):
+        await client.start()
+    assert not client.running
+
+
 def test_the_readme_mocap_configs_load_and_build_their_source():
+    import shlex
+
+    from gcs.mocap_echo import EXAMPLES
     from gcs.mocap_sources.motioncapture import MotionCaptureSource
     from gcs.mocap_sources.ros2 import Ros2Source
+    from gcs.runner import parse_overrides
 
     readme = (__import__("pathlib").Path(__file__).resolve().parents[2] / "README.md").read_text()
     section = readme[readme.index("### Mocap") : readme.index("### Flight data out")]
     blocks = [b.split("```")[0] for b in section.split("```toml\n")[1:]]
     assert len(blocks) == 3
     kinds = []
-    for text in blocks:
+    for text, (source, example) in zip(blocks, EXAMPLES.items(), strict=True):
         cfg = load_config(text)
         client = make_client(cfg.mocap)
         kinds.append(type(client.source).__name__ if client.source else "zenoh")
@@ -166,4 +225,27 @@ def test_the_readme_mocap_configs_load_and_build_their_source():
         if isinstance(client.source, MotionCaptureSource):
             assert client.source.connect_args() == {"hostname": "192.168.1.20",
                                                     "port_command": "1510"}  # fmt: skip
+        # gcs mocap echo --help: the same configuration as --set keys, copy-paste for a shell
+        words = shlex.split(example)
+        sets = [words[i + 1] for i, w in enumerate(words) if w == "--set"]
+        assert load_config("", parse_overrides(sets)).mocap == cfg.mocap, source
     assert kinds == ["zenoh", "Ros2Source", "MotionCaptureSource"]
+
+
+async def test_echo_prints_the_poses_of_an_optitrack_server():
+    """``gcs mocap echo`` through the motioncapture source, as an operator runs it."""
+    proc, port = natnet_server("--rate", "120", "--count", "1200")
+    try:
+        out = await asyncio.to_thread(
+            run_gcs, "mocap", "echo", "--set", "mocap.source=motioncapture", "--set",
+            "mocap.system=optitrack", "--set", f"mocap.hostname=127.0.0.1:{port}", "--set",
+            "mocap.rigid_body=cf1", "--count", "5", "--json", timeout=60,
+        )  # fmt: skip
+    finally:
+        proc.kill()
+        proc.wait()
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in out.stdout.splitlines()]
+    assert len(rows) == 5
+    for r in rows:  # the server's Z-up circle, 1.5 m up: NED radius 1, d = -1.5 (float32)
+        assert abs(np.hypot(r["n"], r["e"]) - 1.0) < 1e-6 and abs(r["d"] + 1.5) < 1e-6
