@@ -21,6 +21,9 @@ Layout (format version 1; every file readable with numpy / pandas / any TOML or 
         mocap.npz/.csv    t [s, GCS monotonic], n, e, d [m], qw, qx, qy, qz, t_source [s]
         setpoints.npz/.csv t [s], n, e, d [m], vn, ve, vd [m/s] (NaN when not sent)
         gate.csv          the gate log (columns as given, e.g. t, state, distance, speed, ...)
+        start.npz         the start from the gate's dwell (when known): t (M,) [s], pos (M, 3)
+                          [m] its mocap samples, setpoint (3,) [m] commanded, t_start [s] of
+                          u(0), x0 (nx,) the model state there, used: passed to the learner
         events.jsonl      the trial's events
       interrupted_003/    what an interrupted trial recorded (same files; not a trial)
 
@@ -100,7 +103,9 @@ class TrialRecord:
     ``t_source`` (M,) (a :class:`gcs.mocap.MocapTrace` or a mapping); ``setpoints`` with ``t``
     (K,), ``pos`` (K, 3), ``vel`` (K, 3) or None; ``gate_log`` a list of flat dicts (one per
     gate update); ``events`` a list of JSON-able dicts; ``learner_state`` the learner's
-    ``state_dict()`` after the update (arrays only); ``meta`` extra JSON-able metadata.
+    ``state_dict()`` after the update (arrays only); ``start`` the start estimated from the
+    gate's dwell (arrays: ``t``, ``pos``, ``setpoint``, ``t_start``, ``x0``, ``used``; see the
+    layout above); ``meta`` extra JSON-able metadata.
     """
 
     j: int
@@ -124,6 +129,7 @@ class TrialRecord:
     mocap: Any = None
     setpoints: Any = None
     gate_log: Sequence[Mapping[str, Any]] = ()
+    start: Mapping[str, np.ndarray] | None = None
     events: Sequence[Mapping[str, Any]] = ()
     meta: Mapping[str, Any] = field(default_factory=dict)
 
@@ -456,8 +462,8 @@ class Session:
 
     def load_arrays(self, j: int, name: str, *, required: bool = False) -> dict[str, np.ndarray]:
         """The arrays of ``trial_NNN/<name>.npz`` (``ilc``, ``mocap``, ``setpoints``,
-        ``learner_state``) as a dict; empty when the trial has none (SessionError naming the
-        file when ``required``). An unreadable file is a SessionError naming it."""
+        ``learner_state``, ``start``) as a dict; empty when the trial has none (SessionError
+        naming the file when ``required``). An unreadable file is a SessionError naming it."""
         self._check_j(j)
         p = self.trial_dir(j) / f"{name}.npz"
         if not p.is_file():
@@ -509,6 +515,7 @@ class Session:
             mocap=mocap,
             setpoints=setpoints,
             gate_log=self.gate_log(j),
+            start=self.load_arrays(j, "start") or None,
             events=self.trial_events(j),
             meta=info.get("meta") or {},
         )
@@ -785,6 +792,8 @@ class Session:
                 {"t": t, **dict(zip(("n", "e", "d"), pos.T, strict=True)),
                  **dict(zip(("vn", "ve", "vd"), vel.T, strict=True))}
             )  # fmt: skip
+        if rec.start is not None:
+            files["start.npz"] = _npz_bytes({str(k): np.asarray(v) for k, v in rec.start.items()})
         if rec.gate_log:
             files["gate.csv"] = _rows_csv_bytes([dict(r) for r in rec.gate_log])
         files["events.jsonl"] = _jsonl_bytes(list(rec.events))

@@ -161,6 +161,7 @@ def write_trial(
         D_hat=arrays.get("D_hat"),
         P=arrays.get("P"),
         window_mask=arrays.get("window_mask"),
+        start=arrays.get("start"),
         U_next=arrays.get("U_next"),
         axes=axes,
         learner_state=learner_state,

@@ -14,8 +14,9 @@ of its own::
     iterations = 25                  # trials after j = 0
     jobs = 2                         # runs flown in parallel (processes; --executor local)
     initial_offset = 0.0             # m: random initial offset of each trial (0 = none)
-    bias_wind = 0.0                  # m/s: steady wind, random direction each trial, from the
-                                     #   gate wait to the trial's end (start offsets from a bias)
+    bias_wind = 0.0                  # m/s: steady wind from the gate wait to the trial's end
+    bias_direction = "random"        #   (start offsets from a bias): "random" direction each
+                                     #   trial, or "fixed" (one, in every trial: it repeats)
     gust = 0.0                       # m/s: gust, random direction each trial, during the last
     gust_s = 0.5                     #   gust_s s of the gate's dwell (start offsets and speed)
     floor_trials = 6                 # fly the final input again: the non-repetitive floor
@@ -72,6 +73,7 @@ STUDY_DEFAULTS: dict[str, Any] = {
     "jobs": 2,
     "initial_offset": 0.0,
     "bias_wind": 0.0,
+    "bias_direction": "random",
     "gust": 0.0,
     "gust_s": 0.5,
     "floor_trials": 6,
@@ -90,6 +92,7 @@ SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 STUDY_CHOICES = {
     "transfer": ("derivatives", "amplitude", "time"),
     "model": ("identify", "config"),
+    "bias_direction": ("random", "fixed"),
 }
 
 BASE_CONFIG: dict[str, dict[str, Any]] = {
@@ -460,6 +463,7 @@ def fly_run(spec: RunSpec, on_trial: Callable[[Any], None] | None = None) -> Run
             U0=U0,
             seed=seed,
             bias_wind=opts["bias_wind"],
+            bias_fixed=opts["bias_direction"] == "fixed",
             gust=opts["gust"],
             gust_s=opts["gust_s"],
         ),
@@ -533,6 +537,19 @@ def summarize(
     }
 
 
+def _start_record(flight: Any, x0: np.ndarray) -> dict[str, np.ndarray]:
+    """The trial's start as a campaign records it (`gcs.session`, ``start.npz``): the dwell's
+    mocap samples on the trial clock, the gate's setpoint, u(0) at t = 0 and the ``x0`` used."""
+    return {
+        "t": flight.gate_t,
+        "pos": flight.gate_pos,
+        "setpoint": flight.setpoint,
+        "t_start": np.array(0.0),
+        "x0": x0,
+        "used": np.array(True),
+    }
+
+
 class TrialRecorder:
     """Turns each trial of a run (`tools.sim_trial.TrialOutcome`) into its session record
     (`gcs.session.TrialRecord`) as it completes, kept in `records` and passed to `on_trial`.
@@ -582,6 +599,7 @@ class TrialRecorder:
             if f.t_mocap.size
             else None,
             setpoints={"t": f.t_sp, "pos": f.pos_sp, "vel": f.vel_sp} if f.t_sp.size else None,
+            start=None if t.x0 is None else _start_record(f, t.x0),
             meta={
                 "floor": bool(t.floor),
                 "e_pos_window": t.e_pos_window if ok else None,

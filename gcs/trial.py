@@ -55,9 +55,15 @@ class TrialMixin:
                 await self._goto(start)
             if self.series.yaw is not None:  # yaw following: at the first heading, at rest
                 await self._turn_to(_wrap_deg(self._trial_yaw_deg(0) + self._yaw_offset))
-            gate_wait = await self._gate(j, gate_log)
+            gate_rec = self.mocap.record()  # the dwell's mocap: the trial's start state
+            try:
+                gate_wait = await self._gate(j, gate_log)
+            finally:
+                dwell = gate_rec.stop()
         except TrialAborted as exc:
             return await self._finish_aborted(j, exc.reason, gate_log, None, None)
+        keep = dwell.t >= gate_log[-1][0] - self.cfg.gate.dwell  # inside the passed dwell
+        window = (np.asarray(dwell.t)[keep], np.asarray(dwell.pos)[keep])
         self._set_phase("trial", f"trial {j}: streaming U_{j}")
         self.events.emit("trial_start", f"trial {j} of {self.n_trials}", j=j)
         rec = self.mocap.record()
@@ -101,7 +107,7 @@ class TrialMixin:
             return await self._finish_aborted(
                 j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
             )
-        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0])
+        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], window)
 
     async def _gate(self, j: int, gate_log: list[tuple]) -> float:
         """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
@@ -158,17 +164,20 @@ class TrialMixin:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
-    def _x0(self, trace, prog) -> np.ndarray | None:
-        """The model state at the start of the trial from the mocap pose at u(0) (for
-        `learner.initial_state_correction`), None when the correction is off."""
-        if not self.cfg.learner.initial_state_correction or len(trace.t) == 0:
-            return None
-        from mission.learning import initial_state
+    def _start(self, window, prog) -> dict[str, np.ndarray]:
+        """The trial's start from the gate's dwell: its mocap samples ``t`` (M,) [s, GCS
+        monotonic] and ``pos`` (M, 3) NED [m], the commanded start ``setpoint`` (3,) [m], the
+        time ``t_start`` of u(0) [s] and the model state ``x0`` (nx,) there, relative to the
+        nominal start (`mission.learning.start_state`, velocity from the positions). Raises
+        ValueError when it cannot be estimated (no samples, a model without a state)."""
+        from mission.learning import start_state
 
-        start = [np.interp(prog.t0, trace.t, trace.pos[:, i]) for i in range(3)]
-        return initial_state(self.model, self.grid, np.asarray(start))
+        t, pos = window
+        setpoint = np.asarray(self.grid.start, dtype=float)
+        x0 = start_state(self.model, self.grid, setpoint, t, pos, t_start=prog.t0)
+        return {"t": t, "pos": pos, "setpoint": setpoint, "t_start": np.array(prog.t0), "x0": x0}
 
-    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max) -> TrialResult:
+    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, window) -> TrialResult:
         from learner import metrics
         from mission.grid import resample
 
@@ -190,8 +199,15 @@ class TrialMixin:
         before = self.ilc.state_dict()
         note = ""
         t_upd = time.perf_counter()
+        start = x0 = None
         try:
-            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=self._x0(trace, prog))
+            start = self._start(window, prog)
+        except ValueError as exc:
+            self._warn("learner", f"trial {j}: no start state from the gate's dwell ({exc})")
+        if start is not None and self.cfg.learner.initial_state_correction:
+            x0 = start["x0"]
+        try:
+            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=x0)
             update_ms = (time.perf_counter() - t_upd) * 1e3
             U_next = np.asarray(U_next, dtype=float)
             series_next = self._checked_series(U_next)
@@ -217,6 +233,8 @@ class TrialMixin:
         }
         for name, value in _learner_arrays(self.ilc).items():
             arrays[name] = value
+        if start is not None:
+            arrays["start"] = dict(start, used=np.array(x0 is not None))
         self._store(result, arrays, trace, prog, gate_log, U_next)
         self.U, self.series = U_next, series_next
         self._previous_path = pos

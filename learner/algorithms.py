@@ -15,9 +15,24 @@ returns a finite input that meets every constraint or raises (``LearnerError`` f
 constraints / solver failure, ``ValueError`` for bad arguments) and leaves the learner unchanged.
 
 ``x0`` (optional, off when ``None``): the initial model state of the trial relative to the
-nominal start, estimated from the measured start (``mission.learning.start_state``). Its free
-response ``D0(x0)`` (eqs. 2.10-2.14) is removed from the error before learning, so an off-target
-start does not teach a false disturbance; the next trial is assumed to start on target.
+nominal start, estimated from the recorded gate window (``mission.learning.start_state``). The
+learner keeps the mean start state ``x_ref`` (nx,) of the trials it was given one for; its
+disturbance estimate, prediction and next input are those of a trial starting at ``x_ref``.
+Each trial's measurement has only the free response ``D0(x0 - x_ref)`` (eqs. 2.10-2.14) of its
+*deviation* from that mean removed, and when the mean moves the estimate moves with it by
+``D0(x_ref_new - x_ref_old)``. The prior ``d0`` counts as the first trial's start's; before any
+start is known ``x_ref`` is the nominal start (zero). So a start that repeats (a constant bias)
+stays in the disturbance and is corrected by nothing, and one that does not (a gust) teaches no
+false disturbance. ``predicted_output(U, x0)`` adds ``D0(x0 - x_ref)`` for a known start of the
+coming trial (its input is computed before its gate, when that start is not yet known).
+
+The reference counts repeated non-zero initial conditions as part of the repetitive disturbance
+(Delta_j^0 in eq. 2.18; the nominal model 2.16 starts at zero) and leaves varying ones to the
+bound of postulate P3*, without a correction. Removing each trial's whole ``D0(x0)`` and
+predicting the next trial from the nominal start instead takes a repeating offset out of the
+estimate although the next trial has it again: the prediction is off by ``D0(b)`` for an offset
+``b`` that repeats, whatever the offset really does (a wind keeps the vehicle off its setpoint
+for the whole trial, where the model returns it to the setpoint).
 
 A ``LearnerError`` from the QP says why no input was accepted (infeasible constraints, or a
 solver answer that is neither ``Solved`` nor passes the KKT check, with its status and
@@ -26,6 +41,7 @@ residuals); the caller keeps the previous input and logs the message.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,6 +58,19 @@ from learner.qp import (
     constraint_violation,
     project_onto_constraints,
 )
+
+_OPTIONAL_KEYS = ("start_ref", "start_count")
+"""State keys a learner saved before the mean start existed may lack (then: nominal start)."""
+
+
+@dataclass(frozen=True)
+class _StartMean:
+    """The mean start state after one more trial: ``x_ref`` (nx,), the number of trials in it,
+    and ``shift`` = ``D0(x_ref - x_ref_before)`` (N, ny), what the disturbance estimate moves by."""
+
+    x_ref: np.ndarray
+    count: int
+    shift: np.ndarray | float
 
 
 class _Learner:
@@ -83,6 +112,8 @@ class _Learner:
         self.last_input: np.ndarray | None = None  # the input returned by the last update
         self._Y_last: np.ndarray | None = None  # last measured output (free response removed)
         self._U_last: np.ndarray | None = None  # the input that produced it
+        self.x_ref = np.zeros(model.nx) if model.has_state_space else None  # mean start state
+        self.n_starts = 0  # trials whose start state x0 went into x_ref
 
     # -- inputs
     def initial_input(self) -> np.ndarray:
@@ -95,22 +126,46 @@ class _Learner:
                 U0 = project_onto_constraints(U0, self.constraints, self.model.dt)
         return U0
 
-    def _measurements(self, U: Any, Y: Any, x0: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _measurements(
+        self, U: Any, Y: Any, x0: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _StartMean | None]:
+        """Checked ``U``, ``Y`` (with ``D0(x0 - x_ref_new)`` removed), ``E = Y - Y_d`` and, for a
+        given ``x0``, the updated mean start (committed by ``_commit``)."""
         N = self.model.n_samples
         U = as_signal("U", U, N, self.model.nu)
         Y = as_signal("Y", Y, N, self.model.ny)
+        start = None
         if x0 is not None:
-            Y = Y - self.model.free_response(x0)
-        E = Y - self.y_desired
-        return U, Y, E
+            if self.x_ref is None:
+                raise ValueError("x0: the start-state correction needs a state-space model")
+            x0 = as_finite("x0", x0, (self.model.nx,))
+            n = self.n_starts + 1
+            x_ref = self.x_ref + (x0 - self.x_ref) / n
+            # the prior D_hat_0 (d0) was estimated from nothing: it is the first start's
+            shift = self.model.free_response(x_ref - self.x_ref) if n > 1 else 0.0
+            start = _StartMean(x_ref, n, shift)
+            Y = Y - self.model.free_response(x0 - x_ref)
+        return U, Y, Y - self.y_desired, start
 
-    def _commit(self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray) -> np.ndarray:
+    def _commit(
+        self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray, start: _StartMean | None
+    ) -> np.ndarray:
         if U_next.shape != (self.model.n_samples, self.model.nu) or not np.all(np.isfinite(U_next)):
             raise LearnerError(f"{self.algorithm}: the update produced a non-finite input")
         self._U_last, self._Y_last = U.copy(), Y.copy()
         self.last_input = U_next.copy()
         self.iteration += 1
+        if start is not None:
+            self.x_ref, self.n_starts = start.x_ref, start.count
         return U_next
+
+    def _start_offset(self, x0: Any) -> np.ndarray | float:
+        """``D0(x0 - x_ref)`` (N, ny) of a trial starting at ``x0`` (0 for ``None``)."""
+        if x0 is None:
+            return 0.0
+        if self.x_ref is None:
+            raise ValueError("x0: the start-state correction needs a state-space model")
+        return self.model.free_response(as_finite("x0", x0, (self.model.nx,)) - self.x_ref)
 
     # -- model-based quantities shared by Q-ILC and P-type
     @property
@@ -125,12 +180,13 @@ class _Learner:
         """Variance of the disturbance estimate ``(N, ny)``: zero (the measurement is trusted)."""
         return np.zeros((self.model.n_samples, self.model.ny))
 
-    def predicted_output(self, U: Any) -> np.ndarray:
-        """``Y_j + F (U - U_j)`` (eq. 2.83) ``(N, ny)``; ``Y_d + F (U - U_nom)`` before any data."""
+    def predicted_output(self, U: Any, x0: Any = None) -> np.ndarray:
+        """``Y_j + F (U - U_j)`` (eq. 2.83) ``(N, ny)``; ``Y_d + F (U - U_nom)`` before any data;
+        for a trial starting at ``x0`` (nx,) plus ``D0(x0 - x_ref)``."""
         U = as_signal("U", U, self.model.n_samples, self.model.nu)
         if self._Y_last is None:
-            return self.y_desired + self.model.predict(U - self.u_nom)
-        return self._Y_last + self.model.predict(U - self._U_last)
+            return self.y_desired + self.model.predict(U - self.u_nom) + self._start_offset(x0)
+        return self._Y_last + self.model.predict(U - self._U_last) + self._start_offset(x0)
 
     # -- state
     def _base_state(self) -> dict[str, np.ndarray]:
@@ -145,6 +201,8 @@ class _Learner:
             else np.zeros((N, nu)),
             "measured_input": self._U_last.copy() if has else np.zeros((N, nu)),
             "measured_output": self._Y_last.copy() if has else np.zeros((N, ny)),
+            "start_ref": np.zeros(0) if self.x_ref is None else self.x_ref.copy(),
+            "start_count": np.array(self.n_starts),
         }
 
     def _check_algorithm(self, state: dict[str, Any]) -> None:
@@ -162,7 +220,7 @@ class _Learner:
         """Restore a :meth:`state_dict` (also from ``np.load``); raises ValueError on mismatch."""
         self._check_algorithm(state)
         for key in self._base_state():
-            if key not in state:
+            if key not in state and key not in _OPTIONAL_KEYS:
                 raise ValueError(f"state: missing key {key!r}")
         N, nu, ny = self.model.n_samples, self.model.nu, self.model.ny
         iteration = int(np.asarray(state["iteration"]))
@@ -172,9 +230,15 @@ class _Learner:
         last = as_finite("state['last_input']", state["last_input"], (N, nu))
         U_m = as_finite("state['measured_input']", state["measured_input"], (N, nu))
         Y_m = as_finite("state['measured_output']", state["measured_output"], (N, ny))
+        x_ref, n_starts = np.zeros(self.model.nx), 0  # saved before the mean start existed
+        if self.x_ref is not None and "start_ref" in state:
+            x_ref = as_finite("state['start_ref']", state["start_ref"], (self.model.nx,)).copy()
+            n_starts = int(np.asarray(state["start_count"]))
         self.iteration = iteration
         self.last_input = last.copy() if iteration > 0 else None
         self._U_last, self._Y_last = (U_m.copy(), Y_m.copy()) if has else (None, None)
+        if self.x_ref is not None:
+            self.x_ref, self.n_starts = x_ref, n_starts
 
 
 class _NormOptimal(_Learner):
@@ -248,13 +312,15 @@ class KalmanILC(_NormOptimal):
         self.filter = IterationKalman(model.n_samples, model.ny, kalman, D0=d0)
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E = self._measurements(U, Y, x0)
+        U, Y, E, start = self._measurements(U, Y, x0)
         z = E - self.model.predict(U - self.u_nom)
         saved = self.filter.state_dict()
         try:
+            if start is not None:  # the estimate follows the mean start (see the module doc)
+                self.filter.D = self.filter.D + start.shift
             D_hat = self.filter.update(z)
             U_next = self.qp.solve(D_hat - self._F_unom, U, self.u_nom)
-            return self._commit(U, Y, U_next)
+            return self._commit(U, Y, U_next, start)
         except Exception:
             self.filter.load_state_dict(saved)
             raise
@@ -273,10 +339,12 @@ class KalmanILC(_NormOptimal):
     def covariance_matrix(self) -> np.ndarray:
         return self.filter.covariance_matrix
 
-    def predicted_output(self, U: Any) -> np.ndarray:
-        """``Y_d + F (U - U_nom) + D_hat`` ``(N, ny)``: the next trial's expected output."""
+    def predicted_output(self, U: Any, x0: Any = None) -> np.ndarray:
+        """``Y_d + F (U - U_nom) + D_hat`` ``(N, ny)``: the next trial's expected output, from
+        the mean start ``x_ref``, or from ``x0`` (nx,): plus ``D0(x0 - x_ref)``."""
         U = as_signal("U", U, self.model.n_samples, self.model.nu)
-        return self.y_desired + self.model.predict(U - self.u_nom) + self.filter.D
+        D = self.filter.D + self._start_offset(x0)
+        return self.y_desired + self.model.predict(U - self.u_nom) + D
 
     def state_dict(self) -> dict[str, np.ndarray]:
         state = self._base_state()
@@ -306,9 +374,9 @@ class QuadraticILC(_NormOptimal):
     algorithm = "qilc"
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E = self._measurements(U, Y, x0)
+        U, Y, E, start = self._measurements(U, Y, x0)
         c = E - self.model.predict(U)
-        return self._commit(U, Y, self.qp.solve(c, U, self.u_nom))
+        return self._commit(U, Y, self.qp.solve(c, U, self.u_nom), start)
 
 
 class PTypeILC(_Learner):
@@ -371,7 +439,7 @@ class PTypeILC(_Learner):
         self.cutoff_hz, self.order = cutoff_hz, order
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E = self._measurements(U, Y, x0)
+        U, Y, E, start = self._measurements(U, Y, x0)
         N = self.model.n_samples
         Es = np.zeros_like(E)
         for i, s in enumerate(self.shift):
@@ -384,7 +452,7 @@ class PTypeILC(_Learner):
             U_next = signal.filtfilt(b, a, U_next, axis=0, padlen=padlen)
         if self.constraints is not None:
             U_next = project_onto_constraints(U_next, self.constraints, self.model.dt, U_ref=U)
-        return self._commit(U, Y, U_next)
+        return self._commit(U, Y, U_next, start)
 
 
 __all__ = ["KalmanILC", "PTypeILC", "QuadraticILC"]

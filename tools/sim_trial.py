@@ -286,6 +286,8 @@ class CampaignOptions:
         bias_wind: speed [m/s] of a steady extra wind, horizontal in a random direction each
             learning trial, from the start of the gate wait to the end of the trial (0: none):
             start offsets from a bias, with the setpoint at the start point.
+        bias_fixed: the bias wind blows from one direction (drawn once) in every trial, the
+            floor trials too: a constant bias, hence a repeating start offset.
         gust: speed [m/s] of a horizontal gust in a random direction each learning trial
             during the last `gust_s` [s] of the gate's dwell (0: none): start offsets and
             velocities from a gust, with the setpoint at the start point.
@@ -297,6 +299,7 @@ class CampaignOptions:
     U0: np.ndarray | None = field(default=None, repr=False)
     seed: int | None = None
     bias_wind: float = 0.0
+    bias_fixed: bool = False
     gust: float = 0.0
     gust_s: float = 0.5
 
@@ -335,6 +338,7 @@ def run_campaign(
     rig = SimRig(cfg, grid, seed=seed)
     rng = np.random.default_rng([seed, 11])
     rng_wind = np.random.default_rng([seed, 13])
+    bias_angle = np.random.default_rng([seed, 17]).uniform(0.0, 2 * np.pi)  # a fixed bias
     U = learner.initial_input() if options.U0 is None else grid.check_signal("U0", options.U0)
     out: list[TrialOutcome] = []
     n_learn = options.iterations + 1
@@ -348,8 +352,11 @@ def run_campaign(
         wind = gust = None
         if learning and (options.bias_wind > 0 or options.gust > 0):
             a, b = rng_wind.uniform(0.0, 2 * np.pi, 2)
+            a = bias_angle if options.bias_fixed else a
             wind = options.bias_wind * np.array([np.cos(a), np.sin(a), 0.0])
             gust = options.gust * np.array([np.cos(b), np.sin(b), 0.0])
+        elif options.bias_fixed and options.bias_wind > 0:  # a constant bias stays
+            wind = options.bias_wind * np.array([np.cos(bias_angle), np.sin(bias_angle), 0.0])
         flight = rig.fly(U, offset, wind, gust, options.gust_s)
         if flight.Y is None:
             e = ew = float("nan")
@@ -361,10 +368,10 @@ def run_campaign(
         ms = 0.0
         if learning and flight.Y is not None:
             if cfg.learner.initial_state_correction:
+                # from the dwell's mocap alone, as a campaign (`gcs.trial`) takes it
                 x0 = start_state(
-                    model, grid, flight.setpoint, flight.gate_t, flight.gate_pos,
-                    flight.gate_vel, t_start=0.0,
-                )  # fmt: skip
+                    model, grid, flight.setpoint, flight.gate_t, flight.gate_pos, t_start=0.0
+                )
             t0 = time.perf_counter()
             U_next = learner.update(U, flight.Y, x0=x0)
             ms = 1e3 * (time.perf_counter() - t0)

@@ -139,21 +139,76 @@ def test_predicted_output_matches_a_perfectly_modelled_trial():
         np.testing.assert_allclose(ilc.predicted_output(U), model.predict(U) + dist, atol=1e-9)
 
 
-def test_initial_state_correction_removes_the_free_response():
+def _starts(model, n):
+    """n start states (nx,): the model held at offsets of a few cm, then kicked (a gust)."""
+    rng = np.random.default_rng(4)
+    out = []
+    for _ in range(n):
+        x = model.equilibrium_state(rng.uniform(-0.05, 0.05, model.nu))
+        out.append(x + rng.normal(0.0, 0.02, model.nx))
+    return out
+
+
+def test_start_state_correction_predicts_the_plant_from_any_start():
+    # the plant is the model plus a repetitive disturbance; every trial starts elsewhere. With
+    # a prior that is right for the first start, the estimate stays exact whatever the Kalman
+    # gains: the prediction from any start is the plant's output from it.
     N = 120
     model = nominal_model(N)
     Yd, dist = figure_eight(N), repetitive_disturbance(N)
-    x_off = model.equilibrium_state([0.15, -0.1, 0.05])  # trial starts 15/10/5 cm off target
-    a, b, c = (KalmanILC(model, Yd, constraints=REFERENCE_CONSTRAINTS) for _ in range(3))
+    starts = _starts(model, 5)
+
+    def plant(U, x0):
+        return model.predict(U, x0=x0) + dist
+
+    d0 = model.predict(Yd) - Yd + dist + model.free_response(starts[0])  # z of trial 0
+    ilc = KalmanILC(model, Yd, kalman=REFERENCE_KALMAN, d0=d0, constraints=REFERENCE_CONSTRAINTS)
+    bare = KalmanILC(model, Yd, kalman=REFERENCE_KALMAN, d0=d0, constraints=REFERENCE_CONSTRAINTS)
+    U = V = ilc.initial_input()
+    for x0 in starts[:4]:
+        U, V = ilc.update(U, plant(U, x0), x0=x0), bare.update(V, plant(V, x0))
+    x_next = starts[4]
+    np.testing.assert_allclose(ilc.predicted_output(U, x0=x_next), plant(U, x_next), atol=1e-9)
+    mean = np.mean(starts[:4], axis=0)
+    np.testing.assert_allclose(ilc.predicted_output(U), plant(U, mean), atol=1e-9)
+    # without the correction the starts are learned as a disturbance: the prediction is off
+    assert np.max(np.abs(bare.predicted_output(V) - plant(V, mean))) > 1e-3
+
+
+@pytest.mark.parametrize("make", ["kilc", "qilc"])
+def test_a_repeating_start_is_corrected_by_nothing(make):
+    # a constant bias: every trial starts at the same offset state; its effect repeats, so it
+    # belongs to the disturbance, and the learner flies exactly as without the correction
+    N = 100
+    model, plant = nominal_model(N), mismatched_plant(N)
+    Yd, dist = figure_eight(N), repetitive_disturbance(N)
+    offset = np.array([0.04, -0.03, 0.02])  # held 4 / 3 / 2 cm off the start point
+    x_bias, x_plant = model.equilibrium_state(offset), plant.equilibrium_state(offset)
+    cls = KalmanILC if make == "kilc" else QuadraticILC
+    a, b = (cls(model, Yd, constraints=REFERENCE_CONSTRAINTS) for _ in range(2))
+    U = V = a.initial_input()
+    for _ in range(3):
+        Y_a = plant.predict(U, x0=x_plant) + dist
+        Y_b = plant.predict(V, x0=x_plant) + dist
+        U, V = a.update(U, Y_a, x0=x_bias), b.update(V, Y_b)
+    np.testing.assert_allclose(U, V, atol=1e-9)
+    np.testing.assert_allclose(a.disturbance, b.disturbance, atol=1e-9)
+    np.testing.assert_allclose(a.x_ref, x_bias, atol=1e-12)
+
+
+def test_start_state_mean_survives_a_state_dict_round_trip():
+    N = 80
+    model = nominal_model(N)
+    Yd, dist = figure_eight(N), repetitive_disturbance(N)
+    a, b = (KalmanILC(model, Yd) for _ in range(2))
     U = a.initial_input()
-    Y_on = model.predict(U) + dist
-    Y_off = model.predict(U, x0=x_off) + dist
-    U_a = a.update(U, Y_on)
-    U_b = b.update(U, Y_off, x0=x_off)
-    U_c = c.update(U, Y_off)  # without the correction the offset is learned as a disturbance
-    np.testing.assert_allclose(U_b, U_a, atol=1e-6)
-    assert np.max(np.abs(U_c - U_a)) > 1e-2
-    np.testing.assert_allclose(b.disturbance, a.disturbance, atol=1e-9)
+    for x0 in _starts(model, 2):
+        U = a.update(U, model.predict(U, x0=x0) + dist, x0=x0)
+    b.load_state_dict(a.state_dict())
+    assert b.n_starts == 2
+    x0 = _starts(model, 3)[2]
+    Y = model.predict(U, x0=x0) + dist
+    np.testing.assert_allclose(b.update(U, Y, x0=x0), a.update(U, Y, x0=x0), atol=1e-12)
 
 
 @pytest.mark.parametrize("make", ["kilc", "qilc", "ptype"])

@@ -266,22 +266,28 @@ def test_start_state_averages_the_dwell_window():
 
 
 def test_start_state_correction_recovers_the_on_target_update():
-    # the plant is the model: a trial that starts kicked off the start point (setpoint there)
-    # and flies U is learned from as if it had started on target
+    # the plant is the model: trial 0 starts on target, trial 1 kicked off the start point
+    # (setpoint there). With the start state of the gate window the learner knows the kick:
+    # predicted from the start point it expects what a learner of two on-target trials does
     grid, model, tfs = _start_case()
     start = np.asarray(grid.start, dtype=float)
-    x_true, p, v = _kicked_state(model, tfs, [0.0, 0.0], [np.array([0.03, 0.02])] * 2)
+    x_kick, p, v = _kicked_state(model, tfs, [0.0, 0.0], [np.array([0.03, 0.02])] * 2)
     pos, vel = start.copy(), np.zeros(3)
     pos[list(grid.axes)] += p
     vel[list(grid.axes)] = v
+    at_rest = start_state(model, grid, start, [0.0], start[None], np.zeros((1, 3)))
+    kicked = start_state(model, grid, start, [0.0], pos[None], vel[None])
+    moved = initial_state(model, grid, pos)  # the equilibrium at the offset (a moved target)
     cfg = load_config()
     a, b, c = (build_learner(cfg.learner, model, grid) for _ in range(3))
     U = a.initial_input()
     start_ax = start[list(grid.axes)]
     Y_on = model.predict(U - start_ax) + start_ax  # from rest at the start
-    Y_off = Y_on + model.free_response(x_true)
-    U_a = a.update(U, Y_on)
-    U_b = b.update(U, Y_off, x0=start_state(model, grid, start, [0.0], pos[None], vel[None]))
-    U_c = c.update(U, Y_off, x0=initial_state(model, grid, pos))
-    np.testing.assert_allclose(U_b, U_a, atol=1e-8)
-    assert np.max(np.abs(U_c - U_a)) > 1e-3
+    Y_off = Y_on + model.free_response(x_kick)
+    for ilc, x1 in ((a, at_rest), (b, kicked), (c, moved)):
+        ilc.update(U, Y_on, x0=at_rest)
+        ilc.update(U, Y_on if ilc is a else Y_off, x0=x1)
+    np.testing.assert_allclose(at_rest, 0.0, atol=1e-12)
+    expect = a.predicted_output(U, x0=at_rest)
+    np.testing.assert_allclose(b.predicted_output(U, x0=at_rest), expect, atol=1e-8)
+    assert np.max(np.abs(c.predicted_output(U, x0=at_rest) - expect)) > 1e-3
