@@ -175,3 +175,38 @@ async def test_land_between_trials_flies_each_trial_from_take_off_to_landing(tmp
     assert ph[-2:] == ["landed", "done"], ph
     disarms = [e for e in c.events.history if e.message == "disarmed"]
     assert len(disarms) >= 2, "each trial should end on the ground, disarmed"
+
+
+@pytest.mark.timeout(150)
+async def test_a_trial_records_the_start_state_of_its_gate_window(tmp_path):
+    from gcs.session import Session
+    from mission.learning import start_state
+
+    async with flying(tmp_path, 1, **{"learner.initial_state_correction": True}) as c:
+        result = await c.run_trial()
+        gate_pass = [e for e in c.events.history if e.kind == "gate"][-1]
+        grid, model, state = c.grid, c.model, c.ilc.state_dict()
+    assert result.status == "ok"
+    s = Session.open(c.session.path)
+    start = s.load_trial(0).start
+    assert start is not None, "trial_000 has no start.npz"
+    t, pos, t0 = start["t"], start["pos"], float(start["t_start"])
+    # the dwell's mocap samples, at the gate's rate, before u(0); the commanded start point
+    assert t.size >= 20 and pos.shape == (t.size, 3)
+    assert t[-1] <= gate_pass.t + 0.05 and t[0] >= gate_pass.t - c.cfg.gate.dwell - 0.05
+    assert t[-1] <= t0 < t[-1] + 1.0
+    np.testing.assert_allclose(start["setpoint"], grid.start, atol=1e-12)
+    assert np.max(np.linalg.norm(pos - grid.start, axis=1)) <= c.cfg.gate.radius
+    # x0 is the gate window's start state, and it is what the learner learned with
+    x0 = start_state(model, grid, start["setpoint"], t, pos, t_start=t0)
+    np.testing.assert_allclose(start["x0"], x0, atol=1e-12)
+    assert bool(start["used"])
+    np.testing.assert_allclose(state["start_ref"], x0, atol=1e-12)
+    assert int(state["start_count"]) == 1
+    # its output is the measured offset from the start point (within the mocap noise)
+    k, y0 = 0, []
+    for b in model.blocks:
+        y0.append(float((b.C @ x0[k : k + b.nx])[0]))
+        k += b.nx
+    offset = pos[t >= t[-1] - 0.25].mean(axis=0) - grid.start
+    np.testing.assert_allclose(y0, offset[list(grid.axes)], atol=5e-3)
