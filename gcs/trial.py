@@ -49,10 +49,10 @@ class TrialMixin:
         j = self.next_j
         gate_log: list[tuple] = []
         self.last_gate_log = gate_log
-        start = np.asarray(self.grid.start, dtype=float)
+        start_point = np.asarray(self.grid.start, dtype=float)
         try:
-            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start) > 0.01:
-                await self._goto(start)
+            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start_point) > 0.01:
+                await self._goto(start_point)
             if self.series.yaw is not None:  # yaw following: at the first heading, at rest
                 await self._turn_to(_wrap_deg(self._trial_yaw_deg(0) + self._yaw_offset))
             gate_rec = self.mocap.record()  # the dwell's mocap: the trial's start state
@@ -63,13 +63,17 @@ class TrialMixin:
         except TrialAborted as exc:
             return await self._finish_aborted(j, exc.reason, gate_log, None, None)
         keep = dwell.t >= gate_log[-1][0] - self.cfg.gate.dwell  # inside the passed dwell
-        window = (np.asarray(dwell.t)[keep], np.asarray(dwell.pos)[keep])
+        start = self._start(j, np.asarray(dwell.t)[keep], np.asarray(dwell.pos)[keep])
+        x0 = None  # the start the learner corrects for (learner.initial_state_correction)
+        if start is not None and self.cfg.learner.initial_state_correction:
+            x0 = start["x0"]
+            await self._input_for_start(j, x0)
         self._set_phase("trial", f"trial {j}: streaming U_{j}")
         self.events.emit("trial_start", f"trial {j} of {self.n_trials}", j=j)
         rec = self.mocap.record()
         self._recording = rec
         period = 1.0 / self.cfg.trajectory.stream_rate
-        pred = self._predicted_path(self.U)
+        pred = self._predicted_path(self.U, x0)
         dev_max = [0.0]
 
         def monitor(k: int, now: float) -> str | None:
@@ -107,7 +111,7 @@ class TrialMixin:
             return await self._finish_aborted(
                 j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
             )
-        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], window)
+        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], start)
 
     async def _gate(self, j: int, gate_log: list[tuple]) -> float:
         """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
@@ -152,11 +156,43 @@ class TrialMixin:
         finally:
             pass
 
-    def _predicted_path(self, U: np.ndarray) -> np.ndarray:
-        """The learner's prediction of this trial's NED path at the stream samples (M, 3)."""
+    def _start(self, j: int, t: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray] | None:
+        """The trial's start, now that the gate passed, from the dwell's mocap samples ``t``
+        (M,) [s, GCS monotonic] and ``pos`` (M, 3) NED [m]: with the commanded start
+        ``setpoint`` (3,) [m], the time ``t_start`` [s] (now: the trial follows at once) and the
+        model state ``x0`` (nx,) there relative to the nominal start
+        (`mission.learning.start_state`, velocity from the positions). None, with a warning,
+        when it cannot be estimated (no samples, a model without a state)."""
+        from mission.learning import start_state
+
+        setpoint = np.asarray(self.grid.start, dtype=float)
+        t_start = time.monotonic()
+        try:
+            x0 = start_state(self.model, self.grid, setpoint, t, pos, t_start=t_start)
+        except ValueError as exc:
+            self._warn("learner", f"trial {j}: no start state from the gate's dwell ({exc})")
+            return None
+        return {"t": t, "pos": pos, "setpoint": setpoint, "t_start": np.array(t_start), "x0": x0}
+
+    async def _input_for_start(self, j: int, x0: np.ndarray) -> None:
+        """Fly the learner's input for the start `x0` (nx,) (`input_for_start`) in place of the
+        planned U_j when its setpoints pass the checks; keep the planned one (and say why)
+        otherwise."""
+        fn = getattr(self.ilc, "input_for_start", None)
+        try:
+            U = None if fn is None else await asyncio.to_thread(fn, x0)
+            if U is not None:
+                self.series, self.U = self._checked_series(np.asarray(U, float)), U
+                self.events.emit("learner", f"trial {j}: input for the measured start", j=j)
+        except Exception as exc:  # LearnerError, SetpointError: fly U_j as planned
+            self._warn("learner", f"trial {j}: keeping the planned input for this start: {exc}")
+
+    def _predicted_path(self, U: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """The learner's prediction of this trial's NED path at the stream samples (M, 3), for a
+        start at `x0` (nx,) when known."""
         grid = self.grid
         start_axes = np.asarray(grid.start, dtype=float)[list(grid.axes)]
-        pred_y = _predicted_output(self.ilc, self.model, U, start_axes)  # (N, ny) at t_y
+        pred_y = _predicted_output(self.ilc, self.model, U, start_axes, x0)  # (N, ny) at t_y
         full = np.array(grid.y_desired_full, dtype=float)
         full[:, list(grid.axes)] = pred_y
         t = np.asarray(self.series.t, dtype=float)
@@ -164,20 +200,7 @@ class TrialMixin:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
-    def _start(self, window, prog) -> dict[str, np.ndarray]:
-        """The trial's start from the gate's dwell: its mocap samples ``t`` (M,) [s, GCS
-        monotonic] and ``pos`` (M, 3) NED [m], the commanded start ``setpoint`` (3,) [m], the
-        time ``t_start`` of u(0) [s] and the model state ``x0`` (nx,) there, relative to the
-        nominal start (`mission.learning.start_state`, velocity from the positions). Raises
-        ValueError when it cannot be estimated (no samples, a model without a state)."""
-        from mission.learning import start_state
-
-        t, pos = window
-        setpoint = np.asarray(self.grid.start, dtype=float)
-        x0 = start_state(self.model, self.grid, setpoint, t, pos, t_start=prog.t0)
-        return {"t": t, "pos": pos, "setpoint": setpoint, "t_start": np.array(prog.t0), "x0": x0}
-
-    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, window) -> TrialResult:
+    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, start) -> TrialResult:
         from learner import metrics
         from mission.grid import resample
 
@@ -199,11 +222,7 @@ class TrialMixin:
         before = self.ilc.state_dict()
         note = ""
         t_upd = time.perf_counter()
-        start = x0 = None
-        try:
-            start = self._start(window, prog)
-        except ValueError as exc:
-            self._warn("learner", f"trial {j}: no start state from the gate's dwell ({exc})")
+        x0 = None
         if start is not None and self.cfg.learner.initial_state_correction:
             x0 = start["x0"]
         try:
@@ -358,18 +377,19 @@ def _wrap_deg(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
 
 
-def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:
+def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray, x0=None) -> np.ndarray:
     """What this trial's output (N, ny) is expected to be.
 
     Before any data the learner's own prediction is Y_d (its error model assumes the nominal
     input is tracked), which says nothing about the lag; so the model's response to U from rest
     at the start point `start` (ny,) is used: start + F (U - start). Once a trial has been
     learned from, `ilc.predicted_output(U)` (measured output plus the model's response to the
-    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used.
+    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used, for a start at `x0`
+    (nx,) when known.
     """
     if int(getattr(ilc, "iteration", 0)) == 0 or not hasattr(ilc, "predicted_output"):
         return start + np.asarray(model.predict(U - start), dtype=float)
-    return np.asarray(ilc.predicted_output(U), dtype=float)
+    return np.asarray(ilc.predicted_output(U, x0=x0), dtype=float)
 
 
 def _learner_arrays(ilc) -> dict[str, np.ndarray]:

@@ -14,25 +14,26 @@ The error is ``E = Y - Y_d`` (eq. 2.23; chapter 1 uses the opposite sign). An up
 returns a finite input that meets every constraint or raises (``LearnerError`` for infeasible
 constraints / solver failure, ``ValueError`` for bad arguments) and leaves the learner unchanged.
 
-``x0`` (optional, off when ``None``): the initial model state of the trial relative to the
-nominal start, estimated from the recorded gate window (``mission.learning.start_state``). The
-learner keeps the mean start state ``x_ref`` (nx,) of the trials it was given one for; its
-disturbance estimate, prediction and next input are those of a trial starting at ``x_ref``.
-Each trial's measurement has only the free response ``D0(x0 - x_ref)`` (eqs. 2.10-2.14) of its
-*deviation* from that mean removed, and when the mean moves the estimate moves with it by
-``D0(x_ref_new - x_ref_old)``. The prior ``d0`` counts as the first trial's start's; before any
-start is known ``x_ref`` is the nominal start (zero). So a start that repeats (a constant bias)
-stays in the disturbance and is corrected by nothing, and one that does not (a gust) teaches no
-false disturbance. ``predicted_output(U, x0)`` adds ``D0(x0 - x_ref)`` for a known start of the
-coming trial (its input is computed before its gate, when that start is not yet known).
+``x0`` (optional, off when ``None``): the initial model state of the trial just flown relative
+to the nominal start, estimated from its gate window (``mission.learning.start_state``). It does
+not change the update: as in the reference, the disturbance estimate keeps the start's effect
+(Delta^0 of eq. 2.18: repeated non-zero initial conditions are part of the repetitive
+disturbance). The learner tracks what that effect is, ``R`` (N, ny): the free responses
+``D0(x0_j)`` (eqs. 2.10-2.14) of the starts behind its estimate, weighted as the estimate
+weights their trials (K-ILC: the same Kalman gains, the prior counting as the first start's;
+Q-ILC and P-type: the last trial's). Once the coming
+trial's start ``x0`` is known (its gate passed), ``input_for_start(x0)`` solves the update's QP
+again with ``D0(x0) - R`` added to the predicted error: only the part of that start that differs
+from the starts the estimate was made with is corrected, so a constant bias (the same start every
+trial) is corrected by nothing. ``predicted_output(U, x0)`` adds the same term.
 
-The reference counts repeated non-zero initial conditions as part of the repetitive disturbance
-(Delta_j^0 in eq. 2.18; the nominal model 2.16 starts at zero) and leaves varying ones to the
-bound of postulate P3*, without a correction. Removing each trial's whole ``D0(x0)`` and
-predicting the next trial from the nominal start instead takes a repeating offset out of the
-estimate although the next trial has it again: the prediction is off by ``D0(b)`` for an offset
-``b`` that repeats, whatever the offset really does (a wind keeps the vehicle off its setpoint
-for the whole trial, where the model returns it to the setpoint).
+The reference leaves varying starts to the bound of postulate P3* and corrects nothing. Removing
+each trial's whole ``D0(x0_j)`` from its measurement and predicting the next trial from the
+nominal start, the literal reading of eqs. 2.10-2.14, is wrong twice for an offset ``b`` that
+repeats: the estimate loses ``D0(b)`` although the next trial starts at ``b`` again, and
+``D0(b)`` is the model's return to the setpoint, which a persisting bias (a steady wind) does
+not make. Before the coming start is known, no correction is possible: with the starts weighted
+as the estimate weights them, removing deviations from their mean changes nothing.
 
 A ``LearnerError`` from the QP says why no input was accepted (infeasible constraints, or a
 solver answer that is neither ``Solved`` nor passes the KKT check, with its status and
@@ -41,7 +42,6 @@ residuals); the caller keeps the previous input and logs the message.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -59,18 +59,8 @@ from learner.qp import (
     project_onto_constraints,
 )
 
-_OPTIONAL_KEYS = ("start_ref", "start_count")
-"""State keys a learner saved before the mean start existed may lack (then: nominal start)."""
-
-
-@dataclass(frozen=True)
-class _StartMean:
-    """The mean start state after one more trial: ``x_ref`` (nx,), the number of trials in it,
-    and ``shift`` = ``D0(x_ref - x_ref_before)`` (N, ny), what the disturbance estimate moves by."""
-
-    x_ref: np.ndarray
-    count: int
-    shift: np.ndarray | float
+_OPTIONAL_KEYS = ("start_response", "start_count")
+"""State keys a learner saved before the start response existed may lack (then: none known)."""
 
 
 class _Learner:
@@ -112,8 +102,8 @@ class _Learner:
         self.last_input: np.ndarray | None = None  # the input returned by the last update
         self._Y_last: np.ndarray | None = None  # last measured output (free response removed)
         self._U_last: np.ndarray | None = None  # the input that produced it
-        self.x_ref = np.zeros(model.nx) if model.has_state_space else None  # mean start state
-        self.n_starts = 0  # trials whose start state x0 went into x_ref
+        self.start_response = np.zeros((N, ny))  # R: D0 of the starts behind the data
+        self.n_starts = 0  # trials whose start state x0 went into R
 
     # -- inputs
     def initial_input(self) -> np.ndarray:
@@ -128,44 +118,35 @@ class _Learner:
 
     def _measurements(
         self, U: Any, Y: Any, x0: Any
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _StartMean | None]:
-        """Checked ``U``, ``Y`` (with ``D0(x0 - x_ref_new)`` removed), ``E = Y - Y_d`` and, for a
-        given ``x0``, the updated mean start (committed by ``_commit``)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Checked ``U``, ``Y``, ``E = Y - Y_d`` and ``D0(x0)`` (N, ny) (None without x0)."""
         N = self.model.n_samples
         U = as_signal("U", U, N, self.model.nu)
         Y = as_signal("Y", Y, N, self.model.ny)
-        start = None
-        if x0 is not None:
-            if self.x_ref is None:
-                raise ValueError("x0: the start-state correction needs a state-space model")
-            x0 = as_finite("x0", x0, (self.model.nx,))
-            n = self.n_starts + 1
-            x_ref = self.x_ref + (x0 - self.x_ref) / n
-            # the prior D_hat_0 (d0) was estimated from nothing: it is the first start's
-            shift = self.model.free_response(x_ref - self.x_ref) if n > 1 else 0.0
-            start = _StartMean(x_ref, n, shift)
-            Y = Y - self.model.free_response(x0 - x_ref)
-        return U, Y, Y - self.y_desired, start
+        return U, Y, Y - self.y_desired, None if x0 is None else self._free_response(x0)
+
+    def _free_response(self, x0: Any) -> np.ndarray:
+        if not self.model.has_state_space:
+            raise ValueError("x0: the start-state correction needs a state-space model")
+        return self.model.free_response(as_finite("x0", x0, (self.model.nx,)))
 
     def _commit(
-        self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray, start: _StartMean | None
+        self, U: np.ndarray, Y: np.ndarray, U_next: np.ndarray, R: np.ndarray | None = None
     ) -> np.ndarray:
+        """Keep the trial, the next input and ``R`` (N, ny) (None: unchanged)."""
         if U_next.shape != (self.model.n_samples, self.model.nu) or not np.all(np.isfinite(U_next)):
             raise LearnerError(f"{self.algorithm}: the update produced a non-finite input")
         self._U_last, self._Y_last = U.copy(), Y.copy()
         self.last_input = U_next.copy()
         self.iteration += 1
-        if start is not None:
-            self.x_ref, self.n_starts = start.x_ref, start.count
+        if R is not None:
+            self.start_response, self.n_starts = R.copy(), self.n_starts + 1
         return U_next
 
-    def _start_offset(self, x0: Any) -> np.ndarray | float:
-        """``D0(x0 - x_ref)`` (N, ny) of a trial starting at ``x0`` (0 for ``None``)."""
-        if x0 is None:
-            return 0.0
-        if self.x_ref is None:
-            raise ValueError("x0: the start-state correction needs a state-space model")
-        return self.model.free_response(as_finite("x0", x0, (self.model.nx,)) - self.x_ref)
+    def start_correction(self, x0: Any) -> np.ndarray | float:
+        """``D0(x0) - R`` (N, ny): what a trial starting at ``x0`` (nx,) adds to the predicted
+        output (0 for ``None``)."""
+        return 0.0 if x0 is None else self._free_response(x0) - self.start_response
 
     # -- model-based quantities shared by Q-ILC and P-type
     @property
@@ -182,11 +163,11 @@ class _Learner:
 
     def predicted_output(self, U: Any, x0: Any = None) -> np.ndarray:
         """``Y_j + F (U - U_j)`` (eq. 2.83) ``(N, ny)``; ``Y_d + F (U - U_nom)`` before any data;
-        for a trial starting at ``x0`` (nx,) plus ``D0(x0 - x_ref)``."""
+        for a trial starting at ``x0`` (nx,) plus ``start_correction(x0)``."""
         U = as_signal("U", U, self.model.n_samples, self.model.nu)
         if self._Y_last is None:
-            return self.y_desired + self.model.predict(U - self.u_nom) + self._start_offset(x0)
-        return self._Y_last + self.model.predict(U - self._U_last) + self._start_offset(x0)
+            return self.y_desired + self.model.predict(U - self.u_nom) + self.start_correction(x0)
+        return self._Y_last + self.model.predict(U - self._U_last) + self.start_correction(x0)
 
     # -- state
     def _base_state(self) -> dict[str, np.ndarray]:
@@ -201,7 +182,7 @@ class _Learner:
             else np.zeros((N, nu)),
             "measured_input": self._U_last.copy() if has else np.zeros((N, nu)),
             "measured_output": self._Y_last.copy() if has else np.zeros((N, ny)),
-            "start_ref": np.zeros(0) if self.x_ref is None else self.x_ref.copy(),
+            "start_response": self.start_response.copy(),
             "start_count": np.array(self.n_starts),
         }
 
@@ -230,15 +211,14 @@ class _Learner:
         last = as_finite("state['last_input']", state["last_input"], (N, nu))
         U_m = as_finite("state['measured_input']", state["measured_input"], (N, nu))
         Y_m = as_finite("state['measured_output']", state["measured_output"], (N, ny))
-        x_ref, n_starts = np.zeros(self.model.nx), 0  # saved before the mean start existed
-        if self.x_ref is not None and "start_ref" in state:
-            x_ref = as_finite("state['start_ref']", state["start_ref"], (self.model.nx,)).copy()
+        R, n_starts = np.zeros((N, ny)), 0  # saved before the start response existed
+        if "start_response" in state:
+            R = as_finite("state['start_response']", state["start_response"], (N, ny))
             n_starts = int(np.asarray(state["start_count"]))
         self.iteration = iteration
         self.last_input = last.copy() if iteration > 0 else None
         self._U_last, self._Y_last = (U_m.copy(), Y_m.copy()) if has else (None, None)
-        if self.x_ref is not None:
-            self.x_ref, self.n_starts = x_ref, n_starts
+        self.start_response, self.n_starts = R.copy(), n_starts
 
 
 class _NormOptimal(_Learner):
@@ -264,6 +244,23 @@ class _NormOptimal(_Learner):
             threads=threads,
         )
         self._F_unom = model.predict(self.u_nom)
+
+    def _error_offset(self) -> np.ndarray:
+        """``c`` (N, ny) of the last update's QP (``E_hat = F U + c``)."""
+        raise NotImplementedError
+
+    def input_for_start(self, x0: Any) -> np.ndarray | None:
+        """The next input (N, nu) for a trial that starts at ``x0`` (nx,): the last update's QP
+        solved again with ``start_correction(x0)`` added to the predicted error (the module
+        docstring); ``None`` before the first update or the first known start (nothing to
+        correct). Raises LearnerError as ``update`` does; the learner is not changed."""
+        if self._U_last is None or self.n_starts == 0:
+            return None
+        c = self._error_offset() + self.start_correction(x0)
+        U_next = self.qp.solve(c, self._U_last, self.u_nom)
+        if not np.all(np.isfinite(U_next)):
+            raise LearnerError(f"{self.algorithm}: the update produced a non-finite input")
+        return U_next
 
 
 class KalmanILC(_NormOptimal):
@@ -312,18 +309,23 @@ class KalmanILC(_NormOptimal):
         self.filter = IterationKalman(model.n_samples, model.ny, kalman, D0=d0)
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E, start = self._measurements(U, Y, x0)
+        U, Y, E, D0x = self._measurements(U, Y, x0)
         z = E - self.model.predict(U - self.u_nom)
         saved = self.filter.state_dict()
         try:
-            if start is not None:  # the estimate follows the mean start (see the module doc)
-                self.filter.D = self.filter.D + start.shift
             D_hat = self.filter.update(z)
             U_next = self.qp.solve(D_hat - self._F_unom, U, self.u_nom)
-            return self._commit(U, Y, U_next, start)
+            R = None
+            if D0x is not None:  # R follows the starts as D_hat follows their trials
+                R = D0x if self.n_starts == 0 else self.start_response
+                R = R + self.filter.apply_gain(D0x - R)
+            return self._commit(U, Y, U_next, R)
         except Exception:
             self.filter.load_state_dict(saved)
             raise
+
+    def _error_offset(self) -> np.ndarray:
+        return self.filter.D - self._F_unom
 
     @property
     def disturbance(self) -> np.ndarray:
@@ -340,10 +342,10 @@ class KalmanILC(_NormOptimal):
         return self.filter.covariance_matrix
 
     def predicted_output(self, U: Any, x0: Any = None) -> np.ndarray:
-        """``Y_d + F (U - U_nom) + D_hat`` ``(N, ny)``: the next trial's expected output, from
-        the mean start ``x_ref``, or from ``x0`` (nx,): plus ``D0(x0 - x_ref)``."""
+        """``Y_d + F (U - U_nom) + D_hat`` ``(N, ny)``: the next trial's expected output; for a
+        start at ``x0`` (nx,) plus ``start_correction(x0)``."""
         U = as_signal("U", U, self.model.n_samples, self.model.nu)
-        D = self.filter.D + self._start_offset(x0)
+        D = self.filter.D + self.start_correction(x0)
         return self.y_desired + self.model.predict(U - self.u_nom) + D
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -374,9 +376,12 @@ class QuadraticILC(_NormOptimal):
     algorithm = "qilc"
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E, start = self._measurements(U, Y, x0)
+        U, Y, E, D0x = self._measurements(U, Y, x0)
         c = E - self.model.predict(U)
-        return self._commit(U, Y, self.qp.solve(c, U, self.u_nom), start)
+        return self._commit(U, Y, self.qp.solve(c, U, self.u_nom), D0x)
+
+    def _error_offset(self) -> np.ndarray:
+        return self._Y_last - self.y_desired - self.model.predict(self._U_last)
 
 
 class PTypeILC(_Learner):
@@ -439,7 +444,7 @@ class PTypeILC(_Learner):
         self.cutoff_hz, self.order = cutoff_hz, order
 
     def update(self, U: Any, Y: Any, x0: Any = None) -> np.ndarray:
-        U, Y, E, start = self._measurements(U, Y, x0)
+        U, Y, E, D0x = self._measurements(U, Y, x0)
         N = self.model.n_samples
         Es = np.zeros_like(E)
         for i, s in enumerate(self.shift):
@@ -452,7 +457,7 @@ class PTypeILC(_Learner):
             U_next = signal.filtfilt(b, a, U_next, axis=0, padlen=padlen)
         if self.constraints is not None:
             U_next = project_onto_constraints(U_next, self.constraints, self.model.dt, U_ref=U)
-        return self._commit(U, Y, U_next, start)
+        return self._commit(U, Y, U_next, D0x)
 
 
 __all__ = ["KalmanILC", "PTypeILC", "QuadraticILC"]

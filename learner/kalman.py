@@ -101,6 +101,7 @@ class IterationKalman:
             else as_finite("D0", D0, (self.n_samples, self.ny)).copy()
         )
         self.j = 0
+        self.gain: float | np.ndarray | None = None  # K of the last update
         # P: float (p I), (n,) diagonal, or (n, n) full
         self.P: float | np.ndarray = np.eye(self.n) * p0 if self.full else p0
 
@@ -148,8 +149,7 @@ class IterationKalman:
             S = 0.5 * (S + S.T)
             # K = P S^-1  <=>  K^T = S^-1 P (P, S symmetric)
             K = linalg.solve(S, P, assume_a="pos").T
-            innov = (z - self.D).reshape(self.n)
-            self.D = self.D + (K @ innov).reshape(self.n_samples, self.ny)
+            self.D = self.D + self._apply(K, z - self.D)
             P_new = (np.eye(self.n) - K) @ P + Sigma
             self.P = 0.5 * (P_new + P_new.T)
         else:
@@ -157,11 +157,24 @@ class IterationKalman:
             if np.any(np.asarray(denom) <= 0):
                 raise ValueError("p0, eta: P + H must be > 0 (p0 and eta both zero)")
             K = P / denom  # scalar or (n,)
-            Kg = K if np.ndim(K) == 0 else K.reshape(self.n_samples, self.ny)
-            self.D = self.D + Kg * (z - self.D)
+            self.D = self.D + self._apply(K, z - self.D)
             self.P = (1.0 - K) * P + Sigma
+        self.gain = K
         self.j += 1
         return self.D.copy()
+
+    def _apply(self, K: float | np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``K v`` (N, ny) for a gain K: scalar, (n,) diagonal or (n, n)."""
+        flat = v.reshape(self.n)
+        out = K @ flat if np.ndim(K) == 2 else K * flat
+        return out.reshape(self.n_samples, self.ny)
+
+    def apply_gain(self, v: Any) -> np.ndarray:
+        """``K_j v`` (N, ny) with the gain of the last update (to filter another signal of the
+        same trials alike, e.g. the start response of `learner.algorithms`)."""
+        if self.gain is None:
+            raise ValueError("v: no update yet, so no gain")
+        return self._apply(self.gain, as_finite("v", v, (self.n_samples, self.ny)))
 
     @property
     def variance(self) -> np.ndarray:

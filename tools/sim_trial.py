@@ -14,6 +14,7 @@ trial to a callback so the caller can store it.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -76,6 +77,7 @@ class FlownTrial:
         setpoint: (3,) NED [m] the setpoint held at the gate.
         gate_t, gate_pos, gate_vel: (G,), (G, 3), (G, 3) the gate's samples of the dwell that
             passed it (trial clock, so t <= 0): mocap position [m], velocity [m/s].
+        U: (N, ny) the input flown [m].
     """
 
     Y: np.ndarray | None
@@ -93,6 +95,7 @@ class FlownTrial:
     gate_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gate_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     gate_vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    U: np.ndarray | None = None
 
 
 class SimRig:
@@ -175,20 +178,9 @@ class SimRig:
                     f"gate: no pass within {g.timeout} s (distance {status.distance:.3f} m)"
                 )
 
-    def fly(
-        self,
-        U: np.ndarray,
-        offset: Sequence[float] | None = None,
-        wind: Sequence[float] | None = None,
-        gust: Sequence[float] | None = None,
-        gust_s: float = 0.0,
-    ) -> FlownTrial:
-        """Fly input `U` (N, ny) [m] once: gate at the start point (+ `offset`, NED m), stream
-        the setpoints, record mocap, resample onto the grid. `wind` (3,) NED [m/s]: a steady
-        extra wind from the start of the gate wait to the end of the trial (a bias the
-        position controller's integrator only slowly removes); `gust`, `gust_s`: see `gate`.
-        A setpoint series that fails the mission's checks is not flown (status "aborted:
-        ...", Y None)."""
+    def _series(self, U: np.ndarray):
+        """The setpoint series of input `U`, checked as the GCS checks it before streaming
+        (raises SetpointError)."""
         grid, tcfg = self.grid, self.cfg.trajectory
         series = stream_series(
             grid,
@@ -199,16 +191,38 @@ class SimRig:
         )
         if self.yaw is not None:
             series = with_yaw(series, self.yaw)
-        try:  # the same checks as the GCS before it streams a series
-            check_series(
-                series,
-                self.geofence,
-                self.cfg.geofence.margin,
-                self.cfg.geofence.max_step,
-                max_speed=self.cfg.safety.max_speed,
-                start=grid.start,
-                max_accel=self.cfg.safety.max_accel,
-            )
+        check_series(
+            series,
+            self.geofence,
+            self.cfg.geofence.margin,
+            self.cfg.geofence.max_step,
+            max_speed=self.cfg.safety.max_speed,
+            start=grid.start,
+            max_accel=self.cfg.safety.max_accel,
+        )
+        return series
+
+    def fly(
+        self,
+        U: np.ndarray,
+        offset: Sequence[float] | None = None,
+        wind: Sequence[float] | None = None,
+        gust: Sequence[float] | None = None,
+        gust_s: float = 0.0,
+        at_start: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+    ) -> FlownTrial:
+        """Fly input `U` (N, ny) [m] once: gate at the start point (+ `offset`, NED m), stream
+        the setpoints, record mocap, resample onto the grid. `wind` (3,) NED [m/s]: a steady
+        extra wind from the start of the gate wait to the end of the trial (a bias the
+        position controller's integrator only slowly removes); `gust`, `gust_s`: see `gate`.
+        `at_start(setpoint, t, pos)`, called once the gate passed with the dwell's mocap
+        samples (trial clock, t <= 0), may return another input to fly (None: `U`), e.g. one
+        for the start the dwell shows; if its setpoints are refused, `U` is flown. A setpoint
+        series of `U` that fails the mission's checks is not flown (status "aborted: ...", Y
+        None)."""
+        grid = self.grid
+        try:
+            series = self._series(U)
         except SetpointError as exc:
             return _aborted(f"aborted: setpoints refused: {exc}")
         target = np.asarray(grid.start, dtype=float)
@@ -218,6 +232,12 @@ class SimRig:
             self.sim.set_wind_gust(np.asarray(wind, dtype=float))
         gate_s = self.gate(target, gust, gust_s)
         t0 = self.sim.state.t
+        g_t, g_pos, g_vel = self.gate_window
+        if at_start is not None:
+            U_start = at_start(target, g_t - t0, g_pos)
+            if U_start is not None:
+                with contextlib.suppress(SetpointError):  # refused: fly U, as the GCS does
+                    series, U = self._series(U_start), U_start
         start_pos = self._mocap()[1]
         start_vel = np.array(self.sim.state.vel, dtype=float)
         t_sp = np.asarray(series.t, dtype=float)
@@ -254,10 +274,9 @@ class SimRig:
         hold = np.asarray(grid.y_desired_full[-1], dtype=float)
         self.sim.set_target(pos=hold, vel=np.zeros(3), yaw=None if yaw_sp is None else yaw_sp[-1])
         self.sim.set_wind_gust(np.zeros(3))
-        g_t, g_pos, g_vel = self.gate_window
         return FlownTrial(
             Y, t_m, p_m, q_m, t_sp, pos_sp, vel_sp, start_pos, start_vel, float(gate_s),
-            setpoint=target, gate_t=g_t - t0, gate_pos=g_pos, gate_vel=g_vel,
+            setpoint=target, gate_t=g_t - t0, gate_pos=g_pos, gate_vel=g_vel, U=U,
         )  # fmt: skip
 
 
@@ -342,8 +361,10 @@ def run_campaign(
     U = learner.initial_input() if options.U0 is None else grid.check_signal("U0", options.U0)
     out: list[TrialOutcome] = []
     n_learn = options.iterations + 1
+    correct = cfg.learner.initial_state_correction and hasattr(learner, "input_for_start")
     for j in range(n_learn + options.floor_trials):
         learning = j < n_learn
+        U_flown = U
         offset = np.zeros(3)
         if options.initial_offset > 0 and learning:
             d = rng.standard_normal(len(grid.axes))
@@ -357,7 +378,14 @@ def run_campaign(
             gust = options.gust * np.array([np.cos(b), np.sin(b), 0.0])
         elif options.bias_fixed and options.bias_wind > 0:  # a constant bias stays
             wind = options.bias_wind * np.array([np.cos(bias_angle), np.sin(bias_angle), 0.0])
-        flight = rig.fly(U, offset, wind, gust, options.gust_s)
+        starts: list[np.ndarray] = []
+
+        def at_start(setpoint, t, pos, starts=starts):
+            # from the dwell's mocap alone, as a campaign (`gcs.trial`) takes it
+            starts.append(start_state(model, grid, setpoint, t, pos, t_start=0.0))
+            return learner.input_for_start(starts[0]) if correct else None
+
+        flight = rig.fly(U, offset, wind, gust, options.gust_s, at_start)
         if flight.Y is None:
             e = ew = float("nan")
         else:
@@ -366,18 +394,17 @@ def run_campaign(
         x0 = None
         U_next: np.ndarray | None = None
         ms = 0.0
+        if flight.U is not None:
+            U_flown = flight.U
         if learning and flight.Y is not None:
-            if cfg.learner.initial_state_correction:
-                # from the dwell's mocap alone, as a campaign (`gcs.trial`) takes it
-                x0 = start_state(
-                    model, grid, flight.setpoint, flight.gate_t, flight.gate_pos, t_start=0.0
-                )
+            x0 = starts[0] if correct else None
             t0 = time.perf_counter()
-            U_next = learner.update(U, flight.Y, x0=x0)
+            U_next = learner.update(U_flown, flight.Y, x0=x0)
             ms = 1e3 * (time.perf_counter() - t0)
         outcome = TrialOutcome(
-            j, U, flight, e, ew, ms, offset, x0, learner.state_dict(), U_next, floor=not learning
-        )
+            j, U_flown, flight, e, ew, ms, offset, x0, learner.state_dict(), U_next,
+            floor=not learning,
+        )  # fmt: skip
         out.append(outcome)
         if on_trial is not None:
             on_trial(outcome)

@@ -178,35 +178,40 @@ async def test_land_between_trials_flies_each_trial_from_take_off_to_landing(tmp
 
 
 @pytest.mark.timeout(150)
-async def test_a_trial_records_the_start_state_of_its_gate_window(tmp_path):
+async def test_trials_record_their_gate_window_start_and_fly_the_input_for_it(tmp_path):
     from gcs.session import Session
-    from mission.learning import start_state
+    from mission.learning import build_learner, start_state
 
-    async with flying(tmp_path, 1, **{"learner.initial_state_correction": True}) as c:
-        result = await c.run_trial()
-        gate_pass = [e for e in c.events.history if e.kind == "gate"][-1]
-        grid, model, state = c.grid, c.model, c.ilc.state_dict()
-    assert result.status == "ok"
+    async with flying(tmp_path, 2, **{"learner.initial_state_correction": True}) as c:
+        results = await c.run()
+        passes = [e.t for e in c.events.history if e.kind == "gate"]
+        grid, model, cfg = c.grid, c.model, c.cfg
+    assert [r.status for r in results] == ["ok", "ok"]
     s = Session.open(c.session.path)
-    start = s.load_trial(0).start
-    assert start is not None, "trial_000 has no start.npz"
-    t, pos, t0 = start["t"], start["pos"], float(start["t_start"])
-    # the dwell's mocap samples, at the gate's rate, before u(0); the commanded start point
-    assert t.size >= 20 and pos.shape == (t.size, 3)
-    assert t[-1] <= gate_pass.t + 0.05 and t[0] >= gate_pass.t - c.cfg.gate.dwell - 0.05
-    assert t[-1] <= t0 < t[-1] + 1.0
-    np.testing.assert_allclose(start["setpoint"], grid.start, atol=1e-12)
-    assert np.max(np.linalg.norm(pos - grid.start, axis=1)) <= c.cfg.gate.radius
-    # x0 is the gate window's start state, and it is what the learner learned with
-    x0 = start_state(model, grid, start["setpoint"], t, pos, t_start=t0)
-    np.testing.assert_allclose(start["x0"], x0, atol=1e-12)
-    assert bool(start["used"])
-    np.testing.assert_allclose(state["start_ref"], x0, atol=1e-12)
-    assert int(state["start_count"]) == 1
-    # its output is the measured offset from the start point (within the mocap noise)
-    k, y0 = 0, []
-    for b in model.blocks:
-        y0.append(float((b.C @ x0[k : k + b.nx])[0]))
-        k += b.nx
-    offset = pos[t >= t[-1] - 0.25].mean(axis=0) - grid.start
-    np.testing.assert_allclose(y0, offset[list(grid.axes)], atol=5e-3)
+    trials = [s.load_trial(j) for j in (0, 1)]
+    for rec, t_pass in zip(trials, passes, strict=True):
+        start = rec.start
+        assert start is not None, f"trial {rec.j} has no start.npz"
+        t, pos, t0 = start["t"], start["pos"], float(start["t_start"])
+        # the dwell's mocap samples before u(0), near the commanded start point
+        assert t.size >= 20 and pos.shape == (t.size, 3)
+        assert t_pass - cfg.gate.dwell - 0.05 <= t[0] and t[-1] <= t_pass + 0.05 <= t0 + 0.05
+        np.testing.assert_allclose(start["setpoint"], grid.start, atol=1e-12)
+        assert np.max(np.linalg.norm(pos - grid.start, axis=1)) <= cfg.gate.radius
+        x0 = start_state(model, grid, start["setpoint"], t, pos, t_start=t0)
+        np.testing.assert_allclose(start["x0"], x0, atol=1e-12)
+        assert bool(start["used"])
+        # its output is the measured offset from the start point (within the mocap noise)
+        k, y0 = 0, []
+        for b in model.blocks:
+            y0.append(float((b.C @ x0[k : k + b.nx])[0]))
+            k += b.nx
+        offset = pos[t >= t[-1] - 0.25].mean(axis=0) - grid.start
+        np.testing.assert_allclose(y0, offset[list(grid.axes)], atol=5e-3)
+    # trial 1 flew the input for its start, which trial 0's learner state gives back
+    ilc = build_learner(cfg, model, grid)
+    ilc.load_state_dict(trials[0].learner_state)
+    assert int(trials[0].learner_state["start_count"]) == 1
+    U_start = ilc.input_for_start(trials[1].start["x0"])
+    np.testing.assert_allclose(trials[1].U, U_start, atol=1e-6)
+    assert np.max(np.abs(trials[1].U - trials[0].U_next)) > 1e-6  # not the planned input

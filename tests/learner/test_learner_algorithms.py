@@ -151,8 +151,8 @@ def _starts(model, n):
 
 def test_start_state_correction_predicts_the_plant_from_any_start():
     # the plant is the model plus a repetitive disturbance; every trial starts elsewhere. With
-    # a prior that is right for the first start, the estimate stays exact whatever the Kalman
-    # gains: the prediction from any start is the plant's output from it.
+    # a prior that is right for the first start, the prediction from any start is the plant's
+    # output from it, whatever the Kalman gains
     N = 120
     model = nominal_model(N)
     Yd, dist = figure_eight(N), repetitive_disturbance(N)
@@ -162,17 +162,18 @@ def test_start_state_correction_predicts_the_plant_from_any_start():
         return model.predict(U, x0=x0) + dist
 
     d0 = model.predict(Yd) - Yd + dist + model.free_response(starts[0])  # z of trial 0
-    ilc = KalmanILC(model, Yd, kalman=REFERENCE_KALMAN, d0=d0, constraints=REFERENCE_CONSTRAINTS)
-    bare = KalmanILC(model, Yd, kalman=REFERENCE_KALMAN, d0=d0, constraints=REFERENCE_CONSTRAINTS)
-    U = V = ilc.initial_input()
+    ilc = KalmanILC(model, Yd, weights=Weights(e=1.0, du=1e-3), kalman=REFERENCE_KALMAN, d0=d0)
+    U = ilc.initial_input()
     for x0 in starts[:4]:
-        U, V = ilc.update(U, plant(U, x0), x0=x0), bare.update(V, plant(V, x0))
+        U = ilc.update(U, plant(U, x0), x0=x0)
     x_next = starts[4]
     np.testing.assert_allclose(ilc.predicted_output(U, x0=x_next), plant(U, x_next), atol=1e-9)
-    mean = np.mean(starts[:4], axis=0)
-    np.testing.assert_allclose(ilc.predicted_output(U), plant(U, mean), atol=1e-9)
-    # without the correction the starts are learned as a disturbance: the prediction is off
-    assert np.max(np.abs(bare.predicted_output(V) - plant(V, mean))) > 1e-3
+    # the starts behind the estimate are in it: ignoring the coming one's is off
+    assert np.max(np.abs(ilc.predicted_output(U) - plant(U, x_next))) > 1e-3
+    # and the input for that start flies it closer to the path than the planned one
+    U_x = ilc.input_for_start(x_next)
+    e_x, e_plan = (position_error(plant(V, x_next), Yd) for V in (U_x, U))
+    assert e_x < 0.2 * e_plan, (e_x, e_plan)
 
 
 @pytest.mark.parametrize("make", ["kilc", "qilc"])
@@ -188,27 +189,31 @@ def test_a_repeating_start_is_corrected_by_nothing(make):
     a, b = (cls(model, Yd, constraints=REFERENCE_CONSTRAINTS) for _ in range(2))
     U = V = a.initial_input()
     for _ in range(3):
-        Y_a = plant.predict(U, x0=x_plant) + dist
-        Y_b = plant.predict(V, x0=x_plant) + dist
-        U, V = a.update(U, Y_a, x0=x_bias), b.update(V, Y_b)
+        Y = plant.predict(U, x0=x_plant) + dist
+        U, V = a.update(U, Y, x0=x_bias), b.update(V, Y)
+        np.testing.assert_allclose(a.start_correction(x_bias), 0.0, atol=1e-12)
+        np.testing.assert_allclose(a.input_for_start(x_bias), U, atol=1e-6)
     np.testing.assert_allclose(U, V, atol=1e-9)
     np.testing.assert_allclose(a.disturbance, b.disturbance, atol=1e-9)
-    np.testing.assert_allclose(a.x_ref, x_bias, atol=1e-12)
 
 
-def test_start_state_mean_survives_a_state_dict_round_trip():
+def test_start_response_survives_a_state_dict_round_trip():
     N = 80
     model = nominal_model(N)
     Yd, dist = figure_eight(N), repetitive_disturbance(N)
     a, b = (KalmanILC(model, Yd) for _ in range(2))
     U = a.initial_input()
-    for x0 in _starts(model, 2):
+    assert a.input_for_start(np.zeros(model.nx)) is None  # nothing learned: nothing to correct
+    starts = _starts(model, 3)
+    for x0 in starts[:2]:
         U = a.update(U, model.predict(U, x0=x0) + dist, x0=x0)
     b.load_state_dict(a.state_dict())
     assert b.n_starts == 2
-    x0 = _starts(model, 3)[2]
-    Y = model.predict(U, x0=x0) + dist
-    np.testing.assert_allclose(b.update(U, Y, x0=x0), a.update(U, Y, x0=x0), atol=1e-12)
+    np.testing.assert_allclose(b.input_for_start(starts[2]), a.input_for_start(starts[2]))
+    Y = model.predict(U, x0=starts[2]) + dist
+    b.update(U, Y, x0=starts[2])
+    a.update(U, Y, x0=starts[2])
+    np.testing.assert_allclose(b.start_response, a.start_response, atol=1e-12)
 
 
 @pytest.mark.parametrize("make", ["kilc", "qilc", "ptype"])
