@@ -21,11 +21,11 @@ not change the update: as in the reference, the disturbance estimate keeps the s
 disturbance). The learner tracks what that effect is, ``R`` (N, ny): the free responses
 ``D0(x0_j)`` (eqs. 2.10-2.14) of the starts behind its estimate, weighted as the estimate
 weights their trials (K-ILC: the same Kalman gains, the prior counting as the first start's;
-Q-ILC and P-type: the last trial's). Once the coming
-trial's start ``x0`` is known (its gate passed), ``input_for_start(x0)`` solves the update's QP
-again with ``D0(x0) - R`` added to the predicted error: only the part of that start that differs
-from the starts the estimate was made with is corrected, so a constant bias (the same start every
-trial) is corrected by nothing. ``predicted_output(U, x0)`` adds the same term.
+Q-ILC and P-type: the last trial's). Once the coming trial's start ``x0`` is known (its gate
+passed), ``input_for_start(x0)`` solves the update's QP again with ``D0(x0) - R`` added to the
+predicted error: only the part of that start that differs from the starts the estimate was made
+with is corrected, so a constant bias (the same start every trial) is corrected by nothing.
+``predicted_output(U, x0)`` adds the same term.
 
 The reference leaves varying starts to the bound of postulate P3* and corrects nothing. Removing
 each trial's whole ``D0(x0_j)`` from its measurement and predicting the next trial from the
@@ -100,7 +100,7 @@ class _Learner:
         self.constraints = constraints
         self.iteration = 0
         self.last_input: np.ndarray | None = None  # the input returned by the last update
-        self._Y_last: np.ndarray | None = None  # last measured output (free response removed)
+        self._Y_last: np.ndarray | None = None  # last measured output
         self._U_last: np.ndarray | None = None  # the input that produced it
         self.start_response = np.zeros((N, ny))  # R: D0 of the starts behind the data
         self.n_starts = 0  # trials whose start state x0 went into R
