@@ -46,6 +46,8 @@ def test_bad_keys_are_named(tmp_path, capsys):
     assert "learner.w_du" in capsys.readouterr().err
     assert _run(["--out", str(out), "--sweep", "nonsense=1,2"]) == 2
     assert "nonsense" in capsys.readouterr().err
+    assert _run(["--out", str(out), "--set", 'study.bias_direction="sideways"']) == 2
+    assert "study.bias_direction" in capsys.readouterr().err
     with pytest.raises(StudyError, match=r"sweep\.learner\.w_du"):
         plan_runs('[sweep]\n"learner.w_du" = []\n', {}, {}, None, out)
 
