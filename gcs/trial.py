@@ -49,21 +49,31 @@ class TrialMixin:
         j = self.next_j
         gate_log: list[tuple] = []
         self.last_gate_log = gate_log
-        start = np.asarray(self.grid.start, dtype=float)
+        start_point = np.asarray(self.grid.start, dtype=float)
         try:
-            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start) > 0.01:
-                await self._goto(start)
+            if self._hold_pos is None or np.linalg.norm(self._hold_pos - start_point) > 0.01:
+                await self._goto(start_point)
             if self.series.yaw is not None:  # yaw following: at the first heading, at rest
                 await self._turn_to(_wrap_deg(self._trial_yaw_deg(0) + self._yaw_offset))
-            gate_wait = await self._gate(j, gate_log)
+            gate_rec = self.mocap.record()  # the dwell's mocap: the trial's start state
+            try:
+                gate_wait = await self._gate(j, gate_log)
+            finally:
+                dwell = gate_rec.stop()
         except TrialAborted as exc:
             return await self._finish_aborted(j, exc.reason, gate_log, None, None)
+        keep = dwell.t >= gate_log[-1][0] - self.cfg.gate.dwell  # inside the passed dwell
+        start = self._start(j, np.asarray(dwell.t)[keep], np.asarray(dwell.pos)[keep])
+        x0 = None  # the start the learner corrects for (learner.initial_state_correction)
+        if start is not None and self.cfg.learner.initial_state_correction:
+            x0 = start["x0"]
+            await self._input_for_start(j, x0)
         self._set_phase("trial", f"trial {j}: streaming U_{j}")
         self.events.emit("trial_start", f"trial {j} of {self.n_trials}", j=j)
         rec = self.mocap.record()
         self._recording = rec
         period = 1.0 / self.cfg.trajectory.stream_rate
-        pred = self._predicted_path(self.U)
+        pred = self._predicted_path(self.U, x0)
         dev_max = [0.0]
 
         def monitor(k: int, now: float) -> str | None:
@@ -101,7 +111,7 @@ class TrialMixin:
             return await self._finish_aborted(
                 j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
             )
-        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0])
+        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], start)
 
     async def _gate(self, j: int, gate_log: list[tuple]) -> float:
         """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
@@ -146,11 +156,43 @@ class TrialMixin:
         finally:
             pass
 
-    def _predicted_path(self, U: np.ndarray) -> np.ndarray:
-        """The learner's prediction of this trial's NED path at the stream samples (M, 3)."""
+    def _start(self, j: int, t: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray] | None:
+        """The trial's start, now that the gate passed, from the dwell's mocap samples ``t``
+        (M,) [s, GCS monotonic] and ``pos`` (M, 3) NED [m]: with the commanded start
+        ``setpoint`` (3,) [m], the time ``t_start`` [s] (now: the trial follows at once) and the
+        model state ``x0`` (nx,) there relative to the nominal start
+        (`mission.learning.start_state`, velocity from the positions). None, with a warning,
+        when it cannot be estimated (no samples, a model without a state)."""
+        from mission.learning import start_state
+
+        setpoint = np.asarray(self.grid.start, dtype=float)
+        t_start = time.monotonic()
+        try:
+            x0 = start_state(self.model, self.grid, setpoint, t, pos, t_start=t_start)
+        except ValueError as exc:
+            self._warn("learner", f"trial {j}: no start state from the gate's dwell ({exc})")
+            return None
+        return {"t": t, "pos": pos, "setpoint": setpoint, "t_start": np.array(t_start), "x0": x0}
+
+    async def _input_for_start(self, j: int, x0: np.ndarray) -> None:
+        """Fly the learner's input for the start `x0` (nx,) (`input_for_start`) in place of the
+        planned U_j when its setpoints pass the checks; keep the planned one (and say why)
+        otherwise."""
+        fn = getattr(self.ilc, "input_for_start", None)
+        try:
+            U = None if fn is None else await asyncio.to_thread(fn, x0)
+            if U is not None:
+                self.series, self.U = self._checked_series(np.asarray(U, float)), U
+                self.events.emit("learner", f"trial {j}: input for the measured start", j=j)
+        except Exception as exc:  # LearnerError, SetpointError: fly U_j as planned
+            self._warn("learner", f"trial {j}: keeping the planned input for this start: {exc}")
+
+    def _predicted_path(self, U: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """The learner's prediction of this trial's NED path at the stream samples (M, 3), for a
+        start at `x0` (nx,) when known."""
         grid = self.grid
         start_axes = np.asarray(grid.start, dtype=float)[list(grid.axes)]
-        pred_y = _predicted_output(self.ilc, self.model, U, start_axes)  # (N, ny) at t_y
+        pred_y = _predicted_output(self.ilc, self.model, U, start_axes, x0)  # (N, ny) at t_y
         full = np.array(grid.y_desired_full, dtype=float)
         full[:, list(grid.axes)] = pred_y
         t = np.asarray(self.series.t, dtype=float)
@@ -158,17 +200,7 @@ class TrialMixin:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
-    def _x0(self, trace, prog) -> np.ndarray | None:
-        """The model state at the start of the trial from the mocap pose at u(0) (for
-        `learner.initial_state_correction`), None when the correction is off."""
-        if not self.cfg.learner.initial_state_correction or len(trace.t) == 0:
-            return None
-        from mission.learning import initial_state
-
-        start = [np.interp(prog.t0, trace.t, trace.pos[:, i]) for i in range(3)]
-        return initial_state(self.model, self.grid, np.asarray(start))
-
-    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max) -> TrialResult:
+    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, start) -> TrialResult:
         from learner import metrics
         from mission.grid import resample
 
@@ -190,8 +222,11 @@ class TrialMixin:
         before = self.ilc.state_dict()
         note = ""
         t_upd = time.perf_counter()
+        x0 = None
+        if start is not None and self.cfg.learner.initial_state_correction:
+            x0 = start["x0"]
         try:
-            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=self._x0(trace, prog))
+            U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=x0)
             update_ms = (time.perf_counter() - t_upd) * 1e3
             U_next = np.asarray(U_next, dtype=float)
             series_next = self._checked_series(U_next)
@@ -217,6 +252,8 @@ class TrialMixin:
         }
         for name, value in _learner_arrays(self.ilc).items():
             arrays[name] = value
+        if start is not None:
+            arrays["start"] = dict(start, used=np.array(x0 is not None))
         self._store(result, arrays, trace, prog, gate_log, U_next)
         self.U, self.series = U_next, series_next
         self._previous_path = pos
@@ -340,18 +377,19 @@ def _wrap_deg(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
 
 
-def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray) -> np.ndarray:
+def _predicted_output(ilc, model, U: np.ndarray, start: np.ndarray, x0=None) -> np.ndarray:
     """What this trial's output (N, ny) is expected to be.
 
     Before any data the learner's own prediction is Y_d (its error model assumes the nominal
     input is tracked), which says nothing about the lag; so the model's response to U from rest
     at the start point `start` (ny,) is used: start + F (U - start). Once a trial has been
     learned from, `ilc.predicted_output(U)` (measured output plus the model's response to the
-    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used.
+    input change, or Y_d + F (U - U_nom) + D_hat for K-ILC) is used, for a start at `x0`
+    (nx,) when known.
     """
     if int(getattr(ilc, "iteration", 0)) == 0 or not hasattr(ilc, "predicted_output"):
         return start + np.asarray(model.predict(U - start), dtype=float)
-    return np.asarray(ilc.predicted_output(U), dtype=float)
+    return np.asarray(ilc.predicted_output(U, x0=x0), dtype=float)
 
 
 def _learner_arrays(ilc) -> dict[str, np.ndarray]:
