@@ -18,6 +18,7 @@ pytestmark = pytest.mark.integration
 async def test_two_trials_reduce_the_error(tmp_path):
     async with flying(tmp_path, 2) as c:
         results = await c.run()
+        passes = [e.t for e in c.events.history if e.kind == "gate"]
     assert [r.status for r in results] == ["ok", "ok"], [r.status for r in results]
     r0, r1 = results
     assert r0.e_pos > 0.03, "the raw stream should lag the figure-eight by several cm"
@@ -31,6 +32,8 @@ async def test_two_trials_reduce_the_error(tmp_path):
     # the campaign ended on the ground, disarmed
     assert phases(c)[-2:] == ["landed", "done"]
     assert any(e.message == "disarmed" for e in c.events.history)
+    assert c.cfg.learner.initial_state_correction
+    _check_gate_window_starts(c, passes)
 
 
 @pytest.mark.timeout(150)
@@ -177,16 +180,13 @@ async def test_land_between_trials_flies_each_trial_from_take_off_to_landing(tmp
     assert len(disarms) >= 2, "each trial should end on the ground, disarmed"
 
 
-@pytest.mark.timeout(150)
-async def test_trials_record_their_gate_window_start_and_fly_the_input_for_it(tmp_path):
+def _check_gate_window_starts(c, passes) -> None:
+    """Each trial recorded its gate window's start state (start.npz), and trial 1 flew the input
+    re-solved for its start (learner.initial_state_correction, on in the default preset)."""
     from gcs.session import Session
     from mission.learning import build_learner, start_state
 
-    async with flying(tmp_path, 2, **{"learner.initial_state_correction": True}) as c:
-        results = await c.run()
-        passes = [e.t for e in c.events.history if e.kind == "gate"]
-        grid, model, cfg = c.grid, c.model, c.cfg
-    assert [r.status for r in results] == ["ok", "ok"]
+    grid, model, cfg = c.grid, c.model, c.cfg
     s = Session.open(c.session.path)
     trials = [s.load_trial(j) for j in (0, 1)]
     for rec, t_pass in zip(trials, passes, strict=True):
