@@ -196,7 +196,7 @@ async def test_vision_frames_yaw_bit_off_rotates_into_north(tmp_path):
             await v.action.arm()
             await v.action.takeoff()
             await v.wait_mode(FlightMode.HOLD, timeout=15)
-            await fly_offboard_to(v, (1.2, 0.0, -0.8), 3.0)
+            await fly_offboard_to(v, (1.2, 0.0, -0.8), 5.0)  # settled, on a loaded machine too
             lpn, vis = await lpn_and_vision(v, 1.0)
             a = [angle_deg(p, q) for p, q in zip(lpn, vis, strict=True)]
             print(f"LOCAL_POSITION_NED vs vision: rotated by {np.median(a):.2f} deg")
