@@ -92,6 +92,9 @@ class InputConstraints:
     ``dt``: sample time [s] for the derivatives (default: the model's ``dt``).
     ``first`` / ``last``: equality on ``u(0)`` / ``u(N-1)``: values (scalar or ``(nu,)``, NaN
     leaves an axis free), or ``"keep"`` (also ``True``) to hold the current input's sample.
+    ``rest``: the input is at rest before and after the series (``u(-1) = u(0)``, ``u(N) =
+    u(N-1)``), so ``d2u_dt2`` also bounds the end steps ``|u(1) - u(0)|`` and ``|u(N-1) -
+    u(N-2)|`` (by ``d2u_dt2 dt^2``).
     Reference values (Table 3.1): ``u_abs=4, du_dt=25, d2u_dt2=20``.
     """
 
@@ -101,6 +104,7 @@ class InputConstraints:
     dt: float | None = None
     first: Any = None
     last: Any = None
+    rest: bool = False
 
 
 @dataclass
@@ -112,11 +116,14 @@ class _Bounds:
     d2: np.ndarray  # per-sample second difference bound = d2u_dt2 * dt^2
     first: np.ndarray | str
     last: np.ndarray | str
+    rest: bool = False
 
     def axis(self, i: int) -> _Bounds:
         """The bounds of axis ``i`` alone."""
         f, la = (v if isinstance(v, str) else v[i : i + 1] for v in (self.first, self.last))
-        return _Bounds(self.u_abs[i : i + 1], self.du[i : i + 1], self.d2[i : i + 1], f, la)
+        return _Bounds(
+            self.u_abs[i : i + 1], self.du[i : i + 1], self.d2[i : i + 1], f, la, self.rest
+        )
 
 
 def _per_axis(name: str, arr: np.ndarray, nu: int) -> np.ndarray:
@@ -177,6 +184,7 @@ def resolve_constraints(
         d2=d2 * (dt**2 if needs_dt else 1.0),
         first=_per_axis_equality("first", c.first, nu),
         last=_per_axis_equality("last", c.last, nu),
+        rest=bool(c.rest),
     )
 
 
@@ -238,6 +246,17 @@ def _inequality_rows(
         add("u_abs", i, [1.0], bounds.u_abs[i])
         add("du_dt", i, [-1.0, 1.0], bounds.du[i])
         add("d2u_dt2", i, [1.0, -2.0, 1.0], bounds.d2[i])
+    if bounds.rest and N > 1:  # u(-1) = u(0), u(N) = u(N-1): the end steps are second differences
+        for i in range(nu):
+            if np.isfinite(bounds.d2[i]):
+                for k in (0, N - 2):
+                    for sign in (1.0, -1.0):
+                        rows += [np.full(2, r)]
+                        cols += [np.array([k, k + 1]) * nu + i]
+                        vals += [sign * np.array([-1.0, 1.0])]
+                        h.append(np.full(1, bounds.d2[i]))
+                        labels.append(("d2u_dt2", i, r, r + 1))
+                        r += 1
     if r == 0:
         return sparse.csc_matrix((0, N * nu)), np.zeros(0), labels
     G = sparse.csc_matrix(
@@ -258,11 +277,11 @@ def constraint_violation(
     b = resolve_constraints(constraints, nu, dt)
     first, last = _equality_values(b, U if U_ref is None else U_ref)
     d1 = np.diff(U, axis=0)
-    d2 = np.diff(U, n=2, axis=0)
+    d2 = np.diff(np.vstack([U[:1], U, U[-1:]]) if b.rest else U, n=2, axis=0)
     out = {
         "u_abs": float(np.max(np.abs(U) - b.u_abs, initial=0.0)),
         "du_dt": float(np.max(np.abs(d1) - b.du, initial=0.0)) if N > 1 else 0.0,
-        "d2u_dt2": float(np.max(np.abs(d2) - b.d2, initial=0.0)) if N > 2 else 0.0,
+        "d2u_dt2": float(np.max(np.abs(d2) - b.d2, initial=0.0)) if d2.shape[0] else 0.0,
         "first": float(np.nanmax(np.abs(U[0] - first), initial=0.0)),
         "last": float(np.nanmax(np.abs(U[-1] - last), initial=0.0)),
     }

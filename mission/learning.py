@@ -102,7 +102,9 @@ def build_learner(
     beyond them raises `mission.limits.LimitsError`. Given a Config flying feed-forward, the
     setpoint checks' safety.max_speed and max_accel bound them too (a learned input is never
     refused); flying position-only the vehicle's limits do not apply (the vehicle lags U_j, whose
-    derivatives are not sent: they are not what it is asked to fly).
+    derivatives are not sent: they are not what it is asked to fly). With feed-forward the
+    input is also at rest past its ends (`InputConstraints.rest`): the stream's acceleration at
+    the first and last samples is U's first and last step / dt^2, bounded like the others.
     """
     lcfg = cfg.learner if isinstance(cfg, Config) else cfg
     if not isinstance(lcfg, LearnerConfig):
@@ -123,8 +125,10 @@ def build_learner(
             last = np.asarray(grid.hold)[list(grid.axes)]
     du_dt, d2u_dt2 = lcfg.du_dt, lcfg.d2u_dt2
     caps = None
+    rest = False  # with feed-forward the stream starts and ends at rest (mission.setpoints)
     if isinstance(cfg, Config) and cfg.trajectory.feedforward != "none":
         caps = (cfg.safety.max_speed, cfg.safety.max_accel)
+        rest = True
     elif isinstance(cfg, Config):
         limits = None  # position-only: U_j's derivatives are not what the vehicle is asked to fly
     if isinstance(grid, IlcGrid):
@@ -138,6 +142,7 @@ def build_learner(
         dt=dt,
         first=first,
         last=last,
+        rest=rest,
     )
     u_nom = None
     if lcfg.initial_input == "nominal":

@@ -144,34 +144,56 @@ def stream_series(
     t_u = grid.t_u
     t_end = float(t_u[-1])
     t = ts = stream_times(grid, rate_hz)
-    after = ts > t_end
     vel = acc = None
-    if interpolation == "bspline":
-        pos, d1, d2 = _bspline(full, grid.dt, np.minimum(ts, t_end))
-        vel = d1 if feedforward != "none" else None
-        acc = d2 if with_acc else None
-    elif interpolation == "linear":
+    if interpolation == "linear":
         pos = np.stack([np.interp(ts, t_u, full[:, i]) for i in range(3)], axis=1)
         if feedforward != "none":
             slopes = np.diff(full, axis=0) / grid.dt  # (N-1, 3)
             # segment of each tick (a tick on a knot belongs to the segment after it)
             k = np.clip(np.floor(ts / grid.dt + 1e-9).astype(int), 0, len(t_u) - 2)
             vel = slopes[k]
+            vel[ts > t_end] = 0.0
+        return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz))
+    if interpolation == "bspline":
+        def curve(x):
+            p, d1, _ = _bspline(full, grid.dt, x)
+            return p, d1
     else:
         if interpolation == "pchip":
             spline = PchipInterpolator(t_u, full, axis=0, extrapolate=False)
         else:
             spline = CubicSpline(t_u, full, axis=0, bc_type="clamped", extrapolate=False)
-        tc = np.minimum(ts, t_end)
-        pos = spline(tc)
-        if feedforward != "none":
-            vel = spline.derivative()(tc)
-        if with_acc:
-            acc = spline.derivative(2)(tc)
-    for d in (vel, acc):
-        if d is not None:
-            d[after] = 0.0
+        d_spline = spline.derivative()
+
+        def curve(x):
+            return spline(x), d_spline(x)
+
+    pos, _ = curve(np.minimum(ts, t_end))
+    if feedforward != "none":
+        vel, acc = _tick_means(curve, ts, t_end, rate_hz)
+        acc = acc if with_acc else None
     return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz), acc=acc)
+
+
+def _tick_means(curve, ts: np.ndarray, t_end: float, rate_hz: float):
+    """Velocity and acceleration (M, 3) to send with the setpoints at ticks `ts` (M,) [s]:
+    the means of the curve's first and second derivative over each tick's period
+    [t - 1/(2 rate), t + 1/(2 rate)] within [0, t_end] (the curve is not extended past its
+    ends: there the learner bounds U's first and last steps, `learner.InputConstraints.rest`,
+    so the vehicle starts and ends nearly at rest). `curve(x)` gives the position and velocity (M, 3) at times x in [0, t_end].
+
+    The vehicle holds each setpoint for its period, so held velocities and accelerations that
+    are period means integrate exactly to the curve's changes of position and velocity; the
+    derivatives sampled at the ticks do not. Sampled, the acceleration of a sharp change of U
+    (a few ILC samples wide) integrates to a velocity error that depends on where the stream's
+    ticks fall between ILC samples (2.5 ticks per sample at 50 Hz and 20 Hz): PX4's position
+    loop then drifts for seconds, and the vehicle's response to a change of u(k) alternates
+    in sign from one sample to the next, which no lifted model describes."""
+    h = 0.5 / rate_hz
+    lo, hi = np.clip(ts - h, 0.0, t_end), np.clip(ts + h, 0.0, t_end)
+    p_lo, v_lo = curve(lo)
+    p_hi, v_hi = curve(hi)
+    return (p_hi - p_lo) * rate_hz, (v_hi - v_lo) * rate_hz
 
 
 def _bspline(P: np.ndarray, dt: float, t: np.ndarray):
