@@ -2,8 +2,10 @@
 
 `stream_series` turns the learner's series U_j (at f_ILC, on the learning axes) into NED position
 setpoints at the stream rate, optionally with feed-forward (the reference's ILC-mode 2,
-"input_uj_der1/der2"): `feedforward = "velocity"` sends the exact time derivative of the streamed
-position, `"velocity+acceleration"` also its exact second derivative. PX4's position controller
+"input_uj_der1/der2"): `feedforward = "velocity"` sends the time derivative of the streamed
+position, `"velocity+acceleration"` also its second derivative, each the mean of the exact one
+over the setpoint's period (`_tick_means`), so that held by the vehicle they integrate exactly to
+the positions sent. PX4's position controller
 (mc_pos_control PositionControl) adds the velocity to its P-loop output and the acceleration to
 its velocity-loop output, so the vehicle no longer lags the setpoint: the learner's model must be
 the model of that mode (`mission.model_file`).
@@ -119,12 +121,13 @@ def stream_series(
 
     The other axes follow the desired path (`grid.full_setpoints`). The stream runs from t = 0
     (u(0)) to the first tick at or after t_u[N-1], holding the last sample after it. With
-    `feedforward="velocity"` the velocity is the exact time derivative of the interpolated
-    series, with `"velocity+acceleration"` also the acceleration its exact second derivative
-    (both zero after the end); with "none" `vel` and `acc` are None. Acceleration feed-forward
-    needs an interpolation with a second derivative ("bspline", "cubic" or "pchip"; ValueError
-    for "linear", whose acceleration is zero between samples and impulses at them). "auto" is
-    "linear" position-only and "bspline" with feed-forward.
+    `feedforward="velocity"` the velocity is the time derivative of the interpolated series,
+    with `"velocity+acceleration"` also the acceleration its second derivative, each the mean
+    over the setpoint's period of the exact one (`_tick_means`; the linear interpolant's
+    velocity is its slope, zero after the end); with "none" `vel` and `acc` are None.
+    Acceleration feed-forward needs an interpolation with a second derivative ("bspline",
+    "cubic" or "pchip"; ValueError for "linear", whose acceleration is zero between samples and
+    impulses at them). "auto" is "linear" position-only and "bspline" with feed-forward.
     """
     if feedforward not in FEEDFORWARD:
         raise ValueError(f"feedforward: must be one of {FEEDFORWARD}, got {feedforward!r}")
@@ -155,6 +158,7 @@ def stream_series(
             vel[ts > t_end] = 0.0
         return SetpointSeries(t=t, pos=pos, vel=vel, rate_hz=float(rate_hz))
     if interpolation == "bspline":
+
         def curve(x):
             p, d1, _ = _bspline(full, grid.dt, x)
             return p, d1
@@ -180,7 +184,8 @@ def _tick_means(curve, ts: np.ndarray, t_end: float, rate_hz: float):
     the means of the curve's first and second derivative over each tick's period
     [t - 1/(2 rate), t + 1/(2 rate)] within [0, t_end] (the curve is not extended past its
     ends: there the learner bounds U's first and last steps, `learner.InputConstraints.rest`,
-    so the vehicle starts and ends nearly at rest). `curve(x)` gives the position and velocity (M, 3) at times x in [0, t_end].
+    so the vehicle starts and ends nearly at rest). `curve(x)` gives the position and velocity
+    (M, 3) at times x in [0, t_end].
 
     The vehicle holds each setpoint for its period, so held velocities and accelerations that
     are period means integrate exactly to the curve's changes of position and velocity; the

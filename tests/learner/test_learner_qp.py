@@ -154,6 +154,31 @@ def test_every_constraint_holds_where_the_unconstrained_optimum_violates_it():
     np.testing.assert_array_equal(U[-1], Yd[-1])  # "keep" holds the current input's last sample
 
 
+def test_an_input_at_rest_past_its_ends_bounds_its_end_steps_like_second_differences():
+    """rest = True: u(-1) = u(0) and u(N) = u(N-1), so |u(1) - u(0)| and |u(N-1) - u(N-2)|
+    stay within d2u_dt2 dt^2 (a stream that starts and ends at rest turns them into its
+    accelerations there); without it the end steps are only first differences."""
+    N = 160
+    model = nominal_model(N)
+    Yd, c = _problem(N, seed=4)
+    c = 4 * c + 0.5
+    w = Weights(e=1.0, du=0.1)
+    d2 = 10.0
+    ends = {}
+    for rest in (False, True):
+        cons = InputConstraints(d2u_dt2=d2, du_dt=4.0, first=0.0, last="keep", rest=rest)
+        U = InputQP(model, w, cons).solve(c, Yd, Yd)
+        viol = constraint_violation(U, cons, DT, Yd)
+        assert max(viol.values()) < TOL, viol
+        ends[rest] = np.abs(np.concatenate([U[1] - U[0], U[-1] - U[-2]])).max() / DT**2
+    assert ends[False] > 1.5 * d2  # the end steps exceed the bound when nothing holds them
+    assert ends[True] <= d2 * (1 + 1e-6)
+    # and the check of a result counts the end steps once rest is asked for
+    U_free = InputQP(model, w, InputConstraints(d2u_dt2=d2, first=0.0)).solve(c, Yd, Yd)
+    rest = InputConstraints(d2u_dt2=d2, first=0.0, rest=True)
+    assert constraint_violation(U_free, rest, DT)["d2u_dt2"] > 0.5 * d2 * DT**2
+
+
 def test_obviously_infeasible_constraints_name_the_constraint():
     N = 50
     model = nominal_model(N)

@@ -26,23 +26,59 @@ def noisy_input(grid):
     return grid.y_desired + 0.003 * RNG.standard_normal(grid.y_desired.shape)
 
 
-def test_bspline_stream_is_the_b_spline_of_u_and_its_exact_derivatives(grid) -> None:
+def test_bspline_stream_is_the_b_spline_of_u_and_the_means_of_its_derivatives(grid) -> None:
     U = noisy_input(grid)
-    s = stream_series(grid, U, 50.0, "velocity+acceleration", "bspline")
+    rate = 50.0
+    s = stream_series(grid, U, rate, "velocity+acceleration", "bspline")
     # an independent evaluation: scipy's BSpline with U (ends repeated) as control points
     full = grid.full_setpoints(U)
     ctrl = np.vstack([full[:1], full, full[-1:], full[-1:]])
     dt = grid.dt
     knots = (np.arange(ctrl.shape[0] + 4) - 3) * dt  # uniform, P[k] centred on k dt
     ref = BSpline(knots, ctrl, 3, extrapolate=False)
-    t = s.t[s.t <= grid.t_u[-1]]
-    n = t.size
-    np.testing.assert_allclose(s.pos[:n], ref(t), atol=1e-12)
-    np.testing.assert_allclose(s.vel[:n], ref.derivative(1)(t), atol=1e-9)
-    np.testing.assert_allclose(s.acc[:n], ref.derivative(2)(t), atol=1e-7)
-    # after the end the vehicle rests at the last point
-    np.testing.assert_allclose(s.vel[n:], 0.0)
-    np.testing.assert_allclose(s.acc[n:], 0.0)
+    t_end = grid.t_u[-1]
+    np.testing.assert_allclose(s.pos, ref(np.minimum(s.t, t_end)), atol=1e-12)
+    # each derivative sent is the mean of the exact one over the setpoint's period (within
+    # the curve), so held for that period it integrates exactly to the change of the curve
+    lo, hi = (np.clip(s.t + d, 0.0, t_end) for d in (-0.5 / rate, 0.5 / rate))
+    np.testing.assert_allclose(s.vel, (ref(hi) - ref(lo)) * rate, atol=1e-9)
+    np.testing.assert_allclose(s.acc, (ref.derivative(1)(hi) - ref.derivative(1)(lo)) * rate,
+                               atol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(s.vel.sum(axis=0) / rate, s.pos[-1] - s.pos[0], atol=1e-9)
+
+
+def test_held_feedforward_of_one_sample_moves_the_vehicle_like_its_neighbour(grid) -> None:
+    """The vehicle's response to raising one sample u(k) is the same for k and k + 1 (the
+    stream's 2.5 setpoints per ILC sample fall differently between them) and dies out. With
+    the derivatives sampled at the setpoints instead of averaged over them, the acceleration
+    of such a change integrated to a velocity error: PX4's loop drifted for seconds, by
+    -1.1 and +1.1 times the change for k and k + 1, which no lifted model describes."""
+    from gcs.study import _build
+    from tools.sim_trial import SimRig
+
+    cfg = load_config(None, {"trajectory.feedforward": "velocity+acceleration",
+                             "sim.mocap_noise_m": 0.0, "sim.mocap_noise_deg": 0.0})  # fmt: skip
+    _, g, model, learner = _build(cfg, None, None)
+    U0 = learner.initial_input()
+    k = g.n_samples // 2
+    amp = 1e-3
+
+    def fly(U):
+        return SimRig(cfg, g, seed=0).fly(U).Y[:, 0]
+
+    y0 = fly(U0)
+    resp = []
+    for kk in (k, k + 1):
+        U = U0.copy()
+        U[kk, 0] += amp
+        resp.append((fly(U) - y0)[kk - 2 : kk + 40] / amp)  # y(kk - 1) .. y(kk + 40)
+    a, b = resp
+    np.testing.assert_allclose(a, b, atol=0.06)
+    assert np.abs(a[15:]).max() < 0.05  # no drift: below 5 % from 0.7 s on
+    pulse = np.zeros((g.n_samples, 1))
+    pulse[k] = 1.0
+    pred = model.blocks[0].predict(pulse)[k - 2 : k + 40, 0]
+    assert np.abs(a - pred).max() < 0.12  # and the model of the mode describes it
 
 
 @pytest.mark.parametrize("interp", ["bspline", "cubic", "pchip"])

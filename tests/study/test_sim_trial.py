@@ -101,3 +101,21 @@ def test_bad_initial_input_names_the_argument(case):
     cfg, _, grid, model, ilc = case()
     with pytest.raises(ValueError, match="U0"):
         run_campaign(cfg, grid, model, ilc, CampaignOptions(iterations=0, U0=np.zeros((3, 2))))
+
+
+def test_acceleration_feedforward_learns_the_fast_eight_with_no_input_refused():
+    """omega = 2 rad/s, s = 1 m (2.8 m/s, 0.9 g) with acceleration feed-forward and the shipped
+    configuration: every learned input passes the setpoint checks (the B-spline's end steps
+    were accelerations the learner did not bound, and from j = 2 they were refused), and the
+    error falls below position-only's plateau (7.5 cm) by j = 2."""
+    from gcs.study import _build
+    from mission.config import load_config
+
+    cfg = load_config(
+        None, {"trajectory.omega": 2.0, "trajectory.feedforward": "velocity+acceleration"}
+    )
+    _, grid, model, learner = _build(cfg, None, None)
+    trials = run_campaign(cfg, grid, model, learner, CampaignOptions(iterations=2, floor_trials=0))
+    assert [t.flight.status for t in trials] == ["ok"] * 3
+    e = [t.e_pos for t in trials]
+    assert e[2] < 0.035 and e[2] < 0.3 * e[0], e
