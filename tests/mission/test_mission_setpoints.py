@@ -59,14 +59,19 @@ def test_velocity_feedforward_is_the_derivative_of_the_interpolated_U(grid) -> N
         dp = np.diff(s.pos, axis=0)[inside[1:]]
         if method == "pchip":
             v_mid = 0.5 * (s.vel[1:] + s.vel[:-1])[inside[1:]]
-            np.testing.assert_allclose(dp, v_mid * 0.01, atol=2e-5)
+            # (the velocity sent is the mean over the setpoint's period: to O(T^2) where
+            # pchip's second derivative jumps at the ILC samples)
+            np.testing.assert_allclose(dp, v_mid * 0.01, atol=5e-5)
         else:
             np.testing.assert_allclose(dp, s.vel[:-1][inside[1:]] * 0.01, atol=1e-9)
         # and tracks the trajectory's own velocity (U = Y_d is the path one sample ahead)
         traj_vel = figure_eight().at(s.t + grid.dt)[1]
         err = np.abs(s.vel[inside] - traj_vel[inside]).max()
         assert err < 0.1, method
-        np.testing.assert_allclose(s.vel[s.t > grid.t_u[-1]], 0.0)
+        if method == "linear":
+            np.testing.assert_allclose(s.vel[s.t > grid.t_u[-1]], 0.0)
+        else:  # means over each setpoint's period: held, they add up to the path exactly
+            np.testing.assert_allclose(s.vel.sum(axis=0) * 0.01, s.pos[-1] - s.pos[0], atol=1e-9)
         np.testing.assert_allclose(s.vel[:, 2], 0.0, atol=1e-12)
     # pchip velocity is continuous, linear is piecewise constant with jumps
     lin = stream_series(grid, U, 100.0, "velocity", "linear")
