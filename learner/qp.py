@@ -260,17 +260,9 @@ def _inequality_rows(
         add("u_abs", i, [1.0], bounds.u_abs[i])
         add("du_dt", i, [-1.0, 1.0], bounds.du[i], _implied_steps(bounds, N, i))
         add("d2u_dt2", i, [1.0, -2.0, 1.0], bounds.d2[i])
-    if bounds.rest and N > 1:  # u(-1) = u(0), u(N) = u(N-1): the end steps are second differences
-        for i in range(nu):
-            if np.isfinite(bounds.d2[i]):
-                for k in (0, N - 2):
-                    for sign in (1.0, -1.0):
-                        rows += [np.full(2, r)]
-                        cols += [np.array([k, k + 1]) * nu + i]
-                        vals += [sign * np.array([-1.0, 1.0])]
-                        h.append(np.full(1, bounds.d2[i]))
-                        labels.append(("d2u_dt2", i, r, r + 1))
-                        r += 1
+        if bounds.rest:  # u(-1) = u(0), u(N) = u(N-1): the end steps are second differences
+            ends = ~np.isin(np.arange(max(N - 1, 0)), (0, N - 2))
+            add("d2u_dt2", i, [-1.0, 1.0], bounds.d2[i], ends)
     if r == 0:
         return sparse.csc_matrix((0, N * nu)), np.zeros(0), labels
     G = sparse.csc_matrix(
@@ -329,29 +321,16 @@ def _sparse_model_rows(
         num = np.where(np.abs(num) < 1e-13 * scale, 0.0, num)
         den = np.where(np.abs(den) < 1e-13 * scale, 0.0, den)
         num, den = num / den[0], den / den[0]
-        rows, cols_y, vals_y, rows_u, cols_u, vals_u = [], [], [], [], [], []
-        t = np.arange(1, N + 1)  # equation at time t, row t - 1
-        for i, a in enumerate(den):
-            if a == 0.0:
-                continue
-            m = t - i >= 1
-            rows.append(t[m] - 1)
-            cols_y.append(t[m] - i - 1)
-            vals_y.append(np.full(m.sum(), a))
-        for i, b in enumerate(num):
-            if b == 0.0:
-                continue
-            m = (t - i >= 0) & (t - i <= N - 1)
-            rows_u.append(t[m] - 1)
-            cols_u.append(t[m] - i)
-            vals_u.append(np.full(m.sum(), -b))
-        A_w = sparse.csc_matrix(
-            (np.concatenate(vals_y), (np.concatenate(rows), np.concatenate(cols_y))), shape=(N, N)
-        )
-        A_u = sparse.csc_matrix(
-            (np.concatenate(vals_u), (np.concatenate(rows_u), np.concatenate(cols_u))), shape=(N, N)
-        )
-        return sparse.identity(N, format="csc"), (A_u, A_w)
+
+        def band(coefs: np.ndarray, offset0: int) -> sparse.csc_matrix:
+            """Row t - 1 (equation at time t = 1..N) with coefs[i] at column t - 1 + offset0 - i."""
+            d = [(c, offset0 - i) for i, c in enumerate(coefs) if c != 0.0 and abs(offset0 - i) < N]
+            if not d:
+                return sparse.csc_matrix((N, N))
+            return sparse.diags([c for c, _ in d], [k for _, k in d], shape=(N, N), format="csc")
+
+        # columns: y(1..N) (offset 0) and u(0..N-1) (offset 1)
+        return sparse.identity(N, format="csc"), (band(-num, 1), band(den, 0))
     Cs = np.broadcast_to(model.C if model.C.ndim == 3 else model.C[None], (N, ny, nx))
     As = np.broadcast_to(model.A if model.A.ndim == 3 else model.A[None], (N, nx, nx))
     Bs = np.broadcast_to(model.B if model.B.ndim == 3 else model.B[None], (N, nx, nu))
