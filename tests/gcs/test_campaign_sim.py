@@ -197,7 +197,9 @@ def _check_gate_window_starts(c, passes) -> None:
         assert t.size >= 20 and pos.shape == (t.size, 3)
         assert t_pass - cfg.gate.dwell - 0.05 <= t[0] and t[-1] <= t_pass + 0.05 <= t0 + 0.05
         np.testing.assert_allclose(start["setpoint"], grid.start, atol=1e-12)
-        assert np.max(np.linalg.norm(pos - grid.start, axis=1)) <= cfg.gate.radius
+        # (the gate polls the newest sample at its own rate, so one between polls may be a
+        # few mm outside)
+        assert np.max(np.linalg.norm(pos - grid.start, axis=1)) <= cfg.gate.radius + 5e-3
         x0 = start_state(model, grid, start["setpoint"], t, pos, t_start=t0)
         np.testing.assert_allclose(start["x0"], x0, atol=1e-12)
         assert bool(start["used"])
