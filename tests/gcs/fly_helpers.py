@@ -166,6 +166,27 @@ def table_row(text: str, item: str) -> list[str]:
     raise AssertionError(f"no row {item!r} in:\n{text}")
 
 
+@contextlib.asynccontextmanager
+async def relayed_mock(tmp_path, **overrides):
+    """A `mockpx4` on the short figure-eight with a `MavlinkRelay` between it and the GCS:
+    yields (relay, the GCS's configuration pointing through it, with `overrides`)."""
+    from gcs.simproc import SimProcess, free_udp_port
+    from mission.config import config_to_dict, load_config
+
+    cfg0 = load_config(None, dict(SHORT))
+    async with SimProcess(config_to_dict(cfg0)["sim"], log_path=tmp_path / "mock.log") as ep:
+        gcs_port = free_udp_port()
+        relay = MavlinkRelay(int(ep.mavlink_url.rsplit(":", 1)[1]), gcs_port)
+        await relay.start()
+        try:
+            yield relay, load_config(None, {
+                **SHORT, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
+                "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key, **overrides,
+            })  # fmt: skip
+        finally:
+            relay.close()
+
+
 class MavlinkRelay:
     """A transparent UDP relay in front of the mock, on its side of the loopback (what the
     vehicle receives is what passes here): the mock sends to `mock_port` (bound here), which

@@ -8,11 +8,9 @@ import asyncio
 import time
 
 import pytest
-from fly_helpers import SHORT, MavlinkRelay
+from fly_helpers import relayed_mock
 
 from gcs.campaign import Campaign
-from gcs.simproc import SimProcess, free_udp_port
-from mission.config import config_to_dict, load_config
 
 pytestmark = pytest.mark.integration
 
@@ -20,16 +18,7 @@ pytestmark = pytest.mark.integration
 @pytest.mark.timeout(90)
 async def test_mocap_reaches_the_vehicle_at_the_forward_rate(tmp_path):
     rate = 50.0  # mocap.forward_rate, the default
-    cfg0 = load_config(None, dict(SHORT))
-    async with SimProcess(config_to_dict(cfg0)["sim"], log_path=tmp_path / "mock.log") as ep:
-        gcs_port = free_udp_port()
-        relay = MavlinkRelay(int(ep.mavlink_url.rsplit(":", 1)[1]), gcs_port)
-        await relay.start()
-        cfg = load_config(None, {
-            **SHORT, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
-            "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key,
-            "mocap.forward_rate": rate,
-        })  # fmt: skip
+    async with relayed_mock(tmp_path, **{"mocap.forward_rate": rate}) as (relay, cfg):
         c = Campaign(cfg, n_trials=1)
         try:
             await c.connect()
@@ -40,7 +29,6 @@ async def test_mocap_reaches_the_vehicle_at_the_forward_rate(tmp_path):
             mocap_rate = c.mocap.rate_hz
         finally:
             await c.shutdown()
-            relay.close()
     at_vehicle = relay.rate("ODOMETRY", t0, t1)
     assert mocap_rate > 100.0, mocap_rate  # the mock publishes 120 Hz
     assert abs(at_vehicle - rate) <= 2.0, f"{at_vehicle:.1f} Hz at the vehicle"

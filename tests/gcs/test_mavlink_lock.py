@@ -13,13 +13,11 @@ import socket
 import time
 
 import pytest
-from fly_helpers import SHORT, MavlinkRelay, flying
+from fly_helpers import flying, relayed_mock
 
 from gcs.campaign import Campaign
 from gcs.mavlink_lock import SenderLock, parse_udpin
 from gcs.safety.takeover import DOUBT_LAND_S, heartbeats_left, is_offboard, trailing_run
-from gcs.simproc import SimProcess, free_udp_port
-from mission.config import config_to_dict, load_config
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
@@ -167,15 +165,7 @@ def as_posctl(data: bytes) -> bytes:
 @pytest.mark.integration
 @pytest.mark.timeout(150)
 async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tmp_path) -> None:
-    cfg0 = load_config(None, dict(SHORT))
-    async with SimProcess(config_to_dict(cfg0)["sim"], log_path=tmp_path / "mock.log") as ep:
-        gcs_port = free_udp_port()
-        relay = MavlinkRelay(int(ep.mavlink_url.rsplit(":", 1)[1]), gcs_port)
-        await relay.start()
-        cfg = load_config(None, {
-            **SHORT, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
-            "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key,
-        })  # fmt: skip
+    async with relayed_mock(tmp_path) as (relay, cfg):
         c = Campaign(cfg, n_trials=2)
         loop = asyncio.get_running_loop()
         forged: list[float] = []
@@ -204,7 +194,6 @@ async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tm
             vehicle = c.vehicle
         finally:
             await c.shutdown()
-            relay.close()
     assert forged, "the trial never started"
     t0 = forged[0]
     statuses = [r.status for r in results]
