@@ -222,11 +222,7 @@ class Vehicle:
             with contextlib.suppress(Exception):
                 await system.enable_timesync()
         self._set(connected=True)
-        with contextlib.suppress(MavsdkError):
-            await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
-        with contextlib.suppress(MavsdkError):
-            await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
-        await self.set_message_rate(POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)
+        await self._ask_stream_rates()
         self._start_streams()
 
     def _lock_sender(self) -> str:
@@ -448,6 +444,15 @@ class Vehicle:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
 
+    async def _ask_stream_rates(self) -> None:
+        """Ask the autopilot for the telemetry this GCS reads at its rates (after connecting
+        and after a reboot: PX4 starts again from its defaults)."""
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
+        await self.set_message_rate(POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)
+
     async def set_message_rate(self, msg_id: int, rate_hz: float, timeout_s: float = 2.0) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511) for `msg_id` at `rate_hz` [Hz]; False when it
         was not sent (the autopilot's answer is not awaited: PX4 acks it)."""
@@ -527,11 +532,7 @@ class Vehicle:
             lambda s: math.isfinite(s.t_attitude) and s.t_attitude > t_back, 15.0,
             "telemetry after the reboot",
         )  # fmt: skip
-        with contextlib.suppress(MavsdkError):
-            await self._telemetry.set_rate_position_velocity_ned(self.telemetry_rate_hz)
-        with contextlib.suppress(MavsdkError):
-            await self._telemetry.set_rate_attitude_quaternion(self.telemetry_rate_hz)
-        await self.set_message_rate(POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)
+        await self._ask_stream_rates()
 
     # ------------------------------------------------------------------ actions
     def refusal_reason(self, since: float) -> str:
