@@ -111,7 +111,7 @@ class TrialMixin:
             return await self._finish_aborted(
                 j, reason, gate_log, trace, prog, gate_wait, dev_max[0]
             )
-        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], start)
+        return await self._learn(j, trace, prog, gate_log, gate_wait, dev_max[0], start, x0)
 
     async def _gate(self, j: int, gate_log: list[tuple]) -> float:
         """Hold at the start point until the initial-state gate passes; returns the wait [s]."""
@@ -200,7 +200,9 @@ class TrialMixin:
         full = np.vstack([np.asarray(grid.start, dtype=float)[None, :], full])
         return np.stack([np.interp(t, t_y, full[:, i]) for i in range(3)], axis=1)
 
-    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, start) -> TrialResult:
+    async def _learn(self, j, trace, prog, gate_log, gate_wait, dev_max, start, x0) -> TrialResult:
+        """Learn from the trial flown (`start`: its gate-window start, `x0` the start state the
+        learner corrects for, None when off), keep it on disk and plan the next input."""
         from learner import metrics
         from mission.grid import resample
 
@@ -222,9 +224,6 @@ class TrialMixin:
         before = self.ilc.state_dict()
         note = ""
         t_upd = time.perf_counter()
-        x0 = None
-        if start is not None and self.cfg.learner.initial_state_correction:
-            x0 = start["x0"]
         try:
             U_next = await asyncio.to_thread(self.ilc.update, U_j, Y, x0=x0)
             update_ms = (time.perf_counter() - t_upd) * 1e3

@@ -36,7 +36,6 @@ __all__ = [
     "build_learner",
     "build_model",
     "build_trajectory",
-    "initial_state",
     "nominal_input",
     "start_state",
 ]
@@ -298,11 +297,3 @@ def start_state(
         x[:n] += np.linalg.solve(obs, rhs)
         out.append(x)
     return np.concatenate(out)
-
-
-def initial_state(model: LiftedModel, grid: IlcGrid, measured_start: np.ndarray) -> np.ndarray:
-    """Model state ``x0`` (nx,) of a vehicle at rest at `measured_start` (NED, m) whose setpoint
-    was there too (a moved gate target): `start_state` with the setpoint at the measured point
-    (the equilibrium at the offset)."""
-    p = np.asarray(measured_start, dtype=float)
-    return start_state(model, grid, p, [0.0], p[None, :], np.zeros((1, 3)))

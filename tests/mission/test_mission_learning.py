@@ -12,7 +12,6 @@ from mission.learning import (
     build_grid,
     build_learner,
     build_model,
-    initial_state,
     nominal_input,
     start_state,
 )
@@ -224,6 +223,12 @@ def _kicked_state(model, tfs, s, dx):
     return np.concatenate(xs), np.array(p), np.array(v)
 
 
+def _equilibrium_at(model, grid, pos):
+    """The state of a vehicle at rest at `pos` whose setpoint was there too (a moved gate
+    target): the equilibrium at the offset, not the start state of a flight."""
+    return start_state(model, grid, pos, [0.0], pos[None, :], np.zeros((1, 3)))
+
+
 def test_start_state_has_the_measured_position_and_velocity_and_the_held_setpoint():
     grid, model, tfs = _start_case()
     start = np.asarray(grid.start, dtype=float)
@@ -237,7 +242,7 @@ def test_start_state_has_the_measured_position_and_velocity_and_the_held_setpoin
     np.testing.assert_allclose(x0, x_true, atol=1e-9)
     np.testing.assert_allclose(model.free_response(x0), model.free_response(x_true), atol=1e-9)
     # the equilibrium at the offset (a moved setpoint) predicts another free response
-    D_eq = model.free_response(initial_state(model, grid, pos))
+    D_eq = model.free_response(_equilibrium_at(model, grid, pos))
     assert np.max(np.abs(D_eq - model.free_response(x_true))) > 0.01
 
 
@@ -277,7 +282,7 @@ def test_start_state_correction_recovers_the_on_target_update():
     vel[list(grid.axes)] = v
     at_rest = start_state(model, grid, start, [0.0], start[None], np.zeros((1, 3)))
     kicked = start_state(model, grid, start, [0.0], pos[None], vel[None])
-    moved = initial_state(model, grid, pos)  # the equilibrium at the offset (a moved target)
+    moved = _equilibrium_at(model, grid, pos)  # a moved target
     cfg = load_config()
     a, b, c = (build_learner(cfg.learner, model, grid) for _ in range(3))
     U = a.initial_input()
