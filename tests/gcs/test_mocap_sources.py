@@ -100,6 +100,15 @@ def test_ros2_config_names_the_bad_key():
         load_config("", {"mocap.source": "motioncapture", "mocap.rigid_body": "cf1"})
 
 
+def mc_client(system: str, hostname: str):
+    """A motioncapture-source MocapClient for rigid body cf1 of `system` at `hostname`."""
+    cfg = load_config("", {
+        "mocap.source": "motioncapture", "mocap.system": system,
+        "mocap.hostname": hostname, "mocap.rigid_body": "cf1",
+    })  # fmt: skip
+    return make_client(cfg.mocap)
+
+
 def natnet_server(*args: str) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.tools.natnet_server", *args],
@@ -114,11 +123,7 @@ async def test_motioncapture_source_reads_an_optitrack_natnet_server():
     proc, port = natnet_server("--body", "cf1", "--rate", "120", "--count", "240",
                                "--drop-every", "60")  # fmt: skip
     try:
-        cfg = load_config("", {
-            "mocap.source": "motioncapture", "mocap.system": "optitrack",
-            "mocap.hostname": f"127.0.0.1:{port}", "mocap.rigid_body": "cf1",
-        })  # fmt: skip
-        client = make_client(cfg.mocap)
+        client = mc_client("optitrack", f"127.0.0.1:{port}")
         await client.start()
         rec = client.record()
         out, _ = await asyncio.to_thread(proc.communicate, timeout=60)
@@ -144,11 +149,7 @@ async def test_motioncapture_source_reads_an_optitrack_natnet_server():
 
 
 async def test_motioncapture_source_fails_clearly_without_a_server():
-    cfg = load_config("", {
-        "mocap.source": "motioncapture", "mocap.system": "optitrack",
-        "mocap.hostname": "127.0.0.1:9", "mocap.rigid_body": "cf1",
-    })  # fmt: skip
-    client = make_client(cfg.mocap)
+    client = mc_client("optitrack", "127.0.0.1:9")
     with pytest.raises(MocapError, match=r"no OptiTrack NatNet server answered at 127\.0\.0\.1:9"):
         await client.start()
 
@@ -193,11 +194,7 @@ async def test_motioncapture_reader_outlives_a_ctrl_c_so_a_landing_keeps_mocap()
 
 
 async def test_motioncapture_source_names_the_library_error_of_a_failed_connect():
-    cfg = load_config("", {
-        "mocap.source": "motioncapture", "mocap.system": "qualisys",
-        "mocap.hostname": "127.0.0.1:9", "mocap.rigid_body": "cf1",
-    })  # fmt: skip
-    client = make_client(cfg.mocap)
+    client = mc_client("qualisys", "127.0.0.1:9")
     with pytest.raises(MocapError, match=r"cannot connect to qualisys .* Error connecting QTM"):
         await client.start()
     assert not client.running
