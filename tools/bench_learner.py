@@ -33,16 +33,15 @@ learner's answer (both paths must agree to solver accuracy).
 Usage: ``python -m tools.bench_learner [--sizes 300 1000 3000] [--iterations 6]
 [--cases table3.1 pinned tight] [--threads 1] [--slsqp-max 300] [--repeats 3]``
 
-Measured (2-core AMD EPYC VM, other work running; two runs, load average 4.2 and 3.8 at
-their start; defaults; median / slowest update after the first [ms] wall, then CPU; binding
-rows):
+Measured (2-core AMD EPYC VM, load average 1.7 at the start, other work running; defaults;
+median / slowest update after the first [ms], wall = process CPU time here; binding rows):
 
-    N = 300 x 3   table3.1 1.4 / 2.0-2.6 (0);  pinned 14.0-15.1 / 14.4-18.2, cpu 14.0-14.5 /
-                  14.4-14.6 (216);  tight 17.2-26.7 / 19.7-34.5, cpu 17.2-17.9 / 19.6-21.5 (571)
-    N = 3000 x 3  table3.1 3.3-3.4 / 3.6-4.2 (0);  pinned 166-271 / 170-335, cpu 166-174 /
-                  167-187 (304);  tight 207-270 / 263-364, cpu 167-186 / 217-218 (5756)
-    SLSQP at N = 300 x 3 (table3.1): 2535-3239x the median update; fresh/seq 1.4-1.7 (binding)
+    N = 300 x 3   table3.1 1.3 / 1.3 (0);  pinned 14.0 / 14.4 (216);  tight 16.4 / 19.1 (571)
+    N = 3000 x 3  table3.1 3.3 / 3.5 (0);  pinned 150.6 / 156.8 (304);
+                  tight 159.9 / 192.2 (5756)
+    SLSQP at N = 300 x 3 (table3.1): 2457x the median update; fresh/seq 1.5-1.7 (binding)
 
+Under heavier load (load average 4-5) `tight` at N = 300 x 3 reached 21.5 ms of CPU time.
 Clarabel's solve is about 85 % of a binding update at N = 300 x 3 and 95 % at N = 3000 x 3
 (about 14 interior-point iterations per axis, each costing about linearly in the KKT rows).
 """
