@@ -456,8 +456,8 @@ def _from_session(sess, path: Path) -> ReportData:
 _PARAMETER_KEYS = {
     "trajectory": ("shape", "scale", "omega", "altitude", "spline_time", "f_ilc", "stream_rate",
                    "axes", "feedforward"),
-    "learner": ("algorithm", "preset", "sigma", "eta", "p0", "w_e", "w_du", "u_abs", "du_dt",
-                "d2u_dt2"),
+    "learner": ("algorithm", "preset", "sigma", "eta", "p0", "w_e", "w_du", "w_acc", "u_abs",
+                "du_dt", "d2u_dt2"),
 }  # fmt: skip
 
 

@@ -96,13 +96,21 @@ STUDY_CHOICES = {
 }
 
 BASE_CONFIG: dict[str, dict[str, Any]] = {
-    "trajectory": {"scale": 3.0, "omega": 1.0, "f_ilc": 20.0, "axes": "ned", "spline_time": 3.0},
+    "trajectory": {
+        "scale": 3.0,
+        "omega": 1.0,
+        "f_ilc": 20.0,
+        "axes": "ned",
+        "spline_time": 3.0,
+        "feedforward": "none",
+    },
     "geofence": {"min": [-8.0, -6.0, -5.0], "max": [8.0, 6.0, 0.0], "max_step": 1.0},
     "sim": {"turbulence": 0.05},
     "learner": {"w_du": 0.1},
 }
 """The reference's simulation case (section 3.3: figure-eight, s = 3 m - the flights shrank it
-to 1 m -, omega = 1 rad/s, f_ILC = 20 Hz, N-E-D learning) under the user's config. The arena is
+to 1 m -, omega = 1 rad/s, f_ILC = 20 Hz, N-E-D learning, position setpoints only: its
+ILC-mode 1) under the user's config. The arena is
 larger than the shipped one to hold the 6 x 6 m eight with its learned overshoot, the setpoint
 step bound admits the learned input's lead on this fast eight (up to about 0.5 m per
 setpoint near the start, with U(0) pinned to the start point by `learner.first_equality`),

@@ -3,6 +3,15 @@
 Cost (eq. 2.60 with p = a = 2), for the predicted next-trial error ``E_hat(U) = F U + c``::
 
     J(U) = |W_e E_hat(U)|^2 + |W_du (U - U_j)|^2 + |W_u U|^2 + |W_v (U - U_nom)|^2
+           + |W_a D2 (U - U_j) / dt^2|^2
+
+The last term is not in the reference: ``D2`` is the second difference along the trial, so it
+weights the acceleration [m/s^2] of the change the update makes. ``W_du`` damps a change equally
+at every frequency; ``W_a`` damps its fast part, where an identified model is least right (the
+role of a Q-filter in frequency-domain ILC). With feed-forward the vehicle is sent that
+acceleration, and an update that the model says helps but that asks for a kick of several
+m/s^2 excites what no lifted model holds (PX4's tilt response and its one-sided horizontal
+anti-windup): the learning then stalls near the kick (README, "Aggressive flight").
 
 K-ILC uses ``c = D_hat - F U_nom`` (so ``E_hat = F V + D_hat``, eq. 2.61), Q-ILC
 ``c = E_j - F U_j`` (eq. 2.83). The ``W`` are the weighting matrices of eq. 2.60 - diagonal here:
@@ -49,7 +58,7 @@ import numpy as np
 from scipy import signal, sparse
 from scipy.sparse import linalg as splinalg
 
-from learner.checks import as_finite, broadcast_weight
+from learner.checks import as_finite, broadcast_weight, nonnegative
 from learner.errors import LearnerError
 from learner.lifted import LiftedModel
 
@@ -74,13 +83,16 @@ class Weights:
     """Diagonal ``W`` matrices of eq. 2.60 (scalar, ``(n_axes,)`` or ``(N, n_axes)``, >= 0).
 
     ``e``: next-trial error ``W_e``; ``du``: change from the current input ``W_du``; ``u``: input
-    ``W_u``; ``v``: deviation from the nominal input ``W_v``. Defaults are Table 3.1's.
+    ``W_u``; ``v``: deviation from the nominal input ``W_v``; ``acc``: acceleration of the change
+    ``W_a`` [s^2] (scalar or per axis ``(n_axes,)``; not in the reference, 0 there). Defaults
+    are Table 3.1's.
     """
 
     e: Any = 1.0
     du: Any = 0.6
     u: Any = 0.0
     v: Any = 0.0
+    acc: Any = 0.0
 
 
 @dataclass(frozen=True)
@@ -374,6 +386,15 @@ def kkt_residuals(P, q, A, b, G, h, x, y, z) -> dict[str, float]:
     }
 
 
+def _acceleration_rows(N: int, nu: int, wa2: np.ndarray | None, dt: float) -> Any:
+    """``W_a D2 / dt^2`` as a sparse ``((N - 2) nu, N nu)`` matrix on U stacked sample-major
+    (``k * nu + i``), or ``None`` when every ``wa2`` is 0 or N < 3."""
+    if wa2 is None or N < 3 or not np.any(wa2):
+        return None
+    d2 = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(N - 2, N)) / dt**2
+    return sparse.csr_matrix(sparse.kron(d2, sparse.diags(np.sqrt(np.asarray(wa2, float)))))
+
+
 class _AxisQP:
     """One QP (all axes of a coupled model, or one axis of a decoupled one); see the module
     docstring. ``we2`` ``(N, ny)`` and ``wd2`` ``(N, nu)``: squared weights of the error and of
@@ -393,6 +414,8 @@ class _AxisQP:
         formulation: str,
         axis0: int,
         solver_settings: dict[str, Any] | None = None,
+        wa2: np.ndarray | None = None,
+        dt: float = 1.0,
     ) -> None:
         self.settings = _settings(solver_settings)
         self.N, self.nu, self.ny, self.we2, self.bounds, self.axis0 = N, nu, ny, we2, bounds, axis0
@@ -410,6 +433,17 @@ class _AxisQP:
             else:
                 self.F = model.F
                 P = P + sparse.csc_matrix(2.0 * (self.F.T @ (we2.reshape(-1)[:, None] * self.F)))
+        # the acceleration of the change as variables a = W_a D2 (U - U_j) / dt^2 with cost |a|^2:
+        # equality rows keep P diagonal in them (W_a^2 D2^T D2 / dt^4 in P is ill-conditioned)
+        self.Da = _acceleration_rows(N, nu, wa2, dt)
+        n_a = 0 if self.Da is None else self.Da.shape[0]
+        n_w = P.shape[0] - nU
+        if n_a:
+            P = sparse.block_diag([P, sparse.identity(n_a) * 2.0])
+            A_acc = sparse.hstack([self.Da, sparse.csc_matrix((n_a, n_w)), -sparse.identity(n_a)])
+            A_model = sparse.hstack([A_model, sparse.csc_matrix((A_model.shape[0], n_a))])
+            A_model = sparse.vstack([A_model, A_acc])
+        self.acc_rows = slice(A_model.shape[0] - n_a, A_model.shape[0])
         self.P = sparse.csc_matrix(P)
         self.nz = nz = self.P.shape[0]
         # equality rows on U: (name, axis, sample); on one sample 'last' repeats 'first'
@@ -443,12 +477,14 @@ class _AxisQP:
         q[:nU] = lin_U.reshape(nU)
         wc = 2.0 * (self.we2 * c).reshape(-1)
         if self.GyT is not None:
-            q[nU:] = self.GyT @ wc
+            q[nU : nU + self.GyT.shape[0]] = self.GyT @ wc
         elif self.F is not None:
             q[:nU] += self.F.T @ wc
         values = {"first": first, "last": last}
         b = np.zeros(self.A.shape[0])
         b[b.size - len(self.eq) :] = [values[name][i] for name, i, _ in self.eq]
+        if self.Da is not None:  # a = W_a D2 (U - U_j) / dt^2
+            b[self.acc_rows] = self.Da @ U_ref.reshape(nU)
         x = self._equality_optimum(q, b)
         if x is None or np.any(self.G_U @ x[:nU] - self.h > 1e-9 * self.h_scale):
             x = self._interior_point(q, b, axis_name)
@@ -558,6 +594,10 @@ class InputQP:
         self.wdu2 = broadcast_weight("weights.du", weights.du, N, nu) ** 2
         self.wu2 = broadcast_weight("weights.u", weights.u, N, nu) ** 2
         self.wv2 = broadcast_weight("weights.v", weights.v, N, nu) ** 2
+        wa = nonnegative("weights.acc", weights.acc)
+        if wa.ndim > 1 or (wa.ndim == 1 and wa.shape != (nu,)):
+            raise ValueError(f"weights.acc: expected a scalar or ({nu},) per axis, got {wa.shape}")
+        self.wa2 = np.broadcast_to(wa, (nu,)) ** 2
         self.constraints = constraints
         self.bounds = resolve_constraints(constraints, nu, model.dt)
         if formulation not in ("auto", "sparse", "dense"):
@@ -573,12 +613,12 @@ class InputQP:
         if model.blocks is not None:
             self.parts = [
                 ([i], _AxisQP(b, N, 1, 1, self.we2[:, [i]], wd2[:, [i]], self.bounds.axis(i),
-                              formulation, i, solver_settings))
+                              formulation, i, solver_settings, self.wa2[[i]], model.dt))
                 for i, b in enumerate(model.blocks)
             ]  # fmt: skip
         else:
             part = _AxisQP(model, N, nu, ny, self.we2, wd2, self.bounds, formulation, 0,
-                           solver_settings)  # fmt: skip
+                           solver_settings, self.wa2, model.dt)  # fmt: skip
             self.parts = [(list(range(nu)), part)]
         self._pool: ThreadPoolExecutor | None = None
 

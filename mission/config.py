@@ -274,7 +274,8 @@ class TrajectoryConfig:
 @dataclass(frozen=True)
 class LearnerConfig:
     """[learner]: algorithm, preset and the K-ILC design parameters of Table 3.1 (sigma, eta, p0,
-    weights w_e, w_du, w_u, w_v; constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf
+    weights w_e, w_du, w_u, w_v, w_acc [s^2] (on the acceleration of the update, learner.qp);
+    constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf
     disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz];
     limits: "vehicle" bounds du_dt and d2u_dt2 per axis by the vehicle's limits (PX4's
     MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR; read from the
@@ -291,6 +292,7 @@ class LearnerConfig:
     w_du: float = _f(0.0, 1e3)
     w_u: float = _f(0.0, 1e3)
     w_v: float = _f(0.0, 1e3)
+    w_acc: float = _f(0.0, 1e3)
     u_abs: float = _f(0.0, 100.0, lo_open=True, allow_inf=True)
     du_dt: float = _f(0.0, 1e3, lo_open=True, allow_inf=True)
     d2u_dt2: float = _f(0.0, 1e4, lo_open=True, allow_inf=True)
@@ -424,7 +426,7 @@ TABLES: dict[str, type] = {
 }
 
 PRESET_KEYS = (
-    "p0", "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "u_abs", "du_dt", "d2u_dt2",
+    "p0", "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "w_acc", "u_abs", "du_dt", "d2u_dt2",
     "sigma_schedule", "initial_state_correction",
 )  # fmt: skip
 REFERENCE_PRESET = {
@@ -435,6 +437,7 @@ REFERENCE_PRESET = {
     "w_du": 0.6,
     "w_u": 0.0,
     "w_v": 0.0,
+    "w_acc": 0.0,
     "u_abs": 4.0,
     "du_dt": 25.0,
     "d2u_dt2": 20.0,
@@ -455,11 +458,16 @@ PRESETS: dict[str, dict[str, Any]] = {
 """`default`: Table 3.1 except w_du (see the module docstring), with the iteration-varying
 sigma_j and the initial-state correction that `gcs study` shows are better (README, "Learning
 beyond the reference")."""
-FEEDFORWARD_PRESET = {"w_du": 0.6, "eta": 0.1}
-"""What `default` changes when `trajectory.feedforward` is not "none" (README, "Aggressive
-flight"): with feed-forward the vehicle follows U_j closely, also its sample-to-sample
-roughness, so the update is damped more (Table 3.1's w_du = 0.6) and trusts a single trial's
-measurement less (eta = 0.1); `tools/bench_aggressive.py` measures it."""
+FEEDFORWARD_PRESETS: dict[str, dict[str, Any]] = {
+    "velocity": {"w_acc": 0.01},
+    "velocity+acceleration": {"w_acc": 0.03},
+}
+"""What `default` changes per `trajectory.feedforward` mode (README, "Aggressive flight"): with
+feed-forward PX4 is sent the acceleration of U_j, and the learner's update is damped where it is
+fast (w_acc [s^2], `learner.qp`), since an update that asks for a kick of several m/s^2 excites
+what the lifted model does not hold. The values were chosen in `gcs study` at omega = 1, 1.5
+and 2 (w_acc 0.01 to 0.3, with w_du 0.1 to 0.6 and eta 0.01, 0.1), `tools/bench_aggressive.py`
+measures them."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -515,8 +523,8 @@ def load_config(
     )
     explicit = set(user.get("learner", {})) | set(over.get("learner", {}))
     values = dict(PRESETS[preset])
-    if preset == "default" and merged["trajectory"].get("feedforward", "none") != "none":
-        values.update(FEEDFORWARD_PRESET)
+    if preset == "default":
+        values.update(FEEDFORWARD_PRESETS.get(merged["trajectory"].get("feedforward"), {}))
     for key in PRESET_KEYS:
         if key not in explicit:
             merged["learner"][key] = values[key]

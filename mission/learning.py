@@ -90,12 +90,13 @@ def build_learner(
     """The configured algorithm for `model` and the desired output of `grid` (or a y_desired
     array (N, ny) directly; then the equality toggles need a grid and raise ValueError).
 
-    Parameters map one to one: Weights(e=w_e, du=w_du, u=w_u, v=w_v), KalmanParams(p0, sigma,
-    eta) (sigma may be a per-iteration schedule), InputConstraints(u_abs, du_dt, d2u_dt2,
-    dt=grid.dt, first, last) where the equality toggles pin U(0) to the start point and U(N-1)
-    to the hover point of the trajectory. `initial_input = "nominal"` starts from the model
-    inverse `nominal_input` (which is then also U_nom); `"desired"` from U_0 = Y_d. P-type: gain,
-    shift (-1: the model's delay), cutoff [Hz] (0: no Q-filter). With `learner.limits =
+    Parameters map one to one: Weights(e=w_e, du=w_du, u=w_u, v=w_v, acc=w_acc),
+    KalmanParams(p0, sigma, eta) (sigma may be a per-iteration schedule),
+    InputConstraints(u_abs, du_dt, d2u_dt2, dt=grid.dt, first, last) where the equality toggles
+    pin U(0) to the start point and U(N-1) to the hover point of the trajectory.
+    `initial_input = "nominal"` starts from the model inverse `nominal_input` (which is then
+    also U_nom); `"desired"` from U_0 = Y_d. P-type: gain, shift (-1: the model's delay),
+    cutoff [Hz] (0: no Q-filter). With `learner.limits =
     "vehicle"` and the vehicle's `limits`, du_dt and d2u_dt2 are per axis the tighter of the
     configured values and the vehicle's bounds (`mission.limits.input_bounds`); a desired path
     beyond them raises `mission.limits.LimitsError`. Given a Config flying feed-forward, the
@@ -158,7 +159,7 @@ def build_learner(
             cutoff_hz=lcfg.ptype_cutoff if lcfg.ptype_cutoff > 0 else None,
             **common,
         )
-    weights = Weights(e=lcfg.w_e, du=lcfg.w_du, u=lcfg.w_u, v=lcfg.w_v)
+    weights = Weights(e=lcfg.w_e, du=lcfg.w_du, u=lcfg.w_u, v=lcfg.w_v, acc=lcfg.w_acc)
     if lcfg.algorithm == "qilc":
         return QuadraticILC(model, y_desired, weights=weights, **common)
     if lcfg.algorithm == "kilc":

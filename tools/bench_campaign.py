@@ -1,24 +1,22 @@
 """Learning benchmark: `gcs fly --sim` on the default figure-eight (s = 1 m, omega = 1 rad/s, 2D),
-e_pos_j / e_pos_0 at j = 1 and j = 2, with the shipped defaults and with the `reference` preset
-(Table 3.1; every other key, e.g. the equality constraints, as shipped), each campaign against
-its own seeded mockpx4 over real UDP MAVLink and Zenoh. Targets (shipped defaults): <= 12 % at
-j = 1, <= 5 % at j = 2; the reference's own flight (Table 4.5): 100 / 14.8 / 7.3 %.
+e_pos_j in m and e_pos_j / e_pos_0, with the shipped defaults (acceleration feed-forward), with
+position setpoints only, and with the `reference` preset (Table 3.1, position-only as the
+reference flew; every other key, e.g. the equality constraints, as shipped), each campaign
+against its own seeded mockpx4 over real UDP MAVLink and Zenoh. Targets: position-only
+<= 12 % at j = 1, <= 5 % at j = 2 (the reference's own flight, Table 4.5: 100 / 14.8 / 7.3 %);
+the shipped defaults an e_pos at every j no larger than position-only's. The ratios of the
+modes do not compare: feed-forward starts about 9 times closer (e_pos_0 8 cm, not 73 cm).
 
     python tools/bench_campaign.py [--trials 3] [--seeds 0,1,2] [--set KEY=VALUE ...]
 
-About 1 minute per campaign (two per seed). Prints each campaign's Table-4.5-like table, then a
-summary: e_pos_0 and the ratios per trial, whole trajectory and figure-eight only.
-
-Measured, two runs of seeds 0, 1, 2 (e_pos_0 [m], then j=1, j=2 in % of it; whole trajectory |
-figure-eight only):
-
-    shipped defaults   0.726 / 4.7-5.3 / 0.7-3.0     | 0.910 / 4.6-5.2 / 0.4-1.3
-    reference preset   0.726 / 38.0-38.4 / 18.6-20.1 | 0.909 / 38.5-38.9 / 19.4-21.8
+About 1 minute per campaign (three per seed). Prints each campaign's Table-4.5-like table, then
+a summary: e_pos per trial and the ratios, whole trajectory and figure-eight only. The README
+("Performance") quotes the latest run.
 
 On a busy computer the mock falls behind the wall clock now and then ("physics ... behind the
 wall clock: skipping" in its log): a trial flown through such a stall carries a one-off error
-(e_pos_0 above ~0.73 m gives it away) that the learner partly learns, e.g. 10-15 % at j = 1 in
-a run at load average ~6 on 2 CPUs. Pass `--logs DIR` and check the logs before quoting figures.
+that the learner partly learns, e.g. 10-15 % at j = 1 in a run at load average ~6 on 2 CPUs.
+Pass `--logs DIR` and check the logs before quoting figures.
 """
 
 from __future__ import annotations
@@ -31,9 +29,11 @@ from gcs.campaign import CampaignError, final_table
 from gcs.runner import FlyOptions, open_campaign, parse_overrides
 from gcs.runtime import flight_runtime
 
+POSITION_ONLY = {"trajectory.feedforward": "none", "trajectory.interpolation": "linear"}
 CONFIGURATIONS = (
     ("shipped defaults", {}),
-    ("reference preset", {"learner.preset": "reference"}),
+    ("position-only", POSITION_ONLY),
+    ("reference preset", {"learner.preset": "reference", **POSITION_ONLY}),
 )
 
 
@@ -79,6 +79,14 @@ def main() -> None:
                 if error:
                     print(error, flush=True)
                 rows.append((name, seed, results, error))
+    print("\nsummary: e_pos_j [m], whole trajectory")
+    print(
+        f"{'configuration':<18}{'seed':>5}"
+        + "".join(f"{'j=' + str(j):>9}" for j in range(args.trials))
+    )
+    for name, seed, res, _ in rows:
+        cells = "".join(f"{r.e_pos:9.4f}" if r.e_pos is not None else f"{'-':>9}" for r in res)
+        print(f"{name:<18}{seed:>5}{cells}")
     js = range(1, args.trials)
     print("\nsummary: e_pos_0 [m] and e_pos_j / e_pos_0 [%], whole trajectory | figure-eight only")
     head = "".join(f"{'j=' + str(j):>7}" for j in js)

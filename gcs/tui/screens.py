@@ -16,7 +16,7 @@ from textual.widgets import Button, Input, Label, Static
 __all__ = ["EDITABLE_LEARNER_KEYS", "ConfirmScreen", "EditLearnerScreen", "parse_value"]
 
 EDITABLE_LEARNER_KEYS = (
-    "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "u_abs", "du_dt", "d2u_dt2",
+    "sigma", "eta", "w_e", "w_du", "w_u", "w_v", "w_acc", "u_abs", "du_dt", "d2u_dt2",
 )  # fmt: skip
 """The `[learner]` keys the editor offers (`Campaign.set_learner_params` validates them and
 keeps the learner's state; the algorithm and the equality toggles stay as configured)."""

@@ -30,9 +30,8 @@ def record_session(root: Path, cfg=None) -> tuple[Session, Campaign, np.ndarray]
     cfg = cfg or load_config()
     model_text = Path(cfg.model.file).read_text() if cfg.model.file else None
     camp = Campaign(cfg, model_text=model_text)
-    s = Session.create(
-        root, config_to_toml(cfg), model_text or model_to_toml(default_model()), name="s"
-    )
+    model_text = model_text or model_to_toml(default_model(cfg.trajectory.feedforward))
+    s = Session.create(root, config_to_toml(cfg), model_text, name="s")
     state = dict(camp.ilc.state_dict())
     g = camp.grid
     U_next = np.asarray(camp.U) + 0.01
@@ -120,7 +119,7 @@ def test_resume_refuses_a_learner_state_of_another_iteration(tmp_path) -> None:
 
 def test_the_sessions_own_model_is_used_not_model_file(tmp_path) -> None:
     model = tmp_path / "lab.toml"
-    model.write_text(model_to_toml(default_model()))
+    model.write_text(model_to_toml(default_model(load_config().trajectory.feedforward)))
     cfg = load_config(None, {"model.file": str(model)})
     s, _, _ = record_session(tmp_path / "root", cfg)  # model.toml = default model text
     model.write_text("this file has changed since the campaign began")

@@ -26,6 +26,7 @@ def test_identify_from_ulog_writes_a_model_file_gcs_fly_loads(tmp_path: Path, ca
     make_log(log, np.random.default_rng(11))
     out = tmp_path / "model.toml"
     argv = ["identify", "--from", str(log), "--out", str(out), "--dt", "0.01"]
+    argv += ["--set", 'trajectory.feedforward="none"']  # a ULog of position-only steps
     rc = gid.run_identify(_parse(argv))
     assert rc == 0
     text = capsys.readouterr().out
@@ -40,7 +41,7 @@ def test_identify_from_ulog_writes_a_model_file_gcs_fly_loads(tmp_path: Path, ca
         assert ax.delay == pytest.approx(delay, abs=0.02)
     assert "flight.ulg" in str(model.meta["source"])
     # The configuration accepts it as [model] file.
-    load_config(f'[model]\nfile = "{out}"\n')
+    load_config(f'[trajectory]\nfeedforward = "none"\n[model]\nfile = "{out}"\n')
 
 
 def test_identify_steps_npz_roundtrip_and_partial_axes(tmp_path: Path) -> None:

@@ -16,6 +16,7 @@ from mission.setpoints import stream_series
 from tools.sim_trial import SimRig, identify_model
 
 VA = {"trajectory.feedforward": "velocity+acceleration"}
+NONE = {"trajectory.feedforward": "none"}
 
 
 def args(**kw):
@@ -32,7 +33,7 @@ def test_experiments_of_a_mode_carry_its_derivatives_and_pass_the_checks() -> No
         assert s.vel is not None and s.acc is not None
         assert np.abs(s.vel[:, axis]).max() == pytest.approx(1.875 * 0.5, rel=0.01)
         np.testing.assert_allclose(s.pos[-1], start)
-    pos_only = gi.plan_experiments(load_config(), start, "n", args())
+    pos_only = gi.plan_experiments(load_config(None, NONE), start, "n", args())
     assert pos_only[0][1].vel is None  # position-only: the steepest steps, no feed-forward
 
 
@@ -48,7 +49,7 @@ def test_a_model_identified_in_a_mode_records_it_and_predicts_that_mode(tmp_path
     _, grid = build_grid(cfg)
     rig = SimRig(cfg, grid, seed=2)
     flight = rig.fly(np.array(grid.y_desired))
-    none = identify_model(load_config(None, {"trajectory.omega": 1.5}), seed=1)
+    none = identify_model(load_config(None, {**NONE, "trajectory.omega": 1.5}), seed=1)
     t = np.arange(0.0, flight.t_sp[-1], 0.02)
     errs = {}
     for name, m in (("mode", model), ("none", none)):

@@ -30,8 +30,11 @@ class DenseQP:
         return float(0.5 * u @ self.H @ u + self.f @ u + self.const)
 
 
-def dense_qp(F, c, U_ref, U_nom, we2, wdu2, wu2, wv2, u_abs, du, d2, first, last) -> DenseQP:
-    """The QP of ``|W_e (F u + c)|^2 + |W_du (u - U_ref)|^2 + |W_u u|^2 + |W_v (u - U_nom)|^2``.
+def dense_qp(
+    F, c, U_ref, U_nom, we2, wdu2, wu2, wv2, u_abs, du, d2, first, last, wa2=None, dt=1.0
+) -> DenseQP:
+    """The QP of ``|W_e (F u + c)|^2 + |W_du (u - U_ref)|^2 + |W_u u|^2 + |W_v (u - U_nom)|^2
+    + sum_i wa2_i |np.diff(u_i - U_ref_i, 2) / dt^2|^2`` (``wa2`` ``(nu,)``, None: no such term).
 
     ``F`` ``(N ny, N nu)``; ``c`` ``(N, ny)``; weights squared ``(N, ny)`` / ``(N, nu)``;
     per-axis bounds ``u_abs`` [m], ``du`` [m per sample], ``d2`` [m per sample^2] ``(nu,)``
@@ -41,6 +44,14 @@ def dense_qp(F, c, U_ref, U_nom, we2, wdu2, wu2, wv2, u_abs, du, d2, first, last
     H = 2.0 * (F.T @ (we[:, None] * F) + np.diag(wd))
     f = 2.0 * F.T @ (we * c.reshape(-1)) - 2.0 * (wdu2 * U_ref + wv2 * U_nom).reshape(-1)
     const = float(we @ c.reshape(-1) ** 2 + (wdu2 * U_ref**2 + wv2 * U_nom**2).sum())
+    for i in range(nu if wa2 is not None else 0):
+        S = np.zeros((N, N * nu))
+        S[np.arange(N), np.arange(N) * nu + i] = 1.0
+        M = np.sqrt(wa2[i]) * np.diff(S, 2, 0) / dt**2  # weighted acceleration of u_i
+        r = M @ U_ref.reshape(-1)
+        H += 2.0 * M.T @ M
+        f -= 2.0 * M.T @ r
+        const += float(r @ r)
     rows, h, A, b = [], [], [], []
     for i in range(nu):
         S = np.zeros((N, N * nu))

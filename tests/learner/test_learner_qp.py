@@ -281,7 +281,7 @@ def _check_against_reference(model, w, cons, c, U_ref, U_nom, U):
     qp = dense_qp(
         model.F, c, U_ref, U_nom, sq(w.e, model.ny), sq(w.du, nu), sq(w.u, nu), sq(w.v, nu),
         b.get("u_abs", inf), b.get("du_dt", inf) * DT, b.get("d2u_dt2", inf) * DT**2,
-        first, last,
+        first, last, np.broadcast_to(np.asarray(w.acc, float), (nu,)) ** 2, DT,
     )  # fmt: skip
     u_ref = solve_reference(qp)
     cert_ref = kkt_certificate(qp, u_ref)
@@ -303,6 +303,7 @@ def _random_case(rng, N, nu):
         du=rng.uniform(0.1, 1.0, nu),
         u=rng.choice([0.0, 0.05]),
         v=rng.choice([0.0, 0.1]),
+        acc=rng.choice([0.0, 0.01, 0.05]),
     )
     cons = InputConstraints(
         u_abs=rng.choice([rng.uniform(0.4, 1.5), np.inf], nu),
@@ -335,14 +336,16 @@ def test_random_problems_match_the_dense_reference_over_sequential_updates(seed)
 
 
 @pytest.mark.parametrize("formulation", ["sparse", "dense"])
-def test_binding_campaign_matches_the_dense_reference(formulation):
+@pytest.mark.parametrize("acc", [0.0, 0.03])
+def test_binding_campaign_matches_the_dense_reference(formulation, acc):
     # the gcs set-up: U(0) and U(N-1) pinned, a second-difference bound that binds over tens
-    # of samples and a first-difference bound over a few; K-ILC-like drifting offsets
+    # of samples and a first-difference bound over a few; K-ILC-like drifting offsets; with
+    # and without the feed-forward preset's acceleration weight
     N = 120
     model = nominal_model(N)
     Yd = 1.5 * figure_eight(N)
     rng = np.random.default_rng(11)
-    w = Weights(e=1.0, du=0.1)
+    w = Weights(e=1.0, du=0.1, acc=acc)
     cons = InputConstraints(u_abs=4.0, du_dt=2.0, d2u_dt2=1.0, first=Yd[0], last=Yd[-1])
     qp = InputQP(model, w, cons, formulation=formulation)
     U = Yd.copy()
@@ -392,3 +395,35 @@ def test_coupled_mimo_state_form_matches_the_dense_reference():
         U = qp.solve(c, U_ref, U_ref)
         assert _check_against_reference(model, w, cons, c, U_ref, U_ref, U) > 0
         U_ref = U
+
+
+@pytest.mark.parametrize("formulation", ["sparse", "dense"])
+def test_the_acceleration_weight_damps_the_fast_part_of_the_change(formulation):
+    """W_a weights D2 (U - U_j) / dt^2: an offset with a slow and a fast part is followed
+    slowly as before and fast far less; a huge W_a leaves only a straight-line change."""
+    N = 200
+    model = nominal_model(N)
+    t = np.arange(N) * DT
+    slow = 0.05 * np.sin(2 * np.pi * 0.1 * t)  # 0.1 Hz, 5 cm
+    fast = 0.01 * np.sin(2 * np.pi * 2.0 * t)  # 2 Hz, 1 cm
+    U_ref = np.zeros((N, 3))
+    c = -np.column_stack([slow + fast] * 3)
+
+    def change(acc):
+        return InputQP(model, Weights(e=1.0, du=0.1, acc=acc), formulation=formulation).solve(
+            c, U_ref, U_ref
+        )[:, 0]
+
+    def part(x, f):  # amplitude of the f [Hz] component of x
+        return 2 * abs(np.exp(-2j * np.pi * f * t) @ x) / N
+
+    d0, d1 = change(0.0), change(0.03)
+    assert part(d1, 0.1) > 0.9 * part(d0, 0.1) > 0.04  # the slow part is followed as before
+    assert part(d1, 2.0) < 0.3 * part(d0, 2.0)  # the fast part far less
+    big = change(1e3)
+    line = np.polyval(np.polyfit(t, big, 1), t)
+    assert np.max(np.abs(big - line)) < 1e-3 * np.max(np.abs(d0))
+    with pytest.raises(ValueError, match=r"weights\.acc"):
+        InputQP(model, Weights(acc=[0.1, 0.1]))
+    with pytest.raises(ValueError, match=r"weights\.acc"):
+        InputQP(model, Weights(acc=-1.0))

@@ -271,7 +271,7 @@ def test_the_learner_never_asks_beyond_the_limits(grid) -> None:
     a = np.abs(np.diff(U1, n=2, axis=0)).max() / grid.dt**2
     assert a <= 0.9 * 9.80665 * np.tan(np.radians(30.0)) + 1e-6
     # position-only the vehicle lags U_j: its limits do not bound U_j's derivatives
-    none = load_config(None, {"learner.limits_margin": 0.9})
+    none = load_config(None, {"learner.limits_margin": 0.9, "trajectory.feedforward": "none"})
     U1n = build_learner(none, build_model(none, grid), grid, limits=lim).update(U, Y)
     assert np.abs(np.diff(U1n, n=2, axis=0)).max() / grid.dt**2 > a
     # a desired path beyond them is refused before anything flies

@@ -37,7 +37,8 @@ def test_shipped_defaults() -> None:
     assert cfg.mocap.multicast is False
     tr = cfg.trajectory
     assert (tr.shape, tr.scale, tr.omega, tr.altitude) == ("figure_eight", 1.0, 1.0, 1.5)
-    assert (tr.f_ilc, tr.stream_rate, tr.axes, tr.feedforward) == (20.0, 50.0, "ne", "none")
+    assert (tr.f_ilc, tr.stream_rate, tr.axes) == (20.0, 50.0, "ne")
+    assert tr.feedforward == "velocity+acceleration"  # the benchmark's best (README)
     assert (cfg.gate.radius, cfg.gate.speed, cfg.gate.dwell) == (0.05, 0.05, 1.0)
     assert cfg.geofence.min == (-6.0, -3.0, -4.0) and cfg.geofence.max == (6.0, 3.0, 0.0)
     assert cfg.safety.max_deviation == 0.5
@@ -64,7 +65,7 @@ def test_reference_preset_is_table_3_1_exactly() -> None:
     lr = load_config('[learner]\npreset = "reference"\n').learner
     for key, value in TABLE_3_1.items():
         assert getattr(lr, key) == value, key
-    assert lr.w_u == 0.0 and lr.w_v == 0.0
+    assert lr.w_u == 0.0 and lr.w_v == 0.0 and lr.w_acc == 0.0  # with feed-forward too
     # an explicit key wins over the preset, from the text or the overrides
     lr2 = load_config('[learner]\npreset = "reference"\nsigma = 0.3\n').learner
     assert lr2.sigma == 0.3 and lr2.eta == 0.01
@@ -78,6 +79,13 @@ def test_default_preset_is_table_3_1_with_a_smaller_w_du() -> None:
     for key, value in TABLE_3_1.items():
         assert getattr(lr, key) == (0.1 if key == "w_du" else value), key
     assert lr.first_equality is True and lr.last_equality is True
+    # the acceleration of the update is damped per feed-forward mode, not position-only
+    w_acc = {"velocity+acceleration": 0.03, "velocity": 0.01, "none": 0.0}
+    for mode, w in w_acc.items():
+        assert load_config(None, {"trajectory.feedforward": mode}).learner.w_acc == w, mode
+    assert lr.w_acc == w_acc[load_config().trajectory.feedforward]
+    over = {"trajectory.feedforward": "velocity", "learner.w_acc": 0.2}
+    assert load_config(None, over).learner.w_acc == 0.2  # an explicit key wins
 
 
 def test_layering_text_then_overrides() -> None:

@@ -17,6 +17,9 @@ from mission.learning import (
 )
 from mission.model_file import AxisModel, ModelFile, model_to_toml, px4_nominal_model
 
+NONE = {"trajectory.feedforward": "none"}
+"""Position-only: these tests use position-loop models and plants."""
+
 
 def _e_pos(Y, Yd):
     return float(np.linalg.norm(Y - Yd, axis=1).mean())
@@ -48,7 +51,7 @@ def test_default_model_is_the_zoh_discretised_default_transfer_functions() -> No
 
 
 def test_model_file_text_is_used_and_required_when_configured() -> None:
-    cfg = load_config()
+    cfg = load_config(None, NONE)
     _, grid = build_grid(cfg)
     slow = AxisModel((1.0,), (1.0, 2.0, 1.0), 0.1)
     text = model_to_toml(ModelFile(axes={"n": slow, "e": slow, "d": slow}))
@@ -62,7 +65,7 @@ def test_model_file_text_is_used_and_required_when_configured() -> None:
 
 
 def test_each_algorithm_gets_its_configured_parameters() -> None:
-    cfg = load_config('[learner]\npreset = "reference"\n')
+    cfg = load_config('[learner]\npreset = "reference"\n', NONE)
     _, grid = build_grid(cfg)
     model = build_model(cfg, grid)
     kilc = build_learner(cfg.learner, model, grid)
@@ -129,6 +132,7 @@ def test_learning_reduces_the_error_on_a_mismatched_plant(algorithm: str) -> Non
     # 3D learning around an off-centre hover point: the offset must not disturb learning
     cfg = load_config(
         overrides={
+            **NONE,  # the plant is a position-only loop
             "learner.algorithm": algorithm,
             "trajectory.axes": "ned",
             "trajectory.hover_ne": [1.0, -0.5],
@@ -176,6 +180,7 @@ def test_equality_toggles_pin_the_ends_to_the_start_and_hover_point() -> None:
 def test_nominal_input_inverts_the_model() -> None:
     cfg = load_config(
         overrides={
+            **NONE,
             "learner.initial_input": "nominal",
             "trajectory.hover_ne": [0.5, 0.0],
             # the inverse starts ahead of the start point: pinned ends would move it

@@ -29,6 +29,7 @@ SMALL = {
     "trajectory.omega": 1.5,
     "trajectory.spline_time": 2.5,
     "trajectory.axes": "ne",
+    "trajectory.feedforward": "none",  # SIM_MODEL is the position-only loop
     "learner.w_du": 0.1,
     "sim.turbulence": 0.02,
     "geofence.max_step": 0.5,

@@ -119,3 +119,24 @@ def test_acceleration_feedforward_learns_the_fast_eight_with_no_input_refused():
     assert [t.flight.status for t in trials] == ["ok"] * 3
     e = [t.e_pos for t in trials]
     assert e[2] < 0.035 and e[2] < 0.3 * e[0], e
+
+
+def test_the_acceleration_weight_lets_feed_forward_learn_past_the_start():
+    """The shipped configuration (acceleration feed-forward, w_acc = 0.03) at omega = 1: by
+    j = 3 the error is below 0.3 cm, as position-only's. Without the weight the update kicks
+    U_j at the start of the trial, where the model does not hold PX4's anti-windup, and the
+    error goes up and down above 1 cm (8.1 / 1.5 / 3.3 / 1.1 cm, against 8.1 / 0.32 / 0.54 /
+    0.15 cm)."""
+    from gcs.study import _build
+    from mission.config import load_config
+
+    e = {}
+    for w_acc in (0.0, None):
+        over = {} if w_acc is None else {"learner.w_acc": w_acc}
+        cfg = load_config(None, over)
+        assert cfg.trajectory.feedforward == "velocity+acceleration"
+        _, grid, model, learner = _build(cfg, None, None)
+        opts = CampaignOptions(iterations=3, floor_trials=0)
+        e[w_acc] = [t.e_pos for t in run_campaign(cfg, grid, model, learner, opts)]
+    assert e[None][3] < 0.003 and e[None][3] < 0.3 * e[0.0][3], e
+    assert max(e[0.0][2:]) > 0.01, e

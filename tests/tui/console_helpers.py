@@ -15,8 +15,11 @@ SHORT = {
     "learner.w_du": 0.1,
     "learner.first_equality": True,
     "geofence.max_step": 0.25,
-    # a shared, loaded test machine stalls the mock's mocap now and then for ~0.25 s
-    "mocap.max_age_s": 0.5,
+    # a shared, loaded test machine stalls the mock's mocap now and then for 0.25-0.65 s
+    # (seen with the other test worker flying); these tests are about the keyboard and the
+    # panels, the mocap checks have tests of their own (tests/gcs/test_mocap_*)
+    "mocap.max_age_s": 1.0,
+    "mocap.stamp_window_s": 1.0,
 }
 
 
