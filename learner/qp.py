@@ -386,19 +386,21 @@ def kkt_residuals(P, q, A, b, G, h, x, y, z) -> dict[str, float]:
     }
 
 
-def _acceleration_rows(N: int, nu: int, wa2: np.ndarray | None, dt: float) -> Any:
+def _acceleration_rows(N: int, wa: np.ndarray, dt: float) -> Any:
     """``W_a D2 / dt^2`` as a sparse ``((N - 2) nu, N nu)`` matrix on U stacked sample-major
-    (``k * nu + i``), or ``None`` when every ``wa2`` is 0 or N < 3."""
-    if wa2 is None or N < 3 or not np.any(wa2):
+    (``k * nu + i``) for the weights ``wa`` ``(nu,)`` [s^2], or ``None`` when every weight is 0
+    or N < 3."""
+    if N < 3 or not np.any(wa):
         return None
     d2 = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(N - 2, N)) / dt**2
-    return sparse.csr_matrix(sparse.kron(d2, sparse.diags(np.sqrt(np.asarray(wa2, float)))))
+    return sparse.csr_matrix(sparse.kron(d2, sparse.diags(wa)))
 
 
 class _AxisQP:
     """One QP (all axes of a coupled model, or one axis of a decoupled one); see the module
     docstring. ``we2`` ``(N, ny)`` and ``wd2`` ``(N, nu)``: squared weights of the error and of
-    U (``W~_du + W~_u + W~_v``); ``model`` ``None``: no error term (a least-squares projection).
+    U (``W~_du + W~_u + W~_v``); ``model`` ``None``: no error term (a least-squares projection);
+    ``acc_rows``: ``W_a D2 / dt^2`` on U (`_acceleration_rows`), ``None``: no such term.
     """
 
     # ---------------------------------------------------------------- formulation
@@ -414,8 +416,7 @@ class _AxisQP:
         formulation: str,
         axis0: int,
         solver_settings: dict[str, Any] | None = None,
-        wa2: np.ndarray | None = None,
-        dt: float = 1.0,
+        acc_rows: Any = None,
     ) -> None:
         self.settings = _settings(solver_settings)
         self.N, self.nu, self.ny, self.we2, self.bounds, self.axis0 = N, nu, ny, we2, bounds, axis0
@@ -435,7 +436,7 @@ class _AxisQP:
                 P = P + sparse.csc_matrix(2.0 * (self.F.T @ (we2.reshape(-1)[:, None] * self.F)))
         # the acceleration of the change as variables a = W_a D2 (U - U_j) / dt^2 with cost |a|^2:
         # equality rows keep P diagonal in them (W_a^2 D2^T D2 / dt^4 in P is ill-conditioned)
-        self.Da = _acceleration_rows(N, nu, wa2, dt)
+        self.Da = acc_rows
         n_a = 0 if self.Da is None else self.Da.shape[0]
         n_w = P.shape[0] - nU
         if n_a:
@@ -597,7 +598,7 @@ class InputQP:
         wa = nonnegative("weights.acc", weights.acc)
         if wa.ndim > 1 or (wa.ndim == 1 and wa.shape != (nu,)):
             raise ValueError(f"weights.acc: expected a scalar or ({nu},) per axis, got {wa.shape}")
-        self.wa2 = np.broadcast_to(wa, (nu,)) ** 2
+        wa = np.broadcast_to(wa, (nu,))
         self.constraints = constraints
         self.bounds = resolve_constraints(constraints, nu, model.dt)
         if formulation not in ("auto", "sparse", "dense"):
@@ -613,12 +614,13 @@ class InputQP:
         if model.blocks is not None:
             self.parts = [
                 ([i], _AxisQP(b, N, 1, 1, self.we2[:, [i]], wd2[:, [i]], self.bounds.axis(i),
-                              formulation, i, solver_settings, self.wa2[[i]], model.dt))
+                              formulation, i, solver_settings,
+                              _acceleration_rows(N, wa[[i]], model.dt)))
                 for i, b in enumerate(model.blocks)
             ]  # fmt: skip
         else:
             part = _AxisQP(model, N, nu, ny, self.we2, wd2, self.bounds, formulation, 0,
-                           solver_settings, self.wa2, model.dt)  # fmt: skip
+                           solver_settings, _acceleration_rows(N, wa, model.dt))  # fmt: skip
             self.parts = [(list(range(nu)), part)]
         self._pool: ThreadPoolExecutor | None = None
 

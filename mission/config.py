@@ -275,13 +275,12 @@ class TrajectoryConfig:
 class LearnerConfig:
     """[learner]: algorithm, preset and the K-ILC design parameters of Table 3.1 (sigma, eta, p0,
     weights w_e, w_du, w_u, w_v, w_acc [s^2] (on the acceleration of the update, learner.qp);
-    constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf
-    disables one), the initial input, equality toggles, P-type gain/shift [samples]/cutoff [Hz];
-    limits: "vehicle" bounds du_dt and d2u_dt2 per axis by the vehicle's limits (PX4's
-    MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR; read from the
-    autopilot, or the vel_max_xy [m/s], vel_max_up/dn [m/s], acc_max_xy [m/s^2], tilt_max
-    [deg] set here, inf = read), times limits_margin (mission.limits), "config": du_dt and
-    d2u_dt2 alone."""
+    constraints u_abs [m], du_dt [m/s], d2u_dt2 [m/s^2], inf disables one), the initial input,
+    equality toggles, P-type gain/shift [samples]/cutoff [Hz]; limits: "vehicle" bounds du_dt
+    and d2u_dt2 per axis by the vehicle's limits (PX4's MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN,
+    MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR; read from the autopilot, or the vel_max_xy [m/s],
+    vel_max_up/dn [m/s], acc_max_xy [m/s^2], tilt_max [deg] set here, inf = read), times
+    limits_margin (mission.limits), "config": du_dt and d2u_dt2 alone."""
 
     algorithm: str = _c("kilc", "qilc", "ptype")
     preset: str = _c("reference", "default")
@@ -466,8 +465,8 @@ FEEDFORWARD_PRESETS: dict[str, dict[str, Any]] = {
 feed-forward PX4 is sent the acceleration of U_j, and the learner's update is damped where it is
 fast (w_acc [s^2], `learner.qp`), since an update that asks for a kick of several m/s^2 excites
 what the lifted model does not hold. The values were chosen in `gcs study` at omega = 1, 1.5
-and 2 (w_acc 0.01 to 0.3, with w_du 0.1 to 0.6 and eta 0.01, 0.1), `tools/bench_aggressive.py`
-measures them."""
+and 2 (w_acc 0.003 to 0.3, with w_du 0.1 to 0.6 and eta 0.01, 0.1),
+`tools/bench_aggressive.py` measures them."""
 
 
 # --------------------------------------------------------------------------------------------
