@@ -53,19 +53,24 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
-EXTRA_COMMANDS = ("tui", "identify", "report", "study", "mocap", "export", "px4")
-"""Further subcommands, each a module `gcs.<name>` with `add_<name>_parser(subparsers)` and
-`run_<name>(args) -> int`."""
-
-EXTRA_MODULES = {"mocap": "mocap_echo", "export": "export_mcap"}
-"""Commands whose module is not `gcs.<name>`."""
+COMMAND_MODULES = {
+    "tui": "gcs.tui",
+    "identify": "gcs.identify",
+    "report": "gcs.report.report",
+    "study": "gcs.study.study",
+    "mocap": "gcs.commands.mocap_echo",
+    "export": "gcs.report.export_mcap",
+    "px4": "gcs.commands.px4",
+}
+"""Further subcommands: the module of each, with `add_<name>_parser(subparsers)` and
+`run_<name>(args) -> int` (imported only when the command runs, so `gcs fly` starts fast)."""
+EXTRA_COMMANDS = tuple(COMMAND_MODULES)
 
 
 def _extra(name: str, pattern: str):
     import importlib
 
-    module = EXTRA_MODULES.get(name, name)
-    return getattr(importlib.import_module(f"gcs.{module}"), pattern.format(name))
+    return getattr(importlib.import_module(COMMAND_MODULES[name]), pattern.format(name))
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
@@ -124,17 +129,17 @@ def fly_options(args: argparse.Namespace):
 
 
 async def fly(args: argparse.Namespace) -> int:
-    """`gcs fly` under `gcs.runtime.flight_runtime` (frozen heap, young-generation garbage
+    """`gcs fly` under `gcs.engine.runtime.flight_runtime` (frozen heap, young-generation garbage
     collection only, short GIL switch interval): no full collection stalls the setpoint stream
     or the mocap forwarding while the vehicle flies."""
-    from gcs.runtime import flight_runtime
+    from gcs.engine.runtime import flight_runtime
 
     with flight_runtime():
         return await _fly(args)
 
 
 async def _fly(args: argparse.Namespace) -> int:
-    from gcs.campaign import CampaignError, final_table
+    from gcs.engine.campaign import CampaignError, final_table
     from gcs.runner import open_campaign
 
     options = fly_options(args)
@@ -220,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     if args.verbose < 2:
-        logging.getLogger("gcs.events").setLevel(logging.WARNING + 10)
+        logging.getLogger("gcs.engine.events").setLevel(logging.WARNING + 10)
     from mission.config import ConfigError
 
     try:

@@ -431,7 +431,7 @@ async def fly_experiments(
     sent, an abort on mocap loss, link loss, a pilot taking over or a deviation of more than
     the step amplitude plus ``safety.max_deviation`` from the setpoint. Completed experiments
     are appended to ``out`` (also when a later one aborts) and returned."""
-    from gcs import campaign as gc
+    from gcs.engine import campaign as gc
 
     cfg = campaign.cfg
     out = [] if out is None else out
@@ -483,7 +483,7 @@ async def fly_experiments(
 
 async def _fly(args: argparse.Namespace, axes: str) -> tuple[list[Experiment], str, Path]:
     """Fly the experiments (take off, steps, land) and keep the recording; Ctrl-C lands."""
-    from gcs.campaign import Campaign, CampaignError
+    from gcs.engine.campaign import Campaign, CampaignError
     from gcs.runner import FlyOptions, load_effective_config, parse_overrides
     from gcs.simproc import SimProcess
     from mission.config import config_to_dict

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gcs.campaign import Campaign
+from gcs.engine.campaign import Campaign
 from gcs.simproc import SimProcess
 
 __all__ = ["FlyOptions", "load_effective_config", "open_campaign", "parse_overrides"]
@@ -86,7 +86,7 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
 
 
 def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]:
-    from gcs.session_io import resume_model_text
+    from gcs.engine.records import resume_model_text
     from mission.model_file import parse_model
     from mission.trajectory import from_csv
 
@@ -102,8 +102,8 @@ def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]
 
 
 def _check_session(options: FlyOptions, cfg, grid) -> None:
+    from gcs.engine.records import check_resume, check_storage_for
     from gcs.session import Session
-    from gcs.session_io import check_resume, check_storage_for
 
     if options.resume:
         check_resume(Session.open(options.resume), grid)
@@ -118,7 +118,7 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
     cfg = load_effective_config(options)  # everything validated before anything starts
     csv_text, model_text = _side_texts(cfg, options.resume)
     dry = Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)
-    if options.record:  # storage and resume checks (gcs.session_io) before anything starts
+    if options.record:  # storage and resume checks (gcs.engine.records) before anything starts
         _check_session(options, cfg, dry.grid)
     sim = None
     try:

@@ -100,7 +100,7 @@ class TrialRecord:
     (e.g. ``("n", "e")``).
 
     Raw data: ``mocap`` with ``t`` (M,), ``pos`` (M, 3) NED, ``q`` (M, 4) w x y z and
-    ``t_source`` (M,) (a :class:`gcs.mocap.MocapTrace` or a mapping); ``setpoints`` with ``t``
+    ``t_source`` (M,) (a `gcs.mocap.client.MocapTrace` or a mapping); ``setpoints`` with ``t``
     (K,), ``pos`` (K, 3), ``vel`` (K, 3) or None; ``gate_log`` a list of flat dicts (one per
     gate update); ``events`` a list of JSON-able dicts; ``learner_state`` the learner's
     ``state_dict()`` after the update (arrays only); ``start`` the start estimated from the

@@ -223,7 +223,7 @@ class SimProcess:
         """Republish the poses on DDS (``tools.dds_mocap relay``), the way a ROS 2 driver
         publishes them, on a free domain; DDS stays on loopback unless CYCLONEDDS_URI is set
         (set here for this process too, so the GCS's reader finds the relay)."""
-        from gcs.mocap_sources import LOOPBACK_CYCLONEDDS
+        from gcs.mocap.sources import LOOPBACK_CYCLONEDDS
 
         assert self.endpoints is not None
         os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS)

@@ -227,14 +227,14 @@ class MocapConfig:
     forward_rate: float = _f(10.0, 200.0)
     timestamp: str = _c("arrival", "capture")
     multicast: bool = _b()
-    # -- mocap.source and the keys of the ros2 / motioncapture sources (gcs.mocap_sources) --
+    # -- mocap.source and the keys of the ros2 / motioncapture sources (gcs.mocap.sources) --
     source: str = _c("zenoh", "ros2", "motioncapture")
     topic: str = _s(nonempty=True)
     domain_id: int = _i(0, 232)
     system: str = _c("optitrack", "vicon", "qualisys", "vrpn")
     hostname: str = _s()
     rigid_body: str = _s()
-    # plausibility (gcs.mocap_checks) and transport security
+    # plausibility (gcs.mocap.checks) and transport security
     max_jump: float = _f(0.0, 10.0, lo_open=True)
     stamp_window_s: float = _f(0.0, 10.0, lo_open=True)
     bounds_margin: float = _f(0.0, 100.0)

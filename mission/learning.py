@@ -232,7 +232,7 @@ def start_state(
     """Model state ``x0`` (nx,) at the start of a trial, from the recorded gate window, relative
     to the nominal start (at rest at the start point, input held there): the ``x0`` of a
     learner's ``update`` and ``input_for_start`` (free response ``D0(x0)``, eqs. 2.10-2.14; see
-    `learner.algorithms`). `gcs.trial` and `tools.sim_trial` both take it from the dwell's
+    `learner.algorithms`). `gcs.engine.trial` and `tools.sim_trial` both take it from the dwell's
     mocap positions (``vel`` None).
 
     Args:

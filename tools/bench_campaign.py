@@ -25,9 +25,9 @@ import argparse
 import asyncio
 import tempfile
 
-from gcs.campaign import CampaignError, final_table
+from gcs.engine.campaign import CampaignError, final_table
+from gcs.engine.runtime import flight_runtime
 from gcs.runner import FlyOptions, open_campaign, parse_overrides
-from gcs.runtime import flight_runtime
 
 POSITION_ONLY = {"trajectory.feedforward": "none", "trajectory.interpolation": "linear"}
 CONFIGURATIONS = (

@@ -4,7 +4,7 @@ Every publisher numbers its samples (frame ``k`` = 0 .. N-1, carried in the pose
 a sample counts as received only if its number arrived: lost = N - distinct numbers received,
 so a duplicate never hides a loss.
 
-Per source, through the same ``gcs.mocap.MocapClient`` (decode, frame change, state, one
+Per source, through the same ``gcs.mocap.client.MocapClient`` (decode, frame change, state, one
 recorder, an asyncio listener), with the GCS's interpreter idle and then ``busy`` (its event
 loop holds the interpreter 10 ms in every 1/30 s, so every other thread of the GCS waits):
 
@@ -200,7 +200,7 @@ class Publisher:
 async def run_baseline(pub: Publisher, rate: float, count: int) -> dict:
     import zenoh
 
-    from gcs.mocap import zenoh_config
+    from gcs.mocap.client import zenoh_config
 
     lat: list[float] = []
     xy: list[tuple[float, float]] = []
@@ -224,7 +224,7 @@ async def run_baseline(pub: Publisher, rate: float, count: int) -> dict:
 
 
 async def run_client(pub: Publisher, rate: float, count: int, kind: str = "idle") -> dict:
-    from gcs.mocap import MocapClient
+    from gcs.mocap.client import MocapClient
 
     listener_ms: list[float] = []
 
@@ -256,8 +256,8 @@ def decode_cost(repeats: int = 7, n: int = 3000) -> dict[str, float]:
     """Median cost per sample [us]: rosbags deserialisation alone, decode + ENU->NED, and the
     client's full ingest (decode, convert, checks, state, one recorder) of a 240 Hz stream the
     checks accept."""
-    from gcs import mocap_formats as mf
-    from gcs.mocap import MocapClient
+    from gcs.mocap import formats as mf
+    from gcs.mocap.client import MocapClient
 
     ts = mf.typestore()
     payload = _pose_cdr(ts, 123_456_789, 1, 240.0)
@@ -291,7 +291,7 @@ async def run_ros2(rate: float, count: int, kind: str) -> dict:
     import os
     import types
 
-    from gcs.mocap_sources import LOOPBACK_CYCLONEDDS, make_client
+    from gcs.mocap.sources import LOOPBACK_CYCLONEDDS, make_client
     from gcs.simproc import free_dds_domain
 
     os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS)
@@ -344,7 +344,7 @@ async def run_motioncapture(rate: float, count: int, kind: str) -> dict:
     motioncapture source (its reader process)."""
     import types
 
-    from gcs.mocap_sources import make_client
+    from gcs.mocap.sources import make_client
 
     proc, port = natnet_server(rate, count)
     mc = types.SimpleNamespace(

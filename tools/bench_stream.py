@@ -29,9 +29,9 @@ import time
 
 import numpy as np
 
-from gcs.campaign import Campaign
+from gcs.engine.campaign import Campaign
+from gcs.engine.runtime import flight_runtime
 from gcs.runner import parse_overrides
-from gcs.runtime import flight_runtime
 from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
 

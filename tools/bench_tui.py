@@ -105,7 +105,7 @@ async def relayed_world(overrides: dict, record: dict):
 async def bench_campaign(overrides: dict, n_trials: int):
     """The campaign both modes fly (no session on disk); shut down on exit. Module level and
     picklable (with `functools.partial`) for the console's engine process."""
-    from gcs.campaign import Campaign
+    from gcs.engine.campaign import Campaign
     from mission.config import load_config
 
     c = Campaign(load_config(None, overrides), n_trials=n_trials)

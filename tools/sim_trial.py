@@ -381,7 +381,7 @@ def run_campaign(
         starts: list[np.ndarray] = []
 
         def at_start(setpoint, t, pos, starts=starts):
-            # from the dwell's mocap alone, as a campaign (`gcs.trial`) takes it
+            # from the dwell's mocap alone, as a campaign (`gcs.engine.trial`) takes it
             starts.append(start_state(model, grid, setpoint, t, pos, t_start=0.0))
             return learner.input_for_start(starts[0]) if correct else None
 

@@ -5,18 +5,5 @@
 - `gcs.px4.checks`: the readiness check (`gcs px4 check`, and before every arming): parameters,
   EKF origin, mocap rate and latency at the vehicle, position and attitude gaps.
 - `gcs.px4.setup`: `gcs px4 setup` / `restore`: back up, write, reboot when needed, restore.
-- `gcs.px4.cli`: the `gcs px4` command.
+The `gcs px4` command is `gcs.commands.px4`.
 """
-
-
-def add_px4_parser(sub) -> None:
-    """`gcs px4 ...` (see `gcs.px4.cli`)."""
-    from gcs.px4.cli import add_px4_parser as add
-
-    add(sub)
-
-
-def run_px4(args) -> int:
-    from gcs.px4.cli import run_px4 as run
-
-    return run(args)

@@ -83,7 +83,7 @@ async def fetch_campaign_logs(campaign) -> list[Path]:
     """After a campaign: its flights' logs into ``SESSION/px4/`` (empty without a session,
     a connected vehicle or an arming)."""
     vehicle, session = campaign.vehicle, campaign.session
-    system = getattr(vehicle, "_system", None)  # the MAVSDK System of gcs.vehicle.Vehicle
+    system = getattr(vehicle, "_system", None)  # the MAVSDK System of gcs.link.vehicle.Vehicle
     if session is None or system is None:
         return []
     n = armings(campaign.events.history)

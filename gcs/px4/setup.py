@@ -70,7 +70,7 @@ def read_backup(path: Path) -> dict[str, float | int]:
 async def write_params(vehicle, values: dict, log=print) -> bool:
     """Write `values`, read each back (VehicleError on a mismatch); reboot when one needs it.
     Returns whether the autopilot was rebooted."""
-    from gcs.vehicle import VehicleError
+    from gcs.link.vehicle import VehicleError
 
     for name, value in values.items():
         value = px4params.kind_of(name)(value) if name in px4params.all_names() else value

@@ -1,6 +1,6 @@
 """`gcs tui`: the operator console, a Textual view and command set on the campaign engine.
 
-The console flies nothing itself: every key calls a `gcs.campaign.Campaign` command and every
+The console flies nothing itself: every key calls a `gcs.engine.campaign.Campaign` command and every
 panel renders the engine's `CampaignState` snapshot, so the gate, the checks, the failsafes and
 the session on disk are exactly those of `gcs fly`. `gcs tui` takes the same options as
 `gcs fly` (`--sim`, `--trials`, `--config`, `--out`, `--resume`, ...).

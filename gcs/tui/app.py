@@ -31,7 +31,7 @@ from textual.css.query import NoMatches
 from textual.reactive import reactive
 from textual.widgets import Footer, Header
 
-from gcs.events import Event
+from gcs.engine.events import Event
 from gcs.tui.link import EngineGone, EngineLink, RemoteCommand, lower_console_priority
 from gcs.tui.screens import EDITABLE_LEARNER_KEYS, ConfirmScreen, EditLearnerScreen
 from gcs.tui.widgets import (
@@ -230,8 +230,8 @@ class ConsoleApp(App[int]):
         reported on the status line, never fatal."""
 
         async def job() -> None:
-            from gcs.campaign import CampaignError
-            from gcs.vehicle import VehicleError
+            from gcs.engine.campaign import CampaignError
+            from gcs.link.vehicle import VehicleError
             from mission.config import ConfigError
 
             try:
@@ -398,7 +398,7 @@ def run_console(options) -> int:
     process, run the console until the operator quits, then shut the campaign down (land,
     disarm, summary) and print the final table. Exit codes as `gcs fly`: 0, 3 some trial
     aborted, 130 interrupted while the engine was still landing (it lands regardless)."""
-    from gcs.campaign import final_table
+    from gcs.engine.campaign import final_table
 
     with _no_terminal_logging():
         link = EngineLink(options)

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs.events import Event
-from gcs.state import CampaignState
+from gcs.engine.events import Event
+from gcs.engine.state import CampaignState
 from gcs.tui.engine_proc import COMMANDS, EngineGone, engine_main, unpack_error
 
 __all__ = [
@@ -139,7 +139,7 @@ class EngineLink:
         cmd_rx, self._commands = ctx.Pipe(duplex=False)
         self._replies, rep_tx = ctx.Pipe(duplex=False)
         levels = {"": logging.getLogger().level}
-        for name in ("gcs", "gcs.events", "mission", "learner"):
+        for name in ("gcs", "gcs.engine.events", "mission", "learner"):
             levels[name] = logging.getLogger(name).level
         self.process = ctx.Process(
             target=engine_main,

@@ -18,8 +18,8 @@ from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import DataTable, RichLog, Static
 
-from gcs.events import Event
-from gcs.state import CampaignState, TrialResult
+from gcs.engine.events import Event
+from gcs.engine.state import CampaignState, TrialResult
 from gcs.tui.canvas import Series, plot_strips
 
 __all__ = [
@@ -195,7 +195,7 @@ class MocapPanel(_Panel):
         ]
         for name, i in (("N", 0), ("E", 1), ("D", 2)):
             rows.append((name, "-" if pos is None else f"{pos[i]:+.3f} m"))
-        if any(m.refused.values()) or m.alarm:  # refused samples (gcs.mocap_checks)
+        if any(m.refused.values()) or m.alarm:  # refused samples (gcs.mocap.checks)
             rows.append(("refused", " ".join(f"{k} {v}" for k, v in m.refused.items() if v)))
         if m.alarm:
             rows.append(("alarm", _flag(False, "", "NOT TRUSTED")))

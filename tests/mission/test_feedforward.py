@@ -53,7 +53,7 @@ def test_held_feedforward_of_one_sample_moves_the_vehicle_like_its_neighbour(gri
     the derivatives sampled at the setpoints instead of averaged over them, the acceleration
     of such a change integrated to a velocity error: PX4's loop drifted for seconds, by
     -1.1 and +1.1 times the change for k and k + 1, which no lifted model describes."""
-    from gcs.study import _build
+    from gcs.study.study import _build
     from tools.sim_trial import SimRig
 
     cfg = load_config(None, {"trajectory.feedforward": "velocity+acceleration",

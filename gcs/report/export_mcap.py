@@ -1,0 +1,226 @@
+"""``gcs export SESSION --mcap OUT.mcap``: one MCAP file of a session for Foxglove and
+PlotJuggler, ROS 2 messages in CDR (``ros2msg`` schemas, encoded with rosbags' type store):
+
+- ``/mocap/pose_ned`` and ``/mocap/pose_enu``: geometry_msgs/msg/PoseStamped, every recorded
+  pose (``frame_id`` ``ned`` with body FRD, ``enu`` with body FLU);
+- ``/setpoint/position`` (geometry_msgs/msg/PointStamped, NED [m]) and ``/setpoint/velocity``
+  (geometry_msgs/msg/Vector3Stamped, NED [m/s], only where velocity was sent);
+- ``/trial/desired`` and ``/trial/input``: geometry_msgs/msg/PointStamped per ILC sample of
+  each trial, the desired path ``y_desired`` at ``t0 + t_y`` and the input ``U_j`` at
+  ``t0 + t_u`` (NED [m]; axes the campaign does not learn are NaN);
+- ``/trial/boundary``: visualization_msgs/msg/Marker (TEXT at the trial's first pose, ``ns``
+  ``trial``, ``id`` j) at the start and end of each trial, ``text`` ``"trial j start"`` / ``"trial
+  j end: <status>"``;
+- ``/rosout``: rcl_interfaces/msg/Log, the session's events (level info 20, warning 30,
+  error 40; ``name`` the event kind, ``msg`` its message).
+
+Times: every message is logged and stamped at its GCS time shifted to wall-clock time with the
+offset ``wall - t`` of the session's events (so the plots show the flight's date); without
+events the GCS monotonic time is used as is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gcs.mocap.formats import enu_to_ned, typestore
+
+SCHEMAS = {
+    "pose": "geometry_msgs/msg/PoseStamped",
+    "point": "geometry_msgs/msg/PointStamped",
+    "vector": "geometry_msgs/msg/Vector3Stamped",
+    "marker": "visualization_msgs/msg/Marker",
+    "log": "rcl_interfaces/msg/Log",
+}
+LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40, "fatal": 50}
+AXES = "ned"
+ILC_TOPICS = (("/trial/desired", "t_y", "y_desired"), ("/trial/input", "t_u", "U"))
+
+
+class ExportError(RuntimeError):
+    """The session cannot be exported (message names what is wrong)."""
+
+
+def clock_offset(events: list[dict]) -> float:
+    """Median ``wall - t`` [s] of the events (0 when none carries both)."""
+    d = [e["wall"] - e["t"] for e in events if isinstance(e.get("t"), float | int) and "wall" in e]
+    return float(np.median(d)) if d else 0.0
+
+
+class _Out:
+    """An MCAP writer with one channel per topic, ROS 2 CDR messages from rosbags."""
+
+    def __init__(self, f) -> None:
+        from mcap.writer import Writer
+
+        self.ts = typestore()
+        self.w = Writer(f)
+        self.w.start(profile="ros2", library="kilc-gcs")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def channel(self, topic: str, msgtype: str) -> int:
+        if topic not in self.channels:
+            if msgtype not in self.schemas:
+                text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
+                self.schemas[msgtype] = self.w.register_schema(msgtype, "ros2msg", text.encode())
+            self.channels[topic] = self.w.register_channel(topic, "cdr", self.schemas[msgtype])
+        return self.channels[topic]
+
+    def write(self, topic: str, msgtype: str, msg, t_ns: int) -> None:
+        data = bytes(self.ts.serialize_cdr(msg, msgtype))
+        self.w.add_message(self.channel(topic, msgtype), log_time=t_ns, data=data,
+                           publish_time=t_ns)  # fmt: skip
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def finish(self) -> None:
+        self.w.finish()
+
+
+def _header(ts, t_ns: int, frame: str):
+    T = ts.types
+    return T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
+        frame_id=frame,
+    )
+
+
+def _point(ts, xyz):
+    return ts.types["geometry_msgs/msg/Point"](x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
+
+
+def _pose_stamped(ts, t_ns: int, frame: str, pos, q):
+    T = ts.types
+    quat = T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]),
+                                            w=float(q[0]))  # fmt: skip
+    pose = T["geometry_msgs/msg/Pose"](position=_point(ts, pos), orientation=quat)
+    return T[SCHEMAS["pose"]](header=_header(ts, t_ns, frame), pose=pose)
+
+
+def _ns(t: float, offset: float) -> int:
+    """``t + offset`` [s] in integer ns, each term rounded alone (keeps ns resolution)."""
+    return max(0, round(float(t) * 1e9) + round(offset * 1e9))
+
+
+def _full(values: np.ndarray, axes: str) -> np.ndarray:
+    """(N, len(axes)) values on ``axes`` -> (N, 3) NED with NaN on the other axes."""
+    out = np.full((len(values), 3), np.nan)
+    for i, a in enumerate(axes):
+        out[:, AXES.index(a)] = values[:, i]
+    return out
+
+
+def export_session(session_dir: str | Path, out_path: str | Path) -> dict[str, int]:
+    """Write the MCAP file of a session; returns the message count per topic."""
+    from gcs.session import Session, SessionError
+
+    try:
+        s = Session.open(session_dir)
+    except SessionError as exc:
+        raise ExportError(str(exc)) from None
+    events = s.events()
+    offset = clock_offset(events)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_path, "wb") as f:
+        o = _Out(f)
+        ts = o.ts
+        T = ts.types
+        for info in s.completed_trials():
+            j = int(info["j"])
+            meta = s.trial_info(j)
+            mocap = s.load_arrays(j, "mocap")
+            for t, p, q in zip(mocap.get("t", ()), mocap.get("pos", ()), mocap.get("q", ()),
+                               strict=True):  # fmt: skip
+                n = _ns(t, offset)
+                o.write("/mocap/pose_ned", SCHEMAS["pose"], _pose_stamped(ts, n, "ned", p, q), n)
+                pe, qe = enu_to_ned(p, q)  # the same map takes NED/FRD back to ENU/FLU
+                o.write("/mocap/pose_enu", SCHEMAS["pose"], _pose_stamped(ts, n, "enu", pe, qe), n)
+            sp = s.load_arrays(j, "setpoints")
+            for t, p, v in zip(sp.get("t", ()), sp.get("pos", ()), sp.get("vel", ()), strict=True):
+                n = _ns(t, offset)
+                msg = T[SCHEMAS["point"]](header=_header(ts, n, "ned"), point=_point(ts, p))
+                o.write("/setpoint/position", SCHEMAS["point"], msg, n)
+                if np.all(np.isfinite(v)):
+                    vec = T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]),
+                                                        z=float(v[2]))  # fmt: skip
+                    msg = T[SCHEMAS["vector"]](header=_header(ts, n, "ned"), vector=vec)
+                    o.write("/setpoint/velocity", SCHEMAS["vector"], msg, n)
+            ilc = s.load_arrays(j, "ilc")
+            t_first = mocap["t"][0] if len(mocap.get("t", ())) else 0.0
+            t0 = float(meta.get("meta", {}).get("t0", t_first))
+            axes = "".join(meta.get("axes", "ne"))
+            for topic, tk, yk in ILC_TOPICS:
+                if yk not in ilc:
+                    continue
+                for t, p in zip(ilc[tk], _full(ilc[yk], axes), strict=True):
+                    n = _ns(t0 + t, offset)
+                    msg = T[SCHEMAS["point"]](header=_header(ts, n, "ned"), point=_point(ts, p))
+                    o.write(topic, SCHEMAS["point"], msg, n)
+            first = mocap["pos"][0] if len(mocap.get("pos", ())) else np.zeros(3)
+            t_end = mocap["t"][-1] if len(mocap.get("t", ())) else t0
+            for t, text in ((t0, f"trial {j} start"), (t_end, f"trial {j} end: {info['status']}")):
+                n = _ns(t, offset)
+                o.write("/trial/boundary", SCHEMAS["marker"], _marker(ts, n, j, first, text), n)
+        for e in events:
+            if not isinstance(e.get("t"), float | int):
+                continue
+            n = _ns(e["t"], offset)
+            msg = T[SCHEMAS["log"]](
+                stamp=T["builtin_interfaces/msg/Time"](sec=n // 10**9, nanosec=n % 10**9),
+                level=LEVELS.get(str(e.get("level", "info")), 20), name=str(e.get("kind", "")),
+                msg=str(e.get("message", "")), file="", function="", line=0,
+            )  # fmt: skip
+            o.write("/rosout", SCHEMAS["log"], msg, n)
+        o.finish()
+    return o.counts
+
+
+def _marker(ts, t_ns: int, j: int, pos, text: str):
+    T = ts.types
+    M = T[SCHEMAS["marker"]]
+    pose = T["geometry_msgs/msg/Pose"](
+        position=_point(ts, pos),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+    return M(
+        header=_header(ts, t_ns, "ned"), ns="trial", id=j, type=M.TEXT_VIEW_FACING,
+        action=M.ADD, pose=pose, scale=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.1, z=0.1),
+        color=T["std_msgs/msg/ColorRGBA"](r=1.0, g=1.0, b=1.0, a=1.0),
+        lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
+        points=[], colors=[], texture_resource="",
+        texture=T["sensor_msgs/msg/CompressedImage"](
+            header=_header(ts, t_ns, ""), format="", data=np.zeros(0, np.uint8)
+        ),
+        uv_coordinates=[], text=text, mesh_resource="",
+        mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+        mesh_use_embedded_materials=False,
+    )  # fmt: skip
+
+
+def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``gcs export`` to ``gcs``'s subparsers."""
+    p = subparsers.add_parser(
+        "export", help="export a session (MCAP for Foxglove / PlotJuggler)",
+        description=__doc__.split("\n\n")[0],
+    )  # fmt: skip
+    p.add_argument("session", type=Path, help="session folder written by gcs fly")
+    p.add_argument("--mcap", type=Path, required=True, metavar="OUT.mcap", help="MCAP file")
+    return p
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Run ``gcs export``; returns the exit code."""
+    try:
+        counts = export_session(args.session, args.mcap)
+    except (ExportError, OSError) as exc:
+        print(f"gcs export: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.mcap}: " + json.dumps(counts))
+    return 0

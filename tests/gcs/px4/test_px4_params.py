@@ -1,0 +1,168 @@
+"""The GCS's PX4 knowledge without a vehicle: the parameter table against PX4's defaults and a
+configured vehicle, what setup writes, backups, the policy table and the attitude maths."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gcs.engine.safety.monitor import attitude_gap_deg, yaw_deg
+from gcs.engine.safety.policy import POLICY, cause_of
+from gcs.px4 import params
+from gcs.px4.setup import read_backup, write_backup
+
+# PX4 v1.15/v1.16 defaults (commander_params.yaml, ekf2 module.yaml and params_*.yaml)
+FRESH = {
+    "EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_BARO_CTRL": 1,
+    "EKF2_MAG_TYPE": 0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 0,
+    "COM_RCL_EXCEPT": 0, "COM_ARM_WO_GPS": 1, "EKF2_EV_DELAY": 0.0,
+}  # fmt: skip
+LAB = {**FRESH, **params.changes(FRESH)}
+
+
+def test_px4_defaults_are_not_ready_and_name_what_is_wrong():
+    rows = {r.name: r for r in params.evaluate(FRESH)}
+    wrong = {n for n, r in rows.items() if r.status == "wrong"}
+    assert wrong == {
+        "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_BARO_CTRL", "EKF2_MAG_TYPE",
+        "COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_RCL_EXCEPT",
+    }  # fmt: skip
+    assert rows["COM_OF_LOSS_T"].status == rows["COM_ARM_WO_GPS"].status == "ok"
+
+
+def test_setup_writes_the_lab_values_and_then_nothing():
+    ch = params.changes(FRESH)
+    assert ch["EKF2_EV_CTRL"] == 11 and ch["EKF2_HGT_REF"] == 3 and ch["EKF2_MAG_TYPE"] == 5
+    assert ch["COM_OBL_RC_ACT"] == 5 and ch["NAV_DLL_ACT"] == 3 and ch["COM_RCL_EXCEPT"] == 4
+    assert all(isinstance(v, int) for k, v in ch.items() if params.kind_of(k) is int)
+    assert params.needs_reboot(ch)  # EKF2_HGT_REF, EKF2_MAG_TYPE are reboot_required
+    assert not params.needs_reboot(["COM_OBL_RC_ACT", "NAV_DLL_ACT"])
+    assert all(r.status == "ok" for r in params.evaluate(LAB))
+    assert params.changes(LAB) == {}
+    # 15 (velocity fusion too) is as good as 11; other bits of COM_RCL_EXCEPT are kept
+    assert params.changes({**LAB, "EKF2_EV_CTRL": 15, "COM_RCL_EXCEPT": 7}) == {}
+    assert params.changes({**LAB, "EKF2_EV_CTRL": 3}) == {"EKF2_EV_CTRL": 11}
+
+
+def test_ev_delay_follows_the_measured_latency():
+    assert params.changes(LAB, latency_ms=42.4) == {"EKF2_EV_DELAY": 42.0}
+    assert params.changes({**LAB, "EKF2_EV_DELAY": 35.0}, latency_ms=42.4) == {}
+    row = next(r for r in params.evaluate(LAB, latency_ms=80.0) if r.name == "EKF2_EV_DELAY")
+    assert row.status == "advice" and "80 ms" in row.required
+
+
+def test_unreadable_parameters_block(tmp_path):
+    rows = {r.name: r.status for r in params.evaluate({**LAB, "EKF2_EV_CTRL": None})}
+    assert rows["EKF2_EV_CTRL"] == "unreadable"
+
+
+def test_backup_round_trip_and_bad_files(tmp_path):
+    path = tmp_path / "b.json"
+    write_backup(path, {"EKF2_EV_CTRL": 0, "COM_OF_LOSS_T": 1.0, "NAV_DLL_ACT": None})
+    back = read_backup(path)
+    assert back == {"EKF2_EV_CTRL": 0, "COM_OF_LOSS_T": 1.0}
+    assert isinstance(back["EKF2_EV_CTRL"], int) and isinstance(back["COM_OF_LOSS_T"], float)
+    doc = json.loads(path.read_text())
+    doc["params"]["EKF2_EV_CTRL"]["value"] = "zero"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="EKF2_EV_CTRL"):
+        read_backup(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not a parameter backup"):
+        read_backup(path)
+
+
+@pytest.mark.parametrize(
+    ("reason", "cause", "action", "retry"),
+    [
+        ("mocap lost (age 0.40 s > mocap.max_age_s 0.3 s)", "mocap", "land", True),
+        ("link lost (no telemetry for 1.2 s)", "link", "wait-link", True),
+        ("vehicle left offboard (mode POSCTL)", "pilot", "hand-over", False),
+        ("mode unconfirmed: heartbeats report POSCTL for 5 s", "mode-unconfirmed", "land", False),
+        ("deviation 0.61 m from the predicted path", "deviation", "return", True),
+        ("attitude gap: PX4's attitude is 40 deg from mocap", "estimate", "land", False),
+        ("position lost: no LOCAL_POSITION_NED for 1.1 s", "position", "land", False),
+        ("gate timeout after 30 s", "gate", "return", False),
+        ("land requested", "operator", "stop", False),
+    ],
+)
+def test_policy_table(reason, cause, action, retry):
+    assert cause_of(reason) == cause
+    assert (POLICY[cause].action, POLICY[cause].retry) == (action, retry)
+
+
+def test_attitude_gap_and_yaw():
+    def q_yaw(deg):
+        h = math.radians(deg) / 2
+        return (math.cos(h), 0.0, 0.0, math.sin(h))
+
+    assert yaw_deg(q_yaw(30.0)) == pytest.approx(30.0)
+    assert yaw_deg(q_yaw(-135.0)) == pytest.approx(-135.0)
+    assert attitude_gap_deg(q_yaw(10.0), q_yaw(100.0)) == pytest.approx(90.0)
+    assert attitude_gap_deg(q_yaw(170.0), q_yaw(-170.0)) == pytest.approx(20.0)
+    assert attitude_gap_deg(q_yaw(5.0), np.negative(q_yaw(5.0))) == pytest.approx(0.0, abs=1e-6)
+    assert math.isnan(attitude_gap_deg(q_yaw(0.0), (math.nan,) * 4))
+
+
+def _q_yaw(deg):
+    h = math.radians(deg) / 2
+    return np.array([math.cos(h), 0.0, 0.0, math.sin(h)])
+
+
+class _Mocap:
+    """The two things the monitor reads of a `gcs.mocap.client.MocapClient`."""
+
+    def __init__(self, sample, t):
+        self.latest, self._t = sample, t
+
+    def age_s(self, now):
+        return now - self._t
+
+
+class _Vehicle:
+    def __init__(self, status):
+        self.status = status
+
+
+def test_flight_monitor_names_the_cause():
+    from dataclasses import replace
+
+    from gcs.engine.safety.monitor import FlightMonitor
+    from gcs.link.vehicle import VehicleStatus
+    from gcs.mocap.client import MocapSample
+    from mission.config import load_config
+
+    cfg = load_config()
+    sample = MocapSample(t=0.0, pos=np.array([1.0, 0.0, -1.5]), q=_q_yaw(20.0))
+    ok = VehicleStatus(connected=True, landed_state="IN_AIR", position=(1.02, 0.0, -1.5),
+                       attitude=tuple(_q_yaw(22.0)))  # fmt: skip
+
+    def check(mon, status, now, mocap_age=0.01, telemetry_age=0.02):
+        status = replace(status, t_position=now - telemetry_age, t_attitude=now - telemetry_age)
+        return mon.problem(_Vehicle(status), _Mocap(sample, now - mocap_age), now)
+
+    mon = FlightMonitor(cfg)
+    assert check(mon, ok, 100.0) is None
+    # a gap counts only once it persists (GAP_PERSIST_S)
+    far = replace(ok, position=(1.6, 0.0, -1.5))
+    assert check(mon, far, 100.0) is None
+    why = check(mon, far, 100.35)
+    assert why.startswith("estimate gap") and "0.60 m" in why, why
+    mon.reset()
+    turned = replace(ok, attitude=tuple(_q_yaw(60.0)))
+    assert check(mon, turned, 100.0) is None
+    assert check(mon, turned, 100.35).startswith("attitude gap")
+    # PX4 stopped sending its position but still its attitude: the position is lost
+    stale = VehicleStatus(**{**ok.__dict__, "t_position": 98.5, "t_attitude": 99.99})
+    assert mon.problem(_Vehicle(stale), _Mocap(sample, 99.99), 100.0).startswith("position lost")
+    # both streams stopped together, the attitude's last sample a little later: not yet the
+    # position alone, and the link once nothing came for HEARTBEAT_GAP_S
+    stalling = VehicleStatus(**{**ok.__dict__, "t_position": 98.95, "t_attitude": 99.05})
+    assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.0) is None
+    assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.1).startswith("link lost")
+    # nothing at all for over a second: the link
+    assert check(mon, ok, 100.0, telemetry_age=1.5).startswith("link lost")
+    assert check(mon, ok, 100.0, mocap_age=0.5).startswith("mocap lost")
