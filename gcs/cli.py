@@ -23,6 +23,8 @@ import logging
 import signal
 import sys
 
+from gcs.options import add_set_argument
+
 __all__ = ["build_parser", "main"]
 
 
@@ -40,14 +42,7 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     config_sub = config.add_subparsers(dest="config_command", required=True)
     show = config_sub.add_parser("show", help="print the effective configuration (TOML)")
     show.add_argument("--config", metavar="FILE", help="TOML configuration file")
-    show.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one key, e.g. learner.sigma=0.2",
-    )
+    add_set_argument(show, "learner.sigma=0.2")
     for name in EXTRA_COMMANDS if extras else ():
         _extra(name, "add_{}_parser")(sub)
     return parser
@@ -57,7 +52,7 @@ COMMAND_MODULES = {
     "tui": "gcs.tui",
     "identify": "gcs.identify",
     "report": "gcs.report.report",
-    "study": "gcs.study.study",
+    "study": "gcs.study.command",
     "mocap": "gcs.commands.mocap_echo",
     "export": "gcs.report.export_mcap",
     "px4": "gcs.commands.px4",
@@ -91,14 +86,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fly each trial as a full take-off-to-landing mission",
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one configuration key, e.g. trajectory.omega=0.8",
-    )
+    add_set_argument(p, "trajectory.omega=0.8")
     p.add_argument(
         "--sim-fault",
         dest="sim_faults",

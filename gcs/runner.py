@@ -9,16 +9,19 @@ happened in between.
 from __future__ import annotations
 
 import contextlib
-import tomllib
 from collections.abc import AsyncIterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from gcs.engine.campaign import Campaign
+from gcs.options import parse_overrides
 from gcs.simproc import SimProcess
 
-__all__ = ["FlyOptions", "load_effective_config", "open_campaign", "parse_overrides"]
+__all__ = [
+    "FlyOptions", "build_fly_plan", "load_effective_config", "open_campaign", "parse_overrides",
+    "with_endpoints",
+]  # fmt: skip
 
 
 @dataclass
@@ -37,24 +40,6 @@ class FlyOptions:
     record: bool = True  # False: no session folder (gcs px4)
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """`["learner.sigma=0.2", "trajectory.axes=\\"ned\\""]` -> {"learner.sigma": 0.2, ...}.
-
-    Values are TOML values; a bare word that is not valid TOML is taken as a string."""
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        out[key] = value
-    return out
-
-
 def read_text(path: str | Path, what: str, parse=None) -> str:
     """Bounded, UTF-8 only, checked by `parse` if given; errors name `what` and the file
     (`gcs.textfiles`), never its content."""
@@ -63,8 +48,9 @@ def read_text(path: str | Path, what: str, parse=None) -> str:
     return textfiles.read_text(path, what, parse=parse)
 
 
-def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None):
-    """The validated configuration (user file, or the resumed session's, plus overrides).
+def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None, session=None):
+    """The validated configuration (user file, or the resumed session's, plus overrides);
+    `session`: the resumed `gcs.session.Session` when the caller opened it already.
 
     Raises `mission.config.ConfigError` naming the key, or ValueError for unreadable files."""
     from mission.config import load_config
@@ -73,7 +59,7 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
     if options.resume:
         from gcs.session import Session
 
-        session = Session.open(options.resume)
+        session = Session.open(options.resume) if session is None else session
         text, source = session.config_text(), str(session.path / "config.toml")
     elif options.config:
         text, source = read_text(options.config, "--config"), f"--config {options.config}"
@@ -85,7 +71,9 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
     return load_config(text, overrides, source=source)
 
 
-def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]:
+def _side_texts(cfg, resume=None) -> tuple[str | None, str | None]:
+    """The texts of `trajectory.file` and of the model: the resumed session's own model.toml
+    (`resume`: a `gcs.session.Session` or its folder), else `model.file`."""
     from gcs.engine.records import resume_model_text
     from mission.model_file import parse_model
     from mission.trajectory import from_csv
@@ -94,32 +82,66 @@ def _side_texts(cfg, resume: str | None = None) -> tuple[str | None, str | None]
     if cfg.trajectory.shape == "csv":
         csv_text = read_text(cfg.trajectory.file, "trajectory.file", parse=from_csv)
     if resume:  # the session's own model.toml, never model.file (it may have changed)
-        return csv_text, resume_model_text(resume)
+        from gcs.session import Session
+
+        session = Session.open(resume) if isinstance(resume, str | Path) else resume
+        return csv_text, resume_model_text(session)
     model_text = None
     if cfg.model.file:
         model_text = read_text(cfg.model.file, "model.file", parse=parse_model)
     return csv_text, model_text
 
 
-def _check_session(options: FlyOptions, cfg, grid) -> None:
-    from gcs.engine.records import check_resume, check_storage_for
-    from gcs.session import Session
+def _check_storage(options: FlyOptions, cfg, grid) -> None:
+    from gcs.engine.records import check_storage_for
 
-    if options.resume:
-        check_resume(Session.open(options.resume), grid)
     check_storage_for(cfg, grid, options.resume or options.out or cfg.session.root, options.sim)
 
 
+def build_fly_plan(options: FlyOptions, session=None):
+    """The one checked `mission.plan.Plan` of `options` (configuration, trajectory, grid,
+    model, learner, U_0's setpoints) and the storage check: everything is refused here,
+    before anything starts. `session`: the resumed session, opened by the caller."""
+    from mission.plan import build_plan
+
+    cfg = load_effective_config(options, session=session)  # all validated before anything
+    csv_text, model_text = _side_texts(cfg, session or options.resume)
+    plan = build_plan(cfg, csv_text=csv_text, model_text=model_text)
+    if options.record:  # room for a trial (gcs.engine.records) before anything starts
+        _check_storage(options, cfg, plan.grid)
+    return plan
+
+
+def with_endpoints(plan, overrides: dict[str, dict[str, Any]]):
+    """`plan` pointed at the embedded simulator's endpoints (`SimEndpoints.config_overrides`,
+    {table: {key: value}} of [vehicle] and [mocap]): those keys replaced, nothing else read
+    or rebuilt."""
+    cfg = plan.cfg
+    tables = {
+        table: replace(getattr(cfg, table), **{
+            k: tuple(v) if isinstance(v, list) else v for k, v in values.items()
+        })
+        for table, values in overrides.items()
+    }  # fmt: skip
+    return plan.with_config(replace(cfg, **tables))
+
+
 @contextlib.asynccontextmanager
-async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
-    """A validated, connected-to-nothing-yet campaign; shut down and cleaned up on exit."""
+async def open_campaign(options: FlyOptions, plan=None) -> AsyncIterator[Campaign]:
+    """A validated, connected-to-nothing-yet campaign; shut down and cleaned up on exit (the
+    vehicle landed, the simulator stopped). `plan`: the one `build_fly_plan(options)` made,
+    when the caller needed it first."""
+    from gcs.session import Session
     from mission.config import config_to_dict
 
-    cfg = load_effective_config(options)  # everything validated before anything starts
-    csv_text, model_text = _side_texts(cfg, options.resume)
-    dry = Campaign(cfg, n_trials=options.trials, csv_text=csv_text, model_text=model_text)
-    if options.record:  # storage and resume checks (gcs.engine.records) before anything starts
-        _check_session(options, cfg, dry.grid)
+    plan = build_fly_plan(options) if plan is None else plan
+    cfg = plan.cfg
+    # a resumed session is checked against the plan once, by the campaign, before anything starts
+    resumed = Session.open(options.resume) if options.resume and options.record else None
+    campaign = Campaign(
+        plan, session=resumed, n_trials=options.trials,
+        land_between_trials=options.land_between_trials,
+    )  # fmt: skip
     sim = None
     try:
         if options.sim and cfg.mocap.source == "motioncapture":
@@ -135,13 +157,10 @@ async def open_campaign(options: FlyOptions) -> AsyncIterator[Campaign]:
                 dds_topic=cfg.mocap.topic if cfg.mocap.source == "ros2" else None,
             )  # fmt: skip
             endpoints = await sim.start()
-            cfg = load_effective_config(options, endpoints.config_overrides())
-        session = _open_session(options, cfg, model_text) if options.record else None
-        campaign = Campaign(
-            cfg, session=session, n_trials=options.trials,
-            land_between_trials=options.land_between_trials, csv_text=csv_text,
-            model_text=model_text,
-        )  # fmt: skip
+            campaign.set_plan(with_endpoints(plan, endpoints.config_overrides()))
+        session = resumed
+        if options.record and session is None:
+            session = campaign.session = _open_session(options, campaign.cfg, plan.model_text)
         campaign.sim = sim
         if session is not None and options.resume:
             campaign.events.emit(

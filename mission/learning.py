@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,16 +27,18 @@ from learner import (
     Weights,
 )
 from mission.config import Config, LearnerConfig, ModelConfig
+from mission.flight_path import build_grid, build_trajectory
 from mission.grid import IlcGrid
 from mission.limits import VehicleLimits, check_desired, input_bounds
 from mission.model_file import ModelFile, check_mode, default_model, parse_model
-from mission.plan import build_grid, build_trajectory
 
 __all__ = [
+    "LearningStep",
     "build_grid",
     "build_learner",
     "build_model",
     "build_trajectory",
+    "learning_step",
     "nominal_input",
     "start_state",
 ]
@@ -298,3 +301,53 @@ def start_state(
         x[:n] += np.linalg.solve(obs, rhs)
         out.append(x)
     return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class LearningStep:
+    """The outcome of one learning step.
+
+    `U_next` (N, ny) is the input of the next trial [m, NED, learning axes]: the update's, or
+    U_j again when the update failed or its input was refused; `checked` is what `check`
+    returned for U_next (its setpoint series) or None when refused or unchecked; `note` says
+    for people why U_j is kept ("" when learned)."""
+
+    U_next: np.ndarray
+    checked: Any
+    note: str
+
+    @property
+    def learned(self) -> bool:
+        return not self.note
+
+
+def learning_step(
+    ilc: Any,
+    U: np.ndarray,
+    Y: np.ndarray,
+    *,
+    x0: np.ndarray | None = None,
+    check: Callable[[np.ndarray], Any] | None = None,
+    j: int | None = None,
+) -> LearningStep:
+    """One ILC iteration, the same for a flight and for `gcs study`: ``ilc.update(U, Y,
+    x0=x0)`` on the trial's input U (N, ny) and measured output Y (N, ny) [m, NED] from the
+    start state `x0` (nx,) (None: from rest at the start), then `check(U_next)` (the setpoint
+    series check, raising SetpointError). If either fails, the learner's state is rolled back
+    to before the update and U is kept: an input that failed a check is never flown.
+    `j` only names the trial in the note."""
+    before = ilc.state_dict()
+    try:
+        U_next = np.asarray(ilc.update(U, Y, x0=x0), dtype=float)
+        checked = None if check is None else check(U_next)
+    except Exception as exc:  # LearnerError, SetpointError, a solver failure: never fly it
+        try:
+            ilc.load_state_dict(before)
+        except Exception as restore:
+            exc = RuntimeError(f"{exc}; the learner's state could not be restored: {restore}")
+        name = "U_j" if j is None else f"U_{j}"
+        U_prev = np.asarray(U, dtype=float)
+        return LearningStep(
+            U_prev, None, f"learner failed, keeping {name} for the next trial: {exc}"
+        )
+    return LearningStep(U_next, checked, "")

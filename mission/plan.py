@@ -1,111 +1,116 @@
-"""From a configuration to what is flown: the trajectory, its ILC grid and the checks that tie
-them to the geofence and the learner's bounds."""
+"""The one checked entry point from a configuration to what a campaign flies.
+
+`build_plan(cfg, csv_text, model_text)` builds, once, everything a flight needs before anything
+connects: the trajectory and its ILC grid (checked against the geofence and the setpoint
+limits, `mission.flight_path`), the geofence, the lifted model of the feed-forward mode flown,
+the learner, U_0 and its setpoint series, checked sample by sample. The CLI, the TUI,
+`gcs identify` and `gcs study` all take their flight from here.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
-from mission import trajectory as trj
+from learner import LiftedModel
+from mission import learning, setpoints
+from mission.config import Config
+from mission.flight_path import MAX_SAMPLES, build_grid, build_trajectory, check_trajectory
 from mission.grid import IlcGrid
+from mission.limits import VehicleLimits
+from mission.trajectory import Trajectory
 
-if TYPE_CHECKING:
-    from mission.config import Config, TrajectoryConfig
+__all__ = [
+    "MAX_SAMPLES",
+    "Plan",
+    "build_grid",
+    "build_plan",
+    "build_trajectory",
+    "check_trajectory",
+]
 
-MAX_SAMPLES = 10_000
-"""Largest ILC grid per axis accepted by the configuration checks."""
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked flight plan: what every trial of one campaign flies and how it is bounded.
+
+    `learner` is the fresh learner (iteration 0) for `model` and `grid`; a plan is flown by one
+    campaign, which owns and updates it. `U0` (N, ny) is its first input on the learning axes
+    [m, NED] and `series0` U0's checked setpoint series at `trajectory.stream_rate`.
+    """
+
+    cfg: Config
+    trajectory: Trajectory
+    grid: IlcGrid
+    geofence: setpoints.Geofence
+    model: LiftedModel
+    learner: Any
+    U0: np.ndarray
+    series0: setpoints.SetpointSeries
+    csv_text: str | None = None
+    model_text: str | None = None
+
+    def series(self, U: np.ndarray) -> setpoints.SetpointSeries:
+        """The stream series of U (N, ny), checked sample by sample: finite, inside the
+        geofence minus its margin, steps below `geofence.max_step`, speed and acceleration
+        below `safety.max_speed` / `max_accel` (SetpointError naming the first failure)."""
+        return checked_series(self.cfg, self.trajectory, self.grid, self.geofence, U)
+
+    def check_setpoint(self, last, pos, vel=None, ticks: int = 1, acc=None) -> str | None:
+        """Why the setpoint `pos` (3,) NED [m] (with feed-forward `vel` [m/s], `acc`
+        [m/s^2]) may not follow `last` (3,) sent `ticks` stream periods earlier (None: it may).
+        The one check every streamed setpoint passes."""
+        gf, sf = self.cfg.geofence, self.cfg.safety
+        try:
+            setpoints.check_setpoint(
+                last, pos, self.geofence, gf.margin, gf.max_step * max(1, ticks), vel=vel,
+                max_speed=sf.max_speed, acc=acc, max_accel=sf.max_accel,
+            )  # fmt: skip
+        except setpoints.SetpointError as exc:
+            return str(exc)
+        return None
+
+    def new_learner(self, limits: VehicleLimits | None = None, cfg: Config | None = None):
+        """A fresh learner for this plan's model and grid, bounded by the vehicle's `limits`
+        (`mission.limits`) and configured by `cfg` (default: the plan's)."""
+        return learning.build_learner(cfg or self.cfg, self.model, self.grid, limits=limits)
+
+    def with_config(self, cfg: Config) -> Plan:
+        """The same trajectory, grid and model with another `[learner]` configuration (the
+        operator's edits between trials); the caller rebuilds its learner."""
+        return replace(self, cfg=cfg)
 
 
-def build_trajectory(tcfg: TrajectoryConfig, csv_text: str | None = None) -> trj.Trajectory:
-    """The trajectory of the [trajectory] table; `csv_text` is the text of `tcfg.file` when
-    `tcfg.shape == "csv"` (the caller reads the file)."""
-    common = dict(
-        omega=tcfg.omega,
-        altitude=tcfg.altitude,
-        spline_time=tcfg.spline_time,
-        hover_ne=tcfg.hover_ne,
-        loops=tcfg.loops,
+def checked_series(
+    cfg: Config, traj: Trajectory, grid: IlcGrid, fence: setpoints.Geofence, U: np.ndarray
+) -> setpoints.SetpointSeries:
+    """The stream series of U (N, ny) on `grid`, with the heading along the desired path when
+    `trajectory.yaw = "follow"`, checked sample by sample (SetpointError)."""
+    tc, gf = cfg.trajectory, cfg.geofence
+    series = setpoints.stream_series(
+        grid, U, tc.stream_rate, feedforward=tc.feedforward, interpolation=tc.interpolation
     )
-    if tcfg.shape == "figure_eight":
-        return trj.figure_eight(scale=tcfg.scale, **common)
-    if tcfg.shape == "circle":
-        return trj.circle(radius=tcfg.scale, **common)
-    if tcfg.shape == "lissajous":
-        return trj.lissajous(
-            amplitude=tcfg.scale * np.asarray(tcfg.lissajous_amplitude),
-            frequency=tcfg.lissajous_frequency,
-            phase=tcfg.lissajous_phase,
-            **common,
-        )
-    if tcfg.shape == "csv":
-        if csv_text is None:
-            raise ValueError('csv_text: trajectory.shape = "csv" needs the text of trajectory.file')
-        return trj.from_csv(csv_text)
-    raise ValueError(f"tcfg.shape: unknown shape {tcfg.shape!r}")
+    if tc.yaw == "follow":  # the heading along the desired path (the same every trial)
+        yaw = setpoints.follow_yaw(traj, grid, tc.stream_rate, tc.max_yaw_rate)
+        series = setpoints.with_yaw(series, yaw)
+    setpoints.check_series(
+        series, fence, gf.margin, gf.max_step, max_speed=cfg.safety.max_speed,
+        start=grid.start, max_accel=cfg.safety.max_accel,
+    )  # fmt: skip
+    return series
 
 
-def build_grid(cfg: Config, csv_text: str | None = None) -> tuple[trj.Trajectory, IlcGrid]:
-    """The checked trajectory of `cfg` and its ILC grid at `trajectory.f_ilc` on
-    `trajectory.axes`. Raises ConfigError if the trajectory does not fit the configuration."""
-    traj = build_trajectory(cfg.trajectory, csv_text)
-    check_trajectory(traj, cfg)
-    return traj, IlcGrid.from_trajectory(traj, cfg.trajectory.f_ilc, cfg.trajectory.axes)
-
-
-def check_trajectory(traj: trj.Trajectory, cfg: Config) -> None:
-    """ConfigError unless `traj` fits `cfg`: inside the geofence minus its margin, steps between
-    setpoints at the stream rate below `geofence.max_step`, speed below `safety.max_speed` when
-    velocity feed-forward is on, the desired path within `learner.u_abs`, grid size bounded."""
-    from mission.config import ConfigError, fence_key
-
-    tr, gf = cfg.trajectory, cfg.geofence
-    fine = traj.sample(max(tr.stream_rate, 100.0))
-    lo = np.asarray(gf.min) + gf.margin
-    hi = np.asarray(gf.max) - gf.margin
-    for i, axis in enumerate("ned"):
-        below, above = fine.pos[:, i].min(), fine.pos[:, i].max()
-        if below < lo[i] - 1e-9 or above > hi[i] + 1e-9:
-            raise ConfigError(
-                fence_key(tr, i, lo, hi),
-                f"the {traj.name or 'trajectory'} spans {axis} [{below:.3f}, {above:.3f}] m, "
-                f"outside the geofence minus margin [{lo[i]:g}, {hi[i]:g}] m "
-                "(shrink trajectory.scale / altitude or widen geofence.min/max)",
-            )
-    vmax = fine.max_speed()
-    step = vmax / tr.stream_rate
-    if step > gf.max_step:
-        raise ConfigError(
-            "geofence.max_step",
-            f"the trajectory's top speed {vmax:.3f} m/s needs steps of {step:.4f} m at "
-            f"{tr.stream_rate:g} Hz, above max_step {gf.max_step:g} m",
-        )
-    if tr.feedforward != "none" and vmax > cfg.safety.max_speed:
-        raise ConfigError(
-            "safety.max_speed",
-            f"the trajectory's top speed {vmax:.3f} m/s exceeds max_speed "
-            f"{cfg.safety.max_speed:g} m/s",
-        )
-    amax = float(np.max(np.linalg.norm(fine.acc, axis=1)))
-    if tr.feedforward == "velocity+acceleration" and amax > cfg.safety.max_accel:
-        raise ConfigError(
-            "safety.max_accel",
-            f"the trajectory's top acceleration {amax:.3f} m/s^2 exceeds max_accel "
-            f"{cfg.safety.max_accel:g} m/s^2",
-        )
-    n = int(np.ceil(traj.duration * tr.f_ilc))
-    if n > MAX_SAMPLES:
-        raise ConfigError(
-            "trajectory.f_ilc",
-            f"{traj.duration:.1f} s at {tr.f_ilc:g} Hz gives {n} samples per axis, more than "
-            f"{MAX_SAMPLES}",
-        )
-    from mission.grid import AXES
-
-    peak = np.abs(fine.pos[:, list(AXES[tr.axes])]).max()
-    if peak >= cfg.learner.u_abs:
-        raise ConfigError(
-            "learner.u_abs",
-            f"the desired path reaches |{peak:.3f}| m on the learning axes; u_abs "
-            f"{cfg.learner.u_abs:g} m would make the input constraints infeasible",
-        )
+def build_plan(cfg: Config, csv_text: str | None = None, model_text: str | None = None) -> Plan:
+    """Build and check everything `cfg` flies, once. `csv_text` is the text of
+    `trajectory.file` (`shape = "csv"`), `model_text` that of `model.file` (the caller reads
+    both). Raises ConfigError (trajectory), ModelFileError, LimitsError or SetpointError (U_0's
+    series) before anything connects."""
+    traj, grid = build_grid(cfg, csv_text)
+    fence = setpoints.Geofence.from_config(cfg.geofence)
+    model = learning.build_model(cfg, grid, model_text=model_text)
+    ilc = learning.build_learner(cfg, model, grid)
+    U0 = np.asarray(ilc.initial_input(), dtype=float)
+    series0 = checked_series(cfg, traj, grid, fence, U0)
+    return Plan(cfg, traj, grid, fence, model, ilc, U0, series0, csv_text, model_text)

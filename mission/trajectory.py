@@ -1,5 +1,6 @@
 """Reference trajectories in NED: the figure-eight of eq. 3.1, a circle, a Lissajous curve and
-timed CSV waypoints, all through one `Trajectory` type.
+timed CSV waypoints, all through one `Trajectory` type (`mission.trajectory_base`, re-exported
+here). A wrong argument raises `TrajectoryError` (a ValueError) naming it in `arg`.
 
 Every analytic shape is a periodic "main shape" joined to the hover point by two quintic splines
 (section 3.2 of the reference): hover (at rest) -> start of the shape, and end of the shape ->
@@ -14,121 +15,36 @@ from __future__ import annotations
 
 import io
 import os
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-# A curve maps times (M,) to (pos, vel, acc), each (M, 3).
-Curve = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+from mission.trajectory_base import (
+    DEFAULT_DT,
+    MAX_DURATION_S,
+    Curve,
+    Trajectory,
+    TrajectoryError,
+    check_positive,
+)
 
-DEFAULT_DT = 0.01
-"""Sample period [s] of the stored samples of a trajectory (evaluate at any time with `at`)."""
-MAX_DURATION_S = 3600.0
-"""Longest trajectory accepted [s], refused before anything is sampled."""
-
-
-@dataclass(frozen=True, eq=False)
-class Trajectory:
-    """A timed reference path in NED.
-
-    Attributes:
-        t: (M,) sample times [s], uniform from 0 (the last step may be shorter).
-        pos, vel, acc: (M, 3) NED position [m], velocity [m/s], acceleration [m/s^2] at `t`.
-        window: (start, end) [s] of the main shape (e.g. the figure-eight without its splines).
-        hover: (3,) NED hover point [m]; the trajectory starts and ends there at rest.
-        curve: exact evaluator behind `at` (times (K,) -> pos, vel, acc (K, 3)).
-        name: short description of the shape.
-    """
-
-    t: np.ndarray
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
-    window: tuple[float, float]
-    hover: np.ndarray
-    curve: Curve = field(repr=False)
-    name: str = ""
-
-    @classmethod
-    def from_curve(
-        cls,
-        curve: Curve,
-        duration: float,
-        window: tuple[float, float],
-        hover: Sequence[float],
-        dt: float = DEFAULT_DT,
-        name: str = "",
-    ) -> Trajectory:
-        """Sample `curve` on [0, duration] every `dt` s (the end point always included)."""
-        _check_positive("duration", duration)
-        _check_positive("dt", dt)
-        n = int(np.floor(duration / dt + 1e-9))
-        t = np.arange(n + 1) * dt
-        if duration - t[-1] > 1e-9:
-            t = np.append(t, duration)
-        t[-1] = min(t[-1], duration)
-        pos, vel, acc = curve(t)
-        hover_arr = np.asarray(hover, dtype=float).reshape(3)
-        for arr in (pos, vel, acc, hover_arr):
-            arr.setflags(write=False)
-        t.setflags(write=False)
-        return cls(
-            t=t,
-            pos=pos,
-            vel=vel,
-            acc=acc,
-            window=(float(window[0]), float(window[1])),
-            hover=hover_arr,
-            curve=curve,
-            name=name,
-        )
-
-    @property
-    def duration(self) -> float:
-        """Length of the trajectory [s]."""
-        return float(self.t[-1])
-
-    @property
-    def start(self) -> np.ndarray:
-        """(3,) NED position at t = 0 [m] (the point the initial-state gate waits at)."""
-        return self.pos[0]
-
-    def at(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact position, velocity and acceleration at time(s) `t` [s].
-
-        A scalar `t` gives three (3,) arrays, an array (K,) gives three (K, 3) arrays. Outside
-        [0, duration] the trajectory rests at its end points (zero velocity and acceleration).
-        """
-        scalar = np.ndim(t) == 0
-        tt = np.atleast_1d(np.asarray(t, dtype=float))
-        if not np.all(np.isfinite(tt)):
-            raise ValueError("t: times must be finite")
-        clipped = np.clip(tt, 0.0, self.duration)
-        pos, vel, acc = self.curve(clipped)
-        outside = (tt < 0.0) | (tt > self.duration)
-        if np.any(outside):
-            vel = vel.copy()
-            acc = acc.copy()
-            vel[outside] = 0.0
-            acc[outside] = 0.0
-        if scalar:
-            return pos[0], vel[0], acc[0]
-        return pos, vel, acc
-
-    def sample(self, rate_hz: float) -> Trajectory:
-        """The same trajectory with its stored samples at `rate_hz` [Hz]."""
-        _check_positive("rate_hz", rate_hz)
-        return Trajectory.from_curve(
-            self.curve, self.duration, self.window, self.hover, dt=1.0 / rate_hz, name=self.name
-        )
-
-    def max_speed(self) -> float:
-        """Largest speed of the stored samples [m/s]."""
-        return float(np.max(np.linalg.norm(self.vel, axis=1)))
-
+__all__ = [
+    "DEFAULT_DT",
+    "MAX_DURATION_S",
+    "Curve",
+    "Trajectory",
+    "TrajectoryError",
+    "circle",
+    "figure_eight",
+    "follow_heading",
+    "from_csv",
+    "from_waypoints",
+    "lissajous",
+    "max_yaw_rate",
+    "quintic_coefficients",
+]
 
 # --------------------------------------------------------------------------------------------
 # quintic splines
@@ -145,7 +61,7 @@ def quintic_coefficients(
 ) -> np.ndarray:
     """Coefficients c (6, n) of p(tau) = sum_k c[k] tau^k on [0, T] matching position, velocity
     and acceleration (each (n,)) at tau = 0 and tau = T."""
-    _check_positive("T", T)
+    check_positive("T", T)
     M = np.array(
         [
             [1, 0, 0, 0, 0, 0],
@@ -241,14 +157,16 @@ def _periodic(
     dt: float,
     name: str,
 ) -> Trajectory:
-    _check_positive("omega", omega)
-    _check_positive("altitude", altitude)
-    _check_positive("spline_time", spline_time)
+    check_positive("omega", omega)
+    check_positive("altitude", altitude)
+    check_positive("spline_time", spline_time)
     if int(loops) != loops or loops < 1:
-        raise ValueError(f"loops: must be an integer >= 1, got {loops!r}")
+        raise TrajectoryError("loops", f"must be an integer >= 1, got {loops!r}")
     hover_ne = np.asarray(hover_ne, dtype=float)
     if hover_ne.shape != (2,) or not np.all(np.isfinite(hover_ne)):
-        raise ValueError(f"hover_ne: must be two finite numbers (north, east) [m], got {hover_ne}")
+        raise TrajectoryError(
+            "hover_ne", f"must be two finite numbers (north, east) [m], got {hover_ne}"
+        )
     hover = np.array([hover_ne[0], hover_ne[1], -altitude])
     shape = _harmonic(amplitude, frequency, phase, omega, hover)
     period = 2.0 * np.pi / omega
@@ -288,7 +206,7 @@ def figure_eight(
         spline_time: duration of each joining spline [s]. hover_ne: hover point (north, east) [m].
         loops: number of periods of the eight. dt: period of the stored samples [s].
     """
-    _check_positive("scale", scale)
+    check_positive("scale", scale)
     return _periodic(
         amplitude=(scale / 2.0, scale, 0.0),
         frequency=(2, 1, 0),
@@ -315,7 +233,7 @@ def circle(
     """A horizontal circle of `radius` [m] around the hover point, flown at omega [rad/s]:
     north = n_h + r sin(omega tau), east = e_h + r cos(omega tau) (starts at (n_h, e_h + r)
     like the eight), joined to the hover point by quintic splines. Arguments as `figure_eight`."""
-    _check_positive("radius", radius)
+    check_positive("radius", radius)
     return _periodic(
         amplitude=(radius, radius, 0.0),
         frequency=(1, 1, 0),
@@ -351,16 +269,19 @@ def lissajous(
     phase = np.asarray(phase, dtype=float)
     for name, arr in (("amplitude", amplitude), ("frequency", frequency), ("phase", phase)):
         if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}: must be 3 finite numbers (north, east, down), got {arr}")
+            raise TrajectoryError(name, f"must be 3 finite numbers (north, east, down), got {arr}")
     if np.any(amplitude < 0):
-        raise ValueError(f"amplitude: must be >= 0 [m], got {amplitude}")
+        raise TrajectoryError("amplitude", f"must be >= 0 [m], got {amplitude}")
     if np.any(frequency < 0) or not np.all(frequency == np.round(frequency)):
-        raise ValueError(f"frequency: must be integers >= 0, got {frequency}")
+        raise TrajectoryError("frequency", f"must be integers >= 0, got {frequency}")
     if not np.any(amplitude * frequency > 0):
-        raise ValueError("amplitude/frequency: the curve does not move")
+        raise TrajectoryError(  # the frequencies are what usually needs changing
+            "frequency", "the curve does not move", involves=("amplitude", "frequency")
+        )
     if amplitude[2] >= altitude:
-        raise ValueError(
-            f"amplitude: the down amplitude {amplitude[2]} m must stay below altitude {altitude} m"
+        raise TrajectoryError(
+            "amplitude",
+            f"the down amplitude {amplitude[2]} m must stay below altitude {altitude} m",
         )
     return _periodic(
         amplitude=amplitude,
@@ -396,15 +317,15 @@ def follow_heading(
     """
     tt = np.asarray(t, dtype=float).reshape(-1)
     if tt.size == 0 or not np.all(np.isfinite(tt)):
-        raise ValueError("t: expected finite times")
+        raise TrajectoryError("t", "expected finite times")
     if tt.size > 1 and not np.allclose(np.diff(tt), tt[1] - tt[0], rtol=1e-6, atol=1e-9):
-        raise ValueError("t: expected uniform times")
-    _check_positive("max_rate", max_rate)
+        raise TrajectoryError("t", "expected uniform times")
+    check_positive("max_rate", max_rate)
     _, vel, _ = traj.at(tt)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     moving = speed >= min_speed
     if not np.any(moving):
-        raise ValueError(f"traj: the path never moves faster than min_speed {min_speed} m/s")
+        raise TrajectoryError("traj", f"the path never moves faster than min_speed {min_speed} m/s")
     tangent = np.arctan2(vel[:, 1], vel[:, 0])
     step = max_rate * (tt[1] - tt[0]) if tt.size > 1 else 0.0
     psi = np.empty(tt.size)
@@ -446,17 +367,21 @@ def from_waypoints(
     tt = np.asarray(t, dtype=float).reshape(-1)
     p = np.asarray(pos, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] != tt.size:
-        raise ValueError(f"pos: expected shape ({tt.size}, 3), got {p.shape}")
+        raise TrajectoryError("pos", f"expected shape ({tt.size}, 3), got {p.shape}")
     if tt.size < 2:
-        raise ValueError("t: need at least 2 waypoints")
+        raise TrajectoryError("t", "need at least 2 waypoints")
     if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(p))):
-        raise ValueError("t/pos: waypoints must be finite")
+        raise TrajectoryError("pos", "waypoints must be finite", involves=("t", "pos"))
     if np.any(np.diff(tt) <= 0):
         i = int(np.argmax(np.diff(tt) <= 0))
-        raise ValueError(f"t: times must be strictly increasing (row {i + 1}: {tt[i + 1]} s)")
+        raise TrajectoryError(
+            "t", f"times must be strictly increasing (row {i + 1}: {tt[i + 1]} s)"
+        )
     tt = tt - tt[0]
     if tt[-1] > MAX_DURATION_S:  # before anything is sampled
-        raise ValueError(f"t: the waypoints span {tt[-1]:.4g} s, more than {MAX_DURATION_S:g} s")
+        raise TrajectoryError(
+            "t", f"the waypoints span {tt[-1]:.4g} s, more than {MAX_DURATION_S:g} s"
+        )
     zero = [(1, np.zeros(3)), (2, np.zeros(3))]
     spline = make_interp_spline(tt, p, k=5, bc_type=(zero, zero))
     d1, d2 = spline.derivative(1), spline.derivative(2)
@@ -480,10 +405,10 @@ def from_csv(text: str | os.PathLike, dt: float = DEFAULT_DT) -> Trajectory:
     if isinstance(text, os.PathLike):
         text = Path(text).read_text()
     if not isinstance(text, str):
-        raise ValueError("text: expected the CSV text (str) or a pathlib.Path")
+        raise TrajectoryError("text", "expected the CSV text (str) or a pathlib.Path")
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
-        raise ValueError("text: the CSV holds no rows")
+        raise TrajectoryError("text", "the CSV holds no rows")
     first = [c.strip().lower() for c in lines[0].split(",")]
     aliases = {"t": "t", "time": "t", "n": "n", "north": "n", "e": "e", "east": "e"}
     aliases |= {"d": "d", "down": "d"}
@@ -492,17 +417,17 @@ def from_csv(text: str | os.PathLike, dt: float = DEFAULT_DT) -> Trajectory:
         names = [aliases.get(c) for c in first]
         missing = [c for c in "tned" if c not in names]
         if missing:
-            raise ValueError(  # the header is not echoed: the file may be anything
-                f"text: the CSV header ({len(first)} column(s)) lacks column(s) {missing}"
+            raise TrajectoryError(  # the header is not echoed: the file may be anything
+                "text", f"the CSV header ({len(first)} column(s)) lacks column(s) {missing}"
             )
         order = [names.index(c) for c in "tned"]
         lines = lines[1:]
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines)), delimiter=",", ndmin=2)
     except ValueError:
-        raise ValueError("text: the CSV rows are not all numbers (t, n, e, d)") from None
+        raise TrajectoryError("text", "the CSV rows are not all numbers (t, n, e, d)") from None
     if data.shape[1] < 4:
-        raise ValueError(f"text: expected 4 columns t, n, e, d, got {data.shape[1]}")
+        raise TrajectoryError("text", f"expected 4 columns t, n, e, d, got {data.shape[1]}")
     data = data[:, order]
     return from_waypoints(data[:, 0], data[:, 1:4], dt=dt, name="csv")
 
@@ -513,10 +438,3 @@ def _is_number(s: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float | np.floating | np.integer) and np.isfinite(value)):
-        raise ValueError(f"{name}: must be a finite number, got {value!r}")
-    if value <= 0:
-        raise ValueError(f"{name}: must be > 0, got {value!r}")

@@ -34,6 +34,7 @@ from gcs.engine.runtime import flight_runtime
 from gcs.runner import parse_overrides
 from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
+from mission.plan import build_plan
 
 
 def relay_main(port: int, gcs_port: int, ready, stop, out) -> None:
@@ -145,7 +146,7 @@ async def run(overrides: dict, trials: int) -> tuple[dict, dict, dict, float]:
                 "mocap.key": ep.mocap_key,
             },
         )
-        c = Campaign(cfg, n_trials=trials)
+        c = Campaign(build_plan(cfg), n_trials=trials)
         windows: list[list[float]] = []
 
         def on_event(ev) -> None:

@@ -107,8 +107,9 @@ async def bench_campaign(overrides: dict, n_trials: int):
     picklable (with `functools.partial`) for the console's engine process."""
     from gcs.engine.campaign import Campaign
     from mission.config import load_config
+    from mission.plan import build_plan
 
-    c = Campaign(load_config(None, overrides), n_trials=n_trials)
+    c = Campaign(build_plan(load_config(None, overrides)), n_trials=n_trials)
     try:
         yield c
     finally:

@@ -7,9 +7,9 @@ are applied at the configured stream rate; "mocap" is sampled at the configured 
 the simulator's noise model. Nothing here reads clocks or files: time is simulated time.
 
 `SimRig` holds one vehicle (taken off once, hovering between trials as `gcs fly` does by default)
-and flies one trial with `fly`; `Campaign` is the learning loop over trials (update with the
-learner after each trial, optional initial-state correction and initial offsets), reporting each
-trial to a callback so the caller can store it.
+and flies one trial with `fly`; `run_campaign` is the learning loop over trials (a flight's
+learning step after each trial, `mission.learning.learning_step`; optional initial-state
+correction and initial offsets), reporting each trial to a callback so the caller can store it.
 """
 
 from __future__ import annotations
@@ -27,10 +27,11 @@ from learner import metrics
 from mission.config import Config
 from mission.gate import InitialStateGate
 from mission.grid import IlcGrid, resample
-from mission.learning import start_state
+from mission.learning import learning_step, start_state
 from mission.setpoints import (
     Geofence,
     SetpointError,
+    SetpointSeries,
     check_series,
     follow_yaw,
     smooth_steps,
@@ -178,9 +179,9 @@ class SimRig:
                     f"gate: no pass within {g.timeout} s (distance {status.distance:.3f} m)"
                 )
 
-    def _series(self, U: np.ndarray):
-        """The setpoint series of input `U`, checked as the GCS checks it before streaming
-        (raises SetpointError)."""
+    def series(self, U: np.ndarray) -> SetpointSeries:
+        """The setpoint series of input `U` (N, ny) [m] at `trajectory.stream_rate`, checked
+        sample by sample as the GCS checks it before streaming (raises SetpointError)."""
         grid, tcfg = self.grid, self.cfg.trajectory
         series = stream_series(
             grid,
@@ -222,7 +223,7 @@ class SimRig:
         None)."""
         grid = self.grid
         try:
-            series = self._series(U)
+            series = self.series(U)
         except SetpointError as exc:
             return _aborted(f"aborted: setpoints refused: {exc}")
         target = np.asarray(grid.start, dtype=float)
@@ -237,7 +238,7 @@ class SimRig:
             U_start = at_start(target, g_t - t0, g_pos)
             if U_start is not None:
                 with contextlib.suppress(SetpointError):  # refused: fly U, as the GCS does
-                    series, U = self._series(U_start), U_start
+                    series, U = self.series(U_start), U_start
         start_pos = self._mocap()[1]
         start_vel = np.array(self.sim.state.vel, dtype=float)
         t_sp = np.asarray(series.t, dtype=float)
@@ -325,9 +326,11 @@ class CampaignOptions:
 
 @dataclass
 class TrialOutcome:
-    """One trial of a campaign: j, the input flown, the flight, e_pos [m] (whole trajectory and
-    figure-eight window), the update time [ms], the learner state after the update, and the
-    next input."""
+    """One trial of a campaign: j, the input flown U (N, ny) [m], the flight, e_pos [m] (whole
+    trajectory and figure-eight window), the learning step's time [ms] (update and check), the
+    initial offset (3,) NED [m], the start state x0 (nx,) the update used (None: from rest), the
+    learner state after the step, the next input U_next (N, ny) [m] (None: not learned from),
+    and `note`: why the step kept U_j ("" when it learned; `mission.learning.LearningStep`)."""
 
     j: int
     U: np.ndarray
@@ -340,6 +343,7 @@ class TrialOutcome:
     learner_state: dict[str, np.ndarray]
     U_next: np.ndarray | None
     floor: bool = False
+    note: str = ""
 
 
 def run_campaign(
@@ -352,7 +356,10 @@ def run_campaign(
 ) -> list[TrialOutcome]:
     """Fly ``options.iterations + 1`` learning trials (then ``floor_trials`` repeats of the final
     input) and return every trial. `learner` is the configured algorithm (as `gcs fly` builds
-    it); an aborted trial is not learned from and the same input is flown again."""
+    it); an aborted trial is not learned from and the same input is flown again. Each learning
+    step is a flight's (`mission.learning.learning_step`, checked by `SimRig.series`): an update
+    that fails or whose input's setpoints are refused keeps U_j with the learner's state rolled
+    back, and says why in `TrialOutcome.note`."""
     seed = cfg.sim.seed if options.seed is None else int(options.seed)
     rig = SimRig(cfg, grid, seed=seed)
     rng = np.random.default_rng([seed, 11])
@@ -394,16 +401,18 @@ def run_campaign(
         x0 = None
         U_next: np.ndarray | None = None
         ms = 0.0
+        note = ""
         if flight.U is not None:
             U_flown = flight.U
         if learning and flight.Y is not None:
             x0 = starts[0] if correct else None
             t0 = time.perf_counter()
-            U_next = learner.update(U_flown, flight.Y, x0=x0)
+            step = learning_step(learner, U_flown, flight.Y, x0=x0, check=rig.series, j=j)
             ms = 1e3 * (time.perf_counter() - t0)
+            U_next, note = step.U_next, step.note
         outcome = TrialOutcome(
             j, U_flown, flight, e, ew, ms, offset, x0, learner.state_dict(), U_next,
-            floor=not learning,
+            floor=not learning, note=note,
         )  # fmt: skip
         out.append(outcome)
         if on_trial is not None:

@@ -14,6 +14,8 @@ import asyncio
 import json
 import sys
 
+from gcs.options import add_set_argument
+
 EXAMPLES = {
     "zenoh": "gcs mocap echo --set mocap.endpoints='[\"tcp/192.168.1.10:7447\"]' "
     "--set mocap.key=vrpn_mocap/cf1/pose --count 20",
@@ -40,10 +42,7 @@ def add_mocap_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     e.add_argument("--config", metavar="FILE", help="TOML configuration file")
-    e.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override one configuration key, e.g. mocap.source=ros2",
-    )  # fmt: skip
+    add_set_argument(e, "mocap.source=ros2")
     e.add_argument("--count", type=int, default=0, metavar="N", help="exit after N poses")
     e.add_argument(
         "--timeout", type=float, default=10.0, metavar="S",

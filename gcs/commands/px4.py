@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from gcs.options import add_set_argument
 from gcs.px4.logs import add_logs_parser, run_logs
 
 __all__ = ["add_px4_parser", "run_px4"]
@@ -37,8 +38,7 @@ def add_px4_parser(sub) -> None:
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument("--config", metavar="FILE", help="TOML configuration file")
         q.add_argument("--sim", action="store_true", help="the embedded simulated vehicle")
-        q.add_argument("--set", dest="overrides", action="append", default=[],
-                       metavar="KEY=VALUE", help="override one configuration key")  # fmt: skip
+        add_set_argument(q)
 
     common(s.add_parser("check", help="is the vehicle ready for mocap flight (exit 0: ready)"))
     setup = s.add_parser("setup", help="show (and with --apply write) the parameter changes")

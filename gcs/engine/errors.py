@@ -1,8 +1,9 @@
-"""The exceptions of the campaign engine (shared by its modules)."""
+"""The exceptions of the campaign engine (shared by its modules). A flight step that stops
+is not an exception: it returns an `Abort` (`gcs.engine.safety.policy`)."""
 
 from __future__ import annotations
 
-__all__ = ["CampaignError", "PreflightError", "TrialAborted"]
+__all__ = ["CampaignError", "PreflightError"]
 
 
 class CampaignError(RuntimeError):
@@ -11,11 +12,3 @@ class CampaignError(RuntimeError):
 
 class PreflightError(CampaignError):
     """Something is off before arming: the message lists every problem found."""
-
-
-class TrialAborted(Exception):
-    """Internal: the running trial stopped early for `reason`."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason

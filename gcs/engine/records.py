@@ -101,11 +101,10 @@ def check_resume(session: Session, grid) -> None:
     session.check_resume(trajectory_hash(grid.t_u, grid.y_desired), session.model_toml())
 
 
-def resume_model_text(path: str | Path) -> str:
-    """The text of the resumed session's own ``model.toml``: the model its learner state was
+def resume_model_text(session: Session) -> str:
+    """The text of the resumed `session`'s own ``model.toml``: the model its learner state was
     built with (never `model.file`, which may have changed since). SessionError naming the
     file when it is missing or unreadable."""
-    session = Session.open(path)
     text = session.model_toml()
     if text is None:
         raise SessionError(f"{session.path / 'model.toml'}: missing (the model to resume with)")

@@ -70,7 +70,8 @@ class TrialResult:
     same over the main shape only (the figure-eight without its splines); `ratio` is
     e_pos_j / e_pos_0 and `change` (e_pos_j - e_pos_{j-1}) / e_pos_{j-1} as fractions, against
     the last trial that flew ("ok"); None where undefined (aborted trials, j = 0).
-    `update_ms` is the learner update time [ms] (NaN when it did not run).
+    `update_ms` is the learner update time [ms] (NaN when it did not run); `flown_again`: an
+    aborted attempt whose trial was flown again (a row of `summary.json["final"]` only).
     """
 
     j: int
@@ -87,6 +88,7 @@ class TrialResult:
     n_setpoints: int = 0
     max_deviation: float = math.nan
     learner_note: str = ""
+    flown_again: bool = False
 
     @property
     def ok(self) -> bool:

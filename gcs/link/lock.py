@@ -39,6 +39,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from gcs.link.transports import parse_url
@@ -52,6 +53,9 @@ MAV_AUTOPILOT_INVALID = 8
 MODES_KEPT = 32
 MAX_FRAME = 280  # v2: 10 + 255 + 2 + 13
 
+Frame = tuple[int, int, int, bytes, bytes]
+"""(sysid, compid, msgid, payload, frame bytes) of one MAVLink frame."""
+
 
 def parse_udpin(url: str) -> tuple[str, int] | None:
     """(host, port) of a ``udpin://host:port`` URL, None for any other URL."""
@@ -64,11 +68,11 @@ def lockable(url: str) -> bool:
     return parse_url(url) is not None
 
 
-def split(data: bytes) -> tuple[list[tuple[int, int, int, bytes, bytes]], bytes]:
+def split(data: bytes) -> tuple[list[Frame], bytes]:
     """The whole MAVLink frames in `data` as (sysid, compid, msgid, payload, frame bytes), and
     the bytes of an unfinished last frame (kept for the next read of a stream). Bytes before a
     start marker are skipped."""
-    out = []
+    out: list[Frame] = []
     i, n = 0, len(data)
     while i < n:
         magic = data[i]
@@ -97,7 +101,7 @@ def split(data: bytes) -> tuple[list[tuple[int, int, int, bytes, bytes]], bytes]
     return out, data[i:]
 
 
-def frames(data: bytes):
+def frames(data: bytes) -> Iterator[tuple[int, int, int, bytes]]:
     """(sysid, compid, msgid, payload) of each whole MAVLink frame in a datagram."""
     for sysid, compid, msgid, payload, _ in split(data)[0]:
         yield sysid, compid, msgid, payload
@@ -112,6 +116,7 @@ def heartbeat(payload: bytes) -> tuple[int, int, int]:
 
 
 def _is_autopilot(payload: bytes) -> bool:
+    """Whether a HEARTBEAT payload is an autopilot's (neither a GCS nor MAV_AUTOPILOT_INVALID)."""
     _, mav_type, autopilot = heartbeat(payload)
     return mav_type != MAV_TYPE_GCS and autopilot != MAV_AUTOPILOT_INVALID
 
@@ -119,7 +124,8 @@ def _is_autopilot(payload: bytes) -> bool:
 @dataclass
 class LockStats:
     """``locked`` the autopilot's address ((host, port), or the link's name on a
-    point-to-point link) or None; ``sysid``, ``compid`` its ids; ``impostors`` datagrams
+    point-to-point link) or None; ``sysid``, ``compid`` its ids; ``heartbeats`` its
+    heartbeats relayed; ``impostors`` datagrams
     or frames dropped as claiming to be it; ``others`` datagrams of other senders;
     ``impostor_addrs`` the addresses, ``impostor_components`` the (sysid, compid) seen;
     ``modes`` (t monotonic [s], custom_mode) of the autopilot's latest heartbeats."""
@@ -141,7 +147,7 @@ class SenderLock:
     relay thread) for the first datagram of each impostor address or component (``addr`` then
     names the link and the component)."""
 
-    def __init__(self, url: str, on_impostor=None) -> None:
+    def __init__(self, url: str, on_impostor: Callable[[str, int], None] | None = None) -> None:
         spec = parse_url(url)
         if spec is None:
             raise ValueError(f"url: the sender lock cannot relay {url!r}")
@@ -171,6 +177,7 @@ class SenderLock:
         return self.inner_url
 
     def close(self) -> None:
+        """Stop relaying and close the link."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -181,6 +188,7 @@ class SenderLock:
 
     # -- relay thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        """Relay between the link and MAVSDK's loopback socket until closed."""
         link, inner = self._link, self._inner
         while not self._stop.is_set():
             fd = link.fileno()
@@ -210,7 +218,7 @@ class SenderLock:
                     if out and self._mavsdk_addr is not None:
                         inner.sendto(out, self._mavsdk_addr)
 
-    def _accept(self, data: bytes, addr, stream: bool = False) -> bytes:
+    def _accept(self, data: bytes, addr: object, stream: bool = False) -> bytes:
         """What of `data` from `addr` goes on to MAVSDK (the address and component locks)."""
         st = self.stats
         if stream:
@@ -258,7 +266,7 @@ class SenderLock:
             out.append(frame)
         return b"".join(out)
 
-    def _foreign(self, parsed, addr) -> None:
+    def _foreign(self, parsed: list[Frame], addr: object) -> None:
         """A datagram from an address that is not the autopilot's: counted, reported once."""
         st = self.stats
         claims = st.sysid is not None and any(f[0] == st.sysid for f in parsed)
@@ -283,6 +291,6 @@ class SenderLock:
             return list(self.stats.modes)
 
 
-def _name(addr) -> str:
+def _name(addr: object) -> str:
     """'host:port' of a UDP address, the link's name otherwise."""
     return f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)

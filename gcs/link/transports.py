@@ -213,7 +213,7 @@ class SerialLink:
             os.close(self.fd)
 
 
-def open_link(spec: LinkSpec):
+def open_link(spec: LinkSpec) -> UdpLink | TcpLink | SerialLink:
     """The open link of `spec` (OSError naming the URL when it cannot be opened; a TCP link
     that cannot connect yet is opened down and dialled again)."""
     if spec.kind in ("udpin", "udpout"):

@@ -218,17 +218,25 @@ class Plausibility:
             self.alarm = why
 
 
-def flight_problem(mocap, cfg, in_air: bool) -> str | None:
-    """What the mocap stream says against flying on (for `gcs.engine.safety.monitor`): its alarm
-    (cause "mocap implausible"), or the measured position outside the geofence while in the
-    air (cause "outside the geofence": land). None when all is well."""
+def stream_alarm(mocap) -> str | None:
+    """Why the stream is not trusted (its latched alarm, `Plausibility`), or None."""
     alarm = getattr(mocap, "alarm", None)
-    if alarm:
-        return f"mocap implausible: {alarm}"
+    return f"mocap implausible: {alarm}" if alarm else None
+
+
+def outside_fence(mocap, cfg) -> str | None:
+    """Where the newest measured position is outside `geofence.min`/`max`, or None."""
     latest = mocap.latest
-    if in_air and latest is not None:
+    if latest is not None:
         gf = cfg.geofence
         where = outside_box(latest.pos, gf.min, gf.max)
         if where is not None:
             return f"outside the geofence: measured {where} (geofence.min / geofence.max)"
     return None
+
+
+def flight_problem(mocap, cfg, in_air: bool) -> str | None:
+    """What the mocap stream says against flying on: its alarm, or the measured position
+    outside the geofence while in the air (on the ground nothing is commanded). None when all
+    is well. The flight monitor types these (`gcs.engine.safety.monitor.mocap_abort`)."""
+    return stream_alarm(mocap) or (outside_fence(mocap, cfg) if in_air else None)

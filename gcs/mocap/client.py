@@ -19,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import json
 import logging
 import threading
 import time
@@ -32,15 +31,12 @@ import zenoh
 
 from gcs.mocap import formats
 from gcs.mocap.checks import Limits, Plausibility
+from gcs.mocap.zenoh_config import MocapError, read_zenoh_config, zenoh_config
 
 log = logging.getLogger(__name__)
 _DELETE = zenoh.SampleKind.DELETE
 
 Listener = Callable[["MocapSample"], object]
-
-
-class MocapError(RuntimeError):
-    """The mocap client could not connect or did not receive data in time."""
 
 
 class MocapSource(Protocol):
@@ -154,53 +150,6 @@ class MocapRecorder:
         with self._lock:
             self._active = False
         self._client._remove_recorder(self)
-
-
-ZENOH_CONFIG_MAX_BYTES = 1 << 20
-"""Largest ``mocap.zenoh_config`` file read [bytes]."""
-
-
-def read_zenoh_config(path: str) -> str:
-    """The text of a Zenoh JSON5 configuration file (at most ZENOH_CONFIG_MAX_BYTES); MocapError
-    naming ``mocap.zenoh_config`` and the file, never echoing its content."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read(ZENOH_CONFIG_MAX_BYTES + 1)
-    except OSError as exc:
-        raise MocapError(f"mocap.zenoh_config: cannot read {path!r}: {exc.strerror}") from None
-    if len(data) > ZENOH_CONFIG_MAX_BYTES:
-        raise MocapError(
-            f"mocap.zenoh_config: {path!r} is larger than {ZENOH_CONFIG_MAX_BYTES} bytes"
-        )
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise MocapError(f"mocap.zenoh_config: {path!r} is not UTF-8 text") from None
-
-
-def zenoh_config(
-    endpoints: Sequence[str], multicast: bool, listen: Sequence[str] = (), base: str = ""
-):
-    """A ``zenoh.Config``: client mode connecting to ``endpoints`` (peer mode when there are
-    none), multicast scouting only when ``multicast`` is True, on top of ``base``, the JSON5
-    text of a Zenoh configuration (TLS / mTLS, user-password authentication; the keys set here
-    win over the same keys in it)."""
-    if base:
-        try:
-            conf = zenoh.Config.from_json5(base)
-        except Exception as exc:
-            raise MocapError(
-                f"mocap.zenoh_config: not a valid Zenoh configuration: {type(exc).__name__}"
-            ) from None
-    else:
-        conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("client" if endpoints else "peer"))
-    if endpoints:
-        conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
-    return conf
 
 
 class MocapClient:

@@ -18,8 +18,8 @@ import statistics
 import time
 from dataclasses import dataclass, field
 
-from gcs.engine.safety.monitor import estimate_gaps
 from gcs.px4 import params as px4params
+from gcs.px4.gaps import estimate_gaps
 
 __all__ = [
     "CheckReport",

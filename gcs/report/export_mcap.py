@@ -24,11 +24,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
 from gcs.mocap.formats import enu_to_ned, typestore
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 SCHEMAS = {
     "pose": "geometry_msgs/msg/PoseStamped",
@@ -55,7 +60,7 @@ def clock_offset(events: list[dict]) -> float:
 class _Out:
     """An MCAP writer with one channel per topic, ROS 2 CDR messages from rosbags."""
 
-    def __init__(self, f) -> None:
+    def __init__(self, f: BinaryIO) -> None:
         from mcap.writer import Writer
 
         self.ts = typestore()
@@ -66,6 +71,7 @@ class _Out:
         self.counts: dict[str, int] = {}
 
     def channel(self, topic: str, msgtype: str) -> int:
+        """The channel id of ``topic`` (registered, with its schema, on first use)."""
         if topic not in self.channels:
             if msgtype not in self.schemas:
                 text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
@@ -73,7 +79,8 @@ class _Out:
             self.channels[topic] = self.w.register_channel(topic, "cdr", self.schemas[msgtype])
         return self.channels[topic]
 
-    def write(self, topic: str, msgtype: str, msg, t_ns: int) -> None:
+    def write(self, topic: str, msgtype: str, msg: Any, t_ns: int) -> None:
+        """Log ``msg`` (a rosbags message of ``msgtype``) on ``topic`` at ``t_ns`` [ns]."""
         data = bytes(self.ts.serialize_cdr(msg, msgtype))
         self.w.add_message(self.channel(topic, msgtype), log_time=t_ns, data=data,
                            publish_time=t_ns)  # fmt: skip
@@ -83,7 +90,8 @@ class _Out:
         self.w.finish()
 
 
-def _header(ts, t_ns: int, frame: str):
+def _header(ts: Typestore, t_ns: int, frame: str) -> Any:
+    """std_msgs/msg/Header stamped ``t_ns`` [ns] in ``frame``."""
     T = ts.types
     return T["std_msgs/msg/Header"](
         stamp=T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
@@ -91,11 +99,19 @@ def _header(ts, t_ns: int, frame: str):
     )
 
 
-def _point(ts, xyz):
+def _point(ts: Typestore, xyz: Sequence[float] | np.ndarray) -> Any:
+    """geometry_msgs/msg/Point of ``xyz`` (3,) [m]."""
     return ts.types["geometry_msgs/msg/Point"](x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
 
 
-def _pose_stamped(ts, t_ns: int, frame: str, pos, q):
+def _pose_stamped(
+    ts: Typestore,
+    t_ns: int,
+    frame: str,
+    pos: Sequence[float] | np.ndarray,
+    q: Sequence[float] | np.ndarray,
+) -> Any:
+    """PoseStamped at ``t_ns`` [ns]: ``pos`` (3,) [m] and ``q`` (4,) w x y z in ``frame``."""
     T = ts.types
     quat = T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]),
                                             w=float(q[0]))  # fmt: skip
@@ -182,7 +198,8 @@ def export_session(session_dir: str | Path, out_path: str | Path) -> dict[str, i
     return o.counts
 
 
-def _marker(ts, t_ns: int, j: int, pos, text: str):
+def _marker(ts: Typestore, t_ns: int, j: int, pos: Sequence[float] | np.ndarray, text: str) -> Any:
+    """A TEXT marker ``text`` at ``pos`` (3,) NED [m], ``ns`` "trial", ``id`` ``j``."""
     T = ts.types
     M = T[SCHEMAS["marker"]]
     pose = T["geometry_msgs/msg/Pose"](

@@ -11,15 +11,21 @@ its mocap samples; the error is ``|p_px4(t) - p_mocap(t)|`` [m] at the mocap tim
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from gcs.px4.logs import PX4_DIR
+from gcs.report.figures import save_figure
+
+if TYPE_CHECKING:
+    from gcs.session import Session
 
 
 def load_estimates(session_dir: Path, armed_t: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(t (M,) GCS s, pos (M, 3) NED m), ...]`` of each ULog's vehicle_local_position."""
+    """``[(t (M,) [s] GCS clock, pos (M, 3) NED [m]), ...]``: each ULog's vehicle_local_position,
+    log ``i`` shifted to start at ``armed_t[i]`` [s] (GCS clock; logs without one are left out)."""
     from pyulog import ULog
 
     out = []
@@ -34,8 +40,9 @@ def load_estimates(session_dir: Path, armed_t: list[float]) -> list[tuple[np.nda
     return out
 
 
-def estimate_errors(session) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
-    """Per trial with a covering log: ``(j, mocap pos (M, 3), px4 pos (M, 3), error (M,))``."""
+def estimate_errors(session: Session) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per completed trial with a covering log: ``(j, mocap pos (M, 3), PX4 pos (M, 3), error
+    (M,))``, positions NED [m] at the M mocap times, error their distance [m]."""
     armed = [e["t"] for e in session.events() if e.get("kind") == "vehicle"
              and e.get("message") == "armed"]  # fmt: skip
     logs = load_estimates(session.path, armed)
@@ -56,7 +63,6 @@ def estimate_errors(session) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarr
 def append_px4_section(session_dir: Path, out: Path) -> list[str]:
     """Add the overlay figure and a table to ``out/report.md`` when the session has PX4 logs;
     returns the figure files written (none without logs)."""
-    from gcs.report.report import _save
     from gcs.session import Session
 
     session = Session.open(session_dir)
@@ -80,7 +86,7 @@ def append_px4_section(session_dir: Path, out: Path) -> list[str]:
     ax_err.set_ylabel("|PX4 estimate - mocap| [cm]")
     ax_err.grid(True, alpha=0.3)
     fig.suptitle(f"{Path(session_dir).name}: PX4's estimate (ULog) over mocap")
-    files = _save(fig, Path(out), "px4_estimate")
+    files = save_figure(fig, Path(out), "px4_estimate")
     lines = ["## PX4 estimate", "", "![PX4 estimate](px4_estimate.png)", "",
              "PX4's local position estimate from its ULog (dashed) over the mocap path; right: "
              "their distance. ([SVG](px4_estimate.svg))", "",

@@ -1,7 +1,7 @@
 """What `gcs study` leaves on disk, all written by the client: each run's session, the failure
 report of a failed run, and the comparison of a sweep (tables and figures).
 
-A run's session is written from its returned data (`gcs.study.study.RunResult`) into a hidden
+A run's session is written from its returned data (`gcs.study.spec.RunResult`) into a hidden
 temporary folder beside it and renamed into place, so a run folder is complete or absent;
 `recorded_result` reads a complete one back for ``--resume``. Layout of a sweep in DIR::
 
@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from gcs.study.study import RunResult, RunSpec
+    from gcs.study.spec import RunResult, RunSpec
 
 SUMMARY_FILE = "study.json"
 """A run's summary in its session folder, written last: its presence marks a complete run."""

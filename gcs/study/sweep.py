@@ -3,8 +3,8 @@ display (runs done and failed, elapsed time, ETA), write each run's session here
 arrives, report a failed run (where it ran, its swept values, seed, traceback, configuration)
 while the others go on, and skip the runs an earlier invocation completed (``--resume``).
 
-The numbers of a run depend only on its `gcs.study.study.RunSpec` (its seed travels with it), so the
-executor changes when and where a run is flown, never what it gives.
+The numbers of a run depend only on its `gcs.study.spec.RunSpec` (its seed travels with it), so
+the executor changes when and where a run is flown, never what it gives.
 """
 
 from __future__ import annotations

@@ -423,6 +423,6 @@ def run_console(options) -> int:
         print(f"session: {campaign.session.path}")
     if campaign.results:
         print(final_table(campaign.results))
-    if any(not r.ok and not r.status.endswith("(flown again)") for r in campaign.results):
+    if any(not r.ok and not r.flown_again for r in campaign.results):
         return 3  # an aborted attempt that was flown again is not a failure
     return int(app.return_code or 0)

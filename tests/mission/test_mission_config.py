@@ -207,3 +207,13 @@ def test_build_grid_from_config() -> None:
     far = "t,n,e,d\n0,0,0,-1.5\n3,5.9,0.5,-1.5\n6,0,0,-1.5\n"
     with pytest.raises(ConfigError, match="geofence"):
         build_grid(cfgc, csv_text=far)
+
+
+def test_config_reexports_the_schema() -> None:
+    """`mission.config` is the one import for callers: the schema's names are the same objects."""
+    import mission.config as config
+    import mission.config_schema as schema
+
+    assert all(hasattr(config, name) for name in config.__all__)
+    for name in ("ConfigError", "Config", "TrajectoryConfig", "TABLES", "Spec", "fence_key"):
+        assert getattr(config, name) is getattr(schema, name)

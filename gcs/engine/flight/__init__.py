@@ -1,2 +1,3 @@
-"""Flight primitives: the setpoint pump (`gcs.engine.flight.pump`) and offboard entry, goto, take-off
-and landing on one vehicle (`gcs.engine.flight.primitives`). No campaign logic."""
+"""The vehicle being flown: `flight` (phase, steps: offboard entry, goto, take-off, hold, land,
+kill), `pump` (the one setpoint stream) and `mode_watch` (an uncommanded mode change, believed
+only when two witnesses agree). Steps return an `Abort`; they decide nothing."""

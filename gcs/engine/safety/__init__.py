@@ -1,2 +1,2 @@
-"""Safety: monitors that name what is wrong (`gcs.engine.safety.monitor`) and one policy table from
-cause to action (`gcs.engine.safety.policy`)."""
+"""Safety: detection (`monitor`, `takeover`), the one policy table from cause to action
+(`policy`: Cause, Action, Abort, RULES, decide) and the reaction to each action (`recovery`)."""

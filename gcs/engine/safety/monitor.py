@@ -1,5 +1,6 @@
-"""Monitors: each looks at the latest mocap sample and the vehicle's status and names what is
-wrong, as an abort reason whose first words are its cause (`gcs.engine.safety.policy.cause_of`).
+"""Detection: the monitors look at the latest mocap sample and the vehicle's status and name
+what is wrong as an `Abort` (its `Cause` typed, its detail for people); what is done about it
+is `gcs.engine.safety.policy`'s.
 
 Frames: mocap and PX4 positions NED [m]; quaternions w x y z, NED -> FRD.
 """
@@ -7,20 +8,17 @@ Frames: mocap and PX4 positions NED [m]; quaternions w x y z, NED -> FRD.
 from __future__ import annotations
 
 import math
-import time
 
-import numpy as np
-
+from gcs.engine.safety.policy import Abort, Cause
 from gcs.mocap import checks as mocap_checks
+from gcs.px4.gaps import estimate_gaps
 
-__all__ = ["FlightMonitor", "attitude_gap_deg", "estimate_gaps", "yaw_deg"]
+__all__ = ["FlightMonitor", "mocap_abort"]
 
 TELEMETRY_TIMEOUT_S = 1.0
 """No LOCAL_POSITION_NED for this long while heartbeats come: the position is lost [s]."""
 HEARTBEAT_GAP_S = 1.0
 """Neither position nor attitude for this long: the link is lost [s]."""
-TELEMETRY_FRESH_S = 0.2
-"""PX4's estimate older than this is not compared with mocap [s] (50 Hz telemetry: 10 periods)."""
 ATTITUDE_ALIVE_S = 0.3
 """Attitude newer than this while the position is stale: the autopilot still talks, so the
 position alone is lost; older, both streams are stalling and the link monitor decides [s]."""
@@ -28,43 +26,14 @@ GAP_PERSIST_S = 0.3
 """A gap must persist this long in flight before it aborts (one stale sample is not) [s]."""
 
 
-def attitude_gap_deg(q_a, q_b) -> float:
-    """The rotation angle between two attitudes (w x y z) [deg]; NaN if either is unknown."""
-    a, b = np.asarray(q_a, float), np.asarray(q_b, float)
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        return math.nan
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    if na == 0 or nb == 0:
-        return math.nan
-    d = abs(float(np.dot(a / na, b / nb)))
-    return math.degrees(2.0 * math.acos(min(1.0, d)))
-
-
-def yaw_deg(q) -> float:
-    """Heading of an attitude (w x y z, NED -> FRD) [deg, 0 = north, +east]."""
-    w, x, y, z = (float(v) for v in q)
-    return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-
-
-def estimate_gaps(mocap_sample, status, now: float | None = None) -> tuple[float, float]:
-    """(position gap [m], attitude gap [deg]) between the newest mocap sample and PX4's own
-    estimate (LOCAL_POSITION_NED moved on with its velocity to the sample's time,
-    ATTITUDE_QUATERNION); NaN where either is unknown or, with `now` [s, monotonic], older
-    than TELEMETRY_FRESH_S (a stalled link is the link monitor's business, not a gap)."""
-    if mocap_sample is None:
-        return math.nan, math.nan
-    pos = np.asarray(status.position, float)
-    gap = att = math.nan
-    fresh_pos = now is None or now - status.t_position <= TELEMETRY_FRESH_S
-    if np.all(np.isfinite(pos)) and fresh_pos:
-        vel = np.asarray(status.velocity, float)
-        dt = mocap_sample.t - status.t_position
-        if np.all(np.isfinite(vel)) and math.isfinite(dt) and abs(dt) <= TELEMETRY_FRESH_S:
-            pos = pos + vel * dt
-        gap = float(np.linalg.norm(np.asarray(mocap_sample.pos, float) - pos))
-    if now is None or now - status.t_attitude <= TELEMETRY_FRESH_S:
-        att = attitude_gap_deg(mocap_sample.q, status.attitude)
-    return gap, att
+def mocap_abort(mocap, cfg, in_air: bool) -> Abort | None:
+    """What the mocap stream says against flying on (`gcs.mocap.checks`): its latched alarm
+    (MOCAP_IMPLAUSIBLE), or the measured position outside the geofence in the air (GEOFENCE)."""
+    if why := mocap_checks.stream_alarm(mocap):
+        return Abort(Cause.MOCAP_IMPLAUSIBLE, why)
+    if in_air and (why := mocap_checks.outside_fence(mocap, cfg)):
+        return Abort(Cause.GEOFENCE, why)
+    return None
 
 
 class FlightMonitor:
@@ -81,46 +50,48 @@ class FlightMonitor:
     def reset(self) -> None:
         self._gap_since = None
 
-    def problem(self, vehicle, mocap, now: float | None = None) -> str | None:
-        """The abort reason, or None when all is well."""
-        now = time.monotonic() if now is None else now
+    def problem(self, vehicle, mocap, now: float) -> Abort | None:
+        """What stops the flight at `now` [s, monotonic], or None when all is well."""
         st = vehicle.status
         if not st.connected:
-            return "link lost"
+            return Abort(Cause.LINK, "link lost")
         t_any = max(
             st.t_position if math.isfinite(st.t_position) else -math.inf,
             st.t_attitude if math.isfinite(st.t_attitude) else -math.inf,
         )
         if now - t_any > HEARTBEAT_GAP_S:
-            return f"link lost (no telemetry for {now - t_any:.1f} s)"
+            return Abort(Cause.LINK, f"link lost (no telemetry for {now - t_any:.1f} s)")
         if (
             math.isfinite(st.t_position)
             and now - st.t_position > TELEMETRY_TIMEOUT_S
             and now - st.t_attitude <= ATTITUDE_ALIVE_S
         ):
-            return (
+            return Abort(
+                Cause.POSITION,
                 f"position lost: no LOCAL_POSITION_NED for {now - st.t_position:.1f} s while "
-                "the autopilot still reports attitude"
+                "the autopilot still reports attitude",
             )
         latest = mocap.latest
         age = mocap.age_s(now) if latest is not None else math.inf
         max_age = self.cfg.mocap.max_age_s
         if age > max_age:
-            return f"mocap lost (age {age:.2f} s > mocap.max_age_s {max_age} s)"
-        if why := mocap_checks.flight_problem(mocap, self.cfg, st.in_air):  # plausibility, fence
-            return why
+            return Abort(Cause.MOCAP, f"mocap lost (age {age:.2f} s > mocap.max_age_s {max_age} s)")
+        if abort := mocap_abort(mocap, self.cfg, st.in_air):  # plausibility, fence
+            return abort
         sf = self.cfg.safety
         gap, att = estimate_gaps(latest, st, now)
         why = None
         if math.isfinite(gap) and gap > sf.max_estimate_gap:
-            why = (
+            why = Abort(
+                Cause.ESTIMATE,
                 f"estimate gap: PX4's position is {gap:.2f} m from mocap "
-                f"(safety.max_estimate_gap {sf.max_estimate_gap} m)"
+                f"(safety.max_estimate_gap {sf.max_estimate_gap} m)",
             )
         elif math.isfinite(att) and att > sf.max_attitude_gap:
-            why = (
+            why = Abort(
+                Cause.ESTIMATE,
                 f"attitude gap: PX4's attitude is {att:.0f} deg from mocap "
-                f"(safety.max_attitude_gap {sf.max_attitude_gap:g} deg)"
+                f"(safety.max_attitude_gap {sf.max_attitude_gap:g} deg)",
             )
         if why is None:
             self._gap_since = None

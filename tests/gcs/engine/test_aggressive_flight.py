@@ -11,6 +11,7 @@ from fly_helpers import SHORT, MavlinkRelay
 from gcs.engine.campaign import Campaign
 from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
+from mission.plan import build_plan
 
 pytestmark = pytest.mark.integration
 
@@ -52,7 +53,7 @@ async def fly_one_trial(tmp_path, **overrides):
             **SHORT, **overrides, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
             "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key,
         })  # fmt: skip
-        c = Campaign(cfg, n_trials=1)
+        c = Campaign(build_plan(cfg), n_trials=1)
         try:
             await c.connect()
             await c.takeoff()
@@ -117,7 +118,7 @@ async def test_setpoints_carry_the_derivatives_and_the_prediction_holds(tmp_path
     # yaw following: the heading sent is the tangent heading of the series (lab profile:
     # mocap and PX4 share north), turning at most trajectory.max_yaw_rate
     assert np.all(masks & YAW_IGNORED == 0)
-    gap = (yaw - (s.yaw[ks] + np.radians(c._yaw_offset)) + np.pi) % (2 * np.pi) - np.pi
+    gap = (yaw - (s.yaw[ks] + np.radians(c.flight.yaw_offset)) + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(gap).max() < 1e-5
     dyaw = np.abs((np.diff(s.yaw) + np.pi) % (2 * np.pi) - np.pi) * s.rate_hz
     assert dyaw.max() <= np.radians(c.cfg.trajectory.max_yaw_rate) + 1e-9

@@ -99,7 +99,7 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
         # PX4's position target (POSITION_TARGET_LOCAL_NED) is the pilot's, not the stream's
         st = c.vehicle.status
         target_age = time.monotonic() - st.t_target
-        sent = np.array([p for _, p in c.pump.sent]).reshape(-1, 3)
+        sent = np.array([p for _, p in c.flight.pump.sent]).reshape(-1, 3)
         off_stream = float(np.min(np.linalg.norm(sent - np.array(st.target), axis=1)))
         # the pilot flies on: for a while the GCS neither streams nor changes the mode, but
         # keeps forwarding mocap (the pilot's position mode needs it indoors)
@@ -107,7 +107,7 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
         forwarded = c.vehicle.forwarded
         for _ in range(30):
             st = c.vehicle.status
-            watch.append((st.flight_mode, st.armed, st.in_air, c._pump_task is None, c.phase))
+            watch.append((st.flight_mode, st.armed, st.in_air, not c.flight.streaming, c.phase))
             await asyncio.sleep(0.1)
         forwarded = c.vehicle.forwarded - forwarded
         state = c.state
@@ -122,7 +122,8 @@ async def test_pilot_takeover_aborts_and_the_gcs_does_not_fight(tmp_path):
     assert all(w == ("POSCTL", True, True, True, "pilot") for w in watch), watch
     assert forwarded > 30 * 0.1 * c.cfg.safety.min_mocap_rate * 0.5, forwarded
     # never fought back: no offboard switch, no hold, no landing after the takeover
-    assert not [e for e in _after(c, "vehicle", t0) if e.message == "offboard control active"]
+    entries = [e for e in _after(c, "vehicle", t0) if e.message.startswith("offboard control")]
+    assert not entries, entries
     assert not [p for p in phases(c)[phases(c).index("pilot") :] if p in ("land", "hold")]
     # the run stopped: the operator decides what happens next
     failsafe = [e for e in _after(c, "failsafe", t0) if "left offboard" in e.message]

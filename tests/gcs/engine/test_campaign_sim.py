@@ -146,15 +146,16 @@ async def test_mocap_stopped_mid_trial_lands_at_once_inside_the_fence_keeping_tr
 async def test_setpoint_series_is_refused_before_anything_connects(tmp_path):
     from gcs.engine.campaign import Campaign
     from mission.config import load_config
+    from mission.plan import build_plan
     from mission.setpoints import SetpointError
 
     cfg = load_config(None, short_overrides())
-    c = Campaign(cfg, n_trials=1)
+    c = Campaign(build_plan(cfg), n_trials=1)
     bad = np.array(c.U, copy=True)
     bad[len(bad) // 2, 0] += 1.0  # a 1 m jump in the middle of the series
     # refused as a step, or (safety.max_accel) as the acceleration that jump would take
     with pytest.raises(SetpointError, match=r"step|acceleration"):
-        c._checked_series(bad)
+        c.plan.series(bad)
 
 
 @pytest.mark.timeout(150)
@@ -186,7 +187,7 @@ def _check_gate_window_starts(c, passes) -> None:
     from gcs.session import Session
     from mission.learning import build_learner, start_state
 
-    grid, model, cfg = c.grid, c.model, c.cfg
+    grid, model, cfg = c.grid, c.plan.model, c.cfg
     s = Session.open(c.session.path)
     trials = [s.load_trial(j) for j in (0, 1)]
     for rec, t_pass in zip(trials, passes, strict=True):

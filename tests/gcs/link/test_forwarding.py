@@ -11,6 +11,7 @@ import pytest
 from fly_helpers import relayed_mock
 
 from gcs.engine.campaign import Campaign
+from mission.plan import build_plan
 
 pytestmark = pytest.mark.integration
 
@@ -19,7 +20,7 @@ pytestmark = pytest.mark.integration
 async def test_mocap_reaches_the_vehicle_at_the_forward_rate(tmp_path):
     rate = 50.0  # mocap.forward_rate, the default
     async with relayed_mock(tmp_path, **{"mocap.forward_rate": rate}) as (relay, cfg):
-        c = Campaign(cfg, n_trials=1)
+        c = Campaign(build_plan(cfg), n_trials=1)
         try:
             await c.connect()
             await asyncio.sleep(2.0)  # mocap flowing, forwarding settled

@@ -18,6 +18,7 @@ from fly_helpers import flying, relayed_mock
 from gcs.engine.campaign import Campaign
 from gcs.engine.safety.takeover import DOUBT_LAND_S, heartbeats_left, is_offboard, trailing_run
 from gcs.link.lock import SenderLock, parse_udpin
+from mission.plan import build_plan
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
@@ -166,7 +167,7 @@ def as_posctl(data: bytes) -> bytes:
 @pytest.mark.timeout(150)
 async def test_heartbeats_forged_from_the_autopilots_address_end_in_a_landing(tmp_path) -> None:
     async with relayed_mock(tmp_path) as (relay, cfg):
-        c = Campaign(cfg, n_trials=2)
+        c = Campaign(build_plan(cfg), n_trials=2)
         loop = asyncio.get_running_loop()
         forged: list[float] = []
         interleaved: list = []

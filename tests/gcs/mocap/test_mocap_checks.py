@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.engine.safety.policy import cause_of, policy_for
+from gcs.engine.safety.monitor import mocap_abort
+from gcs.engine.safety.policy import Action, Cause, decide
 from gcs.mocap.checks import Limits, Plausibility, flight_problem
 from gcs.mocap.client import MocapClient
 from gcs.mocap.formats import encode_compact
@@ -150,10 +151,14 @@ def test_monitor_rules_alarm_and_measured_position_outside_the_geofence_mean_lan
     why = flight_problem(mc, cfg, in_air=True)
     assert why.startswith("outside the geofence") and "n = " in why and "geofence.max" in why
     assert flight_problem(mc, cfg, in_air=False) is None  # on the ground nothing is commanded
-    assert policy_for(why).action == "land"
+    abort = mocap_abort(mc, cfg, in_air=True)
+    assert abort.cause is Cause.GEOFENCE and abort.detail == why
+    assert decide(abort, 1, cfg.safety).action is Action.LAND
     mc.plausibility.alarm = "2 publishers"
     why = flight_problem(mc, cfg, in_air=True)
-    assert cause_of(why) == "mocap-implausible" and policy_for(why).action == "land"
+    abort = mocap_abort(mc, cfg, in_air=True)
+    assert abort.cause is Cause.MOCAP_IMPLAUSIBLE and abort.detail == why
+    assert decide(abort, 1, cfg.safety).action is Action.LAND
 
 
 def test_refused_counters_reach_the_console_state_and_the_trial_record(tmp_path) -> None:
@@ -163,9 +168,10 @@ def test_refused_counters_reach_the_console_state_and_the_trial_record(tmp_path)
     from gcs.session import Session
     from gcs.tui.widgets import MocapPanel
     from mission.config import config_to_toml
+    from mission.plan import build_plan
 
     cfg = load_config()
-    camp = Campaign(cfg)
+    camp = Campaign(build_plan(cfg))
     camp.mocap = mc = client()
     t, epoch = stream(mc, 3)
     feed(mc, t, (0.0, 0.0, 1e300), epoch + t)
@@ -191,8 +197,9 @@ def test_refused_counters_reach_the_console_state_and_the_trial_record(tmp_path)
 def test_a_latched_alarm_refuses_arming() -> None:
     from gcs.engine.campaign import Campaign
     from gcs.link.vehicle import Vehicle
+    from mission.plan import build_plan
 
-    camp = Campaign(load_config())
+    camp = Campaign(build_plan(load_config()))
     camp.vehicle = Vehicle("udpin://127.0.0.1:14540")  # not connected: its own problem too
     camp.mocap = mc = client()
     stream(mc, 3)

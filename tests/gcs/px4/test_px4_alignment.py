@@ -12,7 +12,7 @@ import pytest
 from fly_helpers import flying
 
 from gcs.engine.campaign import PreflightError
-from gcs.engine.safety.monitor import yaw_deg
+from gcs.px4.gaps import yaw_deg
 
 pytestmark = pytest.mark.integration
 
@@ -24,7 +24,7 @@ async def test_rotated_mocap_frame_flies_origin_set_hold_accepted_no_yaw_step(tm
         assert await c.vehicle.origin() is None, "the lab vehicle boots without an origin"
         await c.takeoff()
         origin = await c.vehicle.origin()
-        heading = c.vehicle.yaw_deg
+        heading = c.flight.pump.heading_deg
         att_yaw = yaw_deg(c.vehicle.status.attitude)
         yaws = []
 

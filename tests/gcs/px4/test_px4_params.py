@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from gcs.engine.safety.monitor import attitude_gap_deg, yaw_deg
-from gcs.engine.safety.policy import POLICY, cause_of
+from gcs.engine.safety.policy import RULES, Action, Cause
 from gcs.px4 import params
+from gcs.px4.gaps import attitude_gap_deg, yaw_deg
 from gcs.px4.setup import read_backup, write_backup
 
 # PX4 v1.15/v1.16 defaults (commander_params.yaml, ekf2 module.yaml and params_*.yaml)
@@ -76,22 +76,21 @@ def test_backup_round_trip_and_bad_files(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("reason", "cause", "action", "retry"),
+    ("cause", "action", "retry"),
     [
-        ("mocap lost (age 0.40 s > mocap.max_age_s 0.3 s)", "mocap", "land", True),
-        ("link lost (no telemetry for 1.2 s)", "link", "wait-link", True),
-        ("vehicle left offboard (mode POSCTL)", "pilot", "hand-over", False),
-        ("mode unconfirmed: heartbeats report POSCTL for 5 s", "mode-unconfirmed", "land", False),
-        ("deviation 0.61 m from the predicted path", "deviation", "return", True),
-        ("attitude gap: PX4's attitude is 40 deg from mocap", "estimate", "land", False),
-        ("position lost: no LOCAL_POSITION_NED for 1.1 s", "position", "land", False),
-        ("gate timeout after 30 s", "gate", "return", False),
-        ("land requested", "operator", "stop", False),
+        (Cause.MOCAP, Action.LAND, True),
+        (Cause.LINK, Action.WAIT_LINK, True),
+        (Cause.PILOT, Action.HAND_OVER, False),
+        (Cause.MODE_UNCONFIRMED, Action.LAND, False),
+        (Cause.DEVIATION, Action.RETURN, True),
+        (Cause.ESTIMATE, Action.LAND, False),
+        (Cause.POSITION, Action.LAND, False),
+        (Cause.GATE, Action.RETURN, False),
+        (Cause.OPERATOR, Action.STOP, False),
     ],
 )
-def test_policy_table(reason, cause, action, retry):
-    assert cause_of(reason) == cause
-    assert (POLICY[cause].action, POLICY[cause].retry) == (action, retry)
+def test_policy_table(cause, action, retry):
+    assert (RULES[cause].action, RULES[cause].retry) == (action, retry)
 
 
 def test_attitude_gap_and_yaw():
@@ -150,19 +149,24 @@ def test_flight_monitor_names_the_cause():
     far = replace(ok, position=(1.6, 0.0, -1.5))
     assert check(mon, far, 100.0) is None
     why = check(mon, far, 100.35)
-    assert why.startswith("estimate gap") and "0.60 m" in why, why
+    assert why.cause is Cause.ESTIMATE
+    assert why.detail.startswith("estimate gap") and "0.60 m" in why.detail, why
     mon.reset()
     turned = replace(ok, attitude=tuple(_q_yaw(60.0)))
     assert check(mon, turned, 100.0) is None
-    assert check(mon, turned, 100.35).startswith("attitude gap")
+    assert check(mon, turned, 100.35).detail.startswith("attitude gap")
+    assert check(mon, turned, 100.35).cause is Cause.ESTIMATE
     # PX4 stopped sending its position but still its attitude: the position is lost
     stale = VehicleStatus(**{**ok.__dict__, "t_position": 98.5, "t_attitude": 99.99})
-    assert mon.problem(_Vehicle(stale), _Mocap(sample, 99.99), 100.0).startswith("position lost")
+    lost = mon.problem(_Vehicle(stale), _Mocap(sample, 99.99), 100.0)
+    assert lost.detail.startswith("position lost") and lost.cause is Cause.POSITION
     # both streams stopped together, the attitude's last sample a little later: not yet the
     # position alone, and the link once nothing came for HEARTBEAT_GAP_S
     stalling = VehicleStatus(**{**ok.__dict__, "t_position": 98.95, "t_attitude": 99.05})
     assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.0) is None
-    assert mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.1).startswith("link lost")
+    link = mon.problem(_Vehicle(stalling), _Mocap(sample, 99.99), 100.1)
+    assert link.detail.startswith("link lost") and link.cause is Cause.LINK
     # nothing at all for over a second: the link
-    assert check(mon, ok, 100.0, telemetry_age=1.5).startswith("link lost")
-    assert check(mon, ok, 100.0, mocap_age=0.5).startswith("mocap lost")
+    assert check(mon, ok, 100.0, telemetry_age=1.5).detail.startswith("link lost")
+    assert check(mon, ok, 100.0, mocap_age=0.5).detail.startswith("mocap lost")
+    assert check(mon, ok, 100.0, mocap_age=0.5).cause is Cause.MOCAP

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from gcs.report import report as gr
+from gcs.report.data import load_session
 from gcs.session import Session, TrialRecord
 from mission import plan
 from mission.config import config_to_toml, load_config
@@ -135,7 +136,7 @@ def _synthetic(root: Path, statuses=("ok", "ok", "aborted: mocap lost"), store_d
 
 def test_report_with_an_aborted_trial(tmp_path: Path) -> None:
     path, _ = _synthetic(tmp_path)
-    written = gr.write_report(gr.load_session(path), tmp_path / "out")
+    written = gr.write_report(load_session(path), tmp_path / "out")
     _check_files(tmp_path / "out")
     assert len(written["figures"]) == 2 * len(FIGURES)
     rows = _read_csv(tmp_path / "out" / "learning.csv")
@@ -160,7 +161,7 @@ def test_report_of_a_session_whose_only_trial_aborted(tmp_path: Path) -> None:
 
 def test_report_rebuilds_the_desired_path_from_the_config(tmp_path: Path) -> None:
     path, grid = _synthetic(tmp_path, statuses=("ok", "ok"), store_desired=False)
-    data = gr.load_session(path)
+    data = load_session(path)
     assert np.allclose(data.y_desired, grid.y_desired)
     assert np.array_equal(data.window, grid.window_mask)
     assert any("rebuilt" in n for n in data.notes)

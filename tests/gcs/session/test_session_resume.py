@@ -21,6 +21,7 @@ from gcs.runner import _side_texts
 from gcs.session import Session, SessionError, TrialRecord
 from mission.config import config_to_toml, load_config
 from mission.model_file import default_model, model_to_toml
+from mission.plan import build_plan
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -29,7 +30,7 @@ def record_session(root: Path, cfg=None) -> tuple[Session, Campaign, np.ndarray]
     """A session with one completed trial, written as the campaign writes it (provenance)."""
     cfg = cfg or load_config()
     model_text = Path(cfg.model.file).read_text() if cfg.model.file else None
-    camp = Campaign(cfg, model_text=model_text)
+    camp = Campaign(build_plan(cfg, model_text=model_text))
     model_text = model_text or model_to_toml(default_model(cfg.trajectory.feedforward))
     s = Session.create(root, config_to_toml(cfg), model_text, name="s")
     state = dict(camp.ilc.state_dict())
@@ -51,7 +52,7 @@ def resume(path: Path) -> Campaign:
     s = Session.open(path)
     cfg = load_config(s.config_toml())
     csv_text, model_text = _side_texts(cfg, str(path))
-    return Campaign(cfg, session=s, csv_text=csv_text, model_text=model_text)
+    return Campaign(build_plan(cfg, csv_text=csv_text, model_text=model_text), session=s)
 
 
 def test_a_consistent_session_resumes_with_its_input_and_metadata(tmp_path) -> None:
@@ -103,7 +104,8 @@ def test_resume_refuses_a_trajectory_changed_by_an_override(tmp_path) -> None:
     s, _, _ = record_session(tmp_path)
     cfg = load_config(Session.open(s.path).config_toml(), {"trajectory.omega": 0.8})
     with pytest.raises(SessionError, match="the trajectory differs"):
-        Campaign(cfg, session=Session.open(s.path), model_text=Session.open(s.path).model_toml())
+        model_text = Session.open(s.path).model_toml()
+        Campaign(build_plan(cfg, model_text=model_text), session=Session.open(s.path))
 
 
 def test_resume_refuses_a_learner_state_of_another_iteration(tmp_path) -> None:

@@ -3,7 +3,7 @@ and the `gcs study` command line run in this process."""
 
 import argparse
 
-from gcs.study.study import add_study_parser
+from gcs.study.command import add_study_parser
 
 TINY = """
 [trajectory]

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from gcs.study.study import STUDY_DEFAULTS, StudyError, study_options
+from gcs.study.spec import STUDY_DEFAULTS, StudyError, study_options
 from learner import KalmanILC, KalmanParams, LiftedModel, Weights
 from learner.metrics import position_error
 from mission.config import ConfigError, load_config

@@ -140,3 +140,36 @@ def test_the_acceleration_weight_lets_feed_forward_learn_past_the_start():
         e[w_acc] = [t.e_pos for t in run_campaign(cfg, grid, model, learner, opts)]
     assert e[None][3] < 0.003 and e[None][3] < 0.3 * e[0.0][3], e
     assert max(e[0.0][2:]) > 0.01, e
+
+
+class _RefusedUpdates:
+    """The small case's learner, whose every update returns an input 50 m off (outside the
+    geofence: its setpoints are refused)."""
+
+    def __init__(self, ilc):
+        self.ilc = ilc
+
+    def __getattr__(self, name):
+        return getattr(self.ilc, name)
+
+    def update(self, U, Y, x0=None):
+        return self.ilc.update(U, Y, x0=x0) + 50.0
+
+
+def test_a_refused_input_keeps_u_j_with_the_learner_state_rolled_back(case):
+    """As in a flight: the learned input's setpoints fail the checks, so U_j is flown again,
+    the learner's state is the one before the update and the trial's note says why."""
+    from gcs.study.study import TrialRecorder
+
+    cfg, _, grid, model, ilc = case()
+    learner = _RefusedUpdates(ilc)
+    recorder = TrialRecorder(grid)
+    opts = CampaignOptions(iterations=1, floor_trials=0, seed=1)
+    trials = run_campaign(cfg, grid, model, learner, opts, on_trial=recorder.add)
+    assert [t.flight.status for t in trials] == ["ok", "ok"]
+    for t in trials:
+        assert t.note.startswith(f"learner failed, keeping U_{t.j}"), t.note
+        np.testing.assert_array_equal(t.U_next, t.U)
+        assert int(t.learner_state["iteration"]) == 0
+    np.testing.assert_array_equal(trials[1].U, trials[0].U)
+    assert recorder.records[0].meta["learner_note"] == trials[0].note

@@ -8,7 +8,7 @@ from study_helpers import TINY
 from study_helpers import run_study_cli as _run
 
 from gcs.session import Session
-from gcs.study.study import StudyError, plan_runs
+from gcs.study.spec import StudyError, plan_runs
 
 
 def test_sweep_writes_sessions_comparison_and_figures(tmp_path, capsys):

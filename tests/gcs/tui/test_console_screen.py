@@ -80,8 +80,9 @@ def campaign():
     """A real campaign engine, not connected (editing needs no vehicle)."""
     from gcs.engine.campaign import Campaign
     from mission.config import load_config
+    from mission.plan import build_plan
 
-    return Campaign(load_config(None, {"trajectory.omega": 1.2}), n_trials=2)
+    return Campaign(build_plan(load_config(None, {"trajectory.omega": 1.2})), n_trials=2)
 
 
 async def test_learner_editor_is_validated_by_the_engine(campaign):
