@@ -23,7 +23,10 @@ import logging
 import signal
 import sys
 
+from gcs.exits import Exit
 from gcs.options import add_set_argument
+
+log = logging.getLogger(__name__)
 
 __all__ = ["build_parser", "main"]
 
@@ -158,6 +161,7 @@ async def _fly(args: argparse.Namespace) -> int:
         if campaign.next_j >= campaign.n_trials:
             print(f"all {campaign.n_trials} trials already flown", flush=True)
             return 0
+        lost = False
         try:
             if not interrupted:
                 await campaign.connect()
@@ -167,16 +171,21 @@ async def _fly(args: argparse.Namespace) -> int:
         except CampaignError as exc:
             if not interrupted:
                 print(f"error: {exc}", file=sys.stderr, flush=True)
-                return 1
+                return Exit.FAILED
         finally:
+            lost = campaign.flight.lost
             if campaign.results:
                 print("", flush=True)
                 print(final_table(campaign.results), flush=True)
     if interrupted:
-        return 130
+        return Exit.INTERRUPTED
+    if lost:  # the link never came back: PX4's own failsafe has the vehicle
+        print("error: vehicle lost: no telemetry since the link was lost; PX4's own failsafe "
+              "flies it (see the Safety section)", file=sys.stderr, flush=True)  # fmt: skip
+        return Exit.FAILED
     if not campaign.all_learned:
-        return 3
-    return 0
+        return Exit.NOT_LEARNED
+    return Exit.OK
 
 
 async def _fetch_px4_logs(campaign) -> None:
@@ -214,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.verbose < 2:
         logging.getLogger("gcs.engine.events").setLevel(logging.WARNING + 10)
+    from gcs.session.errors import NoRoomError
     from mission.config import ConfigError
 
     try:
@@ -225,20 +235,29 @@ def main(argv: list[str] | None = None) -> int:
             return int(_extra(args.command, "run_{}")(args) or 0)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:
+        return Exit.BAD_INPUT
+    except NoRoomError as exc:  # the machine's trouble, not the input's
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return Exit.FAILED
+    except ValueError as exc:  # SessionError, a bad file or flag: named in the message
+        print(f"error: {exc}", file=sys.stderr)
+        return Exit.BAD_INPUT
     except KeyboardInterrupt:
-        return 130
-    except Exception as exc:
+        return Exit.INTERRUPTED
+    except Exception as exc:  # never a traceback: one line (the traceback with -vv)
         from gcs.simproc import SimError
 
-        if isinstance(exc, SimError):
-            print(f"simulator error: {exc}", file=sys.stderr)
-            return 1
-        raise
-    return 1
+        log.debug("%s failed", args.command, exc_info=True)
+        what = "simulator error" if isinstance(exc, SimError) else "error"
+        print(f"{what}: {_one_line(exc)}", file=sys.stderr)
+        return Exit.FAILED
+    return Exit.FAILED
+
+
+def _one_line(exc: BaseException) -> str:
+    """`exc` as one line for the operator: its message (its type when it has none)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 500 else text[:500] + " ..."
 
 
 if __name__ == "__main__":

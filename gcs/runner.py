@@ -50,11 +50,19 @@ def read_text(path: str | Path, what: str, parse=None) -> str:
 
 def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = None, session=None):
     """The validated configuration (user file, or the resumed session's, plus overrides);
-    `session`: the resumed `gcs.session.Session` when the caller opened it already.
+    `session`: the resumed `gcs.session.Session` when the caller opened it already. What it
+    accepts but warns about (`mission.config.config_warnings`: a MAVLink link beyond this
+    computer) is printed once as ``warning: ...`` (not with `--sim`, which replaces the link).
 
-    Raises `mission.config.ConfigError` naming the key, or ValueError for unreadable files."""
-    from mission.config import load_config
+    Raises `mission.config.ConfigError` naming the key (an empty `--config`, `--resume` or
+    `--out` path among them), or ValueError for unreadable files."""
+    from gcs.options import print_warnings
+    from mission.config import ConfigError, config_warnings, load_config
 
+    for flag, path in (("--config", options.config), ("--resume", options.resume),
+                       ("--out", options.out)):  # fmt: skip
+        if path is not None and not str(path).strip():
+            raise ConfigError(flag, "an empty path: name one, or leave the option out")
     text, source = None, "<config>"
     if options.resume:
         from gcs.session import Session
@@ -68,16 +76,30 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
         for table, values in extra.items():
             for key, value in values.items():
                 overrides[f"{table}.{key}"] = value
-    return load_config(text, overrides, source=source)
+    cfg = load_config(text, overrides, source=source)
+    if not options.sim:
+        print_warnings(config_warnings(cfg))
+    return cfg
 
 
 def _side_texts(cfg, resume=None) -> tuple[str | None, str | None]:
     """The texts of `trajectory.file` and of the model: the resumed session's own model.toml
-    (`resume`: a `gcs.session.Session` or its folder), else `model.file`."""
+    (`resume`: a `gcs.session.Session` or its folder), else `model.file`. The Zenoh
+    configuration `mocap.zenoh_config` is checked here too (read, bounded, valid for Zenoh),
+    before a flight creates anything: ConfigError naming the key and the file."""
     from gcs.engine.records import resume_model_text
+    from mission.config import ConfigError
     from mission.model_file import parse_model
     from mission.trajectory import from_csv
 
+    if cfg.mocap.source == "zenoh" and cfg.mocap.zenoh_config:
+        from gcs.mocap.zenoh_config import check_zenoh_config
+
+        try:
+            check_zenoh_config(cfg.mocap.zenoh_config)
+        except ValueError as exc:
+            why = str(exc).removeprefix("mocap.zenoh_config: ")
+            raise ConfigError("mocap.zenoh_config", why) from None
     csv_text = None
     if cfg.trajectory.shape == "csv":
         csv_text = read_text(cfg.trajectory.file, "trajectory.file", parse=from_csv)

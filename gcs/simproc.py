@@ -3,7 +3,9 @@
 `SimProcess.start()` launches `python -m tools.mockpx4` with MAVLink sent to a free UDP port
 (the GCS listens there with ``udpin://127.0.0.1:PORT``) and its Zenoh session listening on a
 free TCP port, waits for its ``mockpx4 ready ...`` line, and reports the URL, endpoint and key
-the GCS must use. `stop()` ends it (SIGINT, then SIGKILL after a grace period).
+the GCS must use. `stop()` ends it (SIGINT, then SIGKILL after a grace period). A `[sim]`
+parameter the simulator refuses at start (`sim.params`: unknown, or outside PX4's range) is a
+ConfigError naming `sim.params.<NAME>`, its value and range, before anything flies.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import asyncio
 import contextlib
 import dataclasses
 import os
+import re
 import signal
 import socket
 import sys
@@ -23,7 +26,11 @@ from typing import Any
 
 import tomli_w
 
-__all__ = ["SimEndpoints", "SimError", "SimProcess", "free_tcp_port", "free_udp_port"]
+from mission.config_spec import ConfigError
+
+__all__ = [
+    "SimEndpoints", "SimError", "SimProcess", "free_tcp_port", "free_udp_port", "param_error",
+]  # fmt: skip
 
 
 class SimError(RuntimeError):
@@ -202,6 +209,9 @@ class SimProcess:
             self._log_file.flush()
             tail = _tail(log_path)
             await self.stop()
+            refused = param_error(tail) if isinstance(exc, SimError) else None
+            if refused is not None:
+                raise refused from None
             why = "did not report ready" if isinstance(exc, TimeoutError) else str(exc)
             raise SimError(f"mockpx4 {why} (log {log_path}):\n{tail}") from exc
         self.ready_line = line
@@ -301,6 +311,20 @@ class SimProcess:
 
     async def __aexit__(self, *exc) -> None:
         await self.stop()
+
+
+PARAM_ERROR = re.compile(r"^mockpx4: error: \[params\] ([A-Za-z0-9_]{1,16}): (.{1,300})$", re.M)
+"""The line mockpx4 ends with when it refuses a ``[params]`` value (`tools.mockpx4.config`)."""
+
+
+def param_error(log_tail: str) -> ConfigError | None:
+    """The ConfigError naming ``sim.params.<NAME>`` for the parameter mockpx4 refused at start
+    (the last such line of its log), or None when it stopped for another reason."""
+    found = PARAM_ERROR.findall(log_tail)
+    if not found:
+        return None
+    name, why = found[-1]
+    return ConfigError(f"sim.params.{name}", f"{why} (refused by the simulated PX4)")
 
 
 def _tail(path: Path, n: int = 20) -> str:

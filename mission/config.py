@@ -7,8 +7,10 @@ every key (type, range or choices, unknown keys) and the values against each oth
 trajectory inside the geofence, step bound, ...), and returns a `Config` of frozen dataclasses,
 one per TOML table. Errors are `ConfigError(key, message)` naming the dotted key and the allowed
 range or choices. `config_to_toml(cfg)` writes the effective configuration back (round-trips).
-The tables and `ConfigError` are defined in `mission.config_schema`, the checks between keys in
-`mission.config_checks`; every public name is importable from here.
+The tables are defined in `mission.config_schema`, what a key accepts and `ConfigError` in
+`mission.config_spec`, the checks between keys in `mission.config_checks`; every public name is
+importable from here. `config_warnings(cfg)` lists what a valid configuration accepts but should
+not be left as it is (a MAVLink link beyond this computer), one line each.
 
 Learner presets: `learner.preset` supplies the keys of `PRESET_KEYS`; a key set explicitly in the
 user text or the overrides wins over the preset. `"reference"` is Table 3.1 of the reference
@@ -22,13 +24,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 import tomllib
 from importlib import resources
 from typing import Any
 
 import tomli_w
 
-from mission.config_checks import check_consistency
+from mission.config_checks import check_consistency, config_warnings, parse_vehicle_url
 from mission.config_schema import (
     TABLES,
     URL_SCHEMES,
@@ -48,6 +51,7 @@ from mission.config_schema import (
     VehicleConfig,
     fence_key,
 )
+from mission.config_spec import shown
 
 __all__ = [
     "FEEDFORWARD_PRESETS",
@@ -76,9 +80,11 @@ __all__ = [
     "check_trials",
     "config_to_dict",
     "config_to_toml",
+    "config_warnings",
     "default_toml",
     "fence_key",
     "load_config",
+    "parse_vehicle_url",
 ]
 
 # --------------------------------------------------------------------------------------------
@@ -150,7 +156,7 @@ MAX_TRIALS = 1000
 def check_trials(n: int, key: str = "--trials") -> int:
     """`n` if it is an integer in [1, MAX_TRIALS], else ConfigError naming `key`."""
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TRIALS:
-        raise ConfigError(key, f"expected an integer in [1, {MAX_TRIALS}], got {n!r}")
+        raise ConfigError(key, f"expected an integer in [1, {MAX_TRIALS}], got {shown(n)}")
     return n
 
 
@@ -229,6 +235,20 @@ def _parse(where: str, text: str) -> dict:
         raise ConfigError(where, f"not valid TOML: {exc}") from None
     except RecursionError:
         raise ConfigError(where, "nested too deeply") from None
+    except ValueError:  # an integer beyond Python's conversion limit (4300 digits)
+        raise ConfigError(where, _long_number(text)) from None
+
+
+def _long_number(text: str) -> str:
+    """Where `text` holds an integer too long to read: its line and key, never the digits."""
+    m = re.search(r"[0-9][0-9_]{999,}", text)
+    if m is None:
+        return "not valid TOML: a value Python cannot convert"
+    line = text.count("\n", 0, m.start()) + 1
+    start = text.rfind("\n", 0, m.start()) + 1
+    key = text[start : m.start()].split("=", 1)[0].strip()
+    name = f"{key} = " if key and len(key) <= 64 and key.isprintable() else ""
+    return f"line {line}: {name}an integer of {m.end() - m.start()} digits, too long to read"
 
 
 def _nesting(text: str) -> tuple[int, int]:

@@ -1,11 +1,16 @@
 """The checks of a configuration's values against each other, the trajectory among them: it is
 built (`mission.flight_path`) and checked against the geofence, the setpoint limits and the
-learner's bounds. Each error is a `ConfigError` naming the key to change.
+learner's bounds; and the checks of the values with a grammar of their own (`vehicle.url`,
+`mocap.key`). Each error is a `ConfigError` naming the key to change; `config_warnings` lists
+what is accepted but unsafe (a MAVLink link beyond this computer).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import math
+import re
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,6 +21,7 @@ from mission.config_schema import (
     ConfigError,
     TrajectoryConfig,
 )
+from mission.config_spec import shown
 from mission.flight_path import build_trajectory, check_trajectory
 from mission.trajectory import MAX_DURATION_S, TrajectoryError
 
@@ -69,8 +75,7 @@ def check_consistency(cfg: Config) -> None:
         cfg.gate,
         cfg.geofence,
     )
-    if not v.url.startswith(URL_SCHEMES) or len(v.url.split("://", 1)[1]) == 0:
-        raise ConfigError("vehicle.url", f"expected a URL starting with one of {URL_SCHEMES}")
+    parse_vehicle_url(v.url)
     lat, lon, _ = v.origin
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise ConfigError(
@@ -80,11 +85,12 @@ def check_consistency(cfg: Config) -> None:
     if m.source == "ros2" and m.format not in ("ros2-posestamped", "ros2-odometry"):
         raise ConfigError(
             "mocap.format", f'the ros2 source reads "ros2-posestamped" or "ros2-odometry", '
-            f"got {m.format!r}"
+            f"got {shown(m.format)}"
         )  # fmt: skip
     if m.source == "ros2" and (any(c.isspace() for c in m.topic) or m.topic.strip("/") == ""):
         raise ConfigError(
-            "mocap.topic", f"expected a ROS 2 topic like '/vrpn_mocap/cf1/pose': {m.topic!r}"
+            "mocap.topic",
+            f"expected a ROS 2 topic like '/vrpn_mocap/cf1/pose': {shown(m.topic)}",
         )
     if m.source == "motioncapture" and not m.hostname:
         raise ConfigError(
@@ -102,10 +108,10 @@ def check_consistency(cfg: Config) -> None:
         if not sep or proto not in ZENOH_PROTOCOLS or not addr:
             raise ConfigError(
                 f"mocap.endpoints[{i}]",
-                f"expected '<protocol>/<address>' with protocol in {ZENOH_PROTOCOLS}, got {ep!r}",
+                f"expected '<protocol>/<address>' with protocol in {ZENOH_PROTOCOLS}, "
+                f"got {shown(ep)}",
             )
-    if m.key.startswith("/") or m.key.endswith("/") or any(c.isspace() for c in m.key):
-        raise ConfigError("mocap.key", f"expected a Zenoh key like 'mocap/vehicle/pose': {m.key!r}")
+    check_mocap_key(m.key)
     lo, hi = np.array(gf.min), np.array(gf.max)
     for i, axis in enumerate("ned"):
         if hi[i] - lo[i] <= 2 * gf.margin:
@@ -150,3 +156,167 @@ def check_consistency(cfg: Config) -> None:
     except ValueError as exc:
         raise trajectory_config_error(exc) from None
     check_trajectory(traj, cfg)
+
+
+# --------------------------------------------------------------------------------------------
+# vehicle.url and mocap.key
+
+MAX_BAUD = 10_000_000
+"""Highest serial baud rate accepted [bit/s]."""
+_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+"""One label of a host name (RFC 1123)."""
+
+
+@dataclass(frozen=True)
+class VehicleUrl:
+    """A parsed `vehicle.url` in MAVSDK's forms: `scheme` (udpin, udpout, tcpin, tcpout, serial,
+    serial_flowcontrol, the deprecated udp and tcp) with `host` and `port`, or the serial
+    `device` and `baud`; `listens`: the host is an address of this computer to listen on."""
+
+    scheme: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    @property
+    def listens(self) -> bool:
+        if self.scheme in ("udpin", "tcpin"):
+            return True
+        return self.scheme in ("udp", "tcp") and self.host in ("", "0.0.0.0")  # MAVSDK's rule
+
+
+def _digits(text: str, most: int) -> int | None:
+    """The number `text` spells in at most `most` ASCII digits, else None."""
+    ok = 0 < len(text) <= most and text.isascii() and text.isdigit()
+    return int(text) if ok else None
+
+
+def _host_error(host: str) -> str | None:
+    """Why `host` is not an IPv4 address or a host name, or None."""
+    if ":" in host or host.startswith("["):
+        return (
+            "an IPv6 address: MAVSDK's URLs have no IPv6 form and the link is IPv4; use an "
+            "IPv4 address or a host name"
+        )
+    if re.fullmatch(r"[0-9.]+", host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return "not a valid IPv4 address"
+        return None
+    name = host[:-1] if host.endswith(".") else host
+    if len(name) > 253 or not all(_LABEL.fullmatch(label) for label in name.split(".")):
+        return "not a valid address or host name"
+    return None
+
+
+def parse_vehicle_url(url: str) -> VehicleUrl:
+    """`vehicle.url` parsed: udpin://HOST:PORT (HOST empty: every interface),
+    udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT, serial:///dev/NAME:BAUD (and
+    serial_flowcontrol://, the deprecated udp:// and tcp://); PORT in [1, 65535], HOST an IPv4
+    address or a host name, BAUD in [1, MAX_BAUD]. ConfigError naming vehicle.url otherwise."""
+    key = "vehicle.url"
+    scheme, sep, rest = url.partition("://")
+    if not sep or f"{scheme}://" not in URL_SCHEMES:
+        raise ConfigError(
+            key, f"expected a URL starting with one of {', '.join(URL_SCHEMES)}, got {shown(url)}"
+        )
+    if scheme in ("serial", "serial_flowcontrol"):
+        device, _, baud_text = rest.rpartition(":")
+        form = f"expected {scheme}:///dev/NAME:BAUD"
+        if len(device) < 2 or not device.startswith("/") or not device.isprintable():
+            raise ConfigError(key, f"{form} (a device path), got {shown(url)}")
+        if any(c.isspace() for c in device):
+            raise ConfigError(key, f"{form} (a device path without spaces), got {shown(url)}")
+        baud = _digits(baud_text, 8)
+        if baud is None or not 0 < baud <= MAX_BAUD:
+            raise ConfigError(
+                key, f"{form} with BAUD a number in [1, {MAX_BAUD}], got {shown(url)}"
+            )
+        return VehicleUrl(scheme, device=device, baud=baud)
+    form = f"expected {scheme}://HOST:PORT"
+    host, colon, port_text = rest.rpartition(":")
+    port = _digits(port_text, 5)
+    if not colon or port is None or not 0 < port <= 65535:
+        raise ConfigError(key, f"{form} with PORT in [1, 65535], got {shown(url)}")
+    parsed = VehicleUrl(scheme, host=host, port=port)
+    if not host and not parsed.listens:
+        raise ConfigError(key, f"{form}: {scheme}:// needs the vehicle's address as HOST")
+    if host == "0.0.0.0" and not parsed.listens:
+        raise ConfigError(
+            key,
+            f"{form}: 0.0.0.0 is no address to send to (it means every interface of this "
+            f"computer); udpin:// listens, {scheme}:// needs the vehicle's address",
+        )
+    why = _host_error(host) if host else None
+    if why is not None:
+        raise ConfigError(key, f"{form}: HOST {shown(host)} is {why}")
+    return parsed
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.IPv4Address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def vehicle_url_warnings(url: str) -> list[str]:
+    """What is unsafe about a valid `vehicle.url`: listening on every interface, or a link that
+    leaves this computer (MAVLink is not authenticated); one line each, naming the key."""
+    u = parse_vehicle_url(url)
+    if u.device:
+        return []  # a cable or a radio: point-to-point
+    if u.listens and u.host in ("", "0.0.0.0"):
+        return [
+            f"vehicle.url {shown(url)} listens on every network interface: anyone on any "
+            "network of this computer can send MAVLink to the GCS, and MAVLink is not "
+            "authenticated; listen on one interface's address; see README, Security"
+        ]
+    if _loopback(u.host):
+        return []
+    what = "listens on a network interface" if u.listens else "reaches a vehicle over the network"
+    return [
+        f"vehicle.url {shown(url)} {what} ({shown(u.host)}): MAVLink is not authenticated "
+        "beyond this computer; see README, Security"
+    ]
+
+
+def config_warnings(cfg: Config) -> list[str]:
+    """What a valid configuration accepts but should not be left as it is (one line each, the
+    key first): the callers print them (`gcs config show`, `gcs fly`)."""
+    return vehicle_url_warnings(cfg.vehicle.url)
+
+
+def _wildcard(chunk: str) -> bool:
+    """Whether a key-expression chunk matches any chunk (`*`, `**`, `$*`, `$*$*`...)."""
+    return chunk in ("*", "**") or chunk.replace("$*", "") == ""
+
+
+def check_mocap_key(key: str) -> None:
+    """ConfigError naming mocap.key unless it is a Zenoh key expression with a literal chunk:
+    chunks between single slashes, `*` and `**` whole chunks, `$*` inside one, no `#` or `?`;
+    a key made only of wildcards (`*`, `**`, `$*`, `*/**`) would subscribe to everything."""
+    name, like = "mocap.key", "expected a Zenoh key like 'mocap/vehicle/pose'"
+    if key.startswith("/") or key.endswith("/") or any(c.isspace() for c in key):
+        raise ConfigError(name, f"{like}: {shown(key)}")
+    if "#" in key or "?" in key:
+        raise ConfigError(name, f"{like} ('#' and '?' are reserved by Zenoh): {shown(key)}")
+    chunks = key.split("/")
+    for chunk in chunks:
+        rest = chunk.replace("$*", "")
+        if not chunk or (chunk not in ("*", "**") and ("*" in rest or "$" in rest)):
+            raise ConfigError(
+                name,
+                f"{like} (no empty chunk; '*' and '**' are whole chunks, '$*' the wildcard "
+                f"inside one): {shown(key)}",
+            )
+    if all(_wildcard(chunk) for chunk in chunks):
+        raise ConfigError(
+            name,
+            f"{shown(key)} is only wildcards: it would subscribe to every key on the Zenoh "
+            "network; name the pose's key, e.g. 'vrpn_mocap/cf1/pose'",
+        )

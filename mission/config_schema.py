@@ -1,5 +1,6 @@
 """What a configuration is: one frozen dataclass per TOML table, each field carrying the `Spec`
-of the values it accepts, the `Config` of all tables and `ConfigError`.
+of the values it accepts (`mission.config_spec`, with `ConfigError`), and the `Config` of all
+tables.
 
 No loading and no trajectory here: `mission.config` reads and checks a configuration on top of
 these types.
@@ -12,182 +13,41 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from mission.config_spec import (
+    ConfigError,
+    Spec,
+    _b,
+    _c,
+    _f,
+    _fl,
+    _i,
+    _il,
+    _s,
+    _sl,
+)
+
 if TYPE_CHECKING:
     import numpy as np
 
-
-class ConfigError(ValueError):
-    """A configuration value is wrong: `key` is the dotted key, `message` says what is allowed."""
-
-    def __init__(self, key: str, message: str) -> None:
-        super().__init__(f"{key}: {message}")
-        self.key = key
-        self.message = message
-
-
-# --------------------------------------------------------------------------------------------
-# field specifications
-
-
-@dataclass(frozen=True)
-class Spec:
-    """What a key accepts. kind: float | int | bool | str | choice | floats | ints | strs |
-    numtable (NAME = number) | heading ("entry", "follow" or degrees); lo, hi bound numbers (and
-    each item of a list of `length` items), open ends with lo_open / hi_open."""
-
-    kind: str
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-    choices: tuple[str, ...] = ()
-    length: int | None = None
-    nonempty: bool = False
-    allow_inf: bool = False
-
-    def describe(self) -> str:
-        """What the key accepts, in words, for messages ("a number in (0, 10]")."""
-        if self.kind == "choice":
-            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
-        if self.kind in ("float", "int", "floats", "ints"):
-            left = "(" if self.lo_open else "["
-            right = ")" if self.hi_open else "]"
-            lo = "-inf" if self.lo is None else f"{self.lo:g}"
-            hi = "inf" if self.hi is None else f"{self.hi:g}"
-            what = "a number" if self.kind == "float" else "an integer"
-            if self.kind in ("floats", "ints"):
-                what = f"a list of {self.length} {'numbers' if self.kind == 'floats' else 'ints'}"
-                return f"{what}, each in {left}{lo}, {hi}{right}"
-            extra = " (inf disables it)" if self.allow_inf else ""
-            return f"{what} in {left}{lo}, {hi}{right}{extra}"
-        if self.kind == "bool":
-            return "true or false"
-        if self.kind == "numtable":
-            return "a table of numbers (NAME = value)"
-        if self.kind == "heading":
-            return '"entry", "follow" or a heading in degrees in [-360, 360]'
-        if self.kind == "strs":
-            return "a list of strings" + (" (at least one)" if self.nonempty else "")
-        return "a string" + (" (not empty)" if self.nonempty else "")
-
-    def check(self, key: str, value: Any) -> Any:
-        """The validated value (floats as float, lists as tuples) or ConfigError."""
-        k = self.kind
-        if k == "heading":
-            if value in ("entry", "follow"):
-                return value
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
-            return Spec("float", -360.0, 360.0)._scalar(key, value, self)
-        if k == "numtable":
-            if not isinstance(value, dict):
-                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
-            out = {}
-            for name, v in value.items():
-                if not (isinstance(name, str) and name and name.replace("_", "").isalnum()):
-                    raise ConfigError(f"{key}.{name}", "expected a parameter name like MPC_XY_P")
-                out[name] = Spec("float", allow_inf=False)._scalar(f"{key}.{name}", v, self)
-            return out
-        if k in ("floats", "ints", "strs"):
-            if not isinstance(value, list | tuple):
-                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
-            if self.length is not None and len(value) != self.length:
-                raise ConfigError(key, f"expected {self.describe()}, got {len(value)} items")
-            if self.nonempty and len(value) == 0:
-                raise ConfigError(key, f"expected {self.describe()}, got an empty list")
-            item = Spec(
-                {"floats": "float", "ints": "int", "strs": "str"}[k],
-                self.lo,
-                self.hi,
-                self.lo_open,
-                self.hi_open,
-                nonempty=k == "strs",
-            )
-            return tuple(item._scalar(f"{key}[{i}]", v, self) for i, v in enumerate(value))
-        return self._scalar(key, value, self)
-
-    def _scalar(self, key: str, value: Any, outer: Spec) -> Any:
-        """One validated scalar; messages describe `outer` (the list or table it belongs to)."""
-        k = self.kind
-        if k == "bool":
-            if not isinstance(value, bool):
-                raise ConfigError(key, f"expected true or false, got {value!r}")
-            return value
-        if k in ("str", "choice"):
-            if not isinstance(value, str):
-                raise ConfigError(key, f"expected {outer.describe()}, got {value!r}")
-            if k == "choice" and value not in self.choices:
-                raise ConfigError(key, f"expected {self.describe()}, got {value!r}")
-            if self.nonempty and not value.strip():
-                raise ConfigError(key, f"expected {outer.describe()}, got an empty string")
-            return value
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(key, f"expected {outer.describe()}, got {value!r}")
-        if k == "int":
-            if not isinstance(value, int):
-                raise ConfigError(key, f"expected {outer.describe()}, got {value!r}")
-        else:
-            value = float(value)
-            if math.isnan(value):
-                raise ConfigError(key, f"expected {outer.describe()}, got nan")
-            if math.isinf(value) and not (self.allow_inf and value > 0):
-                raise ConfigError(key, f"expected {outer.describe()}, got {value!r}")
-        if math.isinf(value):
-            return value
-        lo_bad = self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo)
-        hi_bad = self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi)
-        if lo_bad or hi_bad:
-            raise ConfigError(key, f"expected {outer.describe()}, got {value!r}")
-        return value
-
-
-def _f(
-    lo: float | None = None,
-    hi: float | None = None,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    allow_inf: bool = False,
-) -> Any:
-    """A float field in [lo, hi] (open ends with lo_open / hi_open; allow_inf: +inf too)."""
-    return field(metadata={"spec": Spec("float", lo, hi, lo_open, hi_open, allow_inf=allow_inf)})
-
-
-def _i(lo: int | None = None, hi: int | None = None) -> Any:
-    """An int field in [lo, hi]."""
-    return field(metadata={"spec": Spec("int", lo, hi)})
-
-
-def _b() -> Any:
-    """A bool field."""
-    return field(metadata={"spec": Spec("bool")})
-
-
-def _s(nonempty: bool = False) -> Any:
-    """A str field (not blank if `nonempty`)."""
-    return field(metadata={"spec": Spec("str", nonempty=nonempty)})
-
-
-def _c(*choices: str) -> Any:
-    """A str field, one of `choices`."""
-    return field(metadata={"spec": Spec("choice", choices=choices)})
-
-
-def _fl(
-    length: int, lo: float | None = None, hi: float | None = None, lo_open: bool = False
-) -> Any:
-    """A list of `length` floats, each in [lo, hi]."""
-    return field(metadata={"spec": Spec("floats", lo, hi, lo_open=lo_open, length=length)})
-
-
-def _il(length: int, lo: int | None = None, hi: int | None = None) -> Any:
-    """A list of `length` ints, each in [lo, hi]."""
-    return field(metadata={"spec": Spec("ints", lo, hi, length=length)})
-
-
-def _sl(nonempty: bool = False) -> Any:
-    """A list of strings (at least one if `nonempty`)."""
-    return field(metadata={"spec": Spec("strs", nonempty=nonempty)})
-
+__all__ = [
+    "TABLES",
+    "URL_SCHEMES",
+    "ZENOH_PROTOCOLS",
+    "Config",
+    "ConfigError",
+    "GateConfig",
+    "GeofenceConfig",
+    "LearnerConfig",
+    "MocapConfig",
+    "ModelConfig",
+    "SafetyConfig",
+    "SessionConfig",
+    "SimConfig",
+    "Spec",
+    "TrajectoryConfig",
+    "VehicleConfig",
+    "fence_key",
+]
 
 # --------------------------------------------------------------------------------------------
 # tables

@@ -137,19 +137,8 @@ class Campaign:
         return snapshot.campaign_state(self)
 
     def plot_data(self) -> dict[str, np.ndarray]:
-        """Arrays for a live N-E plot: `desired` (N, 3) desired path at t_y, `input` (N, 3) the
-        setpoints of the current U_j at t_u, `actual` (K, 3) this trial's mocap path so far,
-        `previous` (K', 3) the last trial's path. NED metres."""
-        rec = self._recording
-        if rec is not None:
-            samples = rec.samples()
-            self._current_path = np.array([s.pos for s in samples], float).reshape(-1, 3)
-        return {
-            "desired": np.asarray(self.grid.y_desired_full),
-            "input": self.grid.full_setpoints(self.U),
-            "actual": self._current_path,
-            "previous": self._previous_path,
-        }
+        """Arrays for a live N-E plot (`gcs.engine.snapshot.plot_data`)."""
+        return snapshot.plot_data(self)
 
     def available_commands(self) -> dict[str, str | None]:
         """Each command -> None if it can run now, else the reason it cannot."""
@@ -229,11 +218,17 @@ class Campaign:
     async def _takeoff(self) -> None:
         flight = self.flight
         st = self.vehicle.status
+        abort = None
         if not (st.armed and st.in_air):
             await self.preflight()
-            await flight.take_off()
-        flight.take_abort()
-        await flight.enter_offboard()
+            abort = await flight.take_off()
+        if abort is None:
+            flight.take_abort()
+            abort = await flight.enter_offboard()
+        if abort is not None:  # refused or not acted on: down again, then say why
+            flight.warn("abort", f"take-off stopped: {abort.detail}", cause=str(abort.cause))
+            await self._recover(abort)
+            raise CampaignError(abort.detail)
         abort = await flight.goto(flight.start)
         if abort is not None:
             await self._recover(abort)
@@ -321,9 +316,7 @@ class Campaign:
             n_mocap=len(trace) if trace is not None else 0,
             n_setpoints=len(prog.sent_t) if prog is not None else 0, dev_max=run.dev_max,
         )  # fmt: skip
-        g = self.grid
-        arrays = {"t_u": np.asarray(g.t_u), "t_y": np.asarray(g.t_y),
-                  "y_desired": np.asarray(g.y_desired), "U": self.U, "U_next": self.U}  # fmt: skip
+        arrays = rs.attempt_arrays(self.grid, self.U)
         if trace is not None:
             self._previous_path = trace.pos
         if (flight.stop_requested and abort.cause is Cause.INTERRUPTED) or retry:
@@ -362,6 +355,15 @@ class Campaign:
             )
         finally:
             self.flight.trial_j = self.log.next_j
+
+    @property
+    def vehicle_lost(self) -> bool:
+        """Connected once, and no telemetry now: the vehicle (or its link) is gone."""
+        return (
+            self.vehicle is not None
+            and self.flight.phase != "idle"
+            and not (self.vehicle.status.connected)
+        )
 
     @property
     def all_learned(self) -> bool:

@@ -95,10 +95,19 @@ def provenance(session: Session, grid, learner_state) -> dict[str, Any]:
 
 
 def check_resume(session: Session, grid) -> None:
-    """Refuse to continue ``session`` unless its last trial was produced by this trajectory
-    (``grid``), the session's own config.toml and model.toml and a learner state of the
-    recorded iteration (`Session.check_resume`; SessionError naming the file)."""
+    """Refuse to continue ``session`` unless every trial was produced by this trajectory
+    (``grid``), the session's own config.toml and model.toml and learner iterations in
+    sequence, its trial folders are named, numbered and ordered 0 .. n-1 with none copied
+    (`Session.check_resume`), and the next input is a finite (N, ny) input on this grid
+    (SessionError naming the file or the trial)."""
     session.check_resume(trajectory_hash(grid.t_u, grid.y_desired), session.model_toml())
+    U_next = session.next_input()
+    shape = (len(grid.t_u), np.asarray(grid.y_desired).shape[1])
+    if U_next is not None and (U_next.shape != shape or not np.all(np.isfinite(U_next))):
+        raise SessionError(
+            f"{session.trial_dir(session.next_j - 1) / 'ilc.npz'}: U_next: shape "
+            f"{U_next.shape}, expected a finite {shape} input on this trajectory's grid"
+        )
 
 
 def resume_model_text(session: Session) -> str:

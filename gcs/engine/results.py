@@ -14,7 +14,10 @@ import numpy as np
 
 from gcs.engine.state import TrialResult
 
-__all__ = ["final_table", "learner_arrays", "make_result", "result_from_row", "result_line"]
+__all__ = [
+    "attempt_arrays", "final_table", "learner_arrays", "make_result", "result_from_row",
+    "result_line",
+]  # fmt: skip
 
 
 def make_result(
@@ -52,6 +55,15 @@ def make_result(
         update_ms=update_ms, gate_wait_s=gate_wait, n_mocap=n_mocap, n_setpoints=n_setpoints,
         max_deviation=dev_max, learner_note=note, flown_again=flown_again,
     )  # fmt: skip
+
+
+def attempt_arrays(grid, U: np.ndarray) -> dict[str, np.ndarray]:
+    """The arrays of an attempt that learned nothing: the grid's times and desired output and
+    the input U (N, ny) flown, which is also the next one."""
+    return {
+        "t_u": np.asarray(grid.t_u), "t_y": np.asarray(grid.t_y),
+        "y_desired": np.asarray(grid.y_desired), "U": U, "U_next": U,
+    }  # fmt: skip
 
 
 def learner_arrays(ilc) -> dict[str, np.ndarray]:

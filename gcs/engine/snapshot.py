@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from gcs.engine.state import CampaignState, MocapStatus
 from gcs.link.status import VehicleStatus
 
-__all__ = ["REFUSED", "available_commands", "campaign_state", "mocap_status"]
+__all__ = ["REFUSED", "available_commands", "campaign_state", "mocap_status", "plot_data"]
 
 REFUSED = ("bad", "rejected", "duplicate", "late")
 """Mocap counters of refused samples shown to the operator (gcs.mocap.client.MocapStats)."""
@@ -77,3 +79,19 @@ def campaign_state(c) -> CampaignState:
         last_warning=f.last_warning,
         commands=c.available_commands(),
     )
+
+
+def plot_data(c) -> dict[str, np.ndarray]:
+    """Arrays for a live N-E plot of campaign `c`: `desired` (N, 3) desired path at t_y,
+    `input` (N, 3) the setpoints of the current U_j at t_u, `actual` (K, 3) this trial's mocap
+    path so far, `previous` (K', 3) the last trial's path. NED metres."""
+    rec = c._recording
+    if rec is not None:
+        samples = rec.samples()
+        c._current_path = np.array([s.pos for s in samples], float).reshape(-1, 3)
+    return {
+        "desired": np.asarray(c.grid.y_desired_full),
+        "input": c.grid.full_setpoints(c.U),
+        "actual": c._current_path,
+        "previous": c._previous_path,
+    }

@@ -11,7 +11,9 @@ Sources:
   position control) are separate experiments.
 
 Each experiment must start from rest. Setpoints are held from each sample to the next (what a
-vehicle does with them).
+vehicle does with them). Every .npz is read bounded by its arrays' headers before anything is
+allocated (`gcs.session.files.read_npz`, as every reader of a session); a damaged or oversized
+file is an IdentifyError naming it.
 
 ``steps.npz`` (read with numpy alone): ``count`` (number of experiments), and per experiment k
 ``t_k`` (M,) monotonic s, ``u_k`` (M, 3) NED setpoints [m] held from each sample to the next,
@@ -78,27 +80,53 @@ def recorded_mode(path: Path) -> str | None:
     if path.is_dir() and (path / STEPS_FILE).exists():
         path = path / STEPS_FILE
     if path.is_file() and path.suffix == ".npz":
-        with np.load(path) as z:
-            return str(z["feedforward"]) if "feedforward" in z.files else "none"
+        z = _read_npz(path, ("feedforward",))
+        return str(z["feedforward"]) if "feedforward" in z else "none"
     if path.is_dir():
+        from gcs.textfiles import read_text
         from mission.config import load_config
 
         cfg_file = path / "config.toml"
         if cfg_file.exists():
-            return load_config(cfg_file.read_text(encoding="utf-8")).trajectory.feedforward
+            return load_config(read_text(cfg_file, "--from")).trajectory.feedforward
     return None
 
 
+def _read_npz(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of ``path``, bounded (`gcs.session.files.read_npz`); IdentifyError naming
+    the file and the array otherwise."""
+    from gcs.session import SessionError
+    from gcs.session.files import read_npz
+
+    try:
+        return read_npz(Path(path), names)
+    except SessionError as exc:
+        raise IdentifyError(str(exc)) from None
+
+
+def _steps_array(path: Path, z: dict[str, np.ndarray], key: str, ndim: int) -> np.ndarray:
+    """``z[key]``, numbers of ``ndim`` dimensions (IdentifyError naming ``path`` and ``key``)."""
+    a = z.get(key)
+    if a is None or a.ndim != ndim or a.dtype.kind not in "biuf":
+        raise IdentifyError(f"{path}: array {key}: missing, or not {ndim}-D numbers")
+    return a
+
+
 def load_steps(path: Path) -> list[Experiment]:
-    """Experiments from a ``steps.npz`` written by :func:`save_steps`."""
-    with np.load(path) as z:
-        count = int(z["count"])
-        out = []
-        for k in range(count):
-            axis = int(z[f"axis_{k}"])
-            out.append(
-                Experiment(z[f"t_{k}"], z[f"u_{k}"], z[f"y_{k}"], None if axis < 0 else axis)
-            )
+    """Experiments from a ``steps.npz`` written by :func:`save_steps` (IdentifyError naming
+    the file and the array when one is missing or of the wrong shape)."""
+    z = _read_npz(path)
+    count = int(_steps_array(path, z, "count", 0))
+    out = []
+    for k in range(max(count, 0)):
+        t = _steps_array(path, z, f"t_{k}", 1)
+        u, y = (_steps_array(path, z, f"{n}_{k}", 2) for n in ("u", "y"))
+        if u.shape != (len(t), 3) or y.shape != (len(t), 3):
+            raise IdentifyError(f"{path}: arrays u_{k}, y_{k}: expected ({len(t)}, 3) each")
+        axis = int(_steps_array(path, z, f"axis_{k}", 0))
+        if axis not in (-1, 0, 1, 2):
+            raise IdentifyError(f"{path}: array axis_{k}: expected -1, 0, 1 or 2")
+        out.append(Experiment(t, u, y, None if axis < 0 else axis))
     return out
 
 

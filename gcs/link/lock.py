@@ -16,6 +16,12 @@ of the configured URL itself (`gcs.link.transports`: ``udpin://``, ``udpout://``
   id) is locked; another component of that system whose HEARTBEAT claims to be an autopilot
   (autopilot field not MAV_AUTOPILOT_INVALID = 8, not a GCS) is an impostor: its frames are
   dropped and counted (``impostors``); other components (a camera, a gimbal) pass.
+- a second autopilot: an autopilot's HEARTBEAT from another system id (a second vehicle or
+  SITL instance sending to the same port, or behind the same router), or from another address
+  claiming the locked system, is recorded in ``autopilots`` (system id, sender) and reported
+  once (``on_other``); frames of another system id that has claimed to be an autopilot are
+  dropped, from any address, so MAVSDK only ever sees the locked one. `Vehicle.connect`
+  refuses a link on which a second autopilot was heard while connecting.
 
 The locked autopilot's HEARTBEAT custom modes are kept (``modes``, one per heartbeat) for the
 pilot-takeover check (`gcs.engine.safety.takeover`).
@@ -34,6 +40,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import select
 import socket
 import struct
@@ -128,7 +135,9 @@ class LockStats:
     heartbeats relayed; ``impostors`` datagrams
     or frames dropped as claiming to be it; ``others`` datagrams of other senders;
     ``impostor_addrs`` the addresses, ``impostor_components`` the (sysid, compid) seen;
-    ``modes`` (t monotonic [s], custom_mode) of the autopilot's latest heartbeats."""
+    ``modes`` (t monotonic [s], custom_mode) of the autopilot's latest heartbeats;
+    ``t_locked`` when the lock was taken (monotonic [s]); ``autopilots`` {(sysid, sender):
+    t monotonic [s] first heard} of every other autopilot heard (see the module docstring)."""
 
     locked: object = None
     sysid: int | None = None
@@ -139,21 +148,31 @@ class LockStats:
     impostor_addrs: set = field(default_factory=set)
     impostor_components: set = field(default_factory=set)
     modes: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MODES_KEPT))
+    t_locked: float = math.nan
+    autopilots: dict = field(default_factory=dict)
 
 
 class SenderLock:
     """The relay (see the module docstring). ``start()`` returns the URL MAVSDK must use
     instead of ``url``; ``close()`` stops it. ``on_impostor(addr, sysid)`` is called (on the
     relay thread) for the first datagram of each impostor address or component (``addr`` then
-    names the link and the component)."""
+    names the link and the component); ``on_other(sender, sysid)`` likewise for the first
+    HEARTBEAT of each other autopilot (another system id)."""
 
-    def __init__(self, url: str, on_impostor: Callable[[str, int], None] | None = None) -> None:
+    def __init__(
+        self,
+        url: str,
+        on_impostor: Callable[[str, int], None] | None = None,
+        on_other: Callable[[str, int], None] | None = None,
+    ) -> None:
         spec = parse_url(url)
         if spec is None:
             raise ValueError(f"url: the sender lock cannot relay {url!r}")
         self.spec = spec
         self.stats = LockStats()
         self.on_impostor = on_impostor
+        self.on_other = on_other
+        self._dropped_systems: set[int] = set()
         self._link = None
         self._inner: socket.socket | None = None
         self._mavsdk_addr: tuple[str, int] | None = None
@@ -234,6 +253,7 @@ class SenderLock:
             for sysid, compid, msgid, payload, _ in parsed:
                 if msgid == 0 and _is_autopilot(payload):
                     st.locked, st.sysid, st.compid = addr, sysid, compid
+                    st.t_locked = time.monotonic()
                     if self._link is not None and fixed is None:
                         self._link.peer = addr
                     log.info("MAVLink: locked onto the autopilot at %s (system %d, component %d)",
@@ -247,7 +267,13 @@ class SenderLock:
             return b""
         out = []
         for sysid, compid, msgid, payload, frame in parsed:
-            if sysid == st.sysid and compid != st.compid:
+            if sysid != st.sysid:
+                if msgid == 0 and _is_autopilot(payload):
+                    self._other_autopilot(sysid, addr)
+                if sysid in self._dropped_systems:
+                    st.others += 1
+                    continue
+            elif compid != st.compid:
                 comp = (sysid, compid)
                 if msgid == 0 and _is_autopilot(payload) and comp not in st.impostor_components:
                     st.impostor_components.add(comp)
@@ -266,9 +292,33 @@ class SenderLock:
             out.append(frame)
         return b"".join(out)
 
+    def _other_autopilot(self, sysid: int, addr: object) -> None:
+        """An autopilot's HEARTBEAT that is not the locked one's: recorded, reported once; the
+        frames of another system id are dropped from now on."""
+        st = self.stats
+        if sysid != st.sysid:
+            self._dropped_systems.add(sysid)
+        if (sysid, addr) in st.autopilots:
+            return
+        st.autopilots[(sysid, addr)] = time.monotonic()
+        if sysid == st.sysid:
+            return  # the same system from another address: an impostor (`_foreign`)
+        log.warning("MAVLink: ignoring a second autopilot, system %d at %s (locked onto system "
+                    "%d at %s)", sysid, _name(addr), st.sysid, _name(st.locked))  # fmt: skip
+        if self.on_other is not None:
+            self.on_other(_name(addr), sysid)
+
+    def others_heard(self) -> list[tuple[int, str]]:
+        """(system id, sender) of every other autopilot heard, in the order first heard."""
+        items = sorted(self.stats.autopilots.items(), key=lambda kv: kv[1])
+        return [(sysid, _name(addr)) for (sysid, addr), _ in items]
+
     def _foreign(self, parsed: list[Frame], addr: object) -> None:
         """A datagram from an address that is not the autopilot's: counted, reported once."""
         st = self.stats
+        for sysid, _, msgid, payload, _ in parsed:
+            if msgid == 0 and _is_autopilot(payload):
+                self._other_autopilot(sysid, addr)
         claims = st.sysid is not None and any(f[0] == st.sysid for f in parsed)
         if not claims:
             st.others += 1

@@ -19,14 +19,16 @@ from gcs.link.status import VehicleError
 _PROMPT = re.compile(r"(?:nsh|pxh)> $")  # the shell's prompt at the end of its output (NuttX, SITL)
 
 
-def _command_long(command: int, *params: float) -> MavlinkMessage:
-    """A COMMAND_LONG to the autopilot (system 1, component 1); params 1.. (the rest 0)."""
-    fields = {"target_system": 1, "target_component": 1, "command": command, "confirmation": 0}
+def _command_long(command: int, *params: float, target: tuple[int, int] = (1, 1)) -> MavlinkMessage:
+    """A COMMAND_LONG to the autopilot `target` (system, component); params 1.. (the rest 0)."""
+    sysid, compid = target
+    fields = {"target_system": sysid, "target_component": compid, "command": command,
+              "confirmation": 0}  # fmt: skip
     fields.update(
         {f"param{i}": float(v) for i, v in enumerate((*params, 0, 0, 0, 0, 0, 0, 0)[:7], 1)}
     )
     return MavlinkMessage(
-        message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
+        message_name="COMMAND_LONG", target_system_id=sysid, target_component_id=compid,
         fields_json=json.dumps(fields),
     )  # fmt: skip
 
@@ -36,6 +38,15 @@ class MessagesMixin:
 
     _direct: MavlinkDirectAsync | None
     _shell: ShellAsync | None
+    sender_lock: Any
+
+    @property
+    def target(self) -> tuple[int, int]:
+        """(system id, component id) of the autopilot: the sender lock's, else PX4's (1, 1)."""
+        st = getattr(self.sender_lock, "stats", None)
+        if st is None or st.sysid is None:
+            return 1, 1
+        return st.sysid, st.compid
 
     async def request_message(
         self, msg_id: int, name: str, timeout_s: float = 2.0
@@ -55,7 +66,7 @@ class MessagesMixin:
         task = asyncio.create_task(listen())
         try:
             await asyncio.sleep(0.05)  # subscribed before the request goes out
-            cmd = _command_long(512, float(msg_id))
+            cmd = _command_long(512, float(msg_id), target=self.target)
             with contextlib.suppress(MavsdkError, TimeoutError):
                 await asyncio.wait_for(self._direct.send_command(cmd), timeout_s)
             try:
@@ -71,7 +82,7 @@ class MessagesMixin:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511) for `msg_id` at `rate_hz` [Hz]; False when it
         was not sent (the autopilot's answer is not awaited: PX4 acks it)."""
         assert self._direct is not None
-        cmd = _command_long(511, float(msg_id), 1e6 / rate_hz)
+        cmd = _command_long(511, float(msg_id), 1e6 / rate_hz, target=self.target)
         try:
             await asyncio.wait_for(self._direct.send_message(cmd), timeout_s)
         except (MavsdkError, TimeoutError):
@@ -121,13 +132,14 @@ class MessagesMixin:
         the global position of the local origin, so the modes that need a global position
         (Hold, RTL) work without GPS. PX4 does not acknowledge it: read `origin()` after."""
         assert self._direct is not None
+        sysid, compid = self.target
         fields = {
-            "target_system": 1, "latitude": round(lat_deg * 1e7),
+            "target_system": sysid, "latitude": round(lat_deg * 1e7),
             "longitude": round(lon_deg * 1e7), "altitude": round(alt_m * 1e3), "time_usec": 0,
         }  # fmt: skip
         msg = MavlinkMessage(
-            message_name="SET_GPS_GLOBAL_ORIGIN", target_system_id=1, target_component_id=1,
-            fields_json=json.dumps(fields),
+            message_name="SET_GPS_GLOBAL_ORIGIN", target_system_id=sysid,
+            target_component_id=compid, fields_json=json.dumps(fields),
         )  # fmt: skip
         try:
             await self._direct.send_message(msg)

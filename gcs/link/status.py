@@ -38,6 +38,16 @@ class VehicleError(RuntimeError):
     """A vehicle operation failed; the message says which and why."""
 
 
+class CommandRefused(VehicleError):
+    """The autopilot answered a command with a refusal: `result` MAVSDK's name of it (e.g.
+    COMMAND_DENIED), `reason` the autopilot's STATUSTEXT sent with it ("" when none)."""
+
+    def __init__(self, message: str, result: str, reason: str = "") -> None:
+        super().__init__(message)
+        self.result = result
+        self.reason = reason
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """What the GCS knows about the vehicle (a snapshot; replaced, never mutated).

@@ -31,11 +31,11 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from gcs.link.forwarding import ForwardingMixin
 from gcs.link.messages import MessagesMixin
 from gcs.link.offboard import OffboardMixin
-from gcs.link.status import TelemetryMixin, VehicleError, VehicleStatus
+from gcs.link.status import CommandRefused, TelemetryMixin, VehicleError, VehicleStatus
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Vehicle", "VehicleError", "VehicleStatus"]
+__all__ = ["CommandRefused", "Vehicle", "VehicleError", "VehicleStatus"]
 
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
@@ -45,6 +45,15 @@ POSITION_TARGET_LOCAL_NED = 85
 TARGET_RATE_HZ = 10.0
 """POSITION_TARGET_LOCAL_NED asked of the autopilot (PX4 streams it at 1.5 Hz by default on a
 normal link, `mavlink_main.cpp`) for the takeover check (`gcs.engine.safety.takeover`) [Hz]."""
+
+
+ONE_AUTOPILOT_S = 1.5
+"""Seconds after the lock during which a second autopilot makes `connect` refuse the link
+(PX4 sends HEARTBEAT at 1 Hz)."""
+
+REFUSALS = frozenset({"BUSY", "COMMAND_DENIED", "COMMAND_DENIED_LANDED_STATE_UNKNOWN",
+                      "COMMAND_DENIED_NOT_LANDED", "UNSUPPORTED", "FAILED"})  # fmt: skip
+"""MAVSDK action results that are the autopilot's answer (COMMAND_ACK) refusing a command."""
 
 
 def route_mavsdk_logs() -> None:
@@ -127,6 +136,7 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
                 f"no autopilot heard on {self.url!r} within {timeout_s:.0f} s "
                 "(is PX4 running and sending to this port?)"
             )
+        await self._one_autopilot()
         self._system = system
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
@@ -144,8 +154,9 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
 
     def _lock_sender(self) -> str:
         """The URL MAVSDK connects to: a udpin://, udpout://, tcpout:// or serial:// link goes
-        through `gcs.link.lock`, which believes only the autopilot first heard (impostors
-        reported as kind "impostor"); any other URL goes to MAVSDK as it is."""
+        through `gcs.link.lock`, which believes only the autopilot first heard (impostors and
+        second autopilots reported as kind "impostor"); any other URL goes to MAVSDK as it
+        is."""
         from gcs.link.lock import SenderLock, lockable
 
         if self.sender_lock is not None:
@@ -161,12 +172,39 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
             why = f"{who} claims system {sysid}: ignored (not the autopilot)"
             loop.call_soon_threadsafe(self._notify, "impostor", why)
 
-        self.sender_lock = SenderLock(self.url, on_impostor=impostor)
+        def other(who: str, sysid: int) -> None:  # on the lock's thread
+            st = self.sender_lock.stats if self.sender_lock is not None else None
+            locked = "" if st is None else f" (the GCS talks to system {st.sysid})"
+            why = f"{who} is a second autopilot, system {sysid}: ignored{locked}"
+            loop.call_soon_threadsafe(self._notify, "impostor", why)
+
+        self.sender_lock = SenderLock(self.url, on_impostor=impostor, on_other=other)
         try:
             return self.sender_lock.start()
         except OSError as exc:
             self.sender_lock = None
             raise VehicleError(str(exc)) from exc
+
+    async def _one_autopilot(self) -> None:
+        """Refuse (VehicleError naming every system heard and the one locked) a link on which a
+        second autopilot spoke while connecting: the GCS cannot tell which vehicle is meant.
+        Waits until a heartbeat period and a margin (ONE_AUTOPILOT_S) have passed since the
+        lock. Heard later, a second autopilot is only ignored and reported (`gcs.link.lock`)."""
+        lock = self.sender_lock
+        if lock is None:
+            return
+        wait = lock.stats.t_locked + ONE_AUTOPILOT_S - time.monotonic()
+        if wait > 0:
+            await asyncio.sleep(wait)
+        heard = lock.others_heard()
+        if heard:
+            st = lock.stats
+            others = ", ".join(f"system {sysid} at {who}" for sysid, who in heard)
+            raise VehicleError(
+                f"more than one autopilot on {self.url}: the GCS locked onto system {st.sysid} "
+                f"at {_addr_name(st.locked)} (the first heard) and also heard {others}; it flies "
+                "one autopilot per link: stop the other one or give it its own port"
+            )
 
     async def close(self) -> None:
         """Stop telemetry tasks and release MAVSDK (safe to call twice)."""
@@ -213,7 +251,9 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
 
     # ------------------------------------------------------------------ parameters
     async def set_param(self, name: str, value: float | int) -> None:
-        """Write one parameter: an int (not bool) as INT32, anything else as REAL32."""
+        """Write one parameter: an int (not bool) as INT32, anything else as REAL32 (PX4
+        ignores a PARAM_SET of the other type, `mavlink_parameters.cpp`). MAVSDK waits for
+        the autopilot's PARAM_VALUE echo; without one (after its retries) VehicleError."""
         assert self._param is not None
         try:
             if isinstance(value, int) and not isinstance(value, bool):
@@ -221,43 +261,69 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
             else:
                 await self._param.set_param_float(name, float(value))
         except MavsdkError as exc:
-            raise VehicleError(f"setting parameter {name}={value} failed: {exc}") from exc
+            why = _result_name(exc)
+            raise VehicleError(f"setting parameter {name}={value} failed: {why}") from exc
 
     async def get_param(self, name: str, kind: type = float) -> float | int:
-        """Read one parameter as `kind` (int: INT32, float: REAL32)."""
+        """Read one parameter as `kind` (int: INT32, float: REAL32). Always asked of the
+        autopilot: MAVSDK sends a PARAM_REQUEST_READ for every read (its parameter cache is
+        cleared first, `mavlink_parameter_client.cpp`) and returns the PARAM_VALUE answering."""
         assert self._param is not None
         try:
             if kind is int:
                 return await self._param.get_param_int(name)
             return await self._param.get_param_float(name)
         except MavsdkError as exc:
-            raise VehicleError(f"reading parameter {name} failed: {exc}") from exc
+            raise VehicleError(f"reading parameter {name} failed: {_result_name(exc)}") from exc
 
     # ------------------------------------------------------------------ actions
     async def reboot(self, timeout_s: float = 45.0) -> None:
         """Reboot the autopilot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) and wait until it has gone
-        silent and is back with telemetry (VehicleError on timeout)."""
+        silent and is back with telemetry (VehicleError on timeout). CommandRefused when the
+        autopilot denies it (PX4 on POSIX, SITL, has no board reset and denies it)."""
         assert self._action is not None and self._telemetry is not None
         await self._act("reboot", self._action.reboot())
         await self.wait_for(lambda s: not s.connected, min(timeout_s, 15.0), "the reboot to start")
-        await self.wait_for(lambda s: s.connected, timeout_s, "the autopilot to come back")
-        t_back = time.monotonic()
-        await self.wait_for(
-            lambda s: math.isfinite(s.t_attitude) and s.t_attitude > t_back, 15.0,
-            "telemetry after the reboot",
-        )  # fmt: skip
+        if not await self.wait_restart(timeout_s, silent=True):
+            raise VehicleError(f"timed out after {timeout_s:.1f} s waiting for the autopilot")
+
+    async def wait_restart(self, timeout_s: float, silent: bool = False) -> bool:
+        """Wait up to `timeout_s` [s] for the autopilot to go silent (MAVSDK's heartbeat
+        timeout; `silent`: it already is) and come back with telemetry, as after a reboot or a
+        power cycle; then ask for the telemetry rates again. False when it did not."""
+        deadline = time.monotonic() + timeout_s
+
+        def left() -> float:
+            return max(0.0, deadline - time.monotonic())
+
+        try:
+            if not silent:
+                await self.wait_for(lambda s: not s.connected, left(), "the autopilot to stop")
+            await self.wait_for(lambda s: s.connected, left(), "the autopilot to come back")
+            t_back = time.monotonic()
+            await self.wait_for(
+                lambda s: math.isfinite(s.t_attitude) and s.t_attitude > t_back,
+                max(left(), min(15.0, timeout_s)), "telemetry after the restart",
+            )  # fmt: skip
+        except VehicleError:
+            return False
         await self._ask_stream_rates()
+        return True
 
     async def _act(self, what: str, coro: Coroutine[Any, Any, Any]) -> None:
-        """Run one MAVSDK action; a refusal names the autopilot's reason (its STATUSTEXT)."""
+        """Run one MAVSDK action; a refusal (CommandRefused) names the autopilot's reason (its
+        STATUSTEXT)."""
         t0 = time.monotonic() - 0.05
         try:
             await coro
         except MavsdkError as exc:
-            kind = "refused" if isinstance(exc, ActionError) else "failed"
             await asyncio.sleep(0.3)  # PX4 sends its reason as STATUSTEXT beside the ack
             reason = self.refusal_reason(t0)
-            msg = f"{what} {kind}: {exc}" + (f" (autopilot: {reason})" if reason else "")
+            result = _result_name(exc)
+            kind = "refused" if isinstance(exc, ActionError) else "failed"
+            msg = f"{what} {kind}: {result}" + (f" (autopilot: {reason})" if reason else "")
+            if isinstance(exc, ActionError) and result in REFUSALS:
+                raise CommandRefused(msg, result, reason) from exc
             raise VehicleError(msg) from exc
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
@@ -288,3 +354,14 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
         """Motors off immediately, even in the air."""
         assert self._action is not None
         await self._act("kill", self._action.kill())
+
+
+def _result_name(exc: BaseException) -> str:
+    """A MAVSDK error as its result's name (COMMAND_DENIED, TIMEOUT, ...), else its text."""
+    result = getattr(exc, "result", None)
+    return str(getattr(result, "name", None) or exc)
+
+
+def _addr_name(addr: object) -> str:
+    """'host:port' of a UDP address, the link's name otherwise."""
+    return f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)

@@ -1,6 +1,6 @@
 """The Zenoh session configuration of a mocap client: the user's `mocap.zenoh_config` file
-(bounded, UTF-8, named in every error, never echoed) under the keys the GCS sets (mode,
-endpoints, scouting)."""
+(read bounded by `gcs.textfiles`: a regular UTF-8 file, named in every error, never echoed)
+under the keys the GCS sets (mode, endpoints, scouting)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,16 @@ from collections.abc import Sequence
 
 import zenoh
 
-__all__ = ["ZENOH_CONFIG_MAX_BYTES", "MocapError", "read_zenoh_config", "zenoh_config"]
+from gcs.textfiles import read_text
+
+__all__ = [
+    "ZENOH_CONFIG_MAX_BYTES",
+    "MocapError",
+    "check_zenoh_config",
+    "parse_zenoh_config",
+    "read_zenoh_config",
+    "zenoh_config",
+]
 
 
 class MocapError(RuntimeError):
@@ -18,24 +27,32 @@ class MocapError(RuntimeError):
 
 ZENOH_CONFIG_MAX_BYTES = 1 << 20
 """Largest ``mocap.zenoh_config`` file read [bytes]."""
+KEY = "mocap.zenoh_config"
 
 
 def read_zenoh_config(path: str) -> str:
     """The text of a Zenoh JSON5 configuration file (at most ZENOH_CONFIG_MAX_BYTES); MocapError
     naming ``mocap.zenoh_config`` and the file, never echoing its content."""
     try:
-        with open(path, "rb") as f:
-            data = f.read(ZENOH_CONFIG_MAX_BYTES + 1)
-    except OSError as exc:
-        raise MocapError(f"mocap.zenoh_config: cannot read {path!r}: {exc.strerror}") from None
-    if len(data) > ZENOH_CONFIG_MAX_BYTES:
-        raise MocapError(
-            f"mocap.zenoh_config: {path!r} is larger than {ZENOH_CONFIG_MAX_BYTES} bytes"
-        )
+        return read_text(path, KEY, ZENOH_CONFIG_MAX_BYTES)
+    except ValueError as exc:
+        raise MocapError(str(exc)) from None
+
+
+def parse_zenoh_config(text: str) -> None:
+    """ValueError unless ``text`` is a Zenoh JSON5 configuration (the message names the error's
+    type only: Zenoh's own messages quote the text)."""
     try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise MocapError(f"mocap.zenoh_config: {path!r} is not UTF-8 text") from None
+        zenoh.Config.from_json5(text)
+    except Exception as exc:
+        raise ValueError(f"not a valid Zenoh configuration: {type(exc).__name__}") from None
+
+
+def check_zenoh_config(path: str) -> None:
+    """ValueError starting ``mocap.zenoh_config:`` unless ``path`` names a readable Zenoh
+    configuration (bounded, regular, UTF-8, valid JSON5 for Zenoh), checked before a flight
+    creates anything; its content is never echoed."""
+    read_text(path, KEY, ZENOH_CONFIG_MAX_BYTES, parse=parse_zenoh_config)
 
 
 def zenoh_config(
@@ -50,7 +67,7 @@ def zenoh_config(
             conf = zenoh.Config.from_json5(base)
         except Exception as exc:
             raise MocapError(
-                f"mocap.zenoh_config: not a valid Zenoh configuration: {type(exc).__name__}"
+                f"{KEY}: not a valid Zenoh configuration: {type(exc).__name__}"
             ) from None
     else:
         conf = zenoh.Config()

@@ -74,7 +74,9 @@ class ReportData:
 
 
 def load_session(path: Path) -> ReportData:
-    """Read a session folder for the report; ReportError says why it cannot."""
+    """Read a session folder for the report; ReportError says why it cannot (the session's
+    errors name the file and the field: its JSON is type-checked and its arrays read bounded
+    and checked against their layout, `gcs.session`)."""
     from gcs import session as gs
 
     path = Path(path)
@@ -96,6 +98,7 @@ def _from_session(sess: Session, path: Path) -> ReportData:
     try:
         records = sess.trials()
         summary = sess.summary()
+        sess.events()  # read by the PX4 overlay: checked before anything is written
     except Exception as exc:
         raise ReportError(f"cannot read session {path}: {exc}") from exc
     if not records:
@@ -158,9 +161,12 @@ def _parameters(sess: Session) -> list[tuple[str, str]]:
     except Exception:
         return out
     for table, keys in _PARAMETER_KEYS.items():
+        section = cfg.get(table)
+        if not isinstance(section, dict):
+            continue
         for key in keys:
-            if key in cfg.get(table, {}):
-                out.append((f"{table}.{key}", str(cfg[table][key])))
+            if key in section:
+                out.append((f"{table}.{key}", str(section[key])))
     try:
         import tomllib
 

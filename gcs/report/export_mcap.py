@@ -17,6 +17,10 @@ PlotJuggler, ROS 2 messages in CDR (``ros2msg`` schemas, encoded with rosbags' t
 Times: every message is logged and stamped at its GCS time shifted to wall-clock time with the
 offset ``wall - t`` of the session's events (so the plots show the flight's date); without
 events the GCS monotonic time is used as is.
+
+The output is never inside the session folder and never replaces an existing file unless
+``--force`` is given (`gcs.session.outputs`); it is written to a temporary file renamed over
+``OUT.mcap`` once complete, so a session that cannot be read leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -51,9 +55,13 @@ class ExportError(RuntimeError):
     """The session cannot be exported (message names what is wrong)."""
 
 
+def _number(x: Any) -> bool:
+    return isinstance(x, float | int) and not isinstance(x, bool) and bool(np.isfinite(x))
+
+
 def clock_offset(events: list[dict]) -> float:
-    """Median ``wall - t`` [s] of the events (0 when none carries both)."""
-    d = [e["wall"] - e["t"] for e in events if isinstance(e.get("t"), float | int) and "wall" in e]
+    """Median ``wall - t`` [s] of the events (0 when none carries both as numbers)."""
+    d = [e["wall"] - e["t"] for e in events if _number(e.get("t")) and _number(e.get("wall"))]
     return float(np.median(d)) if d else 0.0
 
 
@@ -132,19 +140,32 @@ def _full(values: np.ndarray, axes: str) -> np.ndarray:
     return out
 
 
-def export_session(session_dir: str | Path, out_path: str | Path) -> dict[str, int]:
-    """Write the MCAP file of a session; returns the message count per topic."""
-    from gcs.session import Session, SessionError
+def export_session(
+    session_dir: str | Path, out_path: str | Path, force: bool = False
+) -> dict[str, int]:
+    """Write the MCAP file of a session; returns the message count per topic. ExportError
+    naming the path when ``out_path`` is inside the session folder or exists (unless
+    ``force``), or naming the file and field of the session that cannot be read."""
+    from gcs.session import SessionError
+    from gcs.session.outputs import check_output_file
 
     try:
-        s = Session.open(session_dir)
+        out_path = check_output_file(Path(out_path), Path(session_dir), "--mcap", force)
+        return _export(Path(session_dir), out_path)
     except SessionError as exc:
         raise ExportError(str(exc)) from None
+
+
+def _export(session_dir: Path, out_path: Path) -> dict[str, int]:
+    """Write the MCAP file of the session ``session_dir`` to ``out_path`` (checked)."""
+    from gcs.session import Session
+    from gcs.session.outputs import replacing
+
+    s = Session.open(session_dir)
     events = s.events()
     offset = clock_offset(events)
-    out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(out_path, "wb") as f:
+    with replacing(out_path) as f:
         o = _Out(f)
         ts = o.ts
         T = ts.types
@@ -168,13 +189,19 @@ def export_session(session_dir: str | Path, out_path: str | Path) -> dict[str, i
                                                         z=float(v[2]))  # fmt: skip
                     msg = T[SCHEMAS["vector"]](header=_header(ts, n, "ned"), vector=vec)
                     o.write("/setpoint/velocity", SCHEMAS["vector"], msg, n)
-            ilc = s.load_arrays(j, "ilc")
+            ilc = s.load_arrays(j, "ilc", required=True)
             t_first = mocap["t"][0] if len(mocap.get("t", ())) else 0.0
-            t0 = float(meta.get("meta", {}).get("t0", t_first))
-            axes = "".join(meta.get("axes", "ne"))
+            t0 = (meta.get("meta") or {}).get("t0")
+            t0 = float(t_first if t0 is None else t0)
+            axes = "".join(meta.get("axes") or AXES[: ilc["U"].shape[1]])
             for topic, tk, yk in ILC_TOPICS:
                 if yk not in ilc:
                     continue
+                if ilc[yk].shape[1] != len(axes):
+                    raise ExportError(
+                        f"{s.trial_dir(j) / 'trial.json'}: axes: {len(axes)} names for the "
+                        f"{ilc[yk].shape[1]} columns of ilc.npz {yk}"
+                    )
                 for t, p in zip(ilc[tk], _full(ilc[yk], axes), strict=True):
                     n = _ns(t0 + t, offset)
                     msg = T[SCHEMAS["point"]](header=_header(ts, n, "ned"), point=_point(ts, p))
@@ -185,7 +212,7 @@ def export_session(session_dir: str | Path, out_path: str | Path) -> dict[str, i
                 n = _ns(t, offset)
                 o.write("/trial/boundary", SCHEMAS["marker"], _marker(ts, n, j, first, text), n)
         for e in events:
-            if not isinstance(e.get("t"), float | int):
+            if not _number(e.get("t")):
                 continue
             n = _ns(e["t"], offset)
             msg = T[SCHEMAS["log"]](
@@ -228,14 +255,18 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         description=__doc__.split("\n\n")[0],
     )  # fmt: skip
     p.add_argument("session", type=Path, help="session folder written by gcs fly")
-    p.add_argument("--mcap", type=Path, required=True, metavar="OUT.mcap", help="MCAP file")
+    p.add_argument(
+        "--mcap", type=Path, required=True, metavar="OUT.mcap",
+        help="MCAP file (outside the session folder)",
+    )  # fmt: skip
+    p.add_argument("--force", action="store_true", help="overwrite OUT.mcap if it exists")
     return p
 
 
 def run_export(args: argparse.Namespace) -> int:
-    """Run ``gcs export``; returns the exit code."""
+    """Run ``gcs export``; returns the exit code (2: bad input, nothing written)."""
     try:
-        counts = export_session(args.session, args.mcap)
+        counts = export_session(args.session, args.mcap, force=args.force)
     except (ExportError, OSError) as exc:
         print(f"gcs export: error: {exc}", file=sys.stderr)
         return 2

@@ -1,7 +1,8 @@
 """`gcs report SESSION`: figures and tables of a recorded campaign, bundled in one ``report.md``.
 
-Written under ``SESSION/report/`` (or ``--out DIR``), everything relative so the folder opens
-offline in any Markdown viewer:
+Written under ``SESSION/report/`` (or ``--out DIR``, outside the session folder), everything
+relative so the folder opens offline in any Markdown viewer; a file of a report already there
+is overwritten only with ``--force`` (`gcs.session.outputs`):
 
 - ``paths_ne.{png,svg}``: N-E paths of every trial over the desired path, the whole trajectory
   and the figure-eight window only (the reference's Figures 4.5 and 4.11);
@@ -53,6 +54,8 @@ from gcs.report.figures import (
     save_figure,
 )
 from gcs.report.px4_overlay import append_px4_section
+from gcs.session import SessionError
+from gcs.session.outputs import REPORT_DIR, check_output_dir, write_replacing
 
 __all__ = [  # with the data and figure names, so callers of this module find them here
     "AXIS_NAMES",
@@ -67,6 +70,7 @@ __all__ = [  # with the data and figure names, so callers of this module find th
     "figure_paths",
     "learning_rows",
     "load_session",
+    "report_files",
     "run_report",
     "table_csv",
     "table_markdown",
@@ -194,8 +198,8 @@ def write_report(data: ReportData, out: Path) -> dict[str, list[str]]:
     )
 
     md_table = table_markdown(rows)
-    (out / "learning.md").write_text(md_table)
-    (out / "learning.csv").write_text(table_csv(rows))
+    write_replacing(out / "learning.md", md_table)
+    write_replacing(out / "learning.csv", table_csv(rows))
     written["tables"] = ["learning.md", "learning.csv"]
 
     lines = [f"# Campaign report: {data.name}", ""]
@@ -230,7 +234,7 @@ def write_report(data: ReportData, out: Path) -> dict[str, list[str]]:
             f"{caption} ([SVG]({stem}.svg))",
             "",
         ]
-    (out / "report.md").write_text("\n".join(lines))
+    write_replacing(out / "report.md", "\n".join(lines))
     written["report"] = ["report.md"]
     return written
 
@@ -246,18 +250,37 @@ def add_report_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("session", type=Path, help="session folder written by gcs fly")
-    p.add_argument("--out", type=Path, help="output folder (default SESSION/report)")
+    p.add_argument(
+        "--out", type=Path,
+        help="output folder outside the session (default SESSION/report)",
+    )  # fmt: skip
+    p.add_argument("--force", action="store_true", help="overwrite the files of a report there")
     return p
 
 
+def report_files(data: ReportData) -> list[str]:
+    """The names of every file a report of ``data`` may write (figures, tables, report.md)."""
+    stems = ["paths_ne", *(f"axis_{AXIS_NAMES[a].lower()}" for a in data.axes),
+             "learning_curve", "disturbance", "px4_estimate"]  # fmt: skip
+    return [f"{s}.{ext}" for s in stems for ext in ("png", "svg")] + [
+        "learning.md", "learning.csv", "report.md",
+    ]  # fmt: skip
+
+
 def run_report(args: argparse.Namespace) -> int:
-    """Run ``gcs report``; returns the process exit code."""
+    """Run ``gcs report``; returns the process exit code (2: bad input, nothing written):
+    refused when the output folder is inside the session (but its ``report/``) or holds a
+    report's file already and ``--force`` is not given."""
+    session = Path(args.session)
+    out = args.out if args.out is not None else session / REPORT_DIR
+    force = bool(getattr(args, "force", False))
     try:
-        data = load_session(args.session)
-        out = args.out if args.out is not None else Path(args.session) / "report"
+        check_output_dir(out, session, (), "--out", force)
+        data = load_session(session)
+        check_output_dir(out, session, report_files(data), "--out", force)
         written = write_report(data, out)
-        written["figures"] += append_px4_section(args.session, out)  # SESSION/px4/*.ulg
-    except (ReportError, OSError) as exc:
+        written["figures"] += append_px4_section(session, out)  # SESSION/px4/*.ulg
+    except (ReportError, SessionError, OSError) as exc:
         print(f"gcs report: error: {exc}", file=sys.stderr)
         return 2
     print(table_markdown(learning_rows(data)))

@@ -1,6 +1,6 @@
 """The session folder: everything a campaign leaves on disk (layout: `gcs.session.layout`)."""
 
-from gcs.session.errors import SessionError, SessionFormatError, StorageError
+from gcs.session.errors import NoRoomError, SessionError, SessionFormatError, StorageError
 from gcs.session.hashes import text_hash, trajectory_hash
 from gcs.session.layout import FORMAT_VERSION, KIND
 from gcs.session.records import SUMMARY_KEYS, TrialRecord
@@ -12,6 +12,7 @@ __all__ = [
     "KIND",
     "SUMMARY_KEYS",
     "TRIAL_BYTES_BASE",
+    "NoRoomError",
     "Session",
     "SessionError",
     "SessionFormatError",

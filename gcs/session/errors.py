@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class SessionError(ValueError):
     """A folder that is not a (readable) session, or a write that would break one."""
+
+
+class NoRoomError(SessionError):
+    """The session root cannot take a trial (not creatable, not writable, too little free
+    space): the machine's trouble, not the input's (`gcs.exits.Exit.FAILED`)."""
 
 
 class StorageError(SessionError):
@@ -18,4 +25,11 @@ class StorageError(SessionError):
 
 
 class SessionFormatError(SessionError):
-    """A session written in a newer format than this version reads."""
+    """A session file this version does not read: a newer format version, or a field (or an
+    array) of the wrong type, shape or size. ``path`` is the file and ``field`` the field,
+    where known."""
+
+    def __init__(self, message: str, path: Path | None = None, field: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.field = field

@@ -34,11 +34,15 @@ truth: :meth:`Session.open` ignores leftover temporary folders and rebuilds the 
 ``trial_*/trial.json`` if a crash hit between the rename and the summary update. Opening and
 reading never change the folder (a report may read a session while a campaign writes it); the
 first write after :meth:`Session.open` removes the leftovers and rewrites a stale summary.
+
+Reading back trusts nothing: the trial folders are exactly ``trial_000`` .. ``trial_<n-1>``
+(:func:`trial_dirs`), the JSON is read bounded and type-checked (`gcs.session.schema`), every
+array bounded by its header before allocation and checked against this layout
+(`gcs.session.arrays`); ``--resume`` checks every trial (`gcs.session.resume`).
 """
 
 from __future__ import annotations
 
-import json
 import re
 import tomllib
 from pathlib import Path
@@ -46,10 +50,12 @@ from typing import Any
 
 from gcs.session.errors import SessionError, SessionFormatError
 from gcs.session.records import SUMMARY_KEYS
+from gcs.session.schema import check_session_meta, check_trial_info, read_json
 
 FORMAT_VERSION = 1
 KIND = "kilc-gcs-session"
 _TRIAL_RE = re.compile(r"^trial_(\d{3,})$")
+_LOOKS_LIKE_TRIAL = re.compile(r"^trial[\W_]*\d", re.I)  # trial_1, Trial-001, trial 2, ...
 
 
 def check_toml(arg: str, text: Any) -> None:
@@ -87,46 +93,71 @@ def new_folder(root: Path, name: str | None, stamp: str) -> Path:
 
 
 def read_meta(path: Path) -> dict[str, Any]:
-    """The content of ``path/session.json``: SessionError when ``path`` is not a session
-    folder or the file is damaged, SessionFormatError when it names a newer format."""
+    """The content of ``path/session.json``, type-checked (`gcs.session.schema`): SessionError
+    when ``path`` is not a session folder or the file is damaged, SessionFormatError when it
+    names a newer format or a field has the wrong type."""
     if not path.is_dir():
         raise SessionError(f"path: {path} is not a folder")
     meta_file = path / "session.json"
     if not meta_file.is_file():
         raise SessionError(f"path: {path} is not a session folder (no session.json)")
-    try:
-        meta = json.loads(meta_file.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SessionError(f"path: {meta_file} is unreadable: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("kind") != KIND:
-        raise SessionError(f"path: {meta_file} does not describe a {KIND}")
-    version = meta.get("format_version")
-    if not isinstance(version, int) or version < 1:
-        raise SessionError(f"path: {meta_file} has no valid format_version ({version!r})")
+    meta = check_session_meta(meta_file, read_json(meta_file), KIND)
+    version = meta["format_version"]
     if version > FORMAT_VERSION:
         raise SessionFormatError(
             f"path: {path} uses session format {version}; this version reads formats up to"
-            f" {FORMAT_VERSION}: upgrade kilc-gcs to read it"
-        )
+            f" {FORMAT_VERSION}: upgrade kilc-gcs to read it", path=meta_file,
+            field="format_version",
+        )  # fmt: skip
     return meta
 
 
 def trial_dirs(path: Path) -> list[Path]:
-    """The ``trial_NNN`` folders of the session folder ``path``, by trial number."""
-    dirs = [p for p in path.iterdir() if p.is_dir() and _TRIAL_RE.match(p.name)]
-    return sorted(dirs, key=lambda p: int(p.name[6:]))
+    """The trial folders of the session folder ``path``, in order: exactly ``trial_000`` ..
+    ``trial_<n-1>``. SessionError naming the entry that looks like a trial folder but is not
+    one (``trial_1``, ``trial_0001``, ``trial_001.bak``, a file or a link) and the first
+    trial missing from the sequence."""
+    found: dict[int, Path] = {}
+    for p in path.iterdir():
+        if not _LOOKS_LIKE_TRIAL.match(p.name):
+            continue
+        m = _TRIAL_RE.match(p.name)
+        if m is None or p.name != trial_name(int(m[1])):
+            raise SessionError(
+                f"{p}: an unexpected trial folder (trial folders are named trial_000, "
+                "trial_001, ...: renamed or copied?)"
+            )
+        if p.is_symlink() or not p.is_dir():
+            raise SessionError(f"{p}: not a folder (a trial is a folder, never a link)")
+        found[int(m[1])] = p
+    for j in range(len(found)):
+        if j not in found:
+            last = trial_name(max(found))
+            raise SessionError(
+                f"{path / trial_name(j)}: missing, but the trials go on to {last} "
+                "(trial folders must be numbered without gaps)"
+            )
+    return [found[j] for j in range(len(found))]
+
+
+def trial_name(j: int) -> str:
+    """The name of trial ``j``'s folder."""
+    return f"trial_{j:03d}"
+
+
+def read_trial_info(tdir: Path, j: int) -> dict[str, Any]:
+    """The type-checked ``trial.json`` of trial ``j`` in ``tdir`` (`gcs.session.schema`)."""
+    info_file = tdir / "trial.json"
+    if not info_file.is_file():
+        raise SessionError(f"{info_file}: missing")
+    return check_trial_info(info_file, read_json(info_file), j)
 
 
 def read_trial_rows(path: Path) -> list[dict[str, Any]]:
     """The summary rows of the trial folders of ``path`` (``j`` = 0, 1, ...), read from their
-    ``trial.json``: SessionError when the folders are not contiguous or one is unreadable."""
-    rows = []
-    for j, tdir in enumerate(trial_dirs(path)):
-        if _TRIAL_RE.match(tdir.name) is None or int(tdir.name[6:]) != j:
-            raise SessionError(f"path: trial folders are not contiguous at {tdir.name}")
-        try:
-            info = json.loads((tdir / "trial.json").read_text())
-            rows.append({k: info[k] for k in SUMMARY_KEYS})
-        except (OSError, json.JSONDecodeError, KeyError) as exc:
-            raise SessionError(f"path: {tdir / 'trial.json'} is unreadable: {exc}") from None
-    return rows
+    ``trial.json``: SessionError when the folders are not named and numbered 0 .. n-1 or a
+    ``trial.json`` is unreadable, not of its folder or of the wrong types."""
+    return [
+        {k: info[k] for k in SUMMARY_KEYS}
+        for info in (read_trial_info(tdir, j) for j, tdir in enumerate(trial_dirs(path)))
+    ]

@@ -9,7 +9,7 @@ import secrets
 import shutil
 from pathlib import Path
 
-from gcs.session.errors import SessionError
+from gcs.session.errors import NoRoomError
 from gcs.session.files import write_file
 
 TRIAL_BYTES_BASE = 1 << 20
@@ -26,23 +26,23 @@ def trial_bytes(duration_s: float, stream_rate: float, mocap_rate: float = 500.0
 def check_storage(root: str | os.PathLike, need_bytes: int) -> Path:
     """Check, before anything starts, that the session root ``root`` exists or can be made,
     is writable (a probe file is written, fsynced and removed) and has ``need_bytes`` free.
-    Returns the root; raises SessionError naming it and what is wrong."""
+    Returns the root; raises NoRoomError naming it and what is wrong."""
     root = Path(root)
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise SessionError(f"session root {root}: cannot create it: {exc.strerror}") from None
+        raise NoRoomError(f"session root {root}: cannot create it: {exc.strerror}") from None
     probe = root / f".probe_{secrets.token_hex(4)}"
     try:
         write_file(probe, b"kilc-gcs storage probe\n")
     except OSError as exc:
-        raise SessionError(f"session root {root}: not writable: {exc.strerror}") from None
+        raise NoRoomError(f"session root {root}: not writable: {exc.strerror}") from None
     finally:
         with contextlib.suppress(OSError):
             probe.unlink()
     free = shutil.disk_usage(root).free
     if free < need_bytes:
-        raise SessionError(
+        raise NoRoomError(
             f"session root {root}: {free / 1e6:.1f} MB free, a trial needs about "
             f"{need_bytes / 1e6:.1f} MB"
         )

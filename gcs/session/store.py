@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import io
 import json
 import os
 import secrets
@@ -16,25 +17,32 @@ from typing import Any
 
 import numpy as np
 
-from gcs.session.errors import SessionError, StorageError
+from gcs.session.arrays import load_npz
+from gcs.session.errors import SessionError, SessionFormatError, StorageError
 from gcs.session.files import (
     atomic_write,
     fsync_dir,
     jsonable,
-    read_jsonl,
+    read_bytes,
     rows_csv_bytes,
     write_file,
 )
-from gcs.session.hashes import text_hash
 from gcs.session.layout import (
     FORMAT_VERSION,
     KIND,
     check_toml,
     new_folder,
     read_meta,
+    read_trial_info,
     read_trial_rows,
+    trial_name,
 )
 from gcs.session.records import SUMMARY_KEYS, TrialRecord, check_status, trial_files
+from gcs.session.resume import check_resume
+from gcs.session.schema import check_summary, read_events, read_json
+
+TEXT_MAX_BYTES = 16 << 20
+"""The largest ``config.toml``, ``model.toml`` or ``gate.csv`` read [bytes]."""
 
 
 class Session:
@@ -89,22 +97,24 @@ class Session:
     def open(cls, path: str | os.PathLike) -> Session:
         """Open an existing session folder (for ``--resume`` and reports).
 
-        Raises SessionError when ``path`` is not a session folder or is damaged, and
-        SessionFormatError when it was written in a newer format.
+        Raises SessionError when ``path`` is not a session folder or is damaged (a trial
+        folder renamed, swapped or copied: `gcs.session.layout.trial_dirs`), and
+        SessionFormatError when it was written in a newer format or a JSON field has the wrong
+        type (`gcs.session.schema`). A missing ``summary.json`` is rebuilt by the first write.
         """
         path = Path(path)
         meta = read_meta(path)
         trials = read_trial_rows(path)
         session = cls(path, meta, trials)
-        try:
-            summary = json.loads((path / "summary.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            summary = {}
-        session._final = summary.get("final") if isinstance(summary, dict) else None
+        summary_file = path / "summary.json"
+        summary: dict[str, Any] = {}
+        if summary_file.exists() or summary_file.is_symlink():
+            summary = check_summary(summary_file, read_json(summary_file))
+        session._final = summary.get("final")
         # A crash between a trial's rename and the summary update leaves summary.json stale;
         # a crash mid-write leaves a .tmp_trial_* folder. Reading never changes the folder
         # (a report may run while a campaign writes); the first write repairs both.
-        session._stale = not isinstance(summary, dict) or summary.get("trials") != trials
+        session._stale = summary.get("trials") != trials
         session._repaired = False
         return session
 
@@ -151,28 +161,29 @@ class Session:
         return tomllib.loads(self.config_toml())
 
     def trial_dir(self, j: int) -> Path:
-        return self.path / f"trial_{j:03d}"
+        return self.path / trial_name(j)
 
     def trial_info(self, j: int) -> dict[str, Any]:
-        """The trial's ``trial.json`` (summary row, axes, meta, files)."""
+        """The trial's ``trial.json`` (summary row, axes, meta, files), type-checked
+        (`gcs.session.schema.check_trial_info`: its ``j`` must be ``j``)."""
         self._check_j(j)
-        return json.loads((self.trial_dir(j) / "trial.json").read_text())
+        return read_trial_info(self.trial_dir(j), j)
 
-    def load_arrays(self, j: int, name: str, *, required: bool = False) -> dict[str, np.ndarray]:
+    def load_arrays(
+        self, j: int, name: str, *, required: bool = False, names: tuple[str, ...] | None = None
+    ) -> dict[str, np.ndarray]:
         """The arrays of ``trial_NNN/<name>.npz`` (``ilc``, ``mocap``, ``setpoints``,
-        ``learner_state``, ``start``) as a dict; empty when the trial has none (SessionError
-        naming the file when ``required``). An unreadable file is a SessionError naming it."""
+        ``learner_state``, ``start``; only ``names`` when given) as a dict; empty when the
+        trial has none (SessionError naming the file when ``required``). Read bounded by each
+        array's header and checked against the layout (`gcs.session.arrays`): an unreadable,
+        oversized or malformed file is a SessionError naming it."""
         self._check_j(j)
         p = self.trial_dir(j) / f"{name}.npz"
         if not p.is_file():
             if required:
                 raise SessionError(f"{p}: missing (needed to continue the campaign)")
             return {}
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile, OSError, ValueError: a damaged file
-            raise SessionError(f"{p}: unreadable ({type(exc).__name__})") from None
+        return load_npz(p, name, names)
 
     def gate_log(self, j: int) -> list[dict[str, str]]:
         """The trial's gate log rows (values as CSV strings)."""
@@ -180,18 +191,29 @@ class Session:
         p = self.trial_dir(j) / "gate.csv"
         if not p.is_file():
             return []
-        with open(p, newline="") as f:
-            return list(csv.DictReader(f))
+        text = read_bytes(p, TEXT_MAX_BYTES).decode("utf-8", errors="replace")
+        try:
+            return list(csv.DictReader(io.StringIO(text, newline="")))
+        except csv.Error as exc:
+            raise SessionFormatError(f"{p}: not valid CSV ({exc})", path=p) from None
 
     def trial_events(self, j: int) -> list[dict[str, Any]]:
+        """The trial's events (`gcs.session.schema.read_events`)."""
         self._check_j(j)
-        return read_jsonl(self.trial_dir(j) / "events.jsonl")
+        return read_events(self.trial_dir(j) / "events.jsonl")
 
     def load_trial(self, j: int) -> TrialRecord:
         """Trial ``j`` read back as a :class:`TrialRecord` (``mocap``/``setpoints`` as dicts of
         arrays, ``gate_log`` rows with CSV string values)."""
         info = self.trial_info(j)
-        ilc = self.load_arrays(j, "ilc")
+        ilc = self.load_arrays(j, "ilc", required=True)
+        axes = info.get("axes")
+        if axes is not None and len(axes) != ilc["U"].shape[1]:
+            raise SessionFormatError(
+                f"{self.trial_dir(j) / 'trial.json'}: axes: {len(axes)} names for the "
+                f"{ilc['U'].shape[1]} columns of ilc.npz U", field="axes",
+                path=self.trial_dir(j) / "trial.json",
+            )  # fmt: skip
         mocap = self.load_arrays(j, "mocap") or None
         setpoints = self.load_arrays(j, "setpoints") or None
         if setpoints is not None and np.isnan(setpoints["vel"]).all():
@@ -208,7 +230,7 @@ class Session:
             U=ilc["U"],
             **{k: ilc.get(k) for k in ("Y", "E", "y_desired", "D_hat", "P", "U_next")},
             window_mask=ilc.get("window_mask"),
-            axes=info.get("axes"),
+            axes=axes,
             learner_state=self.load_arrays(j, "learner_state") or None,
             mocap=mocap,
             setpoints=setpoints,
@@ -248,55 +270,27 @@ class Session:
         return u
 
     def check_resume(self, trajectory_sha256: str, model_toml: str | None) -> None:
-        """Refuse (SessionError naming the file) to continue from a session whose last trial
-        was produced by something else than what would fly next: ``config.toml`` or
+        """Refuse (SessionError naming the file) to continue from a session one of whose
+        trials was produced by something else than what would fly next: ``config.toml`` or
         ``model.toml`` changed since, a different trajectory (``trajectory_sha256``, see
-        :func:`trajectory_hash`), a learner state of another iteration, or a missing or
-        unreadable file. Nothing to check before the first trial."""
-        if self.next_j == 0:
-            return
-        j = self.next_j - 1
-        info_file = self.trial_dir(j) / "trial.json"
-        prov = (self.trial_info(j).get("meta") or {}).get("provenance")
-        if not isinstance(prov, dict):
-            raise SessionError(f"{info_file}: no provenance (recorded by an older version)")
-        for name, text in (
-            ("config.toml", self._read_text("config.toml")),
-            ("model.toml", model_toml),
-        ):
-            key = name.replace(".toml", "_sha256")
-            if prov.get(key) != text_hash(text):
-                raise SessionError(
-                    f"{self.path / name}: differs from the one trial {j} was flown with "
-                    f"({info_file.name} {key})"
-                )
-        if prov.get("trajectory_sha256") != trajectory_sha256:
-            raise SessionError(
-                f"{self.path / 'config.toml'}: the trajectory differs from the one trial {j} "
-                "was flown with (trajectory.* in the file, an override, or trajectory.file)"
-            )
-        state = self.learner_state()
-        it = state.get("iteration") if state else None
-        if it is None or int(np.asarray(it)) != prov.get("learner_iteration"):
-            raise SessionError(
-                f"{self.trial_dir(j) / 'learner_state.npz'}: iteration "
-                f"{None if it is None else int(np.asarray(it))} is not the "
-                f"{prov.get('learner_iteration')} recorded in {info_file.name}"
-            )
-        self.next_input()
+        :func:`trajectory_hash`), a learner iteration out of sequence or not its learner
+        state's, a trial folder copied, or a missing or unreadable file
+        (`gcs.session.resume.check_resume`). Nothing to check before the first trial."""
+        check_resume(self, trajectory_sha256, model_toml)
 
     def _read_text(self, name: str) -> str | None:
         p = self.path / name
         if not p.is_file():
             return None
         try:
-            return p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise SessionError(f"{p}: unreadable ({type(exc).__name__})") from None
+            return read_bytes(p, TEXT_MAX_BYTES).decode("utf-8")
+        except UnicodeDecodeError:
+            raise SessionError(f"{p}: unreadable (not UTF-8)") from None
 
     def events(self) -> list[dict[str, Any]]:
-        """The session's events (a line cut short by a crash is skipped)."""
-        return read_jsonl(self.path / "events.jsonl")
+        """The session's events, type-checked (`gcs.session.schema.read_events`; a line cut
+        short by a crash is skipped)."""
+        return read_events(self.path / "events.jsonl")
 
     def summary(self) -> dict[str, Any]:
         """The content of ``summary.json`` as it is (or, after a crash left the file stale,

@@ -167,13 +167,15 @@ def table_row(text: str, item: str) -> list[str]:
 
 
 @contextlib.asynccontextmanager
-async def relayed_mock(tmp_path, **overrides):
-    """A `mockpx4` on the short figure-eight with a `MavlinkRelay` between it and the GCS:
-    yields (relay, the GCS's configuration pointing through it, with `overrides`)."""
+async def relayed_mock(tmp_path, sim: dict | None = None, **overrides):
+    """A `mockpx4` on the short figure-eight (with the `[sim]` values `sim`) and a
+    `MavlinkRelay` between it and the GCS: yields (relay, the GCS's configuration pointing
+    through it, with `overrides`)."""
     from gcs.simproc import SimProcess, free_udp_port
     from mission.config import config_to_dict, load_config
 
-    cfg0 = load_config(None, dict(SHORT))
+    sim_keys = {f"sim.{k}": v for k, v in (sim or {}).items()}
+    cfg0 = load_config(None, {**SHORT, **sim_keys})
     async with SimProcess(config_to_dict(cfg0)["sim"], log_path=tmp_path / "mock.log") as ep:
         gcs_port = free_udp_port()
         relay = MavlinkRelay(int(ep.mavlink_url.rsplit(":", 1)[1]), gcs_port)
@@ -193,7 +195,8 @@ class MavlinkRelay:
     forwards to the GCS at `gcs_port`; the GCS's datagrams go back to the mock. `arrivals[name]`
     are the arrival times (monotonic s) of each MAVLink message type from the GCS. `rewrite`,
     when set, replaces each of the mock's datagrams on its way to the GCS (a man in the middle,
-    or a forger sending from the autopilot's own address)."""
+    or a forger sending from the autopilot's own address); `drop(msg)`, when set, drops each of
+    the GCS's datagrams holding a message it is true for (a lossy or hostile path)."""
 
     def __init__(self, mock_port: int, gcs_port: int):
         os.environ.setdefault("MAVLINK20", "1")
@@ -205,6 +208,8 @@ class MavlinkRelay:
         self.mock_addr = None
         self.arrivals: dict[str, list[float]] = {}
         self.rewrite = None  # Callable[[bytes], bytes] | None
+        self.drop = None  # Callable[[MAVLink_message], bool] | None
+        self.dropped: list[str] = []  # the types of the messages dropped
         self.transport = None
 
     async def start(self) -> None:
@@ -223,11 +228,15 @@ class MavlinkRelay:
 
     def _on(self, data: bytes, addr) -> None:
         if addr == self.gcs:
+            now = time.monotonic()
+            msgs = self.parser.parse_buffer(data) or []
+            for msg in msgs:
+                self.arrivals.setdefault(msg.get_type(), []).append(now)
+            if self.drop is not None and any(self.drop(m) for m in msgs):
+                self.dropped += [m.get_type() for m in msgs]
+                return
             if self.mock_addr is not None:
                 self.transport.sendto(data, self.mock_addr)
-            now = time.monotonic()
-            for msg in self.parser.parse_buffer(data) or []:
-                self.arrivals.setdefault(msg.get_type(), []).append(now)
         else:
             self.mock_addr = addr
             self.transport.sendto(data if self.rewrite is None else self.rewrite(data), self.gcs)

@@ -4,8 +4,9 @@ It behaves as PX4 v1.15/v1.16 does in a GPS-free mocap lab, derived from PX4's s
 module names the files it follows): ``requirements`` (mode requirements and arming checks),
 ``failsafe`` (the failsafe framework), ``estimator`` (EKF2's use of external vision),
 ``landdetector``, ``commander`` (modes, commands, navigator), ``px4params`` (parameters,
-profiles ``fresh``/``lab``, reboot_required), ``messages`` (telemetry streams), ``shell`` (the
-MAVLink shell, nsh) and ``uorb`` (the topics it publishes, ``uorb top``).
+profiles ``fresh``/``lab``, reboot_required), ``reboot`` (the reboot command and a fresh
+boot), ``messages`` (telemetry streams), ``shell`` (the MAVLink shell, nsh) and ``uorb`` (the
+topics it publishes, ``uorb top``).
 
 Run it as ``python -m tools.mockpx4`` (see ``cli``); embed with ``MockVehicle(Options(...))``.
 """

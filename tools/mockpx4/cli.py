@@ -11,7 +11,7 @@ import sys
 import threading
 
 from .config import load_config
-from .faults import FaultError, parse_fault
+from .faults import FAULT_KEYS, FaultError, parse_fault
 from .link import parse_hostport
 from .vehicle import MockVehicle, Options
 
@@ -87,7 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--config", metavar="FILE", help="TOML: vehicle, wind, noise, params, ...")
     p.add_argument(
-        "--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)"
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault (repeatable): NAME[:KEY=VALUE,...], NAME one of "
+        + ", ".join(FAULT_KEYS)
+        + " (the grammar: tools/mockpx4/faults.py)",
     )
     p.add_argument(
         "--realtime",

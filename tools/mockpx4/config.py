@@ -3,7 +3,8 @@
 Tables ``[vehicle]``, ``[wind]``, ``[noise]``, ``[latency]``, ``[mocap]``, ``[controller]`` go
 to ``tools.sim.SimConfig.from_dict``; ``[params]`` holds PX4 parameter overrides applied over
 the ``--profile`` (controller gains go to the simulator, the commander/EKF2/land detector ones
-of ``px4params.AUTOPILOT_PARAMS`` to the autopilot); mockpx4 adds ``[telemetry]`` (stream rates
+of ``px4params.AUTOPILOT_PARAMS`` to the autopilot; every value is checked against PX4's
+range, ``check_params``); mockpx4 adds ``[telemetry]`` (stream rates
 in Hz by MAVLink message name, e.g. ``LOCAL_POSITION_NED = 100``). Example::
 
     [vehicle]
@@ -26,9 +27,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tools.sim import SimConfig
+from tools.sim import PX4_PARAMS, SimConfig
 
-from .px4params import AUTOPILOT_PARAMS, check_value
+from .px4params import AUTOPILOT_PARAMS, ParamError, check_value
 from .telemetry import telemetry_rates
 
 SIM_TABLES = ("vehicle", "wind", "noise", "latency", "mocap", "controller", "params")
@@ -54,20 +55,34 @@ def parse_config(data: dict) -> MockConfig:
         if not isinstance(value, dict):
             raise ValueError(f"config: {key!r} must be a table")
     sim_data = {k: v for k, v in data.items() if k in SIM_TABLES}
-    params = dict(sim_data.get("params", {}))
-    own = {}
-    for name in [n for n in params if n in AUTOPILOT_PARAMS]:
-        value = params.pop(name)
-        try:
-            own[name] = check_value(name, AUTOPILOT_PARAMS[name], value)
-        except ValueError as exc:
-            raise ValueError(f"[params]: {exc}") from None
+    own, params = check_params(sim_data.get("params", {}))
     sim_data["params"] = params
     return MockConfig(
         sim=SimConfig.from_dict(sim_data),
         telemetry=telemetry_rates(data.get("telemetry", {})),
         autopilot_params=own,
     )
+
+
+def check_params(params: dict) -> tuple[dict[str, float], dict[str, float]]:
+    """``[params]`` checked and split: (the autopilot's, ``AUTOPILOT_PARAMS``; the simulator's,
+    ``tools.sim.PX4_PARAMS``). ParamError ``[params] NAME: why`` for a name the mock does not
+    know or a value that is not a number, not whole for an INT32, or outside PX4's range (the
+    message names the value and the range)."""
+    own: dict[str, float] = {}
+    sim: dict[str, float] = {}
+    for name, value in params.items():
+        spec = AUTOPILOT_PARAMS.get(name) or PX4_PARAMS.get(name)
+        if spec is None:
+            raise ParamError(
+                str(name), "unknown parameter: mockpx4 does not simulate it", "[params]"
+            )
+        try:
+            v = check_value(name, spec, value)
+        except ParamError as exc:
+            raise ParamError(exc.name, exc.why, "[params]") from None
+        (own if name in AUTOPILOT_PARAMS else sim)[name] = v
+    return own, sim
 
 
 def load_config(path: str | Path | None) -> MockConfig:

@@ -5,7 +5,7 @@ Grammar of ``--fault SPEC`` (one fault per flag, the flag may repeat)::
     SPEC  := NAME [":" KEY "=" VALUE ("," KEY "=" VALUE)*]
     NAME  := hover_offset | mocap_dropout | mavlink_outage | wind_gust
            | deny_offboard | param_echo_off | battery_low | rc_loss
-           | setpoint_loss
+           | setpoint_loss | deny_reboot | param_save_fail
     VALUE := a decimal number
 
 Common keys: ``at`` (start, seconds of simulated time since the autopilot booted - a reboot
@@ -24,6 +24,11 @@ Fault-specific keys (all SI units):
 - ``rc_loss``: the RC link (``--rc``) is lost.
 - ``setpoint_loss``: incoming offboard setpoints are dropped (the GCS's stream stops
   reaching the autopilot while the rest of the link works).
+- ``deny_reboot``: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN is DENIED, as PX4 on POSIX (SITL) denies
+  it (no board reset); ``restart_after`` [s], when > 0: that long after a denial the vehicle
+  is power-cycled (as an operator would do): silent, then back with its saved parameters.
+- ``param_save_fail``: parameters written are used and read back but not saved (a failing
+  parameter storage): the next reboot brings back the values saved before.
 
 Examples: ``mocap_dropout:at=5,duration=2``, ``wind_gust:at=3,duration=1.5,n=2``,
 ``hover_offset:n=0.3,e=-0.2``.
@@ -50,6 +55,8 @@ FAULT_KEYS: dict[str, dict[str, float]] = {
     "battery_low": {"level": 0.15},
     "rc_loss": {},
     "setpoint_loss": {},
+    "deny_reboot": {"restart_after": 0.0},
+    "param_save_fail": {},
 }
 
 
@@ -102,6 +109,8 @@ def _build(name: str, raw: dict[str, float], default_at: float, where: str) -> F
             raise FaultError(f"{where}: unknown key {key!r} for {name!r} (allowed: {keys})")
     if name == "battery_low" and not 0.0 <= values["level"] <= 1.0:
         raise FaultError(f"{where}: key 'level' of 'battery_low' must be within [0, 1]")
+    if name == "deny_reboot" and values["restart_after"] < 0.0:
+        raise FaultError(f"{where}: key 'restart_after' of 'deny_reboot' must be >= 0")
     return Fault(name=name, at=at, duration=duration, values=values)
 
 

@@ -7,8 +7,9 @@ Names, types, defaults, ranges, enum values and ``reboot_required`` follow PX4 v
 (EKF2_GPS_CTRL), ``params_barometer.yaml`` (EKF2_BARO_CTRL), ``params_magnetometer.yaml``
 (EKF2_MAG_TYPE), ``src/modules/ekf2/module.yaml`` (EKF2_HGT_REF, EKF2_NOAID_TOUT,
 EKF2_DELAY_MAX, EKF2_PREDICT_US), ``src/modules/land_detector/land_detector_params_mc.c``
-(LNDMC_*). The controller gains live in ``tools.sim.PX4_PARAMS``; this table wins where both
-name a parameter.
+(LNDMC_*). A bound is None where PX4's definition gives none. The controller gains live in
+``tools.sim.PX4_PARAMS``; this table wins where both name a parameter. ``check_value`` refuses a
+value outside PX4's range (``ParamError`` naming the parameter, the value and the range).
 
 Profiles: ``fresh`` is PX4's defaults for a quadrotor (nothing configured for mocap); ``lab`` is
 what ``gcs px4 setup`` writes for a GPS-free motion-capture lab (the contract with the GCS).
@@ -21,6 +22,7 @@ MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN; ``ParamTable.reboot()`` makes the stored valu
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 
@@ -84,8 +86,10 @@ AUTOPILOT_PARAMS: dict[str, Px4Param] = {
     "COM_FAIL_ACT_T": _f(5.0, 0.0, 25.0, "s", desc="Delay between failsafe and its reaction"),
     "COM_POSCTL_NAVL": _i(0, 0, 1, (0, 1), desc="Position mode navigation loss response"),
     "COM_ARM_WO_GPS": _i(1, 0, 2, (0, 1, 2), desc="GPS preflight check (0 deny, 1 warn, 2 off)"),
-    "COM_DISARM_LAND": _f(2.0, None, None, "s", desc="Auto disarm after landing"),
-    "COM_DISARM_PRFLT": _f(10.0, None, None, "s", desc="Auto disarm if not taking off"),
+    # PX4 gives these two no @min / @max (commander_params.c; commander_params.yaml on main):
+    # any value, <= 0 disables the auto-disarm (a negative value too, e.g. the docs' -1)
+    "COM_DISARM_LAND": _f(2.0, None, None, "s", desc="Auto disarm after landing (<= 0: off)"),
+    "COM_DISARM_PRFLT": _f(10.0, None, None, "s", desc="Auto disarm if not taking off (<= 0: off)"),
     "COM_HOME_EN": _i(1, 0, 1, (0, 1), reboot=True, desc="Home position enabled"),
     "COM_TAKEOFF_ACT": _i(0, 0, 1, (0, 1), desc="Action after takeoff (0 Hold)"),
     # --- EKF2 (params_external_vision.yaml, params_gnss.yaml, params_barometer.yaml,
@@ -117,7 +121,8 @@ AUTOPILOT_PARAMS: dict[str, Px4Param] = {
     "EKF2_PREDICT_US": _i(10_000, 1000, 20_000, unit="us", reboot=True, desc="EKF step"),
     # --- land detector (land_detector_params_mc.c)
     "LNDMC_TRIG_TIME": _f(1.0, 0.1, 10.0, "s", desc="Multicopter land detection trigger time"),
-    "LNDMC_Z_VEL_MAX": _f(0.25, None, None, "m/s", desc="Maximum vertical speed when landed"),
+    # @min 0, no @max: land_detector_params_mc.c (land_detector_params_mc.yaml on main)
+    "LNDMC_Z_VEL_MAX": _f(0.25, 0.0, None, "m/s", desc="Maximum vertical speed when landed"),
 }
 
 #: What ``gcs px4 setup`` writes: a vehicle configured for mocap flight without GPS or RC.
@@ -138,23 +143,61 @@ LAB_PROFILE: dict[str, float] = {
 PROFILES: dict[str, dict[str, float]] = {"fresh": {}, "lab": LAB_PROFILE}
 
 
-def check_value(name: str, spec: Px4Param, value: float) -> float:
-    """``value`` as float when valid for ``spec``; ValueError naming the problem."""
+class ParamError(ValueError):
+    """A parameter value the mock refuses: ``name`` the parameter, ``why`` the value and PX4's
+    range (the message is ``"{where} {name}: {why}"``)."""
+
+    def __init__(self, name: str, why: str, where: str = "parameter") -> None:
+        super().__init__(f"{where} {name}: {why}")
+        self.name = name
+        self.why = why
+
+
+def describe_range(spec) -> str:
+    """PX4's range of ``spec`` (a ``Px4Param`` or a ``tools.sim.ParamSpec``) in words, e.g.
+    ``"[0, 60] s"``, ``"one of 0, 1, 5"``, ``">= 0 m/s"``, ``"any number (no bound)"``."""
+    values = getattr(spec, "values", None)
+    if values is not None:
+        return "one of " + ", ".join(str(v) for v in values)
+    unit = f" {spec.unit}" if spec.unit else ""
+    kind = "an integer" if spec.type == "INT32" else "a number"
+    if spec.min is None and spec.max is None:
+        return f"{kind}, no bound"
+    if spec.max is None:
+        return f"{kind} >= {spec.min:g}{unit}"
+    if spec.min is None:
+        return f"{kind} <= {spec.max:g}{unit}"
+    return f"{kind} in [{spec.min:g}, {spec.max:g}]{unit}"
+
+
+def _shown(value) -> str:
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**40 else "a huge integer"
+    return text if len(text) <= 40 else f"{text[:40]}... ({len(text)} characters)"
+
+
+def check_value(name: str, spec, value: float) -> float:
+    """``value`` as float when valid for ``spec`` (a ``Px4Param`` or a ``tools.sim.ParamSpec``:
+    a real number, finite, whole for INT32, in PX4's range and enumeration); ParamError naming
+    the parameter, the value and the range otherwise."""
+    rng = describe_range(spec)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParamError(name, f"value {_shown(value)} is not a number: PX4's range is {rng}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name}: value {value!r} is not a number") from None
+    except OverflowError:
+        v = math.inf
     if not math.isfinite(v):
-        raise ValueError(f"parameter {name}: value {v} is not finite")
+        raise ParamError(name, f"value {_shown(value)} is not finite: PX4's range is {rng}")
     if spec.type == "INT32" and v != round(v):
-        raise ValueError(f"parameter {name}: value {v:g} is not an integer")
+        raise ParamError(name, f"value {v:g} is not an integer: PX4's range is {rng}")
     if spec.min is not None and v < spec.min:
-        raise ValueError(f"parameter {name}: value {v:g} below minimum {spec.min:g}")
+        raise ParamError(name, f"value {v:g} below minimum {spec.min:g}: PX4's range is {rng}")
     if spec.max is not None and v > spec.max:
-        raise ValueError(f"parameter {name}: value {v:g} above maximum {spec.max:g}")
-    if spec.values is not None and int(v) not in spec.values:
-        allowed = ", ".join(str(x) for x in spec.values)
-        raise ValueError(f"parameter {name}: value {v:g} not one of {allowed}")
+        raise ParamError(name, f"value {v:g} above maximum {spec.max:g}: PX4's range is {rng}")
+    values = getattr(spec, "values", None)
+    if values is not None and int(v) not in values:
+        allowed = ", ".join(str(x) for x in values)
+        raise ParamError(name, f"value {v:g} is not one of PX4's values {allowed}")
     return v
 
 

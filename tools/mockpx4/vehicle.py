@@ -38,6 +38,7 @@ from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
 from .params import ParamStore, param_name
 from .px4params import AUTOPILOT_PARAMS, ParamTable
+from .reboot import RebootMixin
 from .shell import CHUNK, MavlinkShell
 from .telemetry import (
     AUTOPILOT_VERSION,
@@ -51,7 +52,6 @@ from .uorb import Topics
 log = logging.getLogger("mockpx4")
 
 FORCE_DISARM_MAGIC = 21196
-REBOOT_SILENCE_S = 3.0  # a rebooting autopilot is silent this long [s]
 
 S = mavlink  # MAVLink enums
 
@@ -87,7 +87,7 @@ def zenoh_config(listen: str) -> zenoh.Config:
     return conf
 
 
-class MockVehicle:
+class MockVehicle(RebootMixin):
     """The simulated PX4 vehicle (see module docstring). ``run()`` blocks until ``stop``."""
 
     def __init__(self, opts: Options) -> None:
@@ -109,6 +109,7 @@ class MockVehicle:
         self._rebooting = False
         self._rebooting_until = 0.0
         self.reboots = 0
+        self._unsaved: dict[str, float] = {}  # written under param_save_fail: the saved value
         self._new_autopilot()
         self._gust = np.zeros(3)
         self.faults = FaultSet(opts.faults)
@@ -150,6 +151,7 @@ class MockVehicle:
         return self.table.stored(name) if name in self.table else self.sim.params[name]
 
     def _store_set(self, name: str, value: float) -> None:
+        self._note_unsaved(name)  # the fault param_save_fail (reboot.py)
         if name in self.table:
             if self.table.set(name, value):
                 log.info("t=%.3f %s=%g takes effect after a reboot", self.t, name, value)
@@ -716,46 +718,6 @@ class MockVehicle:
         else:
             result, text = UNSUPPORTED, "unknown command"
         self._ack(msg, result, text)
-
-    def _reboot_command(self, action: float) -> tuple[int, str]:
-        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (Commander.cpp): 0 nothing, 1 reboot when
-        disarmed; anything else (shutdown, bootloader) DENIED."""
-        a = round(action) if math.isfinite(action) else -1
-        if a == 0:
-            return ACCEPTED, "nothing to do"
-        if a != 1 or self.commander.armed:
-            return DENIED, "reboot denied" + (" while armed" if self.commander.armed else "")
-        self._reboot_at = time.monotonic() + 0.4  # px4_reboot_request(false, 400 ms)
-        return ACCEPTED, "rebooting"
-
-    def _reboot_tick(self, now: float) -> None:
-        """Go silent, then come back as a fresh boot: new boot time, simulated time from 0, the
-        flight stack restarted, the saved parameters applied (``ParamTable.reboot``)."""
-        if self._reboot_at is None or now < self._reboot_at:
-            return
-        if not self._rebooting:
-            log.info("t=%.3f rebooting: silent for %.1f s", self.t, REBOOT_SILENCE_S)
-            self._rebooting = True
-            self._rebooting_until = now + REBOOT_SILENCE_S
-            self.link.outage = True
-            return
-        if now < self._rebooting_until:
-            return
-        self._reboot_at = None
-        self._rebooting = False
-        self.table.reboot()
-        self._mocap_clock += self.t
-        st = self.sim.state
-        self.sim.reset(pos_ned=(float(st.pos[0]), float(st.pos[1]), 0.0), yaw=yaw_of(st.q))
-        self._new_autopilot()
-        self.t0 = now
-        self.t_sim_offset = 0.0
-        self.t_boot = now
-        self.t_gcs_heartbeat = -math.inf
-        self.t_rc_lost = -math.inf
-        self.reboots += 1
-        self.link.outage = False
-        log.info("rebooted (%d): saved parameters applied", self.reboots)
 
     def _requestable(self, msg_id: int):
         if msg_id == AUTOPILOT_VERSION:

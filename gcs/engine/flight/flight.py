@@ -24,18 +24,17 @@ import numpy as np
 from gcs.engine.clock import MONOTONIC, Clock
 from gcs.engine.errors import CampaignError
 from gcs.engine.events import EventBus
+from gcs.engine.flight import landing
 from gcs.engine.flight.pump import Program, SetpointPump
 from gcs.engine.safety.monitor import FlightMonitor
 from gcs.engine.safety.policy import Abort, Cause
 from gcs.link.vehicle import VehicleError
 from gcs.px4.gaps import yaw_deg
 
-__all__ = ["ARM_MODES", "YAW_RATE_DPS", "Flight", "wrap_deg"]
+__all__ = ["YAW_RATE_DPS", "Flight", "wrap_deg"]
 
 YAW_RATE_DPS = 30.0
 """Turn rate of the setpoints' heading towards a fixed `trajectory.yaw` [deg/s]."""
-ARM_MODES = ("HOLD", "POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "TAKEOFF")
-"""Flight modes (MAVSDK names) PX4 arms in; from any other the GCS switches to Hold first."""
 GOTO_SPEED = 0.5
 """Speed of the held setpoint's ramp to a new point [m/s]."""
 SETTLED_M = 0.1
@@ -202,6 +201,15 @@ class Flight:
         t = st.t_position
         return st.connected and math.isfinite(t) and self.clock.now() - t <= max_age_s
 
+    @property
+    def lost(self) -> bool:
+        """Connected once, and no telemetry now: the vehicle (or its link) is gone."""
+        return (
+            self.vehicle is not None
+            and self.phase != "idle"
+            and not (self.vehicle.status.connected)
+        )
+
     def recovered(self) -> bool:
         """The vehicle can fly the trial again: linked, armed, in the air, mocap fresh, no
         pilot in control."""
@@ -289,13 +297,13 @@ class Flight:
         if self.pump is not None:
             await self.pump.turn_to(yaw_target, YAW_RATE_DPS, self.clock)
 
-    async def enter_offboard(self) -> None:
+    async def enter_offboard(self) -> Abort | None:
         """Stream the current position and heading for a second, then switch to offboard.
 
         Every setpoint holds PX4's own heading at entry (ATTITUDE_QUATERNION), so there is no
         yaw step; a fixed `trajectory.yaw` (mocap frame) is then reached at YAW_RATE_DPS,
         converted into PX4's frame with `yaw_offset`. The switch re-sends the stream's last
-        checked setpoint only."""
+        checked setpoint only. A COMMAND abort when PX4 refuses the switch."""
         here = self.current_pos()
         st = self.vehicle.status
         px4_yaw = yaw_deg(st.attitude) if np.all(np.isfinite(st.attitude)) else 0.0
@@ -309,7 +317,7 @@ class Flight:
             await self.vehicle.wait_for(lambda s: s.flight_mode == "OFFBOARD", 5.0, "OFFBOARD")
         except VehicleError as exc:
             await self.stop_stream()
-            raise CampaignError(str(exc)) from exc
+            return Abort(Cause.COMMAND, str(exc))
         self.offboard_confirmed = True
         self.pilot_control = False
         self.events.emit("vehicle", f"offboard control active (heading {px4_yaw:.0f} deg)")
@@ -322,37 +330,19 @@ class Flight:
             self._yaw_task = asyncio.create_task(
                 self.turn_to(wrap_deg(float(target) + self.yaw_offset))
             )
+        return None
 
-    async def take_off(self) -> None:
-        """Arm (from a mode PX4 arms in), take off and wait for the altitude (CampaignError)."""
-        vehicle = self.vehicle
-        alt = self.cfg.vehicle.takeoff_altitude
-        self.set_phase("takeoff")
-        try:
-            if vehicle.status.flight_mode not in ARM_MODES:
-                # PX4 arms only in a mode fit for it (a landing left Land or Offboard as the
-                # intended mode); a mode change is always accepted while disarmed
-                await vehicle.hold()
-                await vehicle.wait_for(lambda s: s.flight_mode == "HOLD", 3.0, "HOLD")
-            await vehicle.set_takeoff_altitude(alt)
-            await vehicle.arm()
-            await vehicle.takeoff()
-            await vehicle.wait_for(lambda s: s.in_air, 15.0, "the vehicle to lift off")
-            await self._wait_altitude(0.85 * alt, 30.0)
-        except VehicleError as exc:
-            self.set_phase("error", str(exc))
-            raise CampaignError(str(exc)) from exc
+    async def take_off(self) -> Abort | None:
+        """Arm and take off (`gcs.engine.flight.landing.take_off`)."""
+        return await landing.take_off(self)
 
-    async def _wait_altitude(self, alt: float, timeout_s: float) -> None:
-        deadline = self.clock.now() + timeout_s
-        while self.clock.now() < deadline:
-            pos = self.mocap_pos()
-            if pos is not None and -pos[2] >= alt:
-                return
-            if not self.vehicle.status.armed:
-                raise VehicleError("the vehicle disarmed during take-off")
-            await self.clock.sleep(0.05)
-        raise VehicleError(f"take-off did not reach {alt:.2f} m within {timeout_s:.0f} s")
+    async def land(self, why: str) -> None:
+        """Land and end disarmed, whatever PX4 refuses on the way (`landing.land`)."""
+        await landing.land(self, why)
+
+    async def until(self, predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Wait up to `timeout_s` [s] for `predicate(status)`; whether it held."""
+        return await landing.until(self, predicate, timeout_s, poll_s)
 
     async def hold(self) -> None:
         """Stop streaming and switch to PX4 Hold (CampaignError with PX4's refusal)."""
@@ -362,30 +352,6 @@ class Flight:
             await self.vehicle.hold()
         except VehicleError as exc:
             raise CampaignError(str(exc)) from exc
-
-    async def land(self, why: str) -> None:
-        """Stop streaming, land, disarm (CampaignError if PX4 refuses or does not)."""
-        await self.stop_stream()
-        self.offboard_confirmed = False
-        vehicle = self.vehicle
-        st = vehicle.status
-        if not st.armed and st.on_ground:
-            self.set_phase("landed")
-            return
-        self.set_phase("land", f"landing ({why})")
-        try:
-            if not st.on_ground:
-                await vehicle.land()
-                await vehicle.wait_for(lambda s: s.on_ground, 60.0, "touch-down")
-            with contextlib.suppress(VehicleError):
-                await vehicle.wait_for(lambda s: not s.armed, 5.0, "auto-disarm")
-            if vehicle.status.armed:
-                await vehicle.disarm()
-                await vehicle.wait_for(lambda s: not s.armed, 5.0, "disarm")
-        except VehicleError as exc:
-            self.warn("vehicle", f"landing: {exc}")
-            raise CampaignError(str(exc)) from exc
-        self.set_phase("landed", "landed and disarmed")
 
     async def kill(self) -> None:
         """Motors off now (the vehicle falls). For emergencies only."""

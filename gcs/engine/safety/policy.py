@@ -36,6 +36,7 @@ class Cause(StrEnum):
     SETPOINT = "setpoint"  # a setpoint failed its check (never sent)
     GATE = "gate"  # the initial-state gate timed out
     COVERAGE = "coverage"  # mocap did not cover the trial
+    COMMAND = "command"  # an autopilot command refused, timed out or not acted on
     INTERRUPTED = "interrupted"  # Ctrl-C / SIGTERM / shutdown
     OPERATOR = "operator"  # hold, land or kill asked by the operator
 
@@ -164,6 +165,15 @@ RULES: dict[Cause, Rule] = {
     Cause.SETPOINT: Rule(Action.RETURN, False, "a refused setpoint (never sent)", _BACK),
     Cause.GATE: Rule(Action.RETURN, False, "the initial-state gate timed out", _BACK),
     Cause.COVERAGE: Rule(Action.RETURN, True, "mocap did not cover the trial (a glitch)", _BACK),
+    Cause.COMMAND: Rule(
+        Action.LAND,
+        False,
+        "an autopilot command refused, timed out or not acted on (arm, take-off, offboard), "
+        "with the autopilot's reason",
+        "lands: Land again when PX4 refuses it or does not act on it, then Hold between Land "
+        "commands until the vehicle is down or a pilot takes it (never exits first); disarms "
+        "on the ground",
+    ),
     Cause.INTERRUPTED: Rule(
         Action.STOP,
         False,

@@ -39,6 +39,8 @@ __all__ = [
     "follows_stream",
     "heartbeats_left",
     "is_offboard",
+    "is_pilot_mode",
+    "pilot_flies",
 ]
 
 PX4_OFFBOARD = 6
@@ -65,6 +67,33 @@ DOUBT_CLEAR_S = 3.0
 def is_offboard(custom_mode: int) -> bool:
     """Whether a PX4 HEARTBEAT custom_mode is OFFBOARD."""
     return (int(custom_mode) >> 16) & 0xFF == PX4_OFFBOARD
+
+
+PX4_PILOT_MODES = frozenset({1, 2, 3, 5, 7, 8})
+"""PX4 main modes only a pilot selects: MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED, RATTITUDE
+(`px4_custom_mode.h`)."""
+
+
+def is_pilot_mode(custom_mode: int) -> bool:
+    """Whether a PX4 HEARTBEAT custom_mode is a mode only a pilot selects."""
+    return (int(custom_mode) >> 16) & 0xFF in PX4_PILOT_MODES
+
+
+def pilot_flies(
+    beats: Sequence[tuple[float, int]],
+    n: int = CONFIRM_HEARTBEATS,
+    span_s: float = CONFIRM_SPAN_S,
+) -> bool:
+    """Whether the autopilot's heartbeats (t, custom_mode), oldest first, say a pilot flies:
+    the trailing run of pilot modes holds at least `n` of them over at least `span_s` [s]. A
+    forger's heartbeats between the autopilot's own (which report the GCS's mode) never make
+    such a run."""
+    run: list[tuple[float, int]] = []
+    for beat in reversed(beats):
+        if not is_pilot_mode(beat[1]):
+            break
+        run.append(beat)
+    return len(run) >= n and run[0][0] - run[-1][0] >= span_s
 
 
 def trailing_run(beats: Sequence[tuple[float, int]]) -> list[tuple[float, int]]:

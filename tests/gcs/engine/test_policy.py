@@ -45,6 +45,7 @@ EXPECTED = {
     Cause.SETPOINT: (Action.RETURN, False, ["hold_here", "goto"], False),
     Cause.GATE: (Action.RETURN, False, ["hold_here", "goto"], False),
     Cause.COVERAGE: (Action.RETURN, True, ["hold_here", "goto"], True),
+    Cause.COMMAND: (Action.LAND, False, ["stop_stream", "land"], False),
     Cause.INTERRUPTED: (Action.STOP, False, [], False),
     Cause.OPERATOR: (Action.STOP, False, [], False),
 }
@@ -63,7 +64,7 @@ def recovered_after(cause: Cause, flight: FakeFlight, attempts: int = 1, stoppin
 
 def test_every_cause_has_a_rule_and_an_expectation() -> None:
     assert set(RULES) == set(Cause) == set(EXPECTED)
-    assert len(Cause) == 14
+    assert len(Cause) == 15
     assert set(recovery.RECOVERIES) == set(Action)
 
 
