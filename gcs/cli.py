@@ -223,7 +223,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.verbose < 2:
         logging.getLogger("gcs.engine.events").setLevel(logging.WARNING + 10)
-    from gcs.session.errors import NoRoomError
     from mission.config import ConfigError
 
     try:
@@ -236,9 +235,6 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
         return Exit.BAD_INPUT
-    except NoRoomError as exc:  # the machine's trouble, not the input's
-        print(f"error: {exc}", file=sys.stderr)
-        return Exit.FAILED
     except ValueError as exc:  # SessionError, a bad file or flag: named in the message
         print(f"error: {exc}", file=sys.stderr)
         return Exit.BAD_INPUT

@@ -28,11 +28,12 @@ _MEANING = {
     Exit.OK: "done: every trial learned (`gcs fly`), the check passed (`gcs px4 check`), the "
     "files written",
     Exit.FAILED: "a flight or command could not be carried out: the autopilot refused or did "
-    "not act, the link or the vehicle was lost, the simulator failed, the session root has no "
-    "room or no write access, storage was lost; every completed trial is kept, the vehicle "
+    "not act, the link or the vehicle was lost, the simulator failed, storage was lost "
+    "mid-campaign (a trial could not be written); every completed trial is kept, the vehicle "
     "was landed or left to the pilot",
     Exit.BAD_INPUT: "bad input, refused before anything flew or was written: a configuration "
-    "key, flag, file or session (the error names it)",
+    "key, flag, file or session, or a session root with no room or no write access for a "
+    "trial (the error names it)",
     Exit.NOT_LEARNED: "the campaign ended with a trial not learned (aborted and not flown "
     "again); the table says why",
     Exit.NOT_READY: "`gcs px4 check`: the vehicle is not ready for mocap flight; the table "

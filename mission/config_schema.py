@@ -205,8 +205,9 @@ class SafetyConfig:
     of velocity setpoints, max_accel [m/s^2] of acceleration setpoints,
     max_estimate_gap [m] between mocap and the autopilot's position and
     max_attitude_gap [deg] between their attitudes (before arming and in flight),
-    max_retries: re-flights of a trial aborted by a transient cause, px4_checks: check the
-    autopilot's parameters before arming."""
+    max_retries: re-flights of a trial aborted by a transient cause, link_wait_s [s]: the
+    longest wait for a lost link to return, px4_checks: check the autopilot's parameters
+    before arming."""
 
     max_deviation: float = _f(0.0, 5.0, lo_open=True)
     min_mocap_rate: float = _f(1.0, 1000.0)
@@ -217,6 +218,7 @@ class SafetyConfig:
     max_estimate_gap: float = _f(0.0, 5.0, lo_open=True)
     max_attitude_gap: float = _f(0.0, 180.0, lo_open=True)
     max_retries: int = _i(0, 10)
+    link_wait_s: float = _f(1.0, 600.0)
     px4_checks: bool = _b()
 
 

@@ -28,6 +28,10 @@ MAX_INT = 2**63
 """Largest magnitude of any number a key accepts (a bound before any conversion)."""
 
 
+KEY_CHARS = 400
+"""Longest key (or "--config PATH") a message shows in full [characters]."""
+
+
 def shown(value: Any) -> str:
     """`value` as a message shows it: its repr, cut to CUT_CHARS characters with its length when
     longer; an integer of more than CUT_CHARS digits by its number of digits only."""
@@ -47,8 +51,9 @@ def shown(value: Any) -> str:
 
 
 def _shown_key(key: str) -> str:
-    """A key as messages name it: keys are short, a hostile one is cut like a value."""
-    limit = 2 * CUT_CHARS
+    """A key as messages name it: a dotted key, or a file's path ("--config PATH"), in full up
+    to KEY_CHARS characters; a hostile one longer than that is cut like a value."""
+    limit = KEY_CHARS
     return key if len(key) <= limit else f"{key[:limit]}... ({len(key)} characters)"
 
 

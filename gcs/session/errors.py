@@ -11,7 +11,7 @@ class SessionError(ValueError):
 
 class NoRoomError(SessionError):
     """The session root cannot take a trial (not creatable, not writable, too little free
-    space): the machine's trouble, not the input's (`gcs.exits.Exit.FAILED`)."""
+    space), found before anything starts (`gcs.exits.Exit.BAD_INPUT`: choose another root)."""
 
 
 class StorageError(SessionError):

@@ -76,13 +76,13 @@ def test_not_ready_when_the_vehicle_is_fresh_out_of_the_box() -> None:
     assert "NOT READY" in out and "EKF2_EV_CTRL" in out
 
 
-def test_failed_when_the_session_root_cannot_be_written(tmp_path) -> None:
-    """No write access for the session (a root under a file): exit 1 before anything flies."""
+def test_bad_input_when_the_session_root_cannot_be_written(tmp_path) -> None:
+    """No write access for the session (a root under a file): exit 2 before anything flies."""
     blocker = tmp_path / "file"
     blocker.write_text("")
     proc = gcs("fly", "--sim", "--out", str(blocker / "sessions"))
     out = clean(proc)
-    assert proc.returncode == Exit.FAILED and "session root" in out, out
+    assert proc.returncode == Exit.BAD_INPUT and "session root" in out, out
 
 
 @pytest.mark.integration
@@ -99,7 +99,8 @@ def test_not_learned_when_a_trial_ends_aborted(tmp_path) -> None:
 
 @pytest.mark.integration
 @pytest.mark.timeout(180)
-def test_interrupted_lands_and_exits_130(tmp_path) -> None:
+def test_interrupted_exits_130(tmp_path) -> None:
+    """Ctrl-C as the campaign starts (a Ctrl-C in flight, landed, is `tests/gcs/test_cli.py`)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs", "fly", "--sim", "--trials", "2", "--out", str(tmp_path),
@@ -107,11 +108,10 @@ def test_interrupted_lands_and_exits_130(tmp_path) -> None:
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:  # interrupted once the vehicle flies
-            line = proc.stderr.readline()
-            if not line or "preflight checks passed" in line:
+        while time.monotonic() < deadline:  # interrupted once the simulator is up
+            line = proc.stdout.readline()
+            if not line or line.startswith("session:"):
                 break
-        time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=90)
     finally:

@@ -24,11 +24,11 @@ SHORT = [
 ]  # fmt: skip
 
 
-def start_fly(out: Path, trials: int) -> subprocess.Popen:
+def start_fly(out: Path, trials: int, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         [sys.executable, "-m", "gcs", "fly", "--sim", "--trials", str(trials), "--out",
-         str(out), *SHORT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+         str(out), *SHORT, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         cwd=REPO, env=env,
     )  # fmt: skip
 
@@ -58,7 +58,7 @@ def wait_line(proc: subprocess.Popen, prefix: str, timeout: float) -> None:
 
 @pytest.mark.timeout(200)
 def test_the_vehicle_killed_mid_flight_is_one_line_exit_1_and_the_trials_kept(tmp_path) -> None:
-    proc = start_fly(tmp_path, 3)
+    proc = start_fly(tmp_path, 3, "--set", "safety.link_wait_s=3")  # 3 s, not 30, for the test
     try:
         mock = mock_of(proc)
         wait_line(proc, "j=0", 120)

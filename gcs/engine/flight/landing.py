@@ -34,8 +34,6 @@ DESCENT_MPS = 0.2
 """Sinking faster than this [m/s] is a landing under way (PX4's MPC_LAND_SPEED is 0.7)."""
 LAND_STALL_S = 2.0
 """In the air, neither in Land nor descending, this long: the landing stopped [s]."""
-LINK_BACK_S = 30.0
-"""Longest wait for a link lost while landing to return [s] (as after any link loss)."""
 DISARM_WAIT_S = 30.0
 """Longest time the GCS commands disarm while PX4 refuses it [s]."""
 
@@ -106,7 +104,7 @@ async def land(flight, why: str) -> None:
     pilot has the vehicle. Land is commanded again when PX4 refuses it or does not act on
     it (neither LAND reported nor a descent within LAND_ACT_S), every step reported; after
     LAND_TRIES the vehicle is put in Hold between further Land commands, LAND_RETRY_S apart,
-    until it is down or a pilot takes it; a link lost meanwhile is waited for (LINK_BACK_S).
+    until it is down or a pilot takes it; a lost link is waited for (`safety.link_wait_s`).
     Two witnesses again: a descending vehicle is landing whatever the heartbeats say, and a
     pilot is believed only after a Land PX4 did not act on, from the heartbeats' run
     (`_pilot_has_it`), while the vehicle does not descend. Down means disarmed: PX4
@@ -125,9 +123,10 @@ async def land(flight, why: str) -> None:
     while vehicle.status.armed:
         if not vehicle.status.connected:  # PX4's failsafe acts; command again once back
             flight.warn("link", "link lost while landing: waiting for the vehicle")
-            if not await until(flight, lambda s: s.connected, LINK_BACK_S):
+            wait_s = flight.cfg.safety.link_wait_s
+            if not await until(flight, lambda s: s.connected, wait_s):
                 raise CampaignError(f"vehicle lost while landing: no telemetry for "
-                                    f"{LINK_BACK_S:g} s; PX4's failsafe acts")  # fmt: skip
+                                    f"{wait_s:g} s; PX4's failsafe acts")  # fmt: skip
             continue
         if tries and not _descending(vehicle.status) and _pilot_has_it(flight):
             return  # Land commanded and not acted on, and a pilot flies: never fight them

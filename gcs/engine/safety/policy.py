@@ -131,7 +131,8 @@ RULES: dict[Cause, Rule] = {
         Action.WAIT_LINK,
         True,
         "MAVLink link lost (no telemetry for 1 s)",
-        "stops streaming and commands nothing, waits up to 30 s for the link, then flies the "
+        "stops streaming and commands nothing, waits up to `safety.link_wait_s` (30 s) for the "
+        "link, then flies the "
         "trial again from PX4's Hold (lands if PX4 chose anything else)",
         "offboard loss after COM_OF_LOSS_T: COM_OBL_RC_ACT (Hold); after COM_DL_LOSS_T: "
         "NAV_DLL_ACT (Land)",

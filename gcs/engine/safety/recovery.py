@@ -18,10 +18,8 @@ import numpy as np
 from gcs.engine.errors import CampaignError
 from gcs.engine.safety.policy import RULES, Action, Cause, Decision
 
-__all__ = ["LINK_FRESH_S", "LINK_RETURN_S", "LINK_SETTLE_S", "RECOVERIES", "recover"]
+__all__ = ["LINK_FRESH_S", "LINK_SETTLE_S", "RECOVERIES", "recover"]
 
-LINK_RETURN_S = 30.0
-"""Longest wait for the MAVLink link to return after a loss [s]."""
 LINK_SETTLE_S = 1.5
 """After the link returns, the GCS waits this long before it commands again [s] (PX4's
 heartbeat comes at 1 Hz: its mode is known by then)."""
@@ -58,17 +56,19 @@ async def _return(flight: Any, decision: Decision) -> None:
 
 async def _wait_link(flight: Any, decision: Decision) -> None:
     """Stop streaming (setpoints into a dead link only confuse PX4's offboard-loss failsafe when
-    it returns) and command nothing until telemetry flows again; then, if the trial is to be
-    flown again and PX4 still holds in the air, hover; otherwise end on the ground."""
+    it returns) and command nothing until telemetry flows again (`safety.link_wait_s`); then,
+    if the trial is to be flown again and PX4 still holds in the air, hover; otherwise end on
+    the ground."""
     await flight.stop_stream()
     flight.release()  # MAVSDK's own re-sending too
     flight.offboard_confirmed = False
     flight.set_phase("link-lost", "link lost: PX4's failsafe acts; waiting for the link")
     clock = flight.clock
-    deadline = clock.now() + LINK_RETURN_S
+    wait_s = flight.cfg.safety.link_wait_s
+    deadline = clock.now() + wait_s
     while not flight.link_fresh(LINK_FRESH_S):
         if clock.now() > deadline:
-            flight.warn("link", f"the link did not return within {LINK_RETURN_S:g} s")
+            flight.warn("link", f"the link did not return within {wait_s:g} s")
             return
         await clock.sleep(0.05)
     await clock.sleep(LINK_SETTLE_S)  # still commanding nothing: what did PX4's failsafe choose

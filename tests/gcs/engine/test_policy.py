@@ -149,7 +149,8 @@ def test_link_wait_gives_up_after_the_return_time_and_commands_nothing() -> None
     flight.link_back_at = None
     _, again = recovered_after(Cause.LINK, flight)
     assert "land" not in flight.calls and not again
-    assert recovery.LINK_RETURN_S <= clock.t - 1000.0 < recovery.LINK_RETURN_S + 0.2
+    wait_s = flight.cfg.safety.link_wait_s
+    assert wait_s == 30.0 and wait_s <= clock.t - 1000.0 < wait_s + 0.2
     assert flight.phase == "link-lost"
 
 
