@@ -1,6 +1,6 @@
 """Command line entry point: ``gcs`` (and ``python -m gcs``).
 
-  gcs fly [--config FILE] [--out DIR] [--sim] [--trials N] [--resume DIR]
+  gcs fly [--config FILE] [--out DIR] [--sim | --sitl] [--trials N] [--resume DIR]
           [--land-between-trials] [--set KEY=VALUE ...]
   gcs config show [--config FILE] [--set KEY=VALUE ...]
 
@@ -75,10 +75,16 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     """The options `gcs fly` and `gcs tui` share."""
     p.add_argument("--config", metavar="FILE", help="TOML configuration file")
     p.add_argument("--out", metavar="DIR", help="session root folder (default: session.root)")
-    p.add_argument(
+    vehicle = p.add_mutually_exclusive_group()
+    vehicle.add_argument(
         "--sim",
         action="store_true",
         help="fly the embedded simulated vehicle (mockpx4 on free loopback ports)",
+    )
+    vehicle.add_argument(
+        "--sitl",
+        action="store_true",
+        help="fly PX4 SITL with mocap from its ground truth ([sitl] table, gcs.sitl)",
     )
     p.add_argument(
         "--trials", type=int, default=3, metavar="N", help="trials of the campaign (default 3)"
@@ -110,6 +116,7 @@ def fly_options(args: argparse.Namespace):
         config=args.config,
         out=args.out,
         sim=args.sim,
+        sitl=args.sitl,
         trials=args.trials,
         resume=args.resume,
         land_between_trials=args.land_between_trials,
@@ -150,7 +157,13 @@ async def _fly(args: argparse.Namespace) -> int:
         def show(event) -> None:
             if event.kind == "trial_result":
                 print(event.message, flush=True)
-            elif event.level != "info" or event.kind in ("campaign", "preflight"):
+            elif (
+                event.level != "info"
+                or event.kind in ("campaign", "preflight")
+                or (
+                    "version" in event.data  # the autopilot connected: PX4's version
+                )
+            ):
                 print(f"[{event.level}] {event.message}", file=sys.stderr, flush=True)
             elif args.verbose and event.kind in ("phase", "gate", "link", "vehicle"):
                 print(f"[{event.kind}] {event.message}", file=sys.stderr, flush=True)
@@ -166,7 +179,8 @@ async def _fly(args: argparse.Namespace) -> int:
             if not interrupted:
                 await campaign.connect()
             if not interrupted:
-                campaign.on_landed.append(_fetch_px4_logs)
+                before = await _px4_logs_now(campaign)  # the campaign's log: what appears
+                campaign.on_landed.append(lambda c: _fetch_px4_logs(c, before))
                 await campaign.run()
         except CampaignError as exc:
             if not interrupted:
@@ -188,13 +202,27 @@ async def _fly(args: argparse.Namespace) -> int:
     return Exit.OK
 
 
-async def _fetch_px4_logs(campaign) -> None:
+async def _px4_logs_now(campaign):
+    """PX4's log list before the campaign flies (None when it cannot be read): the campaign's
+    logs are those that appear or grow (`gcs.px4.logs.pick_flight_logs`)."""
+    from gcs.px4.logs import LogDownloadError, list_logs
+
+    system = getattr(campaign.vehicle, "_system", None)
+    if system is None or campaign.session is None:
+        return None
+    try:
+        return await list_logs(system, timeout_s=10.0)
+    except LogDownloadError:
+        return None
+
+
+async def _fetch_px4_logs(campaign, before=None) -> None:
     """PX4's logs of the campaign's flights into SESSION/px4/ (gcs.px4.logs), once landed and
-    disarmed at the campaign's end; never fatal."""
+    disarmed at the campaign's end; never fatal. `before`: `_px4_logs_now` at connect."""
     from gcs.px4.logs import LogDownloadError, fetch_campaign_logs
 
     try:
-        files = await fetch_campaign_logs(campaign)
+        files = await fetch_campaign_logs(campaign, before)
     except LogDownloadError as exc:
         print(f"[warning] PX4 logs not downloaded: {exc}", file=sys.stderr, flush=True)
         return

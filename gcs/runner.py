@@ -1,9 +1,9 @@
 """From command-line options to a ready `Campaign` (shared by `gcs fly` and `gcs tui`).
 
 `open_campaign(options)` validates the whole configuration and the first setpoint series, starts
-the embedded simulator for `--sim`, creates (or reopens for `--resume`) the session folder, and
-on exit shuts the campaign down (land, disarm, summary) and stops the simulator, whatever
-happened in between.
+the embedded simulator for `--sim` (PX4 SITL for `--sitl`, `gcs.sitl`), creates (or reopens
+for `--resume`) the session folder, and on exit shuts the campaign down (land, disarm,
+summary) and stops the simulator, whatever happened in between.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ class FlyOptions:
     config: str | None = None  # TOML file
     out: str | None = None  # session root (default: session.root of the config)
     sim: bool = False
+    sitl: bool = False  # PX4 SITL (gcs.sitl.process.SitlProcess, the [sitl] table)
     trials: int = 3  # total trials of the campaign (a resumed one flies the rest)
     resume: str | None = None  # session folder to continue
     land_between_trials: bool = False
@@ -77,7 +78,7 @@ def load_effective_config(options: FlyOptions, extra: dict[str, Any] | None = No
             for key, value in values.items():
                 overrides[f"{table}.{key}"] = value
     cfg = load_config(text, overrides, source=source)
-    if not options.sim:
+    if not (options.sim or options.sitl):
         print_warnings(config_warnings(cfg))
     return cfg
 
@@ -172,7 +173,11 @@ async def open_campaign(options: FlyOptions, plan=None) -> AsyncIterator[Campaig
             raise ConfigError(
                 "mocap.source", "--sim serves mocap over Zenoh or ROS 2 DDS, not motioncapture"
             )
-        if options.sim:
+        if options.sitl:
+            sim = _sitl_process(options, cfg)
+            endpoints = await sim.start()
+            campaign.set_plan(with_endpoints(plan, endpoints.config_overrides()))
+        elif options.sim:
             sim = SimProcess(
                 config_to_dict(cfg)["sim"], faults=options.sim_faults, log_path=options.sim_log,
                 mocap_key=cfg.mocap.key,
@@ -197,6 +202,18 @@ async def open_campaign(options: FlyOptions, plan=None) -> AsyncIterator[Campaig
     finally:
         if sim is not None:
             await sim.stop()
+
+
+def _sitl_process(options: FlyOptions, cfg):
+    """The `gcs.sitl.process.SitlProcess` of ``--sitl`` (the [sitl] table; mocap over Zenoh
+    only: the bridge publishes ``compact`` poses)."""
+    from gcs.sitl.process import SitlProcess
+    from mission.config import ConfigError, config_to_dict
+
+    if cfg.mocap.source != "zenoh":
+        raise ConfigError("mocap.source", "--sitl serves mocap over Zenoh only")
+    return SitlProcess(config_to_dict(cfg)["sitl"], mocap_key=cfg.mocap.key,
+                       log_path=options.sim_log)  # fmt: skip
 
 
 def _open_session(options: FlyOptions, cfg, model_text: str | None):

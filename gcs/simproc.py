@@ -60,14 +60,16 @@ class SimEndpoints:
     mocap_key: str  # e.g. "mocap/vehicle/pose"
     control_key: str  # sibling "control" key taking JSON fault commands
     dds_domain: int | None = None  # the DDS domain of the ros2 relay, when one runs
+    mocap_format: str = "ros2-posestamped"  # [mocap] format of the poses (gcs.mocap.formats)
+    mocap_frame: str = "enu"  # [mocap] frame they are published in ("enu" or "ned")
 
     def config_overrides(self) -> dict[str, dict[str, Any]]:
         """Overrides for `mission.config.load_config` that point the GCS at this simulator."""
         mocap: dict[str, Any] = {
             "endpoints": [self.zenoh_endpoint],
             "key": self.mocap_key,
-            "format": "ros2-posestamped",
-            "frame": "enu",
+            "format": self.mocap_format,
+            "frame": self.mocap_frame,
         }
         if self.dds_domain is not None:
             mocap["domain_id"] = self.dds_domain
@@ -94,7 +96,7 @@ def sim_config_toml(sim: Mapping[str, Any]) -> str:
     `vehicle` -> `[vehicle] preset`; `wind_ned` -> `[wind] steady`; `turbulence` [m/s, 1 sigma]
     -> `[wind] dryden_sigma` on every axis; `mocap_noise_m`, `mocap_noise_deg`, `mocap_delay_s`
     -> `[mocap] pos_std, att_std_deg, delay`; an optional `params` table passes PX4 parameter
-    overrides. `seed`, `mocap_rate`, `profile`, `yaw0`,
+    overrides. `seed`, `mocap_rate`, `profile`, `px4` (`--px4`), `yaw0`,
     `mocap_yaw`, `body_yaw` and `rc` go on the command line (`--profile`, `--yaw0`,
     `--mocap-yaw`, `--body-yaw`, `--rc` / `--no-rc`).
     """
@@ -186,6 +188,8 @@ class SimProcess:
             args += ["--mocap-rate", str(float(rate))]
         # start conditions and the parameter profile (the GCS's `[sim]` table)
         args += ["--profile", str(self.sim.get("profile", "lab"))]
+        if "px4" in self.sim:  # the PX4 line the simulator follows: 1.14 or 1.17
+            args += ["--px4", str(self.sim["px4"])]
         for key, flag in (("yaw0", "--yaw0"), ("mocap_yaw", "--mocap-yaw"),
                           ("body_yaw", "--body-yaw")):  # fmt: skip
             if float(self.sim.get(key, 0.0)) != 0.0:

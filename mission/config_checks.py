@@ -288,7 +288,14 @@ def vehicle_url_warnings(url: str) -> list[str]:
 def config_warnings(cfg: Config) -> list[str]:
     """What a valid configuration accepts but should not be left as it is (one line each, the
     key first): the callers print them (`gcs config show`, `gcs fly`)."""
-    return vehicle_url_warnings(cfg.vehicle.url)
+    out = vehicle_url_warnings(cfg.vehicle.url)
+    if cfg.vehicle.origin[2] != 0.0:
+        out.append(
+            f"vehicle.origin: altitude {cfg.vehicle.origin[2]:g} m: PX4 without GPS moves its "
+            "height by the origin's altitude (the position gap check then refuses to arm); "
+            "keep it 0"
+        )
+    return out
 
 
 def _wildcard(chunk: str) -> bool:

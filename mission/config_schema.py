@@ -43,6 +43,7 @@ __all__ = [
     "SafetyConfig",
     "SessionConfig",
     "SimConfig",
+    "SitlConfig",
     "Spec",
     "TrajectoryConfig",
     "VehicleConfig",
@@ -62,8 +63,13 @@ ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 @dataclass(frozen=True)
 class VehicleConfig:
     """[vehicle]: url (MAVSDK connection URL), takeoff_altitude [m], connect_timeout [s],
-    origin: the EKF origin [lat deg, lon deg, alt m AMSL] the GCS sets when the autopilot has
-    no global position (no GPS indoors), so Hold and RTL work."""
+    origin: the EKF origin [lat deg, lon deg, alt m] the GCS sets when the autopilot has
+    no global position (no GPS indoors), so Hold and RTL work. Keep the altitude 0 (the lab
+    floor): without GPS PX4 moves its local height by the origin's altitude when it takes the
+    origin (release/1.14: `ekf2/EKF/ekf_helper.cpp` setEkfGlobalOrigin keeps the altitude
+    above sea level, so a 488 m origin puts the vehicle 488 m below its vision height) and,
+    with EKF2_HGT_REF vision, at every vision height reset (main 2026:
+    `aid_sources/external_vision/ev_height_control.cpp`); `config_warnings` says so."""
 
     url: str = _s(nonempty=True)
     takeoff_altitude: float = _f(0.3, 20.0)
@@ -180,12 +186,17 @@ class LearnerConfig:
 
 @dataclass(frozen=True)
 class GateConfig:
-    """[gate]: radius [m] around the start point, speed [m/s], dwell [s], timeout [s]."""
+    """[gate]: radius [m] around the start point, speed [m/s], dwell [s], timeout [s]; fit_s
+    [s]: the hover measured at the start point before the first trial, to which the gate and
+    safety.max_deviation are widened when the vehicle cannot hold them (0: off,
+    `mission.hover`), at most to max_radius [m] (beyond it the campaign stops, saying so)."""
 
     radius: float = _f(0.0, 1.0, lo_open=True)
     speed: float = _f(0.0, 1.0, lo_open=True)
     dwell: float = _f(0.0, 60.0)
     timeout: float = _f(0.0, 600.0, lo_open=True)
+    fit_s: float = _f(0.0, 60.0)
+    max_radius: float = _f(0.0, 2.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -255,6 +266,31 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class SitlConfig:
+    """[sitl]: PX4 SITL (SIH physics) as the vehicle of ``--sitl`` (`gcs.sitl`).
+
+    px4_build_dir: a PX4 SITL build (holding bin/px4 and etc/) the GCS starts; "" = the
+    environment variable KILC_PX4_SITL, else attach to a SITL already running. instance: PX4
+    instance number (-1 = the first free one when starting, 0 when attaching). model:
+    PX4_SIM_MODEL. work_dir: PX4's working folder, kept (its saved parameters survive); "" = a
+    new temporary one each start (PX4's defaults). Mocap made from SIH's ground truth:
+    mocap_noise_m [m, 1 sigma per axis], mocap_noise_deg [deg, 1 sigma per axis],
+    mocap_delay_s [s] latency, mocap_dropout probability per sample of a lost pose, seed of
+    both. gps: SIH's simulated GNSS receiver (SENS_EN_GPSSIM); off by default, as in a lab."""
+
+    px4_build_dir: str = _s()
+    instance: int = _i(-1, 9)
+    model: str = _c("sihsim_quadx")
+    work_dir: str = _s()
+    gps: bool = _b()
+    mocap_noise_m: float = _f(0.0, 0.1)
+    mocap_noise_deg: float = _f(0.0, 10.0)
+    mocap_delay_s: float = _f(0.0, 1.0)
+    mocap_dropout: float = _f(0.0, 0.9)
+    seed: int = _i(0, 2**32 - 1)
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """[session]: root folder of the session records."""
 
@@ -274,6 +310,7 @@ class Config:
     safety: SafetyConfig
     model: ModelConfig
     sim: SimConfig
+    sitl: SitlConfig
     session: SessionConfig
 
 
@@ -287,6 +324,7 @@ TABLES: dict[str, type] = {
     "safety": SafetyConfig,
     "model": ModelConfig,
     "sim": SimConfig,
+    "sitl": SitlConfig,
     "session": SessionConfig,
 }
 

@@ -1,10 +1,10 @@
 """`gcs px4 check | setup | restore | logs`: is the vehicle ready for mocap flight, make it so,
 undo; download its flight logs.
 
-  gcs px4 check   [--sim] [--config FILE] [--set K=V ...]
-  gcs px4 setup   [--sim] [--config FILE] [--set K=V ...] [--apply] [--yes] [--backup FILE]
-                  [--wait S]
-  gcs px4 restore FILE [--sim] [--config FILE] [--set K=V ...] [--wait S]
+  gcs px4 check   [--sim | --sitl] [--config FILE] [--set K=V ...]
+  gcs px4 setup   [--sim | --sitl] [--config FILE] [--set K=V ...] [--apply] [--yes]
+                  [--backup FILE] [--wait S]
+  gcs px4 restore FILE [--sim | --sitl] [--config FILE] [--set K=V ...] [--wait S]
   gcs px4 logs    SESSION [--url URL] [--last N]   (gcs.px4.logs)
 
 `check` connects (vehicle and mocap, forwarding mocap as a flight does), sets the EKF origin
@@ -53,7 +53,9 @@ def add_px4_parser(sub) -> None:
 
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument("--config", metavar="FILE", help="TOML configuration file")
-        q.add_argument("--sim", action="store_true", help="the embedded simulated vehicle")
+        vehicle = q.add_mutually_exclusive_group()
+        vehicle.add_argument("--sim", action="store_true", help="the embedded simulated vehicle")
+        vehicle.add_argument("--sitl", action="store_true", help="PX4 SITL ([sitl], gcs.sitl)")
         add_set_argument(q)
 
     def wait(q: argparse.ArgumentParser) -> None:
@@ -105,7 +107,7 @@ async def _run(args: argparse.Namespace) -> int:
 
     if args.px4_command == "restore":
         setup.read_backup(Path(args.file))  # a bad file is an error before anything connects
-    options = FlyOptions(config=args.config, sim=args.sim, trials=1, record=False,
+    options = FlyOptions(config=args.config, sim=args.sim, sitl=args.sitl, trials=1, record=False,
                          overrides=parse_overrides(args.overrides))  # fmt: skip
     async with open_campaign(options) as campaign:
         try:
@@ -134,7 +136,7 @@ async def _command(args: argparse.Namespace, campaign) -> int:
             report = await setup.restore(vehicle, Path(args.file), wait_s=args.wait, stop=stop)
         return _outcome(report, "restored", f"restoring {args.file}")
     latency = await checks.measure_latency_ms(vehicle, campaign.mocap, cfg.mocap.forward_rate)
-    values, changes = await setup.plan_changes(vehicle, latency)
+    values, changes = await setup.plan_changes(vehicle, latency, cfg.mocap.timestamp)
     if not changes:
         print("nothing to change: the parameters are set for mocap flight")
         return Exit.OK
@@ -153,6 +155,10 @@ async def _command(args: argparse.Namespace, campaign) -> int:
             print("nothing written")
             return Exit.FAILED
     backup = Path(args.backup) if args.backup else setup.default_backup_path()
+    if getattr(args, "sitl", False):  # PX4 on POSIX denies MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+        print("PX4 SITL cannot reboot itself: when asked to power-cycle, restart PX4 SITL (with "
+              "sitl.work_dir set, the next `--sitl` command starts PX4 from its saved "
+              "parameters; without it each start has PX4's defaults)")  # fmt: skip
     with _stop_on_signals() as stop:
         report = await setup.apply_changes(
             vehicle, values, changes, backup, wait_s=args.wait, stop=stop

@@ -30,13 +30,15 @@ from gcs.engine.errors import CampaignError, PreflightError
 from gcs.engine.events import EventBus
 from gcs.engine.flight.flight import Flight
 from gcs.engine.flight.mode_watch import ModeWatch
-from gcs.engine.learn import learn_from
+from gcs.engine.hover import fit_to_hover
+from gcs.engine.learn import learn_from, with_learner_params
 from gcs.engine.logbook import Logbook
 from gcs.engine.safety.policy import Abort, Cause, Decision, Next, after_trial, decide, may_take_off
 from gcs.engine.safety.recovery import recover
 from gcs.engine.state import CampaignState, GateView, TrialResult
 from gcs.engine.trial import Trial, TrialInput, TrialRun
 from gcs.link.vehicle import Vehicle, VehicleError
+from gcs.px4.version import read_version
 
 __all__ = ["Campaign", "CampaignError", "PreflightError", "final_table", "result_line"]
 
@@ -82,6 +84,7 @@ class Campaign:
         self.flight.trial_j = self.next_j
         self.modes = ModeWatch(self.flight, self._recover_idle)
         self.sim = None  # the embedded simulator (gcs.simproc.SimProcess) when flying --sim
+        self.gate_fit = None  # mission.hover.GateFit, measured before the first trial
         self.on_landed: list = []  # async hooks(campaign) run at shutdown once landed (PX4 logs)
         self.last_gate_log: list[tuple] = []
         self.vehicle: Vehicle | None = None
@@ -169,7 +172,9 @@ class Campaign:
             await self.vehicle.connect(self.cfg.vehicle.connect_timeout)
             with contextlib.suppress(Exception):
                 await self.vehicle.refresh_flight_mode()
-            self.events.emit("link", f"autopilot connected on {self.cfg.vehicle.url}")
+            version = await read_version(self.vehicle._system) or "version unknown"
+            self.events.emit("link", f"autopilot connected on {self.cfg.vehicle.url}: {version}",
+                             version=version)  # fmt: skip
             await self._apply_vehicle_limits()
             flight.set_phase("ready")
         except VehicleError as exc:
@@ -218,13 +223,15 @@ class Campaign:
     async def _takeoff(self) -> None:
         flight = self.flight
         st = self.vehicle.status
-        abort = None
+        abort, armed_in_offboard = None, False
         if not (st.armed and st.in_air):
             await self.preflight()
             abort = await flight.take_off()
+            armed_in_offboard = flight.offboard_confirmed and flight.streaming  # no origin
         if abort is None:
             flight.take_abort()
-            abort = await flight.enter_offboard()
+            if not armed_in_offboard:
+                abort = await flight.enter_offboard()
         if abort is not None:  # refused or not acted on: down again, then say why
             flight.warn("abort", f"take-off stopped: {abort.detail}", cause=str(abort.cause))
             await self._recover(abort)
@@ -234,6 +241,8 @@ class Campaign:
             await self._recover(abort)
             raise CampaignError(f"could not reach the hover point: {abort.detail}")
         flight.set_phase("hover", "hovering at the start point")
+        if self.gate_fit is None:  # once, before the first trial (gcs.engine.hover)
+            self.gate_fit = await fit_to_hover(flight, self.cfg)
 
     async def _ensure_hover(self) -> None:
         flight, st = self.flight, self.vehicle.status
@@ -257,8 +266,8 @@ class Campaign:
             j = self.next_j
             self.flight.trial_j = j
             trial = Trial(
-                self.plan, self.flight, self.ilc, self.n_trials,
-                on_gate=self._on_gate, on_recording=self._on_recording,
+                self.plan, self.flight, self.ilc, self.n_trials, on_gate=self._on_gate,
+                on_recording=self._on_recording, gate=self.gate_fit,
             )  # fmt: skip
             run = await trial.fly(TrialInput(j, self.U, self.series))
             self.last_gate_log = run.gate_log
@@ -420,18 +429,10 @@ class Campaign:
         """Change `[learner]` keys between trials (e.g. {"w_du": 0.2}): validated like the
         configuration (ConfigError naming the key), the learner rebuilt with its state (D_hat,
         P, j, last input) kept, and the change recorded as an event."""
-        from mission.config import config_to_toml, load_config
-
         if self.busy:
             raise CampaignError(f"busy: {self.busy}")
-        overrides = {f"learner.{k}": v for k, v in values.items()}
-        cfg = load_config(config_to_toml(self.cfg), overrides)
-        plan = self.plan.with_config(cfg)
-        ilc = plan.new_learner(self.vehicle_limits)
-        if int(getattr(self.ilc, "iteration", 0)) > 0:
-            ilc.load_state_dict(self.ilc.state_dict())
+        plan, self.ilc = with_learner_params(self.plan, self.ilc, self.vehicle_limits, values)
         self.set_plan(plan)
-        self.ilc = ilc
         self.events.emit("learner", f"learner parameters changed: {values}", changes=values)
 
     def set_plan(self, plan) -> None:

@@ -64,3 +64,17 @@ async def learn_from(run, plan, ilc, results, series) -> Learned | Abort:
         arrays["start"] = dict(run.start, used=np.array(run.x0 is not None))
     series_next = step.checked if step.learned else series
     return Learned(result, arrays, step.U_next, series_next)
+
+
+def with_learner_params(plan, ilc, limits, values: dict[str, Any]):
+    """(`plan` with its `[learner]` keys changed by `values`, a learner for it that keeps
+    `ilc`'s state: D_hat, P, j, last input), validated like the configuration (ConfigError
+    naming the key); `limits` the vehicle's (`gcs.px4.limits`) or None."""
+    from mission.config import config_to_toml, load_config
+
+    overrides = {f"learner.{k}": v for k, v in values.items()}
+    new = plan.with_config(load_config(config_to_toml(plan.cfg), overrides))
+    fresh = new.new_learner(limits)
+    if int(getattr(ilc, "iteration", 0)) > 0:
+        fresh.load_state_dict(ilc.state_dict())
+    return new, fresh

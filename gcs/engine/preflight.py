@@ -7,15 +7,13 @@ from __future__ import annotations
 import contextlib
 
 from gcs.engine.errors import PreflightError
-from gcs.link.vehicle import VehicleError
+from gcs.engine.flight.readiness import wait_armable
 
 __all__ = ["LIVE_ITEMS", "preflight", "preflight_problems"]
 
 LIVE_ITEMS = ("position gap mocap - PX4", "attitude gap mocap - PX4", "PX4 local position",
               "mocap rate at the GCS")  # fmt: skip
 """Rows of the readiness check that may settle by waiting."""
-ARMABLE_WAIT_S = 5.0
-"""Longest wait for PX4's own "armable" once every check passed [s]."""
 
 
 def preflight_problems(cfg, vehicle, mocap_status) -> list[str]:
@@ -84,17 +82,7 @@ async def preflight(flight, mocap_status, wait_s: float = 10.0) -> None:
     for row in rep.rows:
         if row.status == "advice":
             flight.warn("preflight", f"{row.item} = {row.value}: advised {row.required}")
-    t0 = clock.now()
-    try:
-        await vehicle.wait_for(
-            lambda s: s.health.get("is_armable", False), ARMABLE_WAIT_S,
-            "the autopilot to be armable",
-        )  # fmt: skip
-    except VehicleError:
-        reason = vehicle.refusal_reason(t0 - ARMABLE_WAIT_S)
-        msg = "refusing to arm: the autopilot reports not armable" + (
-            f" (autopilot: {reason})" if reason else ""
-        )
-        flight.warn("preflight", msg)
-        raise PreflightError(msg) from None
+    if flight.global_position() and (why := await wait_armable(flight)) is not None:
+        flight.warn("preflight", why)  # without one the take-off arms in Offboard and waits
+        raise PreflightError(why)
     flight.events.emit("preflight", "preflight checks passed", table=rep.table())

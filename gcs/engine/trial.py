@@ -100,12 +100,18 @@ class Trial:
     """One trial on `flight` with the campaign's `learner` (read only: its prediction and its
     input for a measured start) and `plan` (`mission.plan.Plan`), of `n_trials`.
 
-    `on_gate(GateView)` and `on_recording(recorder | None)` let views follow it live."""
+    `on_gate(GateView)` and `on_recording(recorder | None)` let views follow it live; `gate`
+    the `mission.hover.GateFit` to fly with (None: `[gate]` and `safety.max_deviation` as
+    configured)."""
 
     def __init__(
-        self, plan, flight: Flight, learner, n_trials: int, on_gate=None, on_recording=None
-    ):
+        self, plan, flight: Flight, learner, n_trials: int, on_gate=None, on_recording=None,
+        gate=None,
+    ):  # fmt: skip
+        from mission.hover import fit_gate
+
         self.plan, self.flight, self.learner, self.n_trials = plan, flight, learner, n_trials
+        self.gate = gate or fit_gate(plan.cfg.gate, plan.cfg.safety, None)
         self.on_gate = on_gate or (lambda view: None)
         self.on_recording = on_recording or (lambda rec: None)
 
@@ -139,7 +145,9 @@ class Trial:
         return run
 
     async def _gate(self, j: int, run: TrialRun) -> Abort | None:
-        abort, run.gate_wait = await wait_at_gate(self.flight, j, run.gate_log, self.on_gate)
+        abort, run.gate_wait = await wait_at_gate(
+            self.flight, j, run.gate_log, self.on_gate, self.gate
+        )
         return abort
 
     def _start(self, j: int, t: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray] | None:
@@ -184,7 +192,7 @@ class Trial:
         self.on_recording(rec)
         period = 1.0 / cfg.trajectory.stream_rate
         pred = self.predicted_path(run.U, run.series, run.x0)
-        watch = DeviationWatch(flight, pred, cfg.safety.max_deviation, period, "predicted path")
+        watch = DeviationWatch(flight, pred, self.gate.max_deviation, period, "predicted path")
 
         s = run.series  # feed-forward and heading (degrees, the autopilot's frame) per sample
         yaw = None if s.yaw is None else np.degrees(s.yaw) + flight.yaw_offset
@@ -234,16 +242,18 @@ def predicted_output(ilc, model, U: np.ndarray, start: np.ndarray, x0=None) -> n
     return np.asarray(ilc.predicted_output(U, x0=x0), dtype=float)
 
 
-async def wait_at_gate(flight: Flight, j: int, log: list[tuple], on_view=None):
-    """Hold at `flight.start` until the initial-state gate (`mission.gate`, `[gate]`) passes;
+async def wait_at_gate(flight: Flight, j: int, log: list[tuple], on_view=None, fit=None):
+    """Hold at `flight.start` until the initial-state gate (`mission.gate`, `[gate]`, its
+    radius and speed from `fit`, a `mission.hover.GateFit`, when given) passes;
     (None, the wait [s]) then, or (the Abort that stopped it: a GATE timeout or the flight's
     watch, NaN). Appends (t [s], state, distance [m], speed [m/s], dwell left [s]) to `log`
     at every poll; `on_view(GateView)` follows it live."""
     from mission.gate import InitialStateGate
 
     g = flight.cfg.gate
+    radius, speed = (g.radius, g.speed) if fit is None else (fit.radius, fit.speed)
     clock = flight.clock
-    gate = InitialStateGate(radius=g.radius, speed=g.speed, dwell=g.dwell, timeout=g.timeout)
+    gate = InitialStateGate(radius=radius, speed=speed, dwell=g.dwell, timeout=g.timeout)
     t_start = clock.now()
     gate.reset(t_start, flight.start)
     flight.set_phase("gate", f"trial {j}: waiting at the initial-state gate")
@@ -257,7 +267,7 @@ async def wait_at_gate(flight: Flight, j: int, log: list[tuple], on_view=None):
         st = gate.update(now, np.asarray(flight.mocap.latest.pos, dtype=float), vel)
         if on_view is not None:
             on_view(GateView(
-                st.state, float(st.distance), float(st.speed), g.radius, g.speed,
+                st.state, float(st.distance), float(st.speed), radius, speed,
                 float(st.dwell_left), float(st.elapsed),
             ))  # fmt: skip
         log.append((now, st.state, float(st.distance), float(st.speed), float(st.dwell_left)))
@@ -271,7 +281,6 @@ async def wait_at_gate(flight: Flight, j: int, log: list[tuple], on_view=None):
             return Abort(
                 Cause.GATE,
                 f"gate timeout after {g.timeout:g} s (distance {st.distance:.3f} m, "
-                f"speed {st.speed:.3f} m/s; gate.radius {g.radius} m, "
-                f"gate.speed {g.speed} m/s)",
+                f"speed {st.speed:.3f} m/s; gate {radius:.3f} m, {speed:.3f} m/s)",
             ), math.nan
         await clock.sleep(0.02)

@@ -40,7 +40,9 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     )
     p.add_argument("--out", required=True, type=Path, help="model file to write (TOML)")
     p.add_argument("--config", type=Path, help="configuration file (TOML)")
-    p.add_argument("--sim", action="store_true", help="fly the embedded simulated vehicle")
+    vehicle = p.add_mutually_exclusive_group()
+    vehicle.add_argument("--sim", action="store_true", help="fly the embedded simulated vehicle")
+    vehicle.add_argument("--sitl", action="store_true", help="fly PX4 SITL ([sitl], gcs.sitl)")
     p.add_argument(
         "--from",
         dest="source",

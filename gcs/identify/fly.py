@@ -159,12 +159,14 @@ async def fly_experiments(
 
 
 def fly_options(args: argparse.Namespace) -> FlyOptions:
-    """The `gcs.runner` options of ``gcs identify``: ``--config``, ``--sim``, ``--set``; no
+    """The `gcs.runner` options of ``gcs identify``: ``--config``, ``--sim`` / ``--sitl``,
+    ``--set``; no
     session folder, one trial."""
     config = getattr(args, "config", None)
     return FlyOptions(
         config=str(config) if config else None,
         sim=bool(getattr(args, "sim", False)),
+        sitl=bool(getattr(args, "sitl", False)),
         overrides=parse_overrides(getattr(args, "overrides", None) or []),
         record=False,
         trials=1,
@@ -203,7 +205,9 @@ async def fly_identification(
                     f"identify: {len(experiments)} of {len(steps)} experiments kept in {record}",
                     file=sys.stderr,
                 )
-    where = "the simulated vehicle" if options.sim else cfg.vehicle.url
+    where = (
+        "the simulated vehicle" if options.sim else "PX4 SITL" if options.sitl else cfg.vehicle.url
+    )
     return experiments, f"steps flown on {where} (recorded in {record})", record
 
 

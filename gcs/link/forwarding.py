@@ -1,5 +1,13 @@
-"""External vision: mocap poses forwarded to the autopilot as ODOMETRY (LOCAL_FRD, estimator
-VISION). :class:`ForwardingMixin` is a part of `gcs.link.vehicle.Vehicle`.
+"""External vision: mocap poses forwarded to the autopilot as VISION_POSITION_ESTIMATE, which
+PX4 takes as a pose in a NED frame (`src/modules/mavlink/mavlink_receiver.cpp`,
+handle_message_vision_position_estimate: POSE_FRAME_NED, on vehicle_visual_odometry, fused by
+EKF2). :class:`ForwardingMixin` is a part of `gcs.link.vehicle.Vehicle`.
+
+Why not ODOMETRY: MAVSDK's Mocap plugin sends ODOMETRY only as MOCAP_NED (frame 14, which PX4
+drops) or LOCAL_FRD, and EKF2 treats an FRD pose's yaw as relative: it never sets its heading
+alignment from it, and PX4 main (2026) then fails its pre-flight heading check for ever
+("heading estimate not stable"). A NED pose aligns the heading on every line. Indoors without a
+magnetometer the lab's mocap frame turned to NED (`mocap.frame`) is the vehicle's north.
 
 `forward_pose` queues poses; one task sends the newest at `forward_rate_hz` (each pose at most
 once), so a 120-240 Hz mocap stream does not fill a telemetry radio. `timestamp` "arrival"
@@ -13,17 +21,16 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 
 import numpy as np
 from mavsdk.asyncio.plugins.mocap import (
-    AngularVelocityBody,
+    AngleBody,
     Covariance,
     MocapAsync,
-    Odometry,
     PositionBody,
-    Quaternion,
-    SpeedBody,
+    VisionPositionEstimate,
 )
 
 from gcs.link.status import VehicleError
@@ -44,7 +51,7 @@ class ForwardingMixin:
     _forward_latest: tuple[float, np.ndarray, np.ndarray] | None
 
     def forward_pose(self, t: float, pos_ned: np.ndarray, q_ned_frd: np.ndarray) -> None:
-        """Queue one mocap pose for the vehicle (ODOMETRY, LOCAL_FRD, estimator VISION).
+        """Queue one mocap pose for the vehicle (VISION_POSITION_ESTIMATE, NED).
 
         Called from the event loop for every mocap sample; the forwarding task sends the newest
         queued pose every 1 / forward_rate_hz s (older ones are superseded, each is sent at
@@ -79,24 +86,19 @@ class ForwardingMixin:
         time_usec = 0
         if self.timestamp == "capture":
             time_usec = int((t + time.time() - time.monotonic()) * 1e6)
-        odom = Odometry(
+        roll, pitch, yaw = euler_321(q)
+        vpe = VisionPositionEstimate(
             time_usec=time_usec,
-            frame_id=Odometry.MavFrame.LOCAL_FRD,
             position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
-            q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            speed_body=SpeedBody(nan, nan, nan),
-            angular_velocity_body=AngularVelocityBody(nan, nan, nan),
+            angle_body=AngleBody(roll, pitch, yaw),
             pose_covariance=Covariance([nan]),
-            velocity_covariance=Covariance([nan]),
             reset_counter=0,
-            estimator_type=Odometry.MavEstimatorType.VISION,
-            quality_percent=100,
         )
         try:
             plugin = getattr(self._mocap, "_plugin", None)
             if plugin is None:
                 raise VehicleError("mocap: no synchronous plugin")
-            plugin.set_odometry(odom)  # the C call directly: no executor hop
+            plugin.set_vision_position_estimate(vpe)  # the C call directly: no executor hop
             self.forwarded += 1
             self.forward_times.append(time.monotonic())
             if len(self.forward_times) > 500:
@@ -107,3 +109,13 @@ class ForwardingMixin:
                 log.warning(
                     "forwarding mocap to the vehicle failed (%d): %s", self.forward_errors, exc
                 )
+
+
+def euler_321(q: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad], Z-Y-X (3-2-1) Euler angles of `q` (4,) w x y z NED <- FRD, as
+    PX4's `matrix::Eulerf` reads them back into the same quaternion."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw

@@ -114,6 +114,16 @@ def frames(data: bytes) -> Iterator[tuple[int, int, int, bytes]]:
         yield sysid, compid, msgid, payload
 
 
+MAV_STATE_FLIGHT_TERMINATION = 7
+"""HEARTBEAT system_status PX4 sends in Termination and lockdown (`src/modules/mavlink/streams/
+HEARTBEAT.hpp`: force_failsafe, lockdown, manual_lockdown or NAVIGATION_STATE_TERMINATION)."""
+
+
+def system_status(payload: bytes) -> int:
+    """The system_status (MAV_STATE) of a HEARTBEAT payload."""
+    return payload.ljust(9, b"\0")[7]
+
+
 def heartbeat(payload: bytes) -> tuple[int, int, int]:
     """(custom_mode, type, autopilot) of a HEARTBEAT payload (zero-padded as MAVLink 2
     truncates)."""
@@ -143,6 +153,7 @@ class LockStats:
     sysid: int | None = None
     compid: int | None = None
     heartbeats: int = 0
+    system_status: int = 0  # MAV_STATE of the autopilot's latest heartbeat
     impostors: int = 0
     others: int = 0
     impostor_addrs: set = field(default_factory=set)
@@ -288,6 +299,7 @@ class SenderLock:
             elif sysid == st.sysid and msgid == 0 and _is_autopilot(payload):
                 with self._lock:
                     st.modes.append((time.monotonic(), heartbeat(payload)[0]))
+                    st.system_status = system_status(payload)
                     st.heartbeats += 1
             out.append(frame)
         return b"".join(out)

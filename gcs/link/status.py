@@ -57,7 +57,10 @@ class VehicleStatus:
     `attitude` is the autopilot's attitude (ATTITUDE_QUATERNION), w x y z NED -> FRD, received
     at `t_attitude` [s, monotonic]. `target` is the position setpoint the autopilot's position
     controller flies (POSITION_TARGET_LOCAL_NED), NED m, NaN where the mode sets none, received
-    at `t_target` [s, monotonic].
+    at `t_target` [s, monotonic]. `t_global` is when the last GLOBAL_POSITION_INT arrived [s,
+    monotonic]: PX4 sends it only with a valid global position (EKF2.cpp PublishGlobalPosition,
+    `streams/GLOBAL_POSITION_INT.hpp`), GPS or an EKF origin alone; MAVSDK's
+    `is_global_position_ok` follows the GPS sensor and is False in a lab without GPS.
     """
 
     connected: bool = False
@@ -76,6 +79,7 @@ class VehicleStatus:
     t_attitude: float = math.nan
     target: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     t_target: float = math.nan
+    t_global: float = math.nan
 
     @property
     def in_air(self) -> bool:
@@ -162,6 +166,7 @@ class TelemetryMixin:
         assert tel is not None and self._system is not None
         return [
             (tel.subscribe_position_velocity_ned, self._on_position_velocity),
+            (tel.subscribe_position, lambda _m: self._set(t_global=time.monotonic())),
             (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
             (tel.subscribe_flight_mode, lambda m: self._set(flight_mode=m.name)),
             (tel.subscribe_landed_state, lambda m: self._set(landed_state=m.name)),

@@ -28,6 +28,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.shell import ShellAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from gcs.link.events import EventsMixin, combine_reasons
 from gcs.link.forwarding import ForwardingMixin
 from gcs.link.messages import MessagesMixin
 from gcs.link.offboard import OffboardMixin
@@ -51,6 +52,9 @@ ONE_AUTOPILOT_S = 1.5
 """Seconds after the lock during which a second autopilot makes `connect` refuse the link
 (PX4 sends HEARTBEAT at 1 Hz)."""
 
+ARMING_COMMANDS = frozenset({"arm", "takeoff", "hold", "land", "offboard"})
+"""Commands whose refusal PX4's health report explains (arming and mode checks); a refused
+reboot or parameter write is not about it."""
 REFUSALS = frozenset({"BUSY", "COMMAND_DENIED", "COMMAND_DENIED_LANDED_STATE_UNKNOWN",
                       "COMMAND_DENIED_NOT_LANDED", "UNSUPPORTED", "FAILED"})  # fmt: skip
 """MAVSDK action results that are the autopilot's answer (COMMAND_ACK) refusing a command."""
@@ -73,7 +77,7 @@ def route_mavsdk_logs() -> None:
     _routed = True
 
 
-class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
+class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
     """One autopilot reached through MAVSDK 4.
 
     Listeners registered with `add_listener(cb)` are called on the event loop as
@@ -98,6 +102,7 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
         if timestamp not in ("arrival", "capture"):
             raise ValueError(f"timestamp: expected 'arrival' or 'capture', got {timestamp!r}")
         super().__init__()  # status, status_texts, listeners
+        EventsMixin.__init__(self)  # px4_events, readiness (PX4's events protocol)
         self.url = url
         self.yaw_deg = float(yaw_deg)
         self.telemetry_rate_hz = float(telemetry_rate_hz)
@@ -151,6 +156,7 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
         self._set(connected=True)
         await self._ask_stream_rates()
         self._start_streams()
+        self._start_px4_events(system)
 
     def _lock_sender(self) -> str:
         """The URL MAVSDK connects to: a udpin://, udpout://, tcpout:// or serial:// link goes
@@ -208,6 +214,8 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
 
     async def close(self) -> None:
         """Stop telemetry tasks and release MAVSDK (safe to call twice)."""
+        with contextlib.suppress(Exception):
+            await self._stop_px4_events()
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
@@ -311,20 +319,34 @@ class Vehicle(TelemetryMixin, OffboardMixin, ForwardingMixin, MessagesMixin):
         return True
 
     async def _act(self, what: str, coro: Coroutine[Any, Any, Any]) -> None:
-        """Run one MAVSDK action; a refusal (CommandRefused) names the autopilot's reason (its
-        STATUSTEXT)."""
+        """Run one MAVSDK action; a refusal (CommandRefused) names the autopilot's reason: its
+        STATUSTEXT and its events (`gcs.link.events`: PX4 1.14 sends most arming-check reasons
+        only there)."""
         t0 = time.monotonic() - 0.05
         try:
             await coro
         except MavsdkError as exc:
-            await asyncio.sleep(0.3)  # PX4 sends its reason as STATUSTEXT beside the ack
-            reason = self.refusal_reason(t0)
+            reason = await self._reason_since(t0, report=what in ARMING_COMMANDS)
             result = _result_name(exc)
             kind = "refused" if isinstance(exc, ActionError) else "failed"
             msg = f"{what} {kind}: {result}" + (f" (autopilot: {reason})" if reason else "")
             if isinstance(exc, ActionError) and result in REFUSALS:
                 raise CommandRefused(msg, result, reason) from exc
             raise VehicleError(msg) from exc
+
+    async def _reason_since(self, t0: float, wait_s: float = 2.0, report: bool = True) -> str:
+        """The autopilot's reason for a refusal of a command sent at `t0` (monotonic s): its
+        STATUSTEXTs and events since, and with `report` the health report's problems,
+        waited for up to `wait_s` (PX4 sends them beside the ack; its health report comes
+        once MAVSDK has its event metadata)."""
+        deadline = time.monotonic() + wait_s
+        await asyncio.sleep(0.3)
+        while True:
+            texts = [t for ts, t in self.status_texts if ts >= t0]
+            reason = combine_reasons(texts, self.events_reasons(t0, report))
+            if reason or time.monotonic() > deadline:
+                return reason
+            await asyncio.sleep(0.1)
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
         assert self._action is not None

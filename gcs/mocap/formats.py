@@ -211,7 +211,8 @@ def decode(fmt: str, key: str, payload: bytes, attachment: bytes | None = None) 
     raise ValueError(f"fmt: unknown mocap format {fmt!r}; allowed: {', '.join(FORMATS)}")
 
 
-def _qmul(a, b) -> tuple[float, float, float, float]:
+def qmul(a, b) -> tuple[float, float, float, float]:
+    """The Hamilton product a b of quaternions (w, x, y, z)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return (
@@ -229,7 +230,7 @@ def enu_to_ned(pos, q) -> tuple[tuple[float, float, float], tuple[float, float, 
     with w >= 0 (the same rotation; a canonical sign makes logs comparable).
     """
     x, y, z = pos
-    w, qx, qy, qz = _qmul(_qmul((0.0, _S, _S, 0.0), q), (0.0, 1.0, 0.0, 0.0))
+    w, qx, qy, qz = qmul(qmul((0.0, _S, _S, 0.0), q), (0.0, 1.0, 0.0, 0.0))
     if w < 0.0:
         w, qx, qy, qz = -w, -qx, -qy, -qz
     return (float(y), float(x), -float(z)), (w, qx, qy, qz)

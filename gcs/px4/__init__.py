@@ -1,4 +1,5 @@
-"""What the GCS knows about PX4 (v1.15/v1.16) flying indoors on motion capture without GPS.
+"""What the GCS knows about PX4 (release/1.14 and main, 2026) flying indoors on motion capture
+without GPS.
 
 - `gcs.px4.params`: the parameters a mocap vehicle needs, each with its required value and why
   (PX4's parameter definitions and its "External Position Estimation" guide).

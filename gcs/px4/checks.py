@@ -4,8 +4,10 @@ It reads the parameters of `gcs.px4.params.PARAMS`, makes sure the EKF has an or
 `vehicle.origin` when it has none: PX4 allows Hold and RTL only with a global position,
 `src/modules/commander/ModeUtil/mode_requirements.cpp`), and looks at the live state: the mocap
 rate at the vehicle (PX4's `uorb top` in its MAVLink shell), the latency from capture to the
-autopilot (to set EKF2_EV_DELAY), PX4's local position against mocap and its attitude against
-mocap's. The result is one table: item, value, required, why, status.
+autopilot (to set EKF2_EV_DELAY with `mocap.timestamp = "arrival"`), PX4's local position
+against mocap and its attitude against mocap's. The EKF origin is made sure of first: the
+parameter rows advise against a Hold failsafe action without it. The result is one table:
+item, value, required, why, status.
 """
 
 from __future__ import annotations
@@ -175,19 +177,22 @@ async def run_check(vehicle, mocap, cfg, *, set_origin: bool = True, params: boo
         rep.vehicle_rate_hz = rate
         latency = await measure_latency_ms(vehicle, mocap, cfg.mocap.forward_rate)
         rep.latency_ms = latency
-    if params:
-        rep.values = await read_params(vehicle)
-        for r in px4params.evaluate(rep.values, latency):
-            rep.rows.append(Row(r.name, _fmt(r.value), r.required, r.why, r.status))
     try:
         rep.origin = await ensure_origin(vehicle, cfg.vehicle.origin, set_origin)
     except Exception as exc:
         rep.notes.append(f"setting the EKF origin failed: {exc}")
     o = rep.origin
+    if params:
+        rep.values = await read_params(vehicle)
+        rows = px4params.evaluate(rep.values, latency, timestamp=cfg.mocap.timestamp,
+                                  global_position=o is not None)  # fmt: skip
+        for r in rows:
+            rep.rows.append(Row(r.name, _fmt(r.value), r.required, r.why, r.status))
+    global_ok = bool(vehicle.status.health.get("is_global_position_ok", False))
     rep.rows.append(
         Row("EKF origin", "none" if o is None else f"{o[0]:.6f}, {o[1]:.6f}, {o[2]:.1f} m",
-            "set", "Hold and RTL need a global position (set from vehicle.origin)",
-            "ok" if o is not None else "wrong")
+            "set", "Hold and RTL need a global position (set from vehicle.origin); without "
+            "one the GCS lands instead of Hold", "ok" if o is not None or global_ok else "advice")
     )  # fmt: skip
     # live state
     ms_rate = float(mocap.rate_hz) if mocap is not None else 0.0
@@ -207,7 +212,8 @@ async def run_check(vehicle, mocap, cfg, *, set_origin: bool = True, params: boo
         )  # fmt: skip
         rep.rows.append(
             Row("latency capture -> PX4", "?" if latency is None else f"{latency:.0f} ms",
-                "= EKF2_EV_DELAY", "measured for EKF2_EV_DELAY", "advice" if latency is None
+                "= EKF2_EV_DELAY" if cfg.mocap.timestamp == "arrival" else "(capture time sent)",
+                "measured for EKF2_EV_DELAY", "advice" if latency is None
                 else "ok")
         )  # fmt: skip
     st = vehicle.status

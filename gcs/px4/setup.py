@@ -6,11 +6,12 @@ every parameter it will touch to a JSON backup, then `write_params` writes the c
 
 `write_params`: each value goes out with PX4's own type (`gcs.px4.params`; PX4 ignores a
 PARAM_SET of the other type and sends no echo, `src/modules/mavlink/mavlink_parameters.cpp`).
-After `SETTLE_S` (PX4 saves parameters at most every 2 s, `src/lib/parameters/autosave.cpp`: a
+After `SETTLE_S` (PX4 saves its parameters 0.3-2 s after a change, at most every 2 s:
+`param_autosave` in `src/lib/parameters/parameters.cpp` on 1.14, `autosave.cpp` on main; a
 reboot right after a write can lose it) every value is read back with a fresh
 PARAM_REQUEST_READ; one the autopilot does not report (its write unechoed, or echoed by a
 forger that dropped it) is "not written", and nothing is restarted. When one is
-`reboot_required` (EKF2_HGT_REF, EKF2_MAG_TYPE, EKF2_EV_DELAY) the autopilot is rebooted; when
+`reboot_required` (EKF2_HGT_REF, SYS_HAS_MAG, EKF2_EV_DELAY, ...) the autopilot is rebooted; when
 it refuses (PX4 on POSIX, SITL, has no board reset: COMMAND_DENIED) the operator is asked to
 power-cycle it and the GCS waits for it to go silent and come back (`wait_s`, or until `stop`
 is set). After the restart every value is read back once more. Whatever differs is named.
@@ -88,10 +89,11 @@ def default_backup_path(now: dt.datetime | None = None) -> Path:
     return Path(f"px4-params-{now:%Y%m%d-%H%M%S}.json")
 
 
-async def plan_changes(vehicle, latency_ms: float | None = None):
-    """(current values, {name: new value}) for this vehicle."""
+async def plan_changes(vehicle, latency_ms: float | None = None, timestamp: str = "arrival"):
+    """(current values, {name: new value}) for this vehicle; `latency_ms` the measured
+    latency, `timestamp` `mocap.timestamp` (both for EKF2_EV_DELAY, `gcs.px4.params`)."""
     values = await read_params(vehicle)
-    return values, px4params.changes(values, latency_ms)
+    return values, px4params.changes(values, latency_ms, timestamp=timestamp)
 
 
 def write_backup(path: Path, values: dict) -> None:

@@ -28,14 +28,17 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mocap import (
+    AngleBody,
     AngularVelocityBody,
     Covariance,
     Odometry,
     PositionBody,
     Quaternion,
     SpeedBody,
+    VisionPositionEstimate,
 )
 
+from gcs.link.forwarding import euler_321
 from tools.mockpx4.mocap import decode_pose_stamped
 from tools.sim import enu_to_ned, q_enu_flu_to_ned_frd
 
@@ -189,13 +192,34 @@ class MocapLog:
             return np.array(self.t), np.array(self.pos)
 
 
-class Vehicle:
-    """MAVSDK 4 plugins on one system, plus a Zenoh mocap subscriber."""
+def frd_odometry(p: np.ndarray, q: np.ndarray) -> Odometry:
+    """ODOMETRY (LOCAL_FRD, VISION) of a pose: position (3,) [m], quaternion (4,) w-first."""
+    nan = [math.nan]
+    return Odometry(
+        time_usec=0,
+        frame_id=Odometry.MavFrame.LOCAL_FRD,
+        position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
+        q=Quaternion(*(float(v) for v in q)),
+        speed_body=SpeedBody(math.nan, math.nan, math.nan),
+        angular_velocity_body=AngularVelocityBody(math.nan, math.nan, math.nan),
+        pose_covariance=Covariance(nan),
+        velocity_covariance=Covariance(nan),
+        reset_counter=0,
+        estimator_type=Odometry.MavEstimatorType.VISION,
+    )
 
-    def __init__(self, mp: MockProcess) -> None:
+
+class Vehicle:
+    """MAVSDK 4 plugins on one system, plus a Zenoh mocap subscriber. ``frd`` forwards the
+    mocap pose as ODOMETRY in LOCAL_FRD (a frame not aligned with north, which EKF2 rotates
+    into its heading when it does not fuse the vision yaw) instead of
+    VISION_POSITION_ESTIMATE."""
+
+    def __init__(self, mp: MockProcess, frd: bool = False) -> None:
         self.mp = mp
         self.mocap = MocapLog()
         self.forward_vision = True
+        self.frd = frd
 
     @contextlib.asynccontextmanager
     async def connect(self) -> AsyncIterator[Vehicle]:
@@ -281,7 +305,8 @@ class Vehicle:
         self.session.put(key, json.dumps(command))
 
     async def _forward(self) -> None:
-        """Forward fresh mocap poses as ODOMETRY (LOCAL_FRD, VISION) at ~50 Hz, as a GCS does."""
+        """Forward fresh mocap poses as VISION_POSITION_ESTIMATE (a NED pose, which aligns
+        EKF2's heading) at ~50 Hz, as the GCS does (`gcs.link.forwarding`)."""
         nan = [math.nan]
         last = None
         while True:
@@ -291,20 +316,20 @@ class Vehicle:
                 continue
             last = sample[0]
             _, p, q = sample
-            odo = Odometry(
+            if self.frd:
+                with contextlib.suppress(Exception):
+                    await self.vision.set_odometry(frd_odometry(p, q))
+                continue
+            roll, pitch, yaw = euler_321(np.asarray(q, dtype=float))
+            vpe = VisionPositionEstimate(
                 time_usec=0,
-                frame_id=Odometry.MavFrame.LOCAL_FRD,
                 position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
-                q=Quaternion(*(float(v) for v in q)),
-                speed_body=SpeedBody(math.nan, math.nan, math.nan),
-                angular_velocity_body=AngularVelocityBody(math.nan, math.nan, math.nan),
+                angle_body=AngleBody(roll, pitch, yaw),
                 pose_covariance=Covariance(nan),
-                velocity_covariance=Covariance(nan),
                 reset_counter=0,
-                estimator_type=Odometry.MavEstimatorType.VISION,
             )
             with contextlib.suppress(Exception):
-                await self.vision.set_odometry(odo)
+                await self.vision.set_vision_position_estimate(vpe)
 
     async def wait_for(
         self, stream: Callable[[], AsyncIterator], pred: Callable, timeout: float, what: str

@@ -16,16 +16,18 @@ from .harness import Vehicle, start_mock, stop_mock
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
+# The take-off ends within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT (navigator/
+# mission_block.cpp): 1.5 m holds about 0.7 m up.
 CONFIG = """
 [params]
-MIS_TAKEOFF_ALT = 0.8
+MIS_TAKEOFF_ALT = 1.5
 COM_DISARM_LAND = 0.5
 """
 
 
 async def take_off(v: Vehicle) -> None:
     """EKF origin, Hold (after a landing PX4 returns to the last armable mode, possibly
-    Offboard), arm, take off to MIS_TAKEOFF_ALT and hold."""
+    Offboard), arm, take off (ending within NAV_MC_ALT_RAD of MIS_TAKEOFF_ALT) and hold."""
     await v.action.hold()
     await v.ready_to_arm(timeout=20)
     await v.action.arm()
@@ -46,6 +48,7 @@ async def start_offboard(v: Vehicle) -> None:
 def finish(mp) -> str:
     code = stop_mock(mp)
     log = mp.log_text()
+    print(log)  # shown when the test fails
     assert code == 0, log
     assert "Traceback" not in log, log
     return log
@@ -56,18 +59,27 @@ async def test_offboard_loss_lands_without_origin_and_holds_with_it(tmp_path):
     try:
         async with Vehicle(mp).connect() as v:
             v.collect_status_texts()
-            # Without an EKF origin Hold cannot run: arm in Takeoff, go offboard while climbing.
+            # Without an EKF origin Hold cannot run (nor can it end a take-off: main forces
+            # it and fails safe, Commander.cpp): arm in Offboard, as the GCS does, and climb.
             await v.wait_for(
                 v.telemetry.subscribe_position_velocity_ned, lambda _: True, 10, "position"
             )
-            await v.action.takeoff()
-            await v.wait_mode(FlightMode.TAKEOFF, timeout=3)
-            await v.wait_for(  # armable in Takeoff once PX4 hears the GCS
+            p = await v.position()
+            up = PositionNedYaw(float(p[0]), float(p[1]), float(p[2]) - 1.0, 0.0)
+            await v.offboard.set_position_ned(up)
+            await asyncio.sleep(0.2)
+            await v.offboard.start()  # disarmed: every mode change is accepted
+            await v.wait_mode(FlightMode.OFFBOARD, timeout=3)
+            await v.wait_for(  # armable in Offboard once PX4 hears the GCS and the setpoints
                 v.telemetry.subscribe_health, lambda h: h.is_armable, 5, "armable"
             )
             await v.action.arm()
-            await asyncio.sleep(1.0)
-            await start_offboard(v)
+            await v.wait_for(
+                v.telemetry.subscribe_position_velocity_ned,
+                lambda pv: pv.position.down_m < p[2] - 0.8,
+                8,
+                "the climb",
+            )
             # Setpoints stop arriving for longer than COM_OF_LOSS_T (1 s); MAVSDK sees the mode
             # change and stops its stream. No origin: Hold -> Return -> Land fallback.
             v.control({"fault": "setpoint_loss", "duration": 30.0})
@@ -106,8 +118,10 @@ async def test_offboard_loss_lands_without_origin_and_holds_with_it(tmp_path):
 
 async def test_data_link_loss_holds_then_lands(tmp_path):
     # lab: NAV_DLL_ACT = 3 (Land). The outage also stops the vision forwarded over the link:
-    # EKF2_NOAID_TOUT at its maximum (10 s) keeps the position valid throughout.
-    config = CONFIG + "COM_DL_LOSS_T = 5\nCOM_FAIL_ACT_T = 2.0\nEKF2_NOAID_TOUT = 10000000\n"
+    # EKF2_NOAID_TOUT at its maximum (10 s) keeps the position valid throughout. Landed from
+    # 0.7 m before the link is back, it stays armed (in Land) for COM_DISARM_LAND.
+    config = CONFIG.replace("COM_DISARM_LAND = 0.5", "COM_DISARM_LAND = 3.0")
+    config += "COM_DL_LOSS_T = 5\nCOM_FAIL_ACT_T = 2.0\nEKF2_NOAID_TOUT = 10000000\n"
     mp = start_mock(tmp_path, config=config)
     try:
         async with Vehicle(mp).connect() as v:

@@ -1,6 +1,7 @@
 """The GCS's flight against mockpx4 with the real MAVSDK 4 and a real Zenoh subscriber.
 
-Slow (about 40 s): takeoff, offboard figure-eight segment, hold, land.
+Slow (about 40 s): takeoff, the climb finished in offboard, a figure-eight segment, hold,
+land.
 """
 
 from __future__ import annotations
@@ -45,8 +46,10 @@ async def test_takeoff_offboard_figure_eight_land(tmp_path):
             await v.wait_armed(True)
             await v.action.takeoff()
             await v.wait_mode(FlightMode.HOLD, timeout=15)
+            # PX4 ends the take-off once within NAV_MC_ALT_RAD (0.8 m) of it and holds where it
+            # ended (navigator/mission_block.cpp is_mission_item_reached, loiter.cpp)
             p = await v.position()
-            assert p[2] == pytest.approx(-1.5, abs=0.15)
+            assert -0.95 < p[2] < -0.6, p
             await v.wait_for(
                 v.telemetry.subscribe_landed_state,
                 lambda s: s == LandedState.IN_AIR,
@@ -61,6 +64,14 @@ async def test_takeoff_offboard_figure_eight_land(tmp_path):
             await asyncio.sleep(1.2)
             await v.offboard.start()
             await v.wait_mode(FlightMode.OFFBOARD, timeout=3)
+            # The rest of the climb in offboard, as the GCS finishes it.
+            await v.wait_for(
+                v.telemetry.subscribe_position_velocity_ned,
+                lambda pv: abs(pv.position.down_m - hover[2]) < 0.03,
+                8,
+                "the hover altitude",
+            )
+            await asyncio.sleep(1.0)
 
             lpn: list[tuple[float, np.ndarray]] = []
 

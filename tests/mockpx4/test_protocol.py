@@ -21,7 +21,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
 CONFIG = """
 [params]
-MIS_TAKEOFF_ALT = 1.0
+MIS_TAKEOFF_ALT = 1.5
 """
 
 
@@ -61,8 +61,9 @@ class Gcs:
         self.sock.close()
 
     def feed(self, mocap) -> None:
-        """As a GCS does: HEARTBEAT at 1 Hz and the mocap pose as ODOMETRY (LOCAL_FRD,
-        VISION) at 50 Hz, once the vehicle's address is known."""
+        """As a GCS does: HEARTBEAT at 1 Hz and the mocap pose as ODOMETRY (LOCAL_NED,
+        VISION: the frame EKF2 aligns its heading to) at 50 Hz, once the vehicle's address
+        is known."""
 
         def run():
             k = 0
@@ -79,7 +80,7 @@ class Gcs:
                 _, p, q = latest
                 nan21 = [math.nan] * 21
                 self.send(self.mav.odometry_encode(
-                    0, 20, 12, *(float(x) for x in p), [float(x) for x in q],
+                    0, 1, 12, *(float(x) for x in p), [float(x) for x in q],
                     *[math.nan] * 6, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0,
                 ))  # fmt: skip
 
@@ -116,7 +117,8 @@ class Gcs:
         hb = self.wait("HEARTBEAT", since=time.monotonic() - 1.2)
         return FlightMode.from_custom_mode(hb.custom_mode), bool(hb.base_mode & 128)
 
-    def wait_mode(self, mode: FlightMode, timeout: float = 10.0, since=None):
+    def wait_mode(self, mode: FlightMode, timeout: float = 10.0, since=None) -> float:
+        """The arrival time [s monotonic] of the first HEARTBEAT in ``mode`` since ``since``."""
         hb = self.wait(
             "HEARTBEAT",
             lambda h: FlightMode.from_custom_mode(h.custom_mode) is mode,
@@ -124,6 +126,8 @@ class Gcs:
             timeout=timeout,
         )
         assert hb is not None, f"mode {mode.name} not reported"
+        with self.lock:
+            return next(t for t, m in self.msgs["HEARTBEAT"] if m is hb)
 
     def latest(self, kind: str):
         with self.lock:
@@ -147,7 +151,9 @@ def stream(gcs: Gcs, pos, seconds: float, rate: float = 30.0, log=None) -> None:
 
 
 def test_protocol_and_faults(tmp_path):
-    mp = start_mock(tmp_path, config=CONFIG, faults=("hover_offset:n=0.3,e=-0.2",))
+    mp = start_mock(  # main: the origin is reported back (1.14 never does)
+        tmp_path, config=CONFIG, faults=("hover_offset:n=0.3,e=-0.2",), extra=("--px4", "1.17")
+    )
     gcs = Gcs(mp.udp_port)
     veh = Vehicle(mp)
     veh.session = zenoh_session(mp.zenoh_endpoint)
@@ -244,14 +250,17 @@ def test_protocol_and_faults(tmp_path):
         bs = gcs.wait("BATTERY_STATUS", lambda b: b.battery_remaining == 12, timeout=3)
         assert bs is not None and bs.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_LOW
 
-        # Takeoff: holds at the takeoff altitude, shifted by the hover_offset fault.
+        # Takeoff: ends within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT and holds there
+        # (navigator/mission_block.cpp, loiter.cpp), shifted by the hover_offset fault.
         assert gcs.command(400, 1).result == 0
+        t = time.monotonic()
         assert gcs.command(22, *[math.nan] * 7).result == 0
-        gcs.wait_mode(FlightMode.TAKEOFF, timeout=2)
-        gcs.wait_mode(FlightMode.HOLD, timeout=10, since=time.monotonic())
+        t_takeoff = gcs.wait_mode(FlightMode.TAKEOFF, timeout=2, since=t)
+        gcs.wait_mode(FlightMode.HOLD, timeout=10, since=t_takeoff)
         time.sleep(3.0)
         p = gcs.latest("LOCAL_POSITION_NED")
-        np.testing.assert_allclose([p.x, p.y, p.z], [0.3, -0.2, -1.0], atol=0.1)
+        np.testing.assert_allclose([p.x, p.y], [0.3, -0.2], atol=0.1)
+        assert -0.95 < p.z < -0.6, p.z  # 1.5 - 0.8 m, a little more by the climb speed
         ext = gcs.latest("EXTENDED_SYS_STATE")
         assert ext.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -326,6 +335,7 @@ def test_protocol_and_faults(tmp_path):
         veh.session.close()
         gcs.close()
         code = stop_mock(mp)
+        print(mp.log_text())
     log = mp.log_text()
     assert code == 0, log
     assert "Traceback" not in log, log

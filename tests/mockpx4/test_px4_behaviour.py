@@ -1,4 +1,4 @@
-"""mockpx4 behaves like PX4 v1.15/v1.16 in a GPS-free mocap lab, seen through the real MAVSDK 4
+"""mockpx4 behaves like PX4 in a GPS-free mocap lab, seen through the real MAVSDK 4
 over UDP (slow: 10-30 s each): mode requirements and PX4's reasons, the EKF origin and global
 position, external vision as EKF2 fuses it (frames, heading, height reference), the land
 detector and auto-disarm, start conditions, the two parameter profiles and a reboot."""
@@ -19,7 +19,9 @@ from .harness import Vehicle, start_mock, stop_mock
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-CONFIG = "[params]\nMIS_TAKEOFF_ALT = 0.8\nCOM_DISARM_LAND = 0.5\n"
+# The take-off ends within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT (navigator/
+# mission_block.cpp): 1.5 m holds about 0.7 m up.
+CONFIG = "[params]\nMIS_TAKEOFF_ALT = 1.5\nCOM_DISARM_LAND = 0.5\n"
 
 
 def finish(mp) -> str:
@@ -116,6 +118,9 @@ async def test_lab_without_origin_hold_is_unavailable(tmp_path):
             await armable(v, False)
             await v.action.takeoff()
             await armable(v, True)
+            # A climb long enough to go offboard during it: at its end main forces Hold, which
+            # cannot run, and fails safe (Commander.cpp); release/1.14 stays in Takeoff.
+            await v.action.set_takeoff_altitude(2.5)
             await v.action.arm()  # in Takeoff: climbs
             await asyncio.sleep(0.8)
             p = await v.position()
@@ -139,7 +144,9 @@ async def test_lab_without_origin_hold_is_unavailable(tmp_path):
 
 
 async def test_origin_gives_global_position_home_and_hold(tmp_path):
-    mp = start_mock(tmp_path, config=CONFIG)
+    # PX4 main: SET_GPS_GLOBAL_ORIGIN gives a global position; release/1.14 without GNSS never
+    # has one (ekf2/EKF/gps_checks.cpp, tests/mockpx4/test_px4_lines.py)
+    mp = start_mock(tmp_path, config=CONFIG, extra=("--px4", "1.17"))
     try:
         async with Vehicle(mp).connect() as v:
             await v.wait_for(
@@ -183,11 +190,13 @@ async def fly_offboard_to(v: Vehicle, target, seconds: float) -> None:
 
 async def test_vision_frames_yaw_bit_off_rotates_into_north(tmp_path):
     # Yaw bit off (EKF2_EV_CTRL = 3), magnetometer heading, mocap frame 30 deg from north, and
-    # the baro as height reference (it drifts against mocap).
+    # the baro as height reference (it drifts against mocap). The pose goes as ODOMETRY in
+    # LOCAL_FRD, which EKF2 rotates into its heading (ev_pos_control.cpp); a NED pose
+    # (VISION_POSITION_ESTIMATE) would be taken as north-aligned, unrotated.
     config = CONFIG + "EKF2_EV_CTRL = 3\nEKF2_MAG_TYPE = 0\nEKF2_HGT_REF = 0\nEKF2_BARO_CTRL = 1\n"
     mp = start_mock(tmp_path, config=config, extra=("--mocap-yaw", "30"))
     try:
-        async with Vehicle(mp).connect() as v:
+        async with Vehicle(mp, frd=True).connect() as v:
             await v.ready_to_arm(timeout=20)
             lpn, vis = await lpn_and_vision(v, 3.0)  # on the ground
             dz = lpn[:, 2] - vis[:, 2]
@@ -247,7 +256,7 @@ async def test_vision_yaw_sets_heading_and_a_misdefined_body_flies_rotated(tmp_p
 
 
 async def test_land_detector_timing_and_auto_disarm(tmp_path):
-    mp = start_mock(tmp_path, config="[params]\nMIS_TAKEOFF_ALT = 0.8\nCOM_DISARM_PRFLT = 3.0\n")
+    mp = start_mock(tmp_path, config="[params]\nMIS_TAKEOFF_ALT = 1.5\nCOM_DISARM_PRFLT = 3.0\n")
     try:
         async with Vehicle(mp).connect() as v:
             v.collect_status_texts()
@@ -266,6 +275,8 @@ async def test_land_detector_timing_and_auto_disarm(tmp_path):
                 async for s in v.telemetry.subscribe_landed_state():
                     states.append((time.monotonic(), s))
 
+            # MAVSDK asks EXTENDED_SYS_STATE at 1 Hz; the take-off (to 0.7 m) is shorter
+            await v.telemetry.set_rate_landed_state(10.0)
             task = asyncio.create_task(record())
             await v.action.arm()
             await asyncio.sleep(1.0)
@@ -289,7 +300,7 @@ async def test_land_detector_timing_and_auto_disarm(tmp_path):
             t_disarm = time.monotonic()
             task.cancel()
             t_ground = next(t for t, s in states if s == LandedState.ON_GROUND and t > t_touch)
-            assert 0.6 < t_ground - t_touch < 2.2  # as MAVSDK sees it (5 Hz, delays)
+            assert 0.6 < t_ground - t_touch < 2.2  # as MAVSDK sees it (10 Hz, delays)
             assert 2.5 < t_disarm - t_touch < 4.0
             await asyncio.sleep(0.3)
             assert "Disarmed by landing" in v.status_texts()

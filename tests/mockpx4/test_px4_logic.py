@@ -18,7 +18,7 @@ from tools.mockpx4.commander import (
     Links,
     Setpoint,
 )
-from tools.mockpx4.estimator import EV_FRAME_FRD, VisionEstimator, min_obs_interval
+from tools.mockpx4.estimator import EV_FRAME_FRD, EV_FRAME_NED, VisionEstimator, min_obs_interval
 from tools.mockpx4.failsafe import Action, Failsafe, fall_back, mode_fallback
 from tools.mockpx4.landdetector import AutoDisarm, LandDetector
 from tools.mockpx4.modes import FlightMode as M
@@ -61,8 +61,10 @@ def test_failsafe_choices_as_failsafe_cpp():
     assert mode_fallback(LAB, M.OFFBOARD, 5, 0) == Action.RTL
     assert fall_back(Action.RTL, LAB) == Action.LAND
     assert fall_back(Action.HOLD, LAB) == Action.LAND
-    # COM_OBL_RC_ACT 0 (Position) without RC: Position, Altitude, Stabilized need the sticks.
-    assert fall_back(mode_fallback(LAB, M.OFFBOARD, 0, 0), LAB) == Action.LAND
+    # COM_OBL_RC_ACT 0 (Position) without RC: the failsafe's modeCanRun ignores manual control
+    # (framework.cpp, "handled separately"), so Position it is - a hazard without a pilot,
+    # which is why `gcs px4 check` requires COM_OBL_RC_ACT 4 or 5.
+    assert fall_back(mode_fallback(LAB, M.OFFBOARD, 0, 0), LAB) == Action.FALLBACK_POSCTRL
     # No position at all: Land needs the relaxed local position -> Descend.
     lost = Flags(local_alt=True, gcs_link=True)
     assert fall_back(Action.LAND, lost) == Action.DESCEND
@@ -202,7 +204,7 @@ class Plant:
     """The autopilot over the real simulator, stepped faster than real time, with vision."""
 
     def __init__(self, profile="lab", params=None, seed=3):
-        self.sim = Simulator(SimConfig.from_dict({"params": {"MIS_TAKEOFF_ALT": 1.0}}), seed=seed)
+        self.sim = Simulator(SimConfig.from_dict({"params": {"MIS_TAKEOFF_ALT": 2.0}}), seed=seed)
         self.ap = Autopilot(self.sim, ParamTable(profile, params), seed=seed)
         self.ap.links = Links(rc=False, gcs=True)
         self.cm = self.ap.commander
@@ -211,7 +213,7 @@ class Plant:
         for k in range(round(seconds / self.sim.dt)):
             st = self.sim.state
             if vision and k % 5 == 0:
-                self.ap.add_vision(st.t, st.pos, yaw_of(st.q), EV_FRAME_FRD)
+                self.ap.add_vision(st.t, st.pos, yaw_of(st.q), EV_FRAME_NED)
             if setpoint is not None:
                 sp = Setpoint(st.t, np.array(setpoint, float), None, None, 0.0)
                 self.cm.on_setpoint(sp)
@@ -224,7 +226,7 @@ def test_commander_flies_px4s_sequence_in_the_lab():
     assert p.cm.user_mode is M.HOLD  # boots in Hold
     result, text = p.cm.cmd_arm(True, False)
     assert result == TEMPORARILY_REJECTED and "global position" in text
-    assert p.cm.notices[-1] == (2, "Preflight Fail: No valid global position estimate")
+    assert p.cm.arm_events[-1] == ("check_modes_global_pos", "No valid global position estimate")
     assert p.cm.set_origin(47.4, 8.5, 488.0)
     p.run(0.1)
     assert p.cm.cmd_arm(True, False)[0] == ACCEPTED
@@ -232,7 +234,7 @@ def test_commander_flies_px4s_sequence_in_the_lab():
     assert p.cm.cmd_takeoff()[0] == ACCEPTED
     p.run(4.0)
     assert p.cm.mode is M.HOLD and p.cm.landed_state == LANDED_IN_AIR
-    assert p.sim.state.pos[2] == pytest.approx(-1.0, abs=0.1)
+    assert -1.45 < p.sim.state.pos[2] < -1.15  # held where NAV_MC_ALT_RAD (0.8 m) ended it
     assert p.cm.cmd_arm(False, False)[0] == TEMPORARILY_REJECTED  # not landed
     assert p.cm.cmd_set_mode(M.OFFBOARD)[0] == TEMPORARILY_REJECTED  # no offboard signal
     p.run(0.1, setpoint=(0.5, 0.0, -1.0))

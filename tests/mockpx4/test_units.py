@@ -88,8 +88,8 @@ def test_param_encoding_and_store():
     assert pv.value == 1.25 and "rejected" in text  # old value kept and echoed
     pv, _ = store.handle_set("EKF2_EV_CTRL", encode_value(3, 6), MAV_PARAM_TYPE_INT32)
     assert pv.value == 3.0 and pv.ptype == MAV_PARAM_TYPE_INT32
-    pv, text = store.handle_set("EKF2_EV_CTRL", 2.5, MAV_PARAM_TYPE_REAL32)
-    assert pv.value == 3.0 and "not an integer" in text
+    pv, text = store.handle_set("EKF2_EV_CTRL", 2.5, MAV_PARAM_TYPE_REAL32)  # wrong type
+    assert pv is None and "mismatch" in text  # mavlink_parameters.cpp: ignored, no echo
     assert store.handle_set("NO_SUCH_PARAM", 1.0, 9)[0] is None
     assert store.by_index(store.value("MPC_XY_P").index).name == "MPC_XY_P"
     assert store.by_index(len(store.names)) is None

@@ -1,6 +1,7 @@
 """Mock PX4 autopilot: MAVLink 2 over UDP, mocap over Zenoh, physics from ``tools.sim``.
 
-It behaves as PX4 v1.15/v1.16 does in a GPS-free mocap lab, derived from PX4's source (each
+It behaves as PX4 does in a GPS-free mocap lab (``--px4``: release/1.14, or main of 2026,
+the default; both also measured as PX4 SITL runs them), derived from PX4's source (each
 module names the files it follows): ``requirements`` (mode requirements and arming checks),
 ``failsafe`` (the failsafe framework), ``estimator`` (EKF2's use of external vision),
 ``landdetector``, ``commander`` (modes, commands, navigator), ``px4params`` (parameters,

@@ -23,7 +23,7 @@ from .battery import Battery
 from .commander import Commander, Links
 from .estimator import Estimate, VisionEstimator, rotate_xy
 from .modes import FlightMode
-from .px4params import ParamTable
+from .px4params import DEFAULT_PX4, ParamTable
 
 GRAVITY = 9.80665
 
@@ -56,12 +56,21 @@ class Autopilot:
     commander sees.
     """
 
-    def __init__(self, sim, table: ParamTable | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        sim,
+        table: ParamTable | None = None,
+        seed: int = 0,
+        px4: str = DEFAULT_PX4,
+        lag_s: tuple[float, float, float] | None = None,
+    ) -> None:
         self.sim = sim
+        self.px4 = px4  # the PX4 line followed ("1.14" or "1.17")
         self.table = table if table is not None else ParamTable("fresh")
         self.params = FlightParams(self.table, sim.params)
-        self.commander = Commander(sim, self.params)
-        self.estimator = VisionEstimator(self.params, np.random.default_rng(seed + 7919))
+        self.commander = Commander(sim, self.params, px4)
+        rng = np.random.default_rng(seed + 7919)
+        self.estimator = VisionEstimator(self.params, rng, px4, lag_s)
         self.battery = Battery()
         self.links = Links()
         st = sim.state
@@ -84,11 +93,18 @@ class Autopilot:
         st = self.sim.state
         return self.estimator.add_vision(t_rx, p, yaw, frame, st.pos, yaw_of(st.q))
 
+    def set_origin(self, lat: float, lon: float, alt: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN: lat, lon [deg], alt AMSL [m]; False when refused."""
+        if not self.commander.set_origin(lat, lon, alt):
+            return False
+        self.estimator.on_origin(float(alt))
+        return True
+
     def step(self) -> None:
         """Estimate, decide, command, and advance the simulator by one controller tick."""
         sim = self.sim
         st = sim.state
-        est = self.estimator.update(st.t, st.pos, st.vel, yaw_of(st.q))
+        est = self.estimator.update(st.t, st.pos, st.vel, yaw_of(st.q), self.commander.armed)
         self.est = est
         d = est.delta
         descend = self.commander.mode == FlightMode.DESCEND and not self.est_valid

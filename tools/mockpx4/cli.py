@@ -13,6 +13,7 @@ import threading
 from .config import load_config
 from .faults import FAULT_KEYS, FaultError, parse_fault
 from .link import parse_hostport
+from .px4params import DEFAULT_PX4, PX4_LINES
 from .vehicle import MockVehicle, Options
 
 
@@ -54,10 +55,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--profile",
-        choices=("fresh", "lab"),
+        choices=("fresh", "lab", "sitl"),
         default="fresh",
         help="parameter profile: fresh = PX4's defaults for a quadrotor (nothing set up for "
-        "mocap); lab = what `gcs px4 setup` writes for GPS-free mocap flight; default %(default)s",
+        "mocap); lab = what `gcs px4 setup` writes for GPS-free mocap flight; sitl = lab on a "
+        "vehicle with PX4 SITL's hover noise and estimator lag, reboot denied; default "
+        "%(default)s",
+    )
+    p.add_argument(
+        "--px4",
+        choices=PX4_LINES,
+        default=DEFAULT_PX4,
+        help="the PX4 line to follow where they differ: 1.14 (release/1.14) or 1.17 (main); "
+        "default %(default)s",
     )
     p.add_argument(
         "--yaw0", type=float, default=0.0, metavar="DEG", help="initial heading, default 0"
@@ -159,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             mocap_yaw=args.mocap_yaw,
             body_yaw=args.body_yaw,
             rc=args.rc,
+            px4=args.px4,
         )
     except (ValueError, FaultError) as exc:
         print(f"mockpx4: error: {exc}", file=sys.stderr)

@@ -8,18 +8,29 @@ the vehicle boots with Hold as the intended mode), ``UserModeIntention::change``
 change is accepted while disarmed; armed, the mode must be able to run),
 ``Commander::printRejectMode`` (at most once a second), ``ModeUtil/mode_requirements.cpp`` via
 ``requirements.py``, ``failsafe/`` via ``failsafe.py``, the land detector and auto-disarm via
-``landdetector.py``, and ``navigator/takeoff.cpp`` (after takeoff: Hold, COM_TAKEOFF_ACT 0).
+``landdetector.py``, and ``navigator/takeoff.cpp`` with ``mission_block.cpp``
+``is_mission_item_reached`` (a multicopter's take-off is done once the altitude is within
+NAV_MC_ALT_RAD of its target, half the take-off altitude when that is smaller; then Hold,
+COM_TAKEOFF_ACT 0, whose ``loiter.cpp`` latches where the vehicle is, not the target: PX4 SITL
+held a 0.70 m setpoint, 0.66 m true, after a 1.5 m take-off). Without a global position Hold
+cannot run: main forces it and the failsafe takes over (Return, then Land); release/1.14's
+``Commander.cpp`` asks for it unforced, is refused, and the vehicle loiters in Takeoff.
+
+Termination by the failsafe (``failsafe/framework.cpp``: nothing else can run) cuts the motors
+but leaves the vehicle armed ("Flight termination active", ``checks/systemCheck.cpp``) and the
+land detector silent. Descend without a horizontal velocity is
+``mc_pos_control/MulticopterPositionControl.cpp``'s "Failsafe: blind land".
 
 Pure decision logic on simulated time: it reads the estimate (EKF frame, ``estimator.py``),
 drives the plant (``arm``/``disarm``/``kill``) and returns the target for the controller in the
 EKF frame (NED [m, m/s, m/s^2], yaw [rad]).
 
-STATUSTEXT: PX4 reports failing arming checks through its events protocol and, for the sensor
-checks, as "Preflight Fail: ..." STATUSTEXT; the mock sends every reason that denies an arm
-command as "Preflight Fail: <PX4's event text>" (severity CRITICAL), which is where a
-MAVSDK-only client can read it. Simplified navigator: straight-line RTL at the current altitude
-(no RTL_RETURN_ALT climb), Land at MPC_LAND_SPEED from any height, manual modes (with RC) hold
-still as with centred sticks.
+Arming refusals: each reason is queued in ``arm_events`` as (PX4's event name, text) for the
+events protocol, and sent as STATUSTEXT "Preflight Fail: <text>" (CRITICAL) where the PX4 line
+does (``requirements.refusal``, the one place the reasons are spelt).
+
+Simplified navigator: straight-line RTL at the current altitude (no RTL_RETURN_ALT climb), Land
+at MPC_LAND_SPEED from any height, manual modes (with RC) hold still as with centred sticks.
 """
 
 from __future__ import annotations
@@ -30,16 +41,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .events import CommanderEvents
 from .failsafe import Action, Decision, Failsafe
 from .landdetector import AutoDisarm, LandDetector
 from .modes import FlightMode
 from .requirements import (
     PREVENT_ARMING,
-    REQUIREMENTS,
     Flags,
-    arm_failures,
+    arm_failure_keys,
     can_run,
+    refusal,
     reject_text,
+    requirements,
     run_failures,
 )
 
@@ -67,9 +80,9 @@ MASK_YAW = 1024
 MASK_YAW_RATE = 2048
 
 SEVERITY_CRITICAL = 2  # MAV_SEVERITY_CRITICAL
+SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING (PX4_WARN)
 SEVERITY_INFO = 6  # MAV_SEVERITY_INFO
 TAKEOFF_BRAKE_ACC = 1.0  # m/s^2, deceleration at the end of the takeoff climb
-TAKEOFF_TOLERANCE_M = 0.05  # takeoff done within this of the takeoff altitude
 RTL_RADIUS_M = 0.2  # RTL: land once this close to home horizontally
 REJECT_PRINT_S = 1.0  # printRejectMode rate limit
 
@@ -140,9 +153,14 @@ class Commander:
     NAV_*, LNDMC_*).
     """
 
-    def __init__(self, plant, params) -> None:
+    def __init__(self, plant, params, px4: str = "1.14") -> None:
         self.plant = plant
         self.params = params
+        self.px4 = px4  # the PX4 line followed: "1.14" or "1.17"
+        self.arm_events: list[tuple[str, str]] = []  # (event name, text) of arming refusals
+        self.events = CommanderEvents(self)  # sent as PX4 events by the link (events.py)
+        self.est_checks: list[str] = []  # failing estimator checks (ARM_REASONS keys)
+        self.mag_calibrated = True  # the mock's magnetometer, as SIH's, is calibrated
         self.user_mode = FlightMode.HOLD  # PX4 boots with Hold as the intended mode
         self.mode = FlightMode.HOLD  # the nav state flown
         self.armed = False
@@ -167,6 +185,7 @@ class Commander:
         self._ramp_z = 0.0
         self._ramp_done: float | None = None
         self._takeoff_z0: float | None = None
+        self._takeoff_over = False  # 1.14: take-off done, Hold refused, loitering in Takeoff
         self._pos = np.zeros(3)
         self._vel = np.zeros(3)
         self._yaw = 0.0
@@ -174,6 +193,7 @@ class Commander:
         self._last_reject = -math.inf
         self._in_failsafe = False
         self._fs_shown: tuple[Action, Action] | None = None
+        self._blind = False
         self._after_disarm = FlightMode.HOLD  # UserModeIntention::_nav_state_after_disarming
 
     # --- helpers -------------------------------------------------------------------------
@@ -198,6 +218,7 @@ class Commander:
         self._ramp_z = float(self._pos[2])
         self._takeoff_z0 = float(self._pos[2])
         self._ramp_done = None
+        self._takeoff_over = False
 
     def _disarm(self, why: str, kill: bool = False) -> None:
         if self.armed:
@@ -251,6 +272,7 @@ class Commander:
         if self.armed and not can_run(mode, self.flags):
             if self._t - self._last_reject > REJECT_PRINT_S:
                 self._notice(SEVERITY_CRITICAL, reject_text(mode))
+                self.events.mode_rejected(mode)
                 self._last_reject = self._t
             log.info("t=%.3f mode %s rejected (%s)", self._t, mode.name, why)
             return False
@@ -259,7 +281,7 @@ class Commander:
                 "t=%.3f intended mode %s -> %s (%s)", self._t, self.user_mode.name, mode.name, why
             )
         self.user_mode = mode
-        if PREVENT_ARMING not in REQUIREMENTS[mode] and mode != FlightMode.TAKEOFF:
+        if PREVENT_ARMING not in requirements(mode, self.px4) and mode != FlightMode.TAKEOFF:
             self._after_disarm = mode
         self.failsafe.user_mode_changed()
         self._decide(0.0)
@@ -269,7 +291,16 @@ class Commander:
         """SYS_STATUS PREARM_CHECK: the current nav state can arm (armed: can still run)."""
         if self.armed:
             return not run_failures(self.mode, self.flags)
-        return not arm_failures(self.user_mode, self.flags)
+        return not self.arm_failure_keys()
+
+    def arm_failure_keys(self) -> list[str]:
+        """Why arming is refused now (``requirements.ARM_REASONS`` keys): the intended mode's
+        requirements, the links, the estimator (estimatorCheck.cpp) and the magnetometer
+        (magnetometerCheck.cpp: runs unless SYS_HAS_MAG = 0, whatever EKF2_MAG_TYPE says)."""
+        keys = arm_failure_keys(self.user_mode, self.flags) + list(self.est_checks)
+        if self._param("SYS_HAS_MAG", 1) != 0 and not self.mag_calibrated:
+            keys.append("mag")
+        return keys
 
     # --- inputs --------------------------------------------------------------------------
     def set_origin(self, lat: float, lon: float, alt: float) -> bool:
@@ -280,9 +311,18 @@ class Commander:
         if abs(lat) > 90.0 or abs(lon) > 180.0:
             return False
         self.origin = (float(lat), float(lon), float(alt))
-        self.origin_set = True
-        log.info("t=%.3f EKF origin set: %.7f %.7f %.2f m", self._t, lat, lon, alt)
+        self.origin_set = True  # taken (the height moves by it), but see global_origin
+        log.info("t=%.3f New NED origin (LLA): %.10f, %.10f, %.3f", self._t, lat, lon, alt)
         return True
+
+    @property
+    def global_origin(self) -> bool:
+        """The EKF has a global origin, so a global position: release/1.14 marks its origin
+        valid only from GNSS (`ekf2/EKF/gps_checks.cpp` sets _NED_origin_initialised;
+        setEkfGlobalOrigin in `ekf_helper.cpp` does not), so without GPS it never has one
+        (measured on PX4 SITL: "New NED origin" printed, then "No valid global position
+        estimate" for ever); later lines take SET_GPS_GLOBAL_ORIGIN as the origin."""
+        return self.origin_set and self.px4 != "1.14"
 
     def on_setpoint(self, sp: Setpoint) -> None:
         """A SET_POSITION_TARGET_LOCAL_NED arrived."""
@@ -294,12 +334,17 @@ class Commander:
         if arm:
             if self.armed:
                 return ACCEPTED, "already armed"
-            failures = arm_failures(self.user_mode, self.flags)
+            keys = self.arm_failure_keys()
             if self.user_mode == FlightMode.OFFBOARD and self.deny_offboard:
-                failures.append("No offboard signal")
-            if failures:
-                for text in failures:
-                    self._notice(SEVERITY_CRITICAL, f"Preflight Fail: {text}")
+                keys.append("offboard_signal")
+            if keys:
+                failures = []
+                for key in keys:
+                    event, text, shown = refusal(key, self.px4)
+                    failures.append(text)
+                    self.arm_events.append((event, text))
+                    if shown is not None:
+                        self._notice(SEVERITY_CRITICAL, shown)
                 return TEMPORARILY_REJECTED, "arming denied: " + "; ".join(failures)
             self.armed = True
             self.auto_disarm.on_arm(self._t)
@@ -387,21 +432,29 @@ class Commander:
         self._touching = touching
         self.links = links
         local = bool(est.xy_valid) and bool(est.z_valid)
+        self.est_checks = [k for k, bad in (("accel_bias", est.accel_bias_high),
+                                            ("heading", not est.yaw_aligned)) if bad]  # fmt: skip
         self.flags = Flags(
             local_position=local,
             local_position_relaxed=local,
-            global_position=local and self.origin_set,
+            global_position=local and self.global_origin,
             local_alt=bool(est.z_valid),
             offboard_signal=self.offboard_signal(t, local),
-            home_position=self.home_set and self.origin_set,
+            home_position=self.home_set and self.global_origin,
             manual_control=links.rc,
             gcs_link=links.gcs,
+            px4=self.px4,
         )
         if not self.armed and not self.home_set and local and self._param("COM_HOME_EN", 1) > 0:
             self.home, self.home_yaw, self.home_set = self._pos.copy(), self._yaw, True
         self._decide(self._dt)
-        if not self.armed:
-            return None
+        if not self.armed or self.mode == FlightMode.TERMINATION:
+            return None  # terminated: motors off, the land detector never reports landed
+        if self.mode == FlightMode.DESCEND and not est.xy_valid and not self._blind:
+            self._blind = True
+            self._notice(SEVERITY_WARNING, "Failsafe: blind land")
+        elif self.mode != FlightMode.DESCEND:
+            self._blind = False
         descending = self._commanded_vz() >= 1.1 * self._param("LNDMC_Z_VEL_MAX", 0.25)
         vz = float(self._vel[2]) if est.z_valid else None
         was, contact = self.land.landed, self.land.contact_since
@@ -423,6 +476,7 @@ class Commander:
         active = d.action > Action.WARN and (d.mode != self.user_mode or d.delayed > Action.WARN)
         if active and not self._in_failsafe:
             self._notice(SEVERITY_CRITICAL, "Failsafe activated")
+            self.events.failsafe(d.action)
         if active and (d.action, d.delayed) != self._fs_shown:
             log.info(
                 "t=%.3f failsafe: %s (cause %s, then %s)",
@@ -437,9 +491,10 @@ class Commander:
             self._disarm("failsafe")
             return
         if d.action == Action.TERMINATE and self.armed:
-            self.armed = False
-            self.plant.kill()
-            self._fly(FlightMode.TERMINATION, "failsafe: terminate")
+            if self.mode != FlightMode.TERMINATION:  # armed still, motors cut
+                self.plant.kill()
+                self._notice(SEVERITY_CRITICAL, refusal("termination", self.px4)[2] or "")
+                self._fly(FlightMode.TERMINATION, "failsafe: terminate")
             return
         self._fly(d.mode, f"failsafe {d.action.name}" if active else "intended mode")
 
@@ -502,6 +557,8 @@ class Commander:
 
     def _takeoff_target(self, t: float) -> Target:
         latch = self._latch
+        if self._takeoff_over:  # takeoff.cpp: the loiter item at the position where it ended
+            return Target(pos=latch.pos, vel=np.zeros(3), yaw=latch.yaw)
         alt = self._param("MIS_TAKEOFF_ALT", 2.5)
         speed = max(self._param("MPC_TKO_SPEED", 1.5), 0.1)
         z0 = self._takeoff_z0 if self._takeoff_z0 is not None else float(self._pos[2])
@@ -512,12 +569,22 @@ class Commander:
         self._ramp_z = max(self._ramp_z - vz * self._dt, z_goal)
         if self._ramp_z <= z_goal and self._ramp_done is None:
             self._ramp_done = t
-        close = abs(self._pos[2] - z_goal) <= TAKEOFF_TOLERANCE_M
-        if self._ramp_done is not None and (close or t > self._ramp_done + 3.0):
-            # navigator: takeoff done -> Hold (COM_TAKEOFF_ACT = 0), an internal mode change
+        rad = self._param("NAV_MC_ALT_RAD", 0.8)
+        if 0.0 < alt < rad:  # mission_block.cpp: half the take-off altitude at most
+            rad = alt / 2.0
+        if self._pos[2] < z_goal + rad:  # is_mission_item_reached: the altitude is enough
+            # navigator: takeoff done -> Hold (COM_TAKEOFF_ACT = 0). Commander.cpp asks
+            # UserModeIntention::change(AUTO_LOITER): release/1.14 unforced, refused when Hold
+            # cannot run (no global position): it stays in Takeoff, loitering where it ended
+            # (takeoff.cpp setLoiterItemFromCurrentPosition); main forces it, and the failsafe
+            # takes over when Hold cannot run. Loiter latches the current position (_fly).
+            if self.px4 == "1.14" and not can_run(FlightMode.HOLD, self.flags):
+                self._takeoff_over = True
+                self._latch = _Latch(self._pos.copy(), self._yaw)
+                log.info("t=%.3f takeoff done, Hold refused: loitering in Takeoff", t)
+                return self._target(t)
             self.user_mode = self._after_disarm = FlightMode.HOLD
             self._decide(0.0)
-            self._latch.pos = np.array([latch.pos[0], latch.pos[1], z_goal])
             return self._target(t)
         return Target(
             pos=np.array([latch.pos[0], latch.pos[1], self._ramp_z]),

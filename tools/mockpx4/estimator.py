@@ -21,6 +21,26 @@ Follows ``src/modules/ekf2/EKF/aid_sources/external_vision/`` and the EKF2 param
   error that grows with time (an uncompensated accelerometer bias), until EKF2_NOAID_TOUT;
   then the horizontal (and, without another height source, vertical) position is invalid.
 
+- ``ev_yaw_control.cpp`` (both lines): a LOCAL_NED sample aligns the heading (yaw_align), a
+  LOCAL_FRD one clears yaw_align, so with the vision yaw as heading source ODOMETRY in
+  LOCAL_FRD leaves "heading estimate not stable" (estimatorCheck.cpp) failing for ever.
+- The EKF origin (``ekf_helper.cpp`` ``setEkfGlobalOrigin``). release/1.14: the local height is
+  reset so that the new origin altitude holds, i.e. shifted by the change of the origin's
+  altitude (from 0 m at boot: PX4 SITL showed a 32.31 m gap after an origin at 32 m); a start
+  of vision height fusion as height reference (EKF2_HGT_REF 3, ``ev_height_control.cpp``
+  ``resetVerticalPositionTo``) resets the height to the vision z. main: the local height is
+  kept when the origin is set, but each start of vision height fusion as reference resets the
+  altitude to the vision height (``aid_sources/external_vision/ev_height_control.cpp``
+  ``resetAltitudeTo(-measurement)``), which drops the origin's altitude: the local height is
+  then off by it.
+- Accelerometer bias (``checks/estimatorCheck.cpp``): with no vision reaching EKF2 for longer
+  than EKF2_NOAID_TOUT while disarmed, the still vehicle's estimate drifts and EKF2 learns the
+  drift as accelerometer bias (``ACC_BIAS_RATE``, up to EKF2_ABL_LIM); arming is refused
+  ("High Accelerometer Bias") while it exceeds 0.75 EKF2_ABL_LIM; with vision back it is
+  forgotten with the time constant ``ACC_BIAS_FORGET_S``.
+- Profile ``sitl`` (``px4params.SITL_HOVER``): the estimate lags the truth, a first-order lag
+  per axis.
+
 Frames. ``true`` quantities are the simulator's NED frame; the estimate is in the EKF frame,
 whose heading error ``delta`` (EKF yaw minus true yaw) is zero with the magnetometer and
 (vision yaw - true yaw) with vision yaw. Between fused samples the estimate moves with the
@@ -56,6 +76,9 @@ DEAD_RECKON_ACC = 0.1  # m/s^2, residual accelerometer error integrated without 
 BARO_DRIFT_STD = 0.4  # m, stationary std of the barometer's drift
 BARO_DRIFT_TAU = 30.0  # s, correlation time of the drift
 BARO_UPDATE_S = 0.05  # s, drift model step
+ACC_BIAS_RATE = 0.01  # m/s^2 per s, learned bias growth without vision (disarmed)
+ACC_BIAS_FORGET_S = 10.0  # s, time constant of the learned bias with vision back
+ACC_BIAS_TEST = 0.75  # estimatorCheck.cpp: refuse arming above this fraction of EKF2_ABL_LIM
 
 
 def wrap_pi(a: float) -> float:
@@ -90,14 +113,33 @@ class Estimate:
     xy_valid: bool
     z_valid: bool
     delta: float
+    accel_bias_high: bool = False  # estimatorCheck.cpp "High Accelerometer Bias"
+    yaw_aligned: bool = True  # EKF2's yaw_align ("heading estimate not stable" when False)
 
 
 class VisionEstimator:
     """EKF2's use of external vision (see module docstring); seeded ``rng`` for the drifts."""
 
-    def __init__(self, params, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        params,
+        rng: np.random.Generator,
+        px4: str = "1.14",
+        lag_s: tuple[float, float, float] | None = None,
+    ) -> None:
         self.params = params  # the active PX4 parameters (mapping)
         self.rng = rng
+        self.px4 = px4  # the PX4 line followed: "1.14" or "1.17"
+        self.lag_s = lag_s  # estimate lag per axis [s] at EKF2_EVP_NOISE 0.1 (None: none)
+        self._lagged: np.ndarray | None = None
+        self._t_prev: float | None = None
+        self.z_shift = 0.0  # [m] added to the height by the EKF origin's altitude
+        self._origin_alt: float | None = None  # the EKF origin's altitude [m]
+        self._origin_alt_prev = 0.0  # 1.14: the origin altitude at boot
+        self.accel_bias = 0.0  # learned accelerometer bias [m/s^2]
+        self._t_last_sample = 0.0  # last vision sample received [s]
+        self._yaw_align = True
+        self._ev_yaw_frame: str | None = None  # frame of the last sample that set the heading
         self._pending: deque = deque()  # (t_use, p_meas (3,), yaw_delta or None, p_true (3,))
         self._t_last_kept = -math.inf
         self._anchor_xy: tuple[np.ndarray, np.ndarray] | None = None  # (p_ekf, p_true)
@@ -112,6 +154,7 @@ class VisionEstimator:
         self._baro = float(rng.normal(0.0, BARO_DRIFT_STD))
         self._baro0 = self._baro
         self._t_baro = 0.0
+        self._baro_bias = 0.0  # [m] baro height minus the vision height while both are fused
         dr = rng.normal(0.0, 1.0, 3)
         self._dr_dir = dr / max(float(np.linalg.norm(dr)), 1e-9)
 
@@ -150,6 +193,7 @@ class VisionEstimator:
             self.dropped_fast += 1
             return "EV data too fast"
         self._t_last_kept = t_sample
+        self._t_last_sample = t_rx
         self.samples += 1
         yaw_ok = yaw is not None and math.isfinite(yaw)
         d_ev = wrap_pi(yaw - yaw_true) if yaw_ok else None  # vision yaw - true yaw
@@ -166,6 +210,7 @@ class VisionEstimator:
             if ctrl & EV_CTRL_YAW and d_ev is not None:
                 self.delta = d_ev  # ev_yaw_control: the vision yaw is the heading
                 self._ev_heading = True
+                self._ev_yaw_frame = frame  # LOCAL_NED sets yaw_align, LOCAL_FRD clears it
             elif not self.has_mag and not self._ev_heading:
                 continue  # no heading: yaw not aligned, no position fusion
             elif not ctrl & EV_CTRL_YAW and self.has_mag:
@@ -180,8 +225,37 @@ class VisionEstimator:
                 self._anchor_xy = (p.copy(), p_true)
                 self.t_fused_xy = t_use
             if ctrl & EV_CTRL_VPOS and math.isfinite(p[2]):
+                if t_use - self.t_fused_z > EV_ACTIVE_S:
+                    self._ev_height_start()
                 self._anchor_z = (float(p[2]), float(p_true[2]))
                 self.t_fused_z = t_use
+
+    def _ev_height_start(self) -> None:
+        """Vision height fusion starts (again): as the height reference, 1.14 resets the
+        height to the vision z, main the altitude to the vision height (see module doc)."""
+        if int(self._p("EKF2_HGT_REF")) != HGT_REF_VISION:
+            return
+        if self.px4 == "1.14":
+            self.z_shift = 0.0
+        else:
+            self.z_shift = self._origin_alt if self._origin_alt is not None else 0.0
+
+    def on_origin(self, alt: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN accepted with altitude ``alt`` [m AMSL] (see module doc)."""
+        if self.px4 == "1.14":
+            self.z_shift += alt - self._origin_alt_prev
+            self._origin_alt_prev = alt
+        self._origin_alt = alt
+
+    def _learn_bias(self, t: float, dt: float, armed: bool) -> bool:
+        """The learned accelerometer bias; True when it fails estimatorCheck.cpp's test."""
+        without = t - self._t_last_sample
+        if not armed and without > self._p("EKF2_NOAID_TOUT") * 1e-6:
+            lim = self._p("EKF2_ABL_LIM")
+            self.accel_bias = min(self.accel_bias + ACC_BIAS_RATE * dt, lim)
+        elif without <= EV_ACTIVE_S:
+            self.accel_bias *= math.exp(-dt / ACC_BIAS_FORGET_S)
+        return self.accel_bias > ACC_BIAS_TEST * self._p("EKF2_ABL_LIM")
 
     def _baro_z(self, t: float, z_true: float) -> float:
         while self._t_baro + BARO_UPDATE_S <= t:
@@ -192,9 +266,19 @@ class VisionEstimator:
             )
         return z_true + self._baro - self._baro0
 
-    def update(self, t: float, p_true: np.ndarray, v_true: np.ndarray, yaw_true: float) -> Estimate:
+    def update(
+        self,
+        t: float,
+        p_true: np.ndarray,
+        v_true: np.ndarray,
+        yaw_true: float,
+        armed: bool = False,
+    ) -> Estimate:
         """The estimate at simulated time ``t`` [s] from the truth (3,) NED and yaw [rad]."""
+        dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
+        self._t_prev = t
         self._fuse(t)
+        bias_high = self._learn_bias(t, dt, armed)
         noaid = self._p("EKF2_NOAID_TOUT") * 1e-6
         d = self.delta
         pos = np.full(3, np.nan)
@@ -216,8 +300,12 @@ class VisionEstimator:
         z_valid = True
         if ev_z and (ref == HGT_REF_VISION or not baro):
             pos[2] = self._anchor_z[0] + (z_true - self._anchor_z[1])
-        elif baro:
-            pos[2] = self._baro_z(t, z_true)
+            if baro:  # a secondary source: its bias to the reference is tracked
+                self._baro_bias = self._baro_z(t, z_true) - float(pos[2])
+        elif baro:  # the fallback, bias-corrected (EKF/baro_height_control.cpp _baro_b_est)
+            pos[2] = self._baro_z(t, z_true) - (
+                self._baro_bias if ev_z or self._anchor_z is not None else 0.0
+            )
         elif self._anchor_z is not None:  # vertical dead reckoning
             tau = t - self.t_fused_z
             tr = min(tau, noaid)
@@ -229,7 +317,25 @@ class VisionEstimator:
             z_valid = False
         if not (self.has_mag or self._ev_heading):
             xy_valid = False
-        return Estimate(pos, vel, wrap_pi(yaw_true + d), xy_valid, z_valid, d)
+        pos[2] += self.z_shift
+        pos = self._lag(pos, dt)
+        aligned = self._ev_yaw_frame != EV_FRAME_FRD or not self.heading_from_vision
+        aligned = aligned and (self.has_mag or self._ev_heading)
+        return Estimate(pos, vel, wrap_pi(yaw_true + d), xy_valid, z_valid, d, bias_high, aligned)
+
+    def _lag(self, pos: np.ndarray, dt: float) -> np.ndarray:
+        """The ``sitl`` profile's first-order lag of the position (scaled by
+        sqrt(EKF2_EVP_NOISE / 0.1)); a jump over 1 m (a reset) is taken at once."""
+        if self.lag_s is None or not np.all(np.isfinite(pos)):
+            self._lagged = None
+            return pos
+        if self._lagged is None or np.max(np.abs(pos - self._lagged)) > 1.0:
+            self._lagged = pos.copy()
+            return pos
+        scale = math.sqrt(max(self._p("EKF2_EVP_NOISE"), 1e-3) / 0.1)
+        tau = np.array(self.lag_s) * scale
+        self._lagged = self._lagged + (pos - self._lagged) * np.minimum(dt / tau, 1.0)
+        return self._lagged.copy()
 
     def vision_age(self, t: float) -> float:
         """Seconds since a vision position was last fused (inf if never)."""

@@ -19,7 +19,7 @@ import enum
 from dataclasses import dataclass
 
 from .modes import FlightMode as M
-from .requirements import Flags, can_run
+from .requirements import MANUAL_CONTROL, Flags, requirements
 
 
 class Action(enum.IntEnum):
@@ -86,6 +86,13 @@ def link_loss_ignored(mode: M, mask: int) -> bool:
     if mode == M.OFFBOARD:
         return bool(mask & 4)
     return False
+
+
+def can_run(mode: M, flags: Flags) -> bool:
+    """``FailsafeBase::modeCanRun`` (`failsafe/framework.cpp`, both lines): every requirement
+    of ``mode`` met except manual control, which "is handled separately" (the RC-loss
+    failsafe): the fallback chain may pick Position mode without an RC link."""
+    return all(flags.ok(r) for r in requirements(mode, flags.px4) if r != MANUAL_CONTROL)
 
 
 def mode_fallback(flags: Flags, mode: M, obl_rc_act: int, posctl_navl: int) -> Action:

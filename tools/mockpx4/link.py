@@ -18,6 +18,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from .events import EventsServer
+
 log = logging.getLogger("mockpx4.mavlink")
 
 SYSTEM_ID = 1
@@ -67,6 +69,7 @@ class MavlinkLink:
         self.received = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)
+        self.events = EventsServer(self)  # PX4's events protocol and its metadata (events.py)
 
     @property
     def mav(self) -> mavlink.MAVLink:
@@ -127,11 +130,14 @@ class MavlinkLink:
         Undecodable bytes are counted and logged; the GCS address is taken from good packets.
         """
         out = []
+        self.events.pump(time.monotonic())
         while True:
             try:
                 now, data, addr = self._raw.get_nowait()
             except queue.Empty:
                 return out
+            if self.events.take(now, data):
+                continue
             try:
                 msgs = self._dec.parse_buffer(data) or []
             except Exception as exc:
@@ -146,7 +152,8 @@ class MavlinkLink:
                     continue
                 good = True
                 self.received += 1
-                out.append((now, m))
+                if not self.events.handle(now, m):
+                    out.append((now, m))
             if good and addr != self.remote:
                 log.info("GCS at %s:%d", *addr)
                 self.remote = addr

@@ -7,8 +7,11 @@ disarms, topics ``vehicle_local_position`` (the estimate, NED [m], [m/s]), ``veh
 logged at ``rate_hz`` with the boot timestamp [us] (``hrt_absolute_time``).
 
 Download follows PX4's ``src/modules/mavlink/mavlink_log_handler.cpp``: LOG_REQUEST_LIST
-(start, end ids) -> one LOG_ENTRY per log (ids from 1, ``num_logs``, ``last_log_num``,
-``time_utc`` 0 without GPS time, ``size``); LOG_REQUEST_DATA (id, ofs, count) -> LOG_DATA
+(start, end ids) -> one LOG_ENTRY per log (``num_logs``, ``last_log_num``, ``time_utc`` 0
+without GPS time, ``size``). The list is made at the request by reading the log directory:
+ids count from 0 in directory-read order (``os.scandir``, as PX4's ``readdir``: the highest id
+is not the newest log), and a log still being written is listed with the size it has on disk
+then (short: the logger has not closed it). LOG_REQUEST_DATA (id, ofs, count) -> LOG_DATA
 messages of up to 90 bytes from ``ofs`` (past the end: one LOG_DATA with count 0);
 LOG_REQUEST_END stops; LOG_ERASE removes every log. PX4 paces LOG_DATA by link bandwidth; the
 mock sends a request's bytes (MAVSDK asks 512 x 90 bytes at a time) at once.
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import tempfile
 from pathlib import Path
 
@@ -88,6 +92,16 @@ class FlightLogs:
             self._writer = None
             log.info("log %d closed (%d bytes)", len(self.files), self.files[-1][1])
 
+    def directory_list(self) -> list[tuple[Path, int]]:
+        """The logs as the directory reads now: (path, size on disk [bytes]), in ``readdir``
+        order; a log being written is there with the bytes its buffered writer has put on
+        disk so far (as PX4's logger, which writes in chunks)."""
+        return [
+            (Path(e.path), e.stat().st_size)
+            for e in os.scandir(self.dir)
+            if e.is_file() and e.name.endswith(".ulg")
+        ]
+
     def close(self) -> None:
         if self._writer is not None:
             self.files.append((self._writer.path, self._writer.close()))
@@ -100,17 +114,19 @@ class FlightLogs:
         kind = msg.get_type()
         mav = self.link.mav
         if kind == "LOG_REQUEST_LIST":
-            n = len(self.files)
+            self._listed = self.directory_list()
+            n = len(self._listed)
             if n == 0:  # PX4 answers an empty list with one entry of zeros
                 self.link.send(mav.log_entry_encode(0, 0, 0, 0, 0))
                 return
-            last = min(msg.end, n)
-            for i in range(max(msg.start, 1), last + 1):
-                self.link.send(mav.log_entry_encode(i, n, n, 0, self.files[i - 1][1]))
+            last = min(msg.end, n - 1)
+            for i in range(max(msg.start, 0), last + 1):
+                self.link.send(mav.log_entry_encode(i, n, n - 1, 0, self._listed[i][1]))
         elif kind == "LOG_REQUEST_DATA":
-            if not 1 <= msg.id <= len(self.files):
+            listed = getattr(self, "_listed", None) or self.directory_list()
+            if not 0 <= msg.id < len(listed):
                 return
-            path, size = self.files[msg.id - 1]
+            path, size = listed[msg.id]
             if msg.ofs >= size:
                 self.link.send(mav.log_data_encode(msg.id, msg.ofs, 0, bytes(LOG_DATA_LEN)))
                 return
@@ -126,4 +142,5 @@ class FlightLogs:
             for path, _ in self.files:
                 path.unlink(missing_ok=True)
             self.files.clear()
+            self._listed = []
         # LOG_REQUEST_END: nothing is streaming between requests here

@@ -9,11 +9,16 @@ import numpy as np
 
 from .autopilot import Autopilot
 from .link import mavlink
-from .modes import base_mode
+from .modes import FlightMode, base_mode
 
 S = mavlink  # MAVLink enums
 
-PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 official
+PX4_VERSIONS = {
+    "1.14": (1 << 24) | (14 << 16) | (0 << 8) | 255,  # v1.14.0 official
+    "1.17": (1 << 24) | (17 << 16) | (0 << 8) | 0,
+}  # v1.17.0 dev (main, 2026)
+"""AUTOPILOT_VERSION flight_sw_version per PX4 line followed: major, minor, patch, type (255
+official, 0 dev), as PX4's `version.c` packs it."""
 EARTH_RADIUS_M = 6_378_137.0
 
 
@@ -32,6 +37,8 @@ class Messages:
         status = S.MAV_STATE_ACTIVE if cm.armed else S.MAV_STATE_STANDBY
         if cm.armed and cm.in_failsafe:
             status = S.MAV_STATE_CRITICAL
+        if cm.mode == FlightMode.TERMINATION:  # streams/HEARTBEAT.hpp: system_status overrides
+            status = S.MAV_STATE_FLIGHT_TERMINATION
         return self.mav.heartbeat_encode(
             S.MAV_TYPE_QUADROTOR,
             S.MAV_AUTOPILOT_PX4,
@@ -205,7 +212,7 @@ class Messages:
         """HOME_POSITION, None until home has a global position (``streams/HOME_POSITION.hpp``
         sends only with valid_hpos: an EKF origin is needed without GPS)."""
         cm = self.ap.commander
-        if not (cm.home_set and cm.origin_set):
+        if not (cm.home_set and cm.global_origin):
             return None
         h = cm.home
         lat, lon, alt = self._geo(h)
@@ -229,7 +236,7 @@ class Messages:
         position; ``streams/GLOBAL_POSITION_INT.hpp``)."""
         cm = self.ap.commander
         est = self.ap.est
-        if not (cm.origin_set and est.xy_valid and est.z_valid):
+        if not (cm.global_origin and est.xy_valid and est.z_valid):
             return None
         lat, lon, alt = self._geo(est.pos)
         rel = (float(cm.home[2]) if cm.home_set else 0.0) - float(est.pos[2])
@@ -248,9 +255,12 @@ class Messages:
         )
 
     def gps_global_origin(self):
-        """GPS_GLOBAL_ORIGIN, None until an origin is set (``streams/GPS_GLOBAL_ORIGIN.hpp``)."""
+        """GPS_GLOBAL_ORIGIN, None until an origin is set (``streams/GPS_GLOBAL_ORIGIN.hpp``).
+        release/1.14 never sends it without GPS: the stream needs vehicle_local_position's
+        xy_global and z_global, which that line's EKF2 does not set from a
+        SET_GPS_GLOBAL_ORIGIN alone (measured on PX4 SITL: accepted, never reported)."""
         cm = self.ap.commander
-        if not cm.origin_set:
+        if not cm.origin_set or self.ap.px4 == "1.14":
             return None
         lat, lon, alt = cm.origin
         return self.mav.gps_global_origin_encode(
@@ -269,7 +279,7 @@ class Messages:
         )
         return self.mav.autopilot_version_encode(
             caps,
-            PX4_VERSION,
+            PX4_VERSIONS[self.ap.px4],
             0,
             0,
             0,

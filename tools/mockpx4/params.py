@@ -105,14 +105,18 @@ class ParamStore:
     def handle_set(self, name: str, raw: float, ptype: int) -> tuple[ParamValue | None, str]:
         """Apply a PARAM_SET; returns (the PARAM_VALUE to echo, log text).
 
-        Unknown names give (None, reason). Out-of-range or non-finite values are rejected and
-        the old value is echoed, as PX4 does.
+        As ``src/modules/mavlink/mavlink_parameters.cpp``: unknown names and a ``param_type``
+        other than the parameter's ("param types mismatch") give (None, reason): ignored, no
+        echo. PX4 checks no range there: the store decides (the autopilot's table takes any
+        finite value, ``ParamTable.set(check_range=False)``); a value the store refuses, or a
+        non-finite one, echoes the old value.
         """
         if name not in self._index:
             return None, f"PARAM_SET of unknown parameter {name!r} ignored"
         ptype_own = param_type_of(self._specs[name])
-        known = (MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32)
-        value = decode_value(raw, ptype if ptype in known else ptype_own)
+        if ptype != ptype_own:
+            return None, f"PARAM_SET {name} ignored: param types mismatch ({ptype} != {ptype_own})"
+        value = decode_value(raw, ptype_own)
         if not math.isfinite(value):
             return self.value(name), f"PARAM_SET {name}={value} rejected: not finite"
         if ptype_own == MAV_PARAM_TYPE_INT32 and value != round(value):

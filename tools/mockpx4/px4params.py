@@ -1,7 +1,8 @@
 """The PX4 parameters the mock autopilot itself reads (commander, navigator, EKF2, land
 detector), the two parameter profiles, and PX4's ``reboot_required`` semantics.
 
-Names, types, defaults, ranges, enum values and ``reboot_required`` follow PX4 v1.15/v1.16:
+Names, types, defaults, ranges, enum values and ``reboot_required`` follow PX4 (release/1.14
+and main):
 ``src/modules/commander/commander_params.c`` (COM_*, NAV_DLL_ACT, NAV_RCL_ACT),
 ``src/modules/ekf2/params_external_vision.yaml`` (EKF2_EV_*), ``params_gnss.yaml``
 (EKF2_GPS_CTRL), ``params_barometer.yaml`` (EKF2_BARO_CTRL), ``params_magnetometer.yaml``
@@ -92,6 +93,15 @@ AUTOPILOT_PARAMS: dict[str, Px4Param] = {
     "COM_DISARM_PRFLT": _f(10.0, None, None, "s", desc="Auto disarm if not taking off (<= 0: off)"),
     "COM_HOME_EN": _i(1, 0, 1, (0, 1), reboot=True, desc="Home position enabled"),
     "COM_TAKEOFF_ACT": _i(0, 0, 1, (0, 1), desc="Action after takeoff (0 Hold)"),
+    # --- navigator (navigator_params.c): take-off reached within this of its altitude
+    "NAV_MC_ALT_RAD": _f(0.8, 0.05, 200.0, "m", desc="Acceptance radius for multicopter alt."),
+    # --- sensors (sensors/sensor_params.c): the magnetometer check runs unless 0
+    "SYS_HAS_MAG": _i(
+        1, 0, 4, desc="Control if the vehicle has a magnetometer (0: none)", reboot=True
+    ),
+    "SYS_HAS_GPS": _i(
+        1, 0, 1, (0, 1), reboot=True, desc="Control if the vehicle has a GPS (0: none)"
+    ),
     # --- EKF2 (params_external_vision.yaml, params_gnss.yaml, params_barometer.yaml,
     #     params_magnetometer.yaml, module.yaml)
     "EKF2_EV_CTRL": _i(0, 0, 15, desc="External vision aiding (bit 0 hpos, 1 vpos, 2 vel, 3 yaw)"),
@@ -106,6 +116,7 @@ AUTOPILOT_PARAMS: dict[str, Px4Param] = {
     ),
     "EKF2_GPS_CTRL": _i(7, 0, 15, desc="GNSS aiding (bit 0 lon/lat, 1 alt, 2 vel, 3 heading)"),
     "EKF2_BARO_CTRL": _i(1, 0, 1, (0, 1), desc="Barometric height aiding"),
+    "EKF2_RNG_CTRL": _i(1, 0, 2, (0, 1, 2), desc="Range sensor height aiding (the mock has none)"),
     "EKF2_MAG_TYPE": _i(
         0,
         0,
@@ -117,6 +128,8 @@ AUTOPILOT_PARAMS: dict[str, Px4Param] = {
     "EKF2_NOAID_TOUT": _i(
         5_000_000, 500_000, 10_000_000, unit="us", desc="Maximum inertial dead-reckoning time"
     ),
+    "EKF2_EVP_NOISE": _f(0.1, 0.01, None, "m", desc="Vision position noise (lower bound)"),
+    "EKF2_ABL_LIM": _f(0.4, 0.0, 0.8, "m/s^2", desc="Accelerometer bias learning limit"),
     "EKF2_DELAY_MAX": _f(200.0, 0.0, 1000.0, "ms", True, "Maximum sensor delay"),
     "EKF2_PREDICT_US": _i(10_000, 1000, 20_000, unit="us", reboot=True, desc="EKF step"),
     # --- land detector (land_detector_params_mc.c)
@@ -130,7 +143,7 @@ LAB_PROFILE: dict[str, float] = {
     "EKF2_EV_CTRL": 11,  # horizontal + vertical position + yaw from vision (no EV velocity)
     "EKF2_HGT_REF": 3,  # vision
     "EKF2_GPS_CTRL": 0,
-    "EKF2_BARO_CTRL": 0,  # the baro drifts against mocap
+    "EKF2_BARO_CTRL": 1,  # the bias-tracked height fallback when vision is lost
     "EKF2_MAG_TYPE": 5,  # none: heading from the vision yaw
     "EKF2_EV_DELAY": 0.0,  # setup writes the measured latency; the mock's mocap has none
     "COM_OF_LOSS_T": 1.0,
@@ -138,9 +151,41 @@ LAB_PROFILE: dict[str, float] = {
     "NAV_DLL_ACT": 3,  # Land
     "COM_RCL_EXCEPT": 4,  # RC loss ignored in Offboard
     "COM_ARM_WO_GPS": 1,
+    "SYS_HAS_MAG": 0,  # no magnetometer checks (magnetometerCheck.cpp)
+    "SYS_HAS_GPS": 0,  # no GNSS checks
+    "EKF2_EVP_NOISE": 0.02,  # mocap is good to millimetres
+    "EKF2_RNG_CTRL": 0,  # height from mocap alone
 }
 
-PROFILES: dict[str, dict[str, float]] = {"fresh": {}, "lab": LAB_PROFILE}
+#: ``sitl``: the lab's parameters on a vehicle that behaves as PX4 SITL (SIH) was measured to:
+#: hover noise and estimator lag (``SITL_HOVER`` below), and MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+#: denied as on POSIX (``reboot.py``; the fault ``deny_reboot`` is on by default).
+SITL_PROFILE: dict[str, float] = dict(LAB_PROFILE)
+
+PROFILES: dict[str, dict[str, float]] = {"fresh": {}, "lab": LAB_PROFILE, "sitl": SITL_PROFILE}
+
+#: The PX4 lines the mock follows (``--px4``): release/1.14 and main (2026, after v1.16).
+PX4_LINES = ("1.14", "1.17")
+DEFAULT_PX4 = "1.17"
+
+
+@dataclass(frozen=True)
+class SitlHover:
+    """What PX4 SITL (release/1.14, SIH quadx, vision from the SIH truth at 50 Hz as ODOMETRY
+    LOCAL_NED, EKF2_EV_CTRL 11, EKF2_HGT_REF 3, 20 s of Hold at 1.5 m) showed: the vehicle
+    about its setpoint, RMS [m] N/E/D: 0.104 / 0.192 / 0.078 (an earlier run: 0.09 / 0.28 /
+    0.18); the estimate (LOCAL_POSITION_NED) minus the truth (HIL_STATE_QUATERNION), RMS [m]:
+    0.033 / 0.086 / 0.035 with EKF2_EVP_NOISE 0.1 (earlier: 0.025 / 0.086 / 0.033), 0.013 /
+    0.030 / 0.020 with EKF2_EVP_NOISE 0.02. The mock makes the hover noise with turbulence
+    (``wind_sigma`` [m/s] per axis, the simulator's Dryden model) and the estimate error as a
+    first-order lag of the estimate behind the truth, ``lag_s`` [s] per axis at EKF2_EVP_NOISE
+    0.1, scaled by sqrt(EKF2_EVP_NOISE / 0.1) (0.45 at 0.02, as measured: 1.3 / 3.0 / 2.0 cm)."""
+
+    wind_sigma: tuple[float, float, float] = (0.35, 0.6, 0.25)
+    lag_s: tuple[float, float, float] = (0.12, 0.35, 0.15)
+
+
+SITL_HOVER = SitlHover()
 
 
 class ParamError(ValueError):
@@ -229,10 +274,15 @@ class ParamTable:
         """The saved value (what PARAM_VALUE reports)."""
         return self.saved[name]
 
-    def set(self, name: str, value: float) -> bool:
-        """Store ``value`` (ValueError if invalid); True when it needs a reboot to apply."""
+    def set(self, name: str, value: float, check_range: bool = True) -> bool:
+        """Store ``value`` (ValueError if invalid; outside PX4's range or enumeration too
+        unless ``check_range`` is False, as a PARAM_SET: ``mavlink_parameters.cpp`` checks no
+        range); True when it needs a reboot to apply."""
         spec = AUTOPILOT_PARAMS[name]
-        v = check_value(name, spec, value)
+        if check_range:
+            v = check_value(name, spec, value)
+        else:
+            v = check_value(name, Px4Param(0.0, type=spec.type), value)
         self.saved[name] = v
         if spec.reboot_required:
             return v != self.active[name]

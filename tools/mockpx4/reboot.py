@@ -1,8 +1,11 @@
 """The reboot of the mock autopilot: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN as PX4's commander
-answers it (`src/modules/commander/Commander.cpp`), the silence and the fresh boot, and the
-faults about them (`faults.py`): ``deny_reboot`` (PX4 on POSIX, SITL, has no board reset) with
-an optional power cycle, and ``param_save_fail`` (written values not saved: lost at the next
-boot). :class:`RebootMixin` is a part of `vehicle.MockVehicle`, whose state it uses.
+answers it (`src/modules/commander/Commander.cpp`), the silence and the fresh boot, PX4's
+parameter autosave (``src/lib/parameters/parameters.cpp`` ``param_autosave``: a write is saved
+300 ms later, or 2 s after the previous save when that is later, so that a reboot right after
+a write loses it), and the faults about them (`faults.py`): ``deny_reboot`` (PX4 on POSIX,
+SITL, has no board reset) with an optional power cycle, and ``param_save_fail`` (written
+values not saved: lost at the next boot). :class:`RebootMixin` is a part of
+`vehicle.MockVehicle`, whose state it uses.
 """
 
 from __future__ import annotations
@@ -18,6 +21,16 @@ from .commander import ACCEPTED, DENIED
 log = logging.getLogger("mockpx4")
 
 REBOOT_SILENCE_S = 3.0  # a rebooting autopilot is silent this long [s]
+AUTOSAVE_DELAY_S = 0.3  # parameters.cpp: a write is saved this long after it at the earliest
+AUTOSAVE_RATE_S = 2.0  # parameters.cpp: at most one save this often
+
+
+def autosave_delay(since_last_save: float) -> float:
+    """``param_autosave``'s delay [s] of a save scheduled ``since_last_save`` [s] after the
+    previous one."""
+    if since_last_save < AUTOSAVE_RATE_S and since_last_save + AUTOSAVE_DELAY_S < AUTOSAVE_RATE_S:
+        return AUTOSAVE_RATE_S - since_last_save
+    return AUTOSAVE_DELAY_S
 
 
 class RebootMixin:
@@ -29,6 +42,17 @@ class RebootMixin:
         comes back at the next boot."""
         if self.faults.active("param_save_fail", self.t) is not None:
             self._unsaved.setdefault(name, self._store_get(name))
+        self._autosave.setdefault(name, self._store_get(name))
+        if self._save_at is None:
+            now = time.monotonic()
+            self._save_at = now + autosave_delay(now - self._last_save)
+
+    def _autosave_tick(self, now: float) -> None:
+        """The scheduled autosave: what was written since the last one is saved."""
+        if self._save_at is not None and now >= self._save_at:
+            self._autosave.clear()
+            self._save_at = None
+            self._last_save = now
 
     def _reboot_command(self, action: float) -> tuple[int, str]:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (Commander.cpp): 0 nothing, 1 reboot when
@@ -53,6 +77,8 @@ class RebootMixin:
         """Go silent, then come back as a fresh boot: new boot time, simulated time from 0, the
         flight stack restarted, the saved parameters applied (``ParamTable.reboot``; values
         written under ``param_save_fail`` back to what was saved before)."""
+        if not self._rebooting:
+            self._autosave_tick(now)
         if self._reboot_at is None or now < self._reboot_at:
             return
         if not self._rebooting:
@@ -65,9 +91,14 @@ class RebootMixin:
             return
         self._reboot_at = None
         self._rebooting = False
-        for name, value in self._unsaved.items():
+        lost = {**self._autosave, **self._unsaved}  # not saved: back to the value saved
+        for name in self._autosave:
+            log.info("%s was not autosaved before the reboot: lost", name)
+        self._autosave.clear()
+        self._save_at = None
+        for name, value in lost.items():
             if name in self.table:
-                self.table.set(name, value)
+                self.table.set(name, value, check_range=False)
             else:
                 self.sim.set_param(name, value)
         self._unsaved.clear()

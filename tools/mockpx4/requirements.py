@@ -6,9 +6,21 @@ clears the mode's can-run and can-arm bits, with PX4's event text),
 ``checks/rcAndDataLinkCheck.cpp`` (no GCS link and no RC: nothing can arm),
 ``failsafe/framework.cpp`` ``modeCanRun`` and ``Commander::printRejectMode``.
 
+Two PX4 lines (``Flags.px4``): release/1.14's mode_requirements.cpp has Land need the strict
+local position and Descend the altitude; main's (1.17) Land needs the relaxed local position
+and Descend nothing but the attitude. Without a height source a 1.14 vehicle therefore has no
+mode left but Termination; a main one descends.
+
+Refusal reasons live in one place, ``ARM_REASONS`` and ``refusal``: PX4's event name (the
+events protocol) and text, and whether the line also sends it as STATUSTEXT
+"Preflight Fail: <text>" (release/1.14: only the checks that call ``mavlink_log_critical``,
+estimatorCheck.cpp, magnetometerCheck.cpp; modeCheck.cpp and rcAndDataLinkCheck.cpp report
+through events only; main: every reason).
+
 Simplifications: angular velocity and attitude are always valid; there is no mission, so
 Mission never runs; manual-control modes (Position, Altitude, Stabilized, Manual) need the RC
-link (``mode_req_manual_control``), which PX4 v1.15 checks in ``modeCanRun``.
+link (``mode_req_manual_control``) to be selected or armed in; the failsafe's own can-run test
+ignores it (`failsafe.can_run`, ``modeCanRun``).
 """
 
 from __future__ import annotations
@@ -43,6 +55,45 @@ REQUIREMENTS: dict[M, frozenset[str]] = {
     M.LAND: frozenset({LOCAL_ALT, LOCAL_POSITION_RELAXED, PREVENT_ARMING}),
 }
 
+#: release/1.14 (mode_requirements.cpp of that line) where it differs from main.
+REQUIREMENTS_1_14: dict[M, frozenset[str]] = {
+    **REQUIREMENTS,
+    M.DESCEND: frozenset({LOCAL_ALT, PREVENT_ARMING}),
+    M.LAND: frozenset({LOCAL_ALT, LOCAL_POSITION, PREVENT_ARMING}),
+}
+
+
+def requirements(mode: M, px4: str = "1.14") -> frozenset[str]:
+    """What ``mode`` needs on the PX4 line ``px4`` ("1.14" or "1.17")."""
+    return (REQUIREMENTS_1_14 if px4 == "1.14" else REQUIREMENTS)[mode]
+
+
+#: Arming refusal reasons: key -> (PX4's event name, text, STATUSTEXT on release/1.14 too).
+ARM_REASONS: dict[str, tuple[str, str, bool]] = {
+    LOCAL_POSITION: ("check_modes_local_pos", "No valid local position estimate", False),
+    GLOBAL_POSITION: ("check_modes_global_pos", "No valid global position estimate", False),
+    LOCAL_ALT: ("check_modes_local_alt", "No valid altitude estimate", False),
+    MISSION: ("check_modes_mission", "No mission available", False),
+    OFFBOARD_SIGNAL: ("check_modes_offboard_signal", "No offboard signal", False),
+    HOME_POSITION: ("check_modes_home_position", "Home position not set", False),
+    MANUAL_CONTROL: ("check_modes_manual_control", "No manual control input", False),
+    PREVENT_ARMING: ("check_modes_mode_not_available", "Mode not suitable for arming", False),
+    "gcs_link": ("check_rc_dl_no_dllink", "No connection to the ground control station", False),
+    "accel_bias": ("check_estimator_high_accel_bias", "High Accelerometer Bias", True),
+    "heading": ("check_estimator_heading_not_stable", "heading estimate not stable", True),
+    "mag": ("check_mag_sys_cal_missing", "Compass 0 uncalibrated", True),
+    "termination": ("check_system_flight_term_active", "Flight termination active", True),
+}
+
+
+def refusal(key: str, px4: str = "1.14") -> tuple[str, str, str | None]:
+    """(event name, event text, STATUSTEXT or None) of the refusal reason ``key`` on the PX4
+    line ``px4``: the one place the mock's arming refusals are spelt."""
+    event, text, legacy = ARM_REASONS[key]
+    shown = f"Preflight Fail: {text}" if legacy or px4 != "1.14" else None
+    return event, text, shown
+
+
 #: modeCheck.cpp's event text for each failing requirement, in the order PX4 checks them.
 REASONS: tuple[tuple[str, str], ...] = (
     (LOCAL_POSITION, "No valid local position estimate"),
@@ -67,6 +118,7 @@ class Flags:
     home_position: bool = False
     manual_control: bool = False
     gcs_link: bool = False
+    px4: str = "1.14"  # the PX4 line whose mode requirements apply
 
     def ok(self, requirement: str) -> bool:
         """Whether ``requirement`` is met (PREVENT_ARMING only matters for arming)."""
@@ -78,26 +130,37 @@ class Flags:
 
 
 def can_run(mode: M, flags: Flags) -> bool:
-    """``FailsafeBase::modeCanRun``: every requirement of ``mode`` is met."""
-    return all(flags.ok(r) for r in REQUIREMENTS[mode])
+    """Every requirement of ``mode`` is met, manual control included (a mode switch or arming,
+    ``modeCheck.cpp``; the failsafe's test is `failsafe.can_run`)."""
+    return all(flags.ok(r) for r in requirements(mode, flags.px4))
 
 
 def run_failures(mode: M, flags: Flags) -> list[str]:
     """modeCheck.cpp's texts for what stops ``mode`` from running."""
-    reqs = REQUIREMENTS[mode]
-    return [text for req, text in REASONS if req in reqs and not flags.ok(req)]
+    return [ARM_REASONS[k][1] for k in run_failure_keys(mode, flags)]
+
+
+def run_failure_keys(mode: M, flags: Flags) -> list[str]:
+    """The requirements (``ARM_REASONS`` keys) of ``mode`` that ``flags`` do not meet."""
+    reqs = requirements(mode, flags.px4)
+    return [req for req, _ in REASONS if req in reqs and not flags.ok(req)]
+
+
+def arm_failure_keys(mode: M, flags: Flags) -> list[str]:
+    """``arm_failures`` as ``ARM_REASONS`` keys."""
+    out = run_failure_keys(mode, flags)
+    if PREVENT_ARMING in requirements(mode, flags.px4):
+        out.append(PREVENT_ARMING)
+    if not flags.gcs_link and not flags.manual_control:
+        out.append("gcs_link")
+    return out
 
 
 def arm_failures(mode: M, flags: Flags) -> list[str]:
     """Why arming in ``mode`` is denied (empty when it is allowed): the mode's requirements
     (modeCheck.cpp), "Mode not suitable for arming" (mode_req_prevent_arming), and no way to
     command the vehicle (rcAndDataLinkCheck.cpp: neither RC nor a GCS link)."""
-    out = run_failures(mode, flags)
-    if PREVENT_ARMING in REQUIREMENTS[mode]:
-        out.append("Mode not suitable for arming")
-    if not flags.gcs_link and not flags.manual_control:
-        out.append("No connection to the ground control station")
-    return out
+    return [ARM_REASONS[k][1] for k in arm_failure_keys(mode, flags)]
 
 
 def reject_text(mode: M) -> str:

@@ -9,6 +9,7 @@ due first, then drains the queues and steps the physics up to the wall clock.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import logging
@@ -37,7 +38,7 @@ from .messages import Messages
 from .mocap import control_key, encode_pose_stamped
 from .modes import FlightMode
 from .params import ParamStore, param_name
-from .px4params import AUTOPILOT_PARAMS, ParamTable
+from .px4params import AUTOPILOT_PARAMS, SITL_HOVER, ParamTable
 from .reboot import RebootMixin
 from .shell import CHUNK, MavlinkShell
 from .telemetry import (
@@ -76,6 +77,24 @@ class Options:
     mocap_yaw: float = 0.0  # mocap frame rotated from north [deg]
     body_yaw: float = 0.0  # rigid body's forward axis misdefined by [deg]
     rc: bool = False  # an RC link is present
+    px4: str = "1.14"  # the PX4 line followed: "1.14" (release/1.14) or "1.17" (main)
+
+
+def sitl_sim_config(cfg: SimConfig) -> SimConfig:
+    """Profile ``sitl``: SITL's hover noise as turbulence (``px4params.SITL_HOVER``) unless
+    the configuration sets some."""
+    if any(float(x) != 0.0 for x in cfg.wind.dryden_sigma):
+        return cfg
+    wind = dataclasses.replace(cfg.wind, dryden_sigma=tuple(SITL_HOVER.wind_sigma))
+    return dataclasses.replace(cfg, wind=wind)
+
+
+def sitl_faults(faults: list[Fault]) -> list[Fault]:
+    """Profile ``sitl``: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN denied as PX4 on POSIX does (the
+    fault ``deny_reboot``, unless one is given)."""
+    if any(f.name == "deny_reboot" for f in faults):
+        return list(faults)
+    return [Fault("deny_reboot", values={"restart_after": 0.0}), *faults]
 
 
 def zenoh_config(listen: str) -> zenoh.Config:
@@ -93,6 +112,7 @@ class MockVehicle(RebootMixin):
     def __init__(self, opts: Options) -> None:
         self.opts = opts
         cfg = opts.sim_config if opts.sim_config is not None else SimConfig.from_dict({})
+        cfg = sitl_sim_config(cfg) if opts.profile == "sitl" else cfg
         self.sim_cfg = cfg
         self.sim = Simulator(cfg, seed=opts.seed)
         self.sim.reset(pos_ned=(0.0, 0.0, 0.0), yaw=math.radians(opts.yaw0))
@@ -110,9 +130,12 @@ class MockVehicle(RebootMixin):
         self._rebooting_until = 0.0
         self.reboots = 0
         self._unsaved: dict[str, float] = {}  # written under param_save_fail: the saved value
+        self._autosave: dict[str, float] = {}  # written, not yet autosaved: the saved value
+        self._save_at: float | None = None  # monotonic time of the scheduled autosave [s]
+        self._last_save = -math.inf  # monotonic time of the last autosave [s]
         self._new_autopilot()
         self._gust = np.zeros(3)
-        self.faults = FaultSet(opts.faults)
+        self.faults = FaultSet(sitl_faults(opts.faults) if opts.profile == "sitl" else opts.faults)
         self._faults_on: set[int] = set()
         self.link = MavlinkLink(opts.mavlink_out)
         self.msgs = Messages(self.link.mav, self.ap, self.boot_ms)
@@ -137,7 +160,8 @@ class MockVehicle(RebootMixin):
 
     def _new_autopilot(self) -> None:
         """(Re)start the flight stack on the simulator, as after a boot."""
-        self.ap = Autopilot(self.sim, self.table, seed=self.opts.seed)
+        lag = SITL_HOVER.lag_s if self.opts.profile == "sitl" else None
+        self.ap = Autopilot(self.sim, self.table, self.opts.seed, self.opts.px4, lag)
         self.commander = self.ap.commander
         self.estimator = self.ap.estimator
         self.battery = self.ap.battery
@@ -153,7 +177,7 @@ class MockVehicle(RebootMixin):
     def _store_set(self, name: str, value: float) -> None:
         self._note_unsaved(name)  # the fault param_save_fail (reboot.py)
         if name in self.table:
-            if self.table.set(name, value):
+            if self.table.set(name, value, check_range=False):
                 log.info("t=%.3f %s=%g takes effect after a reboot", self.t, name, value)
         else:
             self.sim.set_param(name, value)
@@ -580,8 +604,8 @@ class MockVehicle(RebootMixin):
         """SET_GPS_GLOBAL_ORIGIN (mavlink_receiver.cpp -> EKF2 setEkfGlobalOrigin), answered
         with GPS_GLOBAL_ORIGIN (streams/GPS_GLOBAL_ORIGIN.hpp sends on a change)."""
         lat, lon, alt = msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
-        if self.commander.set_origin(lat, lon, alt):
-            self.link.send(self.msgs.gps_global_origin())
+        if self.ap.set_origin(lat, lon, alt):
+            self.link.send(self.msgs.gps_global_origin())  # None (nothing sent) on 1.14
         else:
             log.warning("t=%.3f SET_GPS_GLOBAL_ORIGIN ignored: %r %r %r", self.t, lat, lon, alt)
 

@@ -39,6 +39,8 @@ GOTO_SPEED = 0.5
 """Speed of the held setpoint's ramp to a new point [m/s]."""
 SETTLED_M = 0.1
 """A goto is done once mocap is this close to the target [m]."""
+GLOBAL_FRESH_S = 1.5
+"""PX4 has a global position while GLOBAL_POSITION_INT is this recent (5 Hz or more) [s]."""
 
 
 def wrap_deg(deg: float) -> float:
@@ -138,6 +140,9 @@ class Flight:
             emit("vehicle", f"landed state {value}", landed_state=value)
         elif kind == "status_text":
             emit("vehicle", f"autopilot: {value}")
+        elif kind == "px4_event":  # gcs.link.events.PX4Event: PX4's events protocol
+            level = "warning" if value.level <= 4 else "info"  # emergency .. warning
+            emit("vehicle", f"autopilot: {value.text}", level=level, event=value.name)
 
     # ------------------------------------------------------------------ phase and events
     def set_phase(self, phase: str, message: str = "") -> None:
@@ -163,7 +168,26 @@ class Flight:
             return self.mode_doubt
         if self.stop_requested:
             return Abort(Cause.INTERRUPTED, "interrupted")
+        if self.terminated():
+            return Abort(Cause.TERMINATED, "PX4 reports flight termination or lockdown")
         return self._monitor.problem(self.vehicle, self.mocap, self.clock.now())
+
+    def terminated(self) -> bool:
+        """PX4's latest HEARTBEAT says Termination or lockdown (the sender lock reads it)."""
+        from gcs.link.lock import MAV_STATE_FLIGHT_TERMINATION
+
+        lock = getattr(self.vehicle, "sender_lock", None)
+        st = getattr(lock, "stats", None)
+        return st is not None and st.system_status == MAV_STATE_FLIGHT_TERMINATION
+
+    def global_position(self) -> bool:
+        """PX4 has a global position (GPS, or an EKF origin with a local position): its Hold and
+        Return can run. PX4 streams GLOBAL_POSITION_INT only then (`VehicleStatus.t_global`);
+        MAVSDK's is_global_position_ok alone follows the GPS sensor."""
+        st = self.vehicle.status
+        if st.health.get("is_global_position_ok", False):
+            return True
+        return math.isfinite(st.t_global) and self.clock.now() - st.t_global < GLOBAL_FRESH_S
 
     def abort(self, abort: Abort) -> None:
         """Stop the running step (if any) for `abort`."""
@@ -297,14 +321,15 @@ class Flight:
         if self.pump is not None:
             await self.pump.turn_to(yaw_target, YAW_RATE_DPS, self.clock)
 
-    async def enter_offboard(self) -> Abort | None:
-        """Stream the current position and heading for a second, then switch to offboard.
+    async def enter_offboard(self, at: np.ndarray | None = None) -> Abort | None:
+        """Stream the current position (or `at` (3,) NED [m]) and heading for a second, then
+        switch to offboard.
 
         Every setpoint holds PX4's own heading at entry (ATTITUDE_QUATERNION), so there is no
         yaw step; a fixed `trajectory.yaw` (mocap frame) is then reached at YAW_RATE_DPS,
         converted into PX4's frame with `yaw_offset`. The switch re-sends the stream's last
         checked setpoint only. A COMMAND abort when PX4 refuses the switch."""
-        here = self.current_pos()
+        here = self.current_pos() if at is None else np.asarray(at, dtype=float)
         st = self.vehicle.status
         px4_yaw = yaw_deg(st.attitude) if np.all(np.isfinite(st.attitude)) else 0.0
         await self.start_stream(here, px4_yaw)

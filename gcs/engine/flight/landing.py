@@ -8,15 +8,16 @@ from __future__ import annotations
 import contextlib
 import math
 
+import numpy as np
+
 from gcs.engine.errors import CampaignError
+from gcs.engine.flight.readiness import ARM_MODES, wait_armable
 from gcs.engine.safety import takeover
 from gcs.engine.safety.policy import Abort, Cause
 from gcs.link.vehicle import VehicleError
 
 __all__ = ["ARM_MODES", "PILOT_MODES", "land", "take_off", "until"]
 
-ARM_MODES = ("HOLD", "POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "TAKEOFF")
-"""Flight modes (MAVSDK names) PX4 arms in; from any other the GCS switches to Hold first."""
 PILOT_MODES = ("POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "ACRO", "RATTITUDE")
 """Flight modes (MAVSDK names) only a pilot selects: the GCS never commands them."""
 LAND_ACT_S = 3.0
@@ -39,11 +40,16 @@ DISARM_WAIT_S = 30.0
 
 
 async def take_off(flight) -> Abort | None:
-    """Arm (from a mode PX4 arms in), take off and wait for the altitude; a COMMAND abort
-    with the autopilot's reason when it refuses or does not act."""
+    """Arm (from a mode PX4 arms in), take off and wait until PX4's take-off ends; a COMMAND
+    abort with the autopilot's reason when it refuses or does not act. The climb to the hover
+    point is the offboard `goto` that follows: PX4 ends its Takeoff within NAV_MC_ALT_RAD
+    (0.8 m by default) of the target and then holds where the vehicle is
+    (`src/modules/navigator/takeoff.cpp`, `mission_block.cpp` is_mission_item_reached)."""
     vehicle = flight.vehicle
     alt = flight.cfg.vehicle.takeoff_altitude
     flight.set_phase("takeoff")
+    if not flight.global_position():
+        return await _arm_in_offboard(flight)
     try:
         if vehicle.status.flight_mode not in ARM_MODES:
             # PX4 arms only in a mode fit for it (a landing left Land or Offboard as the
@@ -54,21 +60,74 @@ async def take_off(flight) -> Abort | None:
         await vehicle.arm()
         await vehicle.takeoff()
         await vehicle.wait_for(lambda s: s.in_air, 15.0, "the vehicle to lift off")
-        await _wait_altitude(flight, 0.85 * alt, 30.0)
+        await _wait_takeoff_end(flight, 0.85 * alt, 30.0)
     except VehicleError as exc:
         return Abort(Cause.COMMAND, str(exc))
     return None
 
 
-async def _wait_altitude(flight, alt: float, timeout_s: float) -> None:
-    deadline = flight.clock.now() + timeout_s
-    while flight.clock.now() < deadline:
+async def _arm_in_offboard(flight) -> Abort | None:
+    """Without a global position PX4 arms neither in Hold nor takes off to one (release/1.14
+    without GPS never has one: "No valid global position estimate"), so the vehicle is armed
+    in Offboard, the way a mocap lab flies PX4: the point where it stands is streamed, PX4
+    switched to Offboard, its readiness there waited for, then armed; the offboard `goto`
+    that follows is the take-off (PX4's position controller spools up and climbs,
+    `mc_pos_control/Takeoff`). The first setpoint is the lowest the geofence's margin allows
+    above where it stands: PX4 lifts off to it once armed."""
+    here = flight.current_pos()  # on the floor: outside the fence's margin, never streamed
+    lowest = float(flight.plan.geofence.max[2]) - flight.cfg.geofence.margin - 0.01
+    at = np.array([here[0], here[1], min(float(here[2]), lowest)])
+    flight.events.emit("takeoff", "PX4 has no global position (no EKF origin): arming in "
+                       f"Offboard at {-at[2]:.2f} m up (the lowest setpoint inside the "
+                       "geofence's margin), the climb is the offboard goto")  # fmt: skip
+    if (abort := await flight.enter_offboard(at)) is not None:
+        return abort
+    if (why := await wait_armable(flight)) is not None:
+        await flight.stop_stream()
+        return Abort(Cause.COMMAND, why)
+    try:
+        await flight.vehicle.arm()
+    except VehicleError as exc:
+        await flight.stop_stream()
+        return Abort(Cause.COMMAND, str(exc))
+    return None
+
+
+TAKEOFF_STALL_S = 2.5
+"""In the air and no higher by TAKEOFF_CLIMB_M for this long: PX4's take-off has ended [s]."""
+TAKEOFF_CLIMB_M = 0.03
+"""A climb smaller than this is no climb [m]."""
+
+
+async def _wait_takeoff_end(flight, alt: float, timeout_s: float) -> None:
+    """Until the vehicle is `alt` [m] up by mocap, or PX4's take-off ended short of it: PX4
+    reported Takeoff and then another mode in the air (its Hold, `navigator/takeoff.cpp`), or
+    the vehicle stopped climbing for TAKEOFF_STALL_S in the air (without a global position
+    PX4 release/1.14 cannot switch to Hold and stays in Takeoff where it ended). VehicleError
+    after `timeout_s` [s] or a disarm."""
+    clock = flight.clock
+    deadline = clock.now() + timeout_s
+    seen_takeoff, top, t_top = False, -math.inf, clock.now()
+    while clock.now() < deadline:
+        st = flight.vehicle.status
         pos = flight.mocap_pos()
-        if pos is not None and -pos[2] >= alt:
+        up = None if pos is None else float(-pos[2])
+        if up is not None and up >= alt:
             return
-        if not flight.vehicle.status.armed:
+        if up is not None and up > top + TAKEOFF_CLIMB_M:
+            top, t_top = up, clock.now()
+        if st.flight_mode == "TAKEOFF":
+            seen_takeoff = True
+        ended = seen_takeoff and st.in_air and st.flight_mode != "TAKEOFF"
+        stalled = st.in_air and up is not None and clock.now() - t_top > TAKEOFF_STALL_S
+        if ended or stalled:
+            at = "" if up is None else f" at {up:.2f} m"
+            flight.events.emit("takeoff", f"PX4's take-off ended{at} ({st.flight_mode}): "
+                               "the climb goes on in offboard")  # fmt: skip
+            return
+        if not st.armed:
             raise VehicleError("the vehicle disarmed during take-off")
-        await flight.clock.sleep(0.05)
+        await clock.sleep(0.05)
     raise VehicleError(f"take-off did not reach {alt:.2f} m within {timeout_s:.0f} s")
 
 
@@ -130,6 +189,8 @@ async def land(flight, why: str) -> None:
             continue
         if tries and not _descending(vehicle.status) and _pilot_has_it(flight):
             return  # Land commanded and not acted on, and a pilot flies: never fight them
+        if flight.terminated():  # motors off: no Land can act
+            raise CampaignError("PX4 is in flight termination or lockdown: not landing")
         tries += 1
         try:
             await vehicle.land()
@@ -146,7 +207,7 @@ async def land(flight, why: str) -> None:
             else:
                 flight.warn("vehicle", f"landing, try {tries}: PX4 did not act on Land "
                             f"(mode {vehicle.status.flight_mode})")  # fmt: skip
-        if tries == LAND_TRIES:
+        if tries == LAND_TRIES and flight.global_position():  # Hold needs one
             with contextlib.suppress(VehicleError):
                 await vehicle.hold()
             flight.warn("failsafe", f"Land failed {tries} times: holding; Land again every "

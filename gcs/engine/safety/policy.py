@@ -37,6 +37,7 @@ class Cause(StrEnum):
     GATE = "gate"  # the initial-state gate timed out
     COVERAGE = "coverage"  # mocap did not cover the trial
     COMMAND = "command"  # an autopilot command refused, timed out or not acted on
+    TERMINATED = "terminated"  # PX4 in Termination or lockdown: motors off
     INTERRUPTED = "interrupted"  # Ctrl-C / SIGTERM / shutdown
     OPERATOR = "operator"  # hold, land or kill asked by the operator
 
@@ -51,6 +52,7 @@ class Action(IntEnum):
     HOLD_THEN_LAND = 3  # PX4 Hold, land unless mocap returns within safety.mocap_recover_s
     LAND = 4  # land and disarm
     HAND_OVER = 5  # command nothing: a pilot has the vehicle
+    TERMINATED = 6  # command nothing: PX4 cut the motors (Termination, lockdown)
 
     @property
     def ends_flight(self) -> bool:
@@ -175,6 +177,15 @@ RULES: dict[Cause, Rule] = {
         "commands until the vehicle is down or a pilot takes it (never exits first); disarms "
         "on the ground",
     ),
+    Cause.TERMINATED: Rule(
+        Action.TERMINATED,
+        False,
+        "PX4 in Flight Termination or lockdown (its HEARTBEAT's system_status "
+        "FLIGHT_TERMINATION, `streams/HEARTBEAT.hpp`)",
+        "reports it, stops streaming and commands nothing more (no Land: the motors are off); "
+        "every completed trial is on disk",
+        "motors off, armed, until disarmed or rebooted",
+    ),
     Cause.INTERRUPTED: Rule(
         Action.STOP,
         False,
@@ -212,7 +223,7 @@ def decide(abort: Abort, attempts: int, safety, stopping: bool = False) -> Decis
     return Decision(abort, action, retry)
 
 
-ENDED_PHASES = ("landed", "land", "hold", "pilot", "link-lost", "killed")
+ENDED_PHASES = ("landed", "land", "hold", "pilot", "link-lost", "killed", "terminated")
 """Phases after which an aborted campaign waits for the operator."""
 
 
@@ -228,7 +239,7 @@ def may_take_off(phase: str, pilot_control: bool, land_between_trials: bool) -> 
     """Whether `run` may start another trial (taking off if needed) from `phase`: never with a
     pilot in control, after a kill or a link loss, nor after a failsafe landing (unless every
     trial is a full take-off-to-landing mission)."""
-    if pilot_control or phase in ("killed", "link-lost"):
+    if pilot_control or phase in ("killed", "link-lost", "terminated"):
         return False
     return phase != "landed" or land_between_trials
 

@@ -104,6 +104,11 @@ async def _hold_then_land(flight: Any, decision: Decision) -> None:
     and wait `safety.mocap_recover_s` for mocap; land if it does not come back."""
     await flight.stop_stream()
     flight.offboard_confirmed = False
+    if not flight.global_position():
+        flight.warn("failsafe", "mocap lost and PX4 has no global position (its Hold needs one, "
+                    "`commander/ModeUtil/mode_requirements.cpp`): landing")  # fmt: skip
+        await _land(flight, decision)
+        return
     try:
         await flight.hold()
     except CampaignError as exc:
@@ -130,6 +135,16 @@ async def _hand_over(flight: Any, decision: Decision) -> None:
     flight.set_phase("pilot", "the vehicle left offboard: not commanding it")
 
 
+async def _terminated(flight: Any, decision: Decision) -> None:
+    """PX4 cut the motors (Termination, lockdown): stop streaming, command nothing, say so."""
+    await flight.stop_stream()
+    flight.release()
+    flight.offboard_confirmed = False
+    flight.set_phase("terminated", f"PX4 flight termination: {decision.abort.detail}")
+    flight.events.emit("failsafe", f"PX4 flight termination: {decision.abort.detail}; the "
+                       "GCS commands nothing more", level="error")  # fmt: skip
+
+
 RECOVERIES: dict[Action, Callable[[Any, Decision], Awaitable[None]]] = {
     Action.STOP: _stop,
     Action.RETURN: _return,
@@ -137,6 +152,7 @@ RECOVERIES: dict[Action, Callable[[Any, Decision], Awaitable[None]]] = {
     Action.HOLD_THEN_LAND: _hold_then_land,
     Action.LAND: _land,
     Action.HAND_OVER: _hand_over,
+    Action.TERMINATED: _terminated,
 }
 if RECOVERIES.keys() != set(Action):  # checked at import: every action has its recovery
     raise AssertionError(f"RECOVERIES lacks {sorted(set(Action) - RECOVERIES.keys())}")

@@ -78,12 +78,16 @@ class FakeFlight:
         self.hold_error: str | None = None
         self.mocap_back_at: float | None = 0.0  # fresh mocap from the start
         self.link_back_at: float | None = 0.0
+        self.has_global_position = True  # PX4's Hold can run
         self.warnings: list[str] = []
 
     # what the recoveries read
     def mocap_pos(self):
         back = self.mocap_back_at
         return None if back is None or self.clock.now() < back else np.zeros(3)
+
+    def global_position(self) -> bool:
+        return self.has_global_position
 
     def link_fresh(self, max_age_s: float) -> bool:
         back = self.link_back_at
@@ -132,5 +136,5 @@ class FakeFlight:
         return (
             st.connected and self.link_fresh(0.5) and st.armed and st.in_air
             and not self.pilot_control and self.mocap_pos() is not None
-            and self.phase not in ("landed", "killed", "pilot")
+            and self.phase not in ("landed", "killed", "pilot", "terminated")
         )  # fmt: skip

@@ -18,7 +18,8 @@ pytestmark = pytest.mark.integration
 async def test_two_trials_reduce_the_error(tmp_path):
     async with flying(tmp_path, 2) as c:
         results = await c.run()
-        passes = [e.t for e in c.events.history if e.kind == "gate"]
+        # the gate's passes (the hover measurement before trial 0 is a "gate" event too)
+        passes = [e.t for e in c.events.history if e.kind == "gate" and "wait_s" in e.data]
     assert [r.status for r in results] == ["ok", "ok"], [r.status for r in results]
     r0, r1 = results
     assert r0.e_pos > 0.03, "the raw stream should lag the figure-eight by several cm"
@@ -71,7 +72,7 @@ async def test_gate_holds_the_trial_until_an_offset_settles(tmp_path, zenoh_put)
     assert worst > c.cfg.gate.radius, f"the gust did not move the vehicle ({worst:.3f} m)"
     # the gate only passed after the offset settled: after the gust plus the dwell
     assert result.gate_wait_s >= 1.5 + c.cfg.gate.dwell - 0.1
-    passed = [e for e in c.events.history if e.kind == "gate"]
+    passed = [e for e in c.events.history if e.kind == "gate" and "wait_s" in e.data]
     started = [e for e in c.events.history if e.kind == "trial_start"]
     assert passed and started and started[0].t >= passed[0].t
     last_wait = [v for v in gate_views if v.state == "WAIT"][-1]
@@ -134,6 +135,9 @@ async def test_mocap_stopped_mid_trial_lands_at_once_inside_the_fence_keeping_tr
     assert down and down[0] - t_cut < 25.0, "PX4 never detected the landing"
     lo, hi = np.array(c.cfg.geofence.min), np.array(c.cfg.geofence.max)
     seen = np.array([p for t, p, _ in track if t > t_cut and np.all(np.isfinite(p))])
+    # PX4's estimate, on the barometer once vision is gone: its height may read below the
+    # floor by the barometer's drift (BARO_CTRL 1 is the height fallback), never far off
+    hi = hi + np.array([0.0, 0.0, 0.5])
     assert len(seen) and np.all(seen >= lo) and np.all(seen <= hi), "left the geofence"
     summary = read_summary(c.session.path)
     assert summary["trials"][0]["status"] == "ok" and summary["trials"][0]["e_pos"] > 0

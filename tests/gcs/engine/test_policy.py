@@ -46,6 +46,7 @@ EXPECTED = {
     Cause.GATE: (Action.RETURN, False, ["hold_here", "goto"], False),
     Cause.COVERAGE: (Action.RETURN, True, ["hold_here", "goto"], True),
     Cause.COMMAND: (Action.LAND, False, ["stop_stream", "land"], False),
+    Cause.TERMINATED: (Action.TERMINATED, False, ["stop_stream", "release"], False),
     Cause.INTERRUPTED: (Action.STOP, False, [], False),
     Cause.OPERATOR: (Action.STOP, False, [], False),
 }
@@ -64,7 +65,7 @@ def recovered_after(cause: Cause, flight: FakeFlight, attempts: int = 1, stoppin
 
 def test_every_cause_has_a_rule_and_an_expectation() -> None:
     assert set(RULES) == set(Cause) == set(EXPECTED)
-    assert len(Cause) == 15
+    assert len(Cause) == 16
     assert set(recovery.RECOVERIES) == set(Action)
 
 
@@ -131,6 +132,19 @@ def test_mocap_hold_variant_lands_after_the_recovery_time() -> None:
     assert flight.calls == ["stop_stream", "hold", "stop_stream", "land"] and not again
     assert 3.0 <= clock.t - 1000.0 < 3.2
     assert "mocap did not recover: landing" in flight.warnings
+
+
+def test_without_a_global_position_the_hold_variant_lands_at_once() -> None:
+    """PX4's Hold needs a global position (mode_requirements.cpp): without an EKF origin the
+    GCS never asks for it, it lands."""
+    clock = FakeClock()
+    flight = FakeFlight(clock, **{"safety.mocap_loss": "hold"})
+    flight.has_global_position = False
+    flight.mocap_back_at = clock.t + 1.0  # would have come back: Hold is not even tried
+    _, again = recovered_after(Cause.MOCAP, flight)
+    assert flight.calls == ["stop_stream", "stop_stream", "land"] and not again
+    assert any("no global position" in w for w in flight.warnings)
+    assert clock.t == 1000.0
 
 
 def test_a_refused_hold_is_shown_and_the_vehicle_lands() -> None:

@@ -80,7 +80,8 @@ def test_fly_sim_over_ros2_learns_and_exports_to_mcap(tmp_path):
     from pyulog import ULog
 
     files = sorted((session / "px4").glob("*.ulg"))
-    assert [f.name for f in files] == ["log_001.ulg"]
+    # PX4's log ids are 0-based, in directory order (mavlink_log_handler.cpp: _next_entry = 0)
+    assert [f.name for f in files] == ["log_000.ulg"]
     ulog = ULog(str(files[0]))
     lp = ulog.get_dataset("vehicle_local_position").data
     t_log = lp["timestamp"] * 1e-6

@@ -24,15 +24,16 @@ async def test_a_flights_ulog_is_downloaded_at_landing_and_by_gcs_px4_logs(tmp_p
         await c.shutdown()  # lands, disarms, then downloads (the simulator keeps running)
         px4 = c.session.path / "px4"
         files = sorted(px4.glob("*.ulg"))
-        assert [f.name for f in files] == ["log_001.ulg"]
+        assert len(files) == 1 and files[0].name.startswith("log_"), files  # log_<id>.ulg
+        name = files[0].name
         first = files[0].read_bytes()
         files[0].unlink()
         proc = await asyncio.to_thread(run_gcs, "px4", "logs", str(c.session.path), timeout=90)
         assert proc.returncode == 0, proc.stderr
         assert "1 PX4 log(s)" in proc.stdout
-        assert (px4 / "log_001.ulg").read_bytes() == first
+        assert (px4 / name).read_bytes() == first
 
-    ulog = ULog(str(px4 / "log_001.ulg"))
+    ulog = ULog(str(px4 / name))
     assert ulog.msg_info_dict["sys_name"] == "PX4"
     t = ulog.get_dataset("vehicle_local_position").data["timestamp"] * 1e-6
     events = c.session.events()

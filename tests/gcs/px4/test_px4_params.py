@@ -14,12 +14,15 @@ from gcs.px4 import params
 from gcs.px4.gaps import attitude_gap_deg, yaw_deg
 from gcs.px4.setup import read_backup, write_backup
 
-# PX4 v1.15/v1.16 defaults (commander_params.yaml, ekf2 module.yaml and params_*.yaml)
+# PX4 defaults: main (params_*.yaml, commander_params.c, system_params.c) and release/1.14
+# (ekf2_params.c: EKF2_EV_CTRL 15)
 FRESH = {
     "EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_BARO_CTRL": 1,
-    "EKF2_MAG_TYPE": 0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 0,
-    "COM_RCL_EXCEPT": 0, "COM_ARM_WO_GPS": 1, "EKF2_EV_DELAY": 0.0,
+    "EKF2_MAG_TYPE": 0, "SYS_HAS_MAG": 1, "SYS_HAS_GPS": 1, "COM_OF_LOSS_T": 1.0,
+    "COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 0, "COM_RCL_EXCEPT": 0, "COM_ARM_WO_GPS": 1,
+    "EKF2_EV_DELAY": 0.0, "EKF2_EVP_NOISE": 0.1, "EKF2_RNG_CTRL": 1,
 }  # fmt: skip
+FRESH_114 = {**FRESH, "EKF2_EV_CTRL": 15}
 LAB = {**FRESH, **params.changes(FRESH)}
 
 
@@ -27,19 +30,30 @@ def test_px4_defaults_are_not_ready_and_name_what_is_wrong():
     rows = {r.name: r for r in params.evaluate(FRESH)}
     wrong = {n for n, r in rows.items() if r.status == "wrong"}
     assert wrong == {
-        "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_BARO_CTRL", "EKF2_MAG_TYPE",
-        "COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_RCL_EXCEPT",
+        "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_GPS_CTRL", "SYS_HAS_MAG", "COM_OBL_RC_ACT",
+        "NAV_DLL_ACT", "COM_RCL_EXCEPT",
     }  # fmt: skip
-    assert rows["COM_OF_LOSS_T"].status == rows["COM_ARM_WO_GPS"].status == "ok"
+    advised = {n for n, r in rows.items() if r.status == "advice"}
+    assert advised == {"EKF2_MAG_TYPE", "SYS_HAS_GPS", "EKF2_EVP_NOISE", "EKF2_RNG_CTRL"}
+    ok = ("COM_OF_LOSS_T", "COM_ARM_WO_GPS", "EKF2_BARO_CTRL")
+    assert all(rows[n].status == "ok" for n in ok)
+    # 1.14 fuses all of vision by default
+    rows = {r.name: r for r in params.evaluate(FRESH_114)}
+    assert rows["EKF2_EV_CTRL"].status == "ok"
 
 
 def test_setup_writes_the_lab_values_and_then_nothing():
     ch = params.changes(FRESH)
     assert ch["EKF2_EV_CTRL"] == 11 and ch["EKF2_HGT_REF"] == 3 and ch["EKF2_MAG_TYPE"] == 5
+    assert ch["SYS_HAS_MAG"] == 0 and ch["SYS_HAS_GPS"] == 0
+    assert ch["EKF2_EVP_NOISE"] == 0.02 and ch["EKF2_RNG_CTRL"] == 0
     assert ch["COM_OBL_RC_ACT"] == 5 and ch["NAV_DLL_ACT"] == 3 and ch["COM_RCL_EXCEPT"] == 4
+    assert "EKF2_BARO_CTRL" not in ch  # the default keeps the barometer for height fallback
+    assert "EKF2_EV_CTRL" not in params.changes(FRESH_114)
     assert all(isinstance(v, int) for k, v in ch.items() if params.kind_of(k) is int)
-    assert params.needs_reboot(ch)  # EKF2_HGT_REF, EKF2_MAG_TYPE are reboot_required
-    assert not params.needs_reboot(["COM_OBL_RC_ACT", "NAV_DLL_ACT"])
+    assert params.needs_reboot(ch)  # EKF2_HGT_REF, SYS_HAS_MAG, ... are reboot_required
+    assert params.needs_reboot(["SYS_HAS_MAG"]) and params.needs_reboot(["SYS_HAS_GPS"])
+    assert not params.needs_reboot(["COM_OBL_RC_ACT", "NAV_DLL_ACT", "EKF2_BARO_CTRL"])
     assert all(r.status == "ok" for r in params.evaluate(LAB))
     assert params.changes(LAB) == {}
     # 15 (velocity fusion too) is as good as 11; other bits of COM_RCL_EXCEPT are kept
@@ -47,16 +61,53 @@ def test_setup_writes_the_lab_values_and_then_nothing():
     assert params.changes({**LAB, "EKF2_EV_CTRL": 3}) == {"EKF2_EV_CTRL": 11}
 
 
+def test_a_barometer_switched_off_blocks():
+    """With EKF2_BARO_CTRL 0 nothing holds the height once mocap is lost: PX4 cannot Land or
+    Descend and terminates the flight."""
+    rows = {r.name: r for r in params.evaluate({**LAB, "EKF2_BARO_CTRL": 0})}
+    assert rows["EKF2_BARO_CTRL"].status == "wrong"
+    assert params.changes({**LAB, "EKF2_BARO_CTRL": 0}) == {"EKF2_BARO_CTRL": 1}
+
+
+def test_hold_is_advised_against_without_a_global_position():
+    rows = {r.name: r for r in params.evaluate(LAB, global_position=False)}
+    assert rows["COM_OBL_RC_ACT"].status == "advice"  # Hold: falls back to Return, Land
+    assert "Land" in rows["COM_OBL_RC_ACT"].why
+    assert rows["NAV_DLL_ACT"].status == "ok"  # Land
+    land = {**LAB, "COM_OBL_RC_ACT": 4, "NAV_DLL_ACT": 1}
+    rows = {r.name: r for r in params.evaluate(land, global_position=False)}
+    assert rows["COM_OBL_RC_ACT"].status == "ok" and rows["NAV_DLL_ACT"].status == "advice"
+    assert all(r.status == "ok" for r in params.evaluate(land, global_position=True))
+
+
 def test_ev_delay_follows_the_measured_latency():
     assert params.changes(LAB, latency_ms=42.4) == {"EKF2_EV_DELAY": 42.0}
     assert params.changes({**LAB, "EKF2_EV_DELAY": 35.0}, latency_ms=42.4) == {}
     row = next(r for r in params.evaluate(LAB, latency_ms=80.0) if r.name == "EKF2_EV_DELAY")
     assert row.status == "advice" and "80 ms" in row.required
+    # within PX4's declared 0-300 ms (PX4 accepts any value on PARAM_SET)
+    assert params.changes(LAB, latency_ms=450.0) == {"EKF2_EV_DELAY": 300.0}
+
+
+def test_ev_delay_is_zero_with_capture_timestamps():
+    """With the capture time in ODOMETRY PX4 dates the pose itself: EKF2_EV_DELAY ~ 0."""
+    cap = {"timestamp": "capture"}
+    assert params.changes(LAB, latency_ms=42.4, **cap) == {}
+    assert params.changes(LAB, **cap) == {}
+    set_ = {**LAB, "EKF2_EV_DELAY": 40.0}
+    assert params.changes(set_, latency_ms=42.4, **cap) == {"EKF2_EV_DELAY": 0.0}
+    row = next(r for r in params.evaluate(set_, 42.4, **cap) if r.name == "EKF2_EV_DELAY")
+    assert row.status == "advice" and "capture" in row.required
+    row = next(r for r in params.evaluate(LAB, 42.4, **cap) if r.name == "EKF2_EV_DELAY")
+    assert row.status == "ok"
 
 
 def test_unreadable_parameters_block(tmp_path):
     rows = {r.name: r.status for r in params.evaluate({**LAB, "EKF2_EV_CTRL": None})}
     assert rows["EKF2_EV_CTRL"] == "unreadable"
+    # an advised one the autopilot does not have is not written (setup would fail on it)
+    assert "SYS_HAS_GPS" not in params.changes({**LAB, "SYS_HAS_GPS": None})
+    assert params.changes({**LAB, "SYS_HAS_MAG": None}) == {"SYS_HAS_MAG": 0}
 
 
 def test_backup_round_trip_and_bad_files(tmp_path):

@@ -63,6 +63,14 @@ async def take_off(app, pilot) -> None:
     await pilot.press("t")
     await wait_until(pilot, lambda: state(app).phase == "hover", 60, "take-off to the hover point")
     await wait_until(pilot, lambda: "ARMED" in shown(app.query_one(LinkPanel)), 2, "ARMED shown")
+    # the take-off ends after the hover measured at the start point (gate.fit_s, 5 s): until
+    # then the next trial is refused ("busy: takeoff")
+    await wait_until(
+        pilot,
+        lambda: app.check_action("trial", ()) is True,
+        30,
+        "the take-off (and the hover measurement) to end",
+    )
 
 
 @pytest.mark.timeout(200)
