@@ -70,8 +70,10 @@ class TrialRun:
 class DeviationWatch:
     """A program's monitor: the flight's watch, then the newest mocap position against
     `reference` (M, 3) NED [m] at the stream samples (`period` [s] apart from the program's
-    `t0`): beyond `limit` [m] a DEVIATION abort. `largest` is the largest deviation seen [m];
-    set `prog` to the program it watches."""
+    `t0`): beyond `limit` [m] a DEVIATION abort, only while PX4 reports Offboard (out of it
+    the setpoints do not steer the vehicle: the mode watch confirms a pilot, or lands after
+    heartbeats the target contradicts). `largest` is the largest deviation seen [m]; set
+    `prog` to the program it watches."""
 
     def __init__(self, flight: Flight, reference, limit: float, period: float, what: str):
         self.flight, self.reference, self.limit, self.period = flight, reference, limit, period
@@ -86,6 +88,8 @@ class DeviationWatch:
         latest, prog = flight.mocap.latest, self.prog
         if latest is None or prog is None or prog.t0 is None:
             return None
+        if flight.vehicle.status.flight_mode != "OFFBOARD":
+            return None  # left offboard: the mode watch decides (a pilot, or forged heartbeats)
         i = min(max(round((latest.t - prog.t0) / self.period), 0), len(self.reference) - 1)
         dev = float(np.linalg.norm(np.asarray(latest.pos) - self.reference[i]))
         self.largest = max(self.largest, dev)

@@ -82,7 +82,7 @@ async def _arm_in_offboard(flight) -> Abort | None:
                        "geofence's margin), the climb is the offboard goto")  # fmt: skip
     if (abort := await flight.enter_offboard(at)) is not None:
         return abort
-    if (why := await wait_armable(flight)) is not None:
+    if (why := await wait_armable(flight, modes=("OFFBOARD",))) is not None:
         await flight.stop_stream()
         return Abort(Cause.COMMAND, why)
     try:

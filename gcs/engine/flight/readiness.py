@@ -26,16 +26,18 @@ def not_ready(vehicle, since: float) -> str:
     return "; ".join(dict.fromkeys(texts)) or vehicle.refusal_reason(since)
 
 
-async def wait_armable(flight, wait_s: float = ARMABLE_WAIT_S) -> str | None:
+async def wait_armable(
+    flight, wait_s: float = ARMABLE_WAIT_S, modes: tuple[str, ...] = ARM_MODES
+) -> str | None:
     """Wait up to `wait_s` [s] for PX4's "armable" in the current mode (the prearm bit, and the
-    report's can-arm when PX4 sends one); None then, else the refusal to show. Only a mode the
-    GCS arms in is judged (Hold and the like, Offboard): Offboard or Land left as the intended
-    mode by a landing says nothing of Hold, which the take-off switches to first (then arm's
-    own refusal carries PX4's reasons). Each new set of PX4's reasons is shown once."""
+    report's can-arm when PX4 sends one); None then, else the refusal to show. Only `modes`,
+    those the GCS is about to arm in, are judged: Offboard or Land left as the intended mode
+    by a landing says nothing of Hold, which the take-off switches to first (then arm's own
+    refusal carries PX4's reasons). Each new set of PX4's reasons is shown once."""
     vehicle, clock = flight.vehicle, flight.clock
     deadline, shown = clock.now() + wait_s, ""
     while clock.now() < deadline:
-        if vehicle.status.flight_mode not in (*ARM_MODES, "OFFBOARD"):
+        if vehicle.status.flight_mode not in modes:
             return None
         readiness = getattr(vehicle, "readiness", None)
         report_ok = readiness is None or readiness.ready

@@ -78,10 +78,11 @@ async def _wait_link(flight: Any, decision: Decision) -> None:
         "link", f"MAVLink link restored: telemetry flowing (mode {st.flight_mode})",
         mode=st.flight_mode,
     )  # fmt: skip
-    if decision.retry and st.armed and st.in_air and flight.mocap_pos() is not None:
+    holding = st.flight_mode in ("HOLD", "OFFBOARD")  # PX4's Hold, or it never acted
+    if decision.retry and st.armed and st.in_air and holding and flight.mocap_pos() is not None:
         flight.set_phase("hold", f"recovered in {st.flight_mode}: flying the trial again")
         return
-    try:  # whatever PX4 chose (Hold, Land), end on the ground (no-op when landed)
+    try:  # whatever else PX4 chose (its Land: never overridden), end on the ground
         await flight.land("link was lost")
     except CampaignError as exc:
         flight.warn("failsafe", f"landing after the link loss failed: {exc}")

@@ -178,6 +178,18 @@ def test_link_back_but_not_in_the_air_ends_landed() -> None:
     assert clock.t - 1000.0 >= 4.0 + recovery.LINK_SETTLE_S
 
 
+def test_link_back_with_px4_landing_is_not_flown_again() -> None:
+    """PX4's failsafe chose Land while the link was down (no Hold without a global position):
+    the GCS lands too, it does not take the vehicle back into offboard."""
+    clock = FakeClock()
+    flight = FakeFlight(clock)
+    flight.link_back_at = clock.t + 1.0
+    flight.vehicle.status.flight_mode = "LAND"
+    decision, again = recovered_after(Cause.LINK, flight)
+    assert decision.retry and not again
+    assert flight.calls[-1] == "land"
+
+
 def test_link_back_after_the_last_retry_lands() -> None:
     flight = FakeFlight(FakeClock())
     _, again = recovered_after(Cause.LINK, flight, attempts=SAFETY.max_retries + 1)
