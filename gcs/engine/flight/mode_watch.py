@@ -18,6 +18,9 @@ __all__ = ["ModeWatch"]
 
 POLL_S = 0.05
 """How often the witnesses are compared [s]."""
+BEAT_S = 1.2
+"""A heartbeat period and a margin [s]: how long a deviation waits for a mode change to show
+(PX4 sends HEARTBEAT at 1 Hz; a pilot's flying deviates sooner than that)."""
 
 
 class ModeWatch:
@@ -94,7 +97,12 @@ class ModeWatch:
     async def settle(self, abort: Abort) -> Abort:
         """`abort` once a pending mode change is decided: a trial stopped meanwhile (e.g. by
         the deviation the pilot's own flying causes) was a pilot takeover if the heartbeats
-        confirm one, and is handled as such (hand-over, never a return flight)."""
+        confirm one, and is handled as such (hand-over, never a return flight). A deviation
+        first waits up to BEAT_S for a mode change the next heartbeat may still bring."""
+        clock = self.flight.clock
+        t_end = clock.now() + BEAT_S
+        while abort.cause is Cause.DEVIATION and not self.pending and clock.now() < t_end:
+            await clock.sleep(POLL_S)
         task = self._task if self.pending else None
         if task is not None:
             with contextlib.suppress(Exception):

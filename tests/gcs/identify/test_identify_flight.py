@@ -89,7 +89,9 @@ class FakeFlight:
     _problem: Abort | None = None
 
     def __post_init__(self):
-        self.vehicle = argparse.Namespace(status=argparse.Namespace(velocity=np.zeros(3)))
+        self.vehicle = argparse.Namespace(
+            status=argparse.Namespace(velocity=np.zeros(3), flight_mode="OFFBOARD")
+        )
         self.mocap = FakeMocap(self.clock, self.start)
 
     def set_phase(self, phase: str, message: str = "") -> None:
