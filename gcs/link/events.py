@@ -30,6 +30,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from gcs.link.status import TelemetryMixin
+
 log = logging.getLogger("gcs.link.events")
 
 # MAVSDK Events.LogLevel (= PX4 events::Log, external level): lower is more severe.
@@ -218,17 +220,12 @@ def start_events(
 
     plugin = EventsAsync(system)
 
-    async def pump(subscribe: Callable[[], Any], convert: Callable, handle: Callable) -> None:
-        try:
-            async for msg in subscribe():
-                try:
-                    handle(convert(msg, time.monotonic()))
-                except Exception:
-                    log.exception("events handler failed")
-        except asyncio.CancelledError:
-            raise
-        except Exception:
-            log.exception("events stream ended")
+    def pump(subscribe: Callable[[], Any], convert: Callable, handle: Callable):
+        """The telemetry streams' pump (`TelemetryMixin._pump_stream`: errors logged, never
+        stopping the stream), each message converted and stamped on arrival."""
+        return TelemetryMixin._pump_stream(
+            subscribe, lambda msg: handle(convert(msg, time.monotonic()))
+        )
 
     tasks = [
         asyncio.create_task(pump(plugin.subscribe_events, event_from_mavsdk, on_event)),
