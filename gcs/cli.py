@@ -105,6 +105,12 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
         help=argparse.SUPPRESS,
     )
     p.add_argument("--sim-log", metavar="FILE", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="stream the flight to Foxglove on this WebSocket address (live.foxglove; HOST "
+        "defaults to 127.0.0.1)",
+    )
 
 
 def fly_options(args: argparse.Namespace):
@@ -120,10 +126,17 @@ def fly_options(args: argparse.Namespace):
         trials=args.trials,
         resume=args.resume,
         land_between_trials=args.land_between_trials,
-        overrides=parse_overrides(args.overrides),
+        overrides=_with_foxglove(parse_overrides(args.overrides), args),
         sim_faults=tuple(args.sim_faults),
         sim_log=args.sim_log,
     )
+
+
+def _with_foxglove(overrides: dict, args: argparse.Namespace) -> dict:
+    """`--foxglove` as the override of `live.foxglove` it is (checked with the config)."""
+    if getattr(args, "foxglove", None) is not None:
+        overrides = {**overrides, "live.foxglove": args.foxglove}
+    return overrides
 
 
 async def fly(args: argparse.Namespace) -> int:
@@ -171,6 +184,9 @@ async def _fly(args: argparse.Namespace) -> int:
         campaign.events.add_listener(show)
         if campaign.session is not None:
             print(f"session: {campaign.session.path}", flush=True)
+        for event in campaign.events.history:  # said before this listener: the live view
+            if "foxglove" in event.data:
+                print(f"foxglove: {event.data['foxglove']}", flush=True)
         if campaign.next_j >= campaign.n_trials:
             print(f"all {campaign.n_trials} trials already flown", flush=True)
             return 0

@@ -195,13 +195,32 @@ async def open_campaign(options: FlyOptions, plan=None) -> AsyncIterator[Campaig
                 f"resuming {session.path}: {len(campaign.results)} trial(s) done, "
                 f"next j={campaign.next_j}",
             )
+        live = _start_live(campaign)
         try:
             yield campaign
         finally:
-            await campaign.shutdown()
+            try:
+                await campaign.shutdown()
+            finally:
+                if live is not None:
+                    live.stop()
     finally:
         if sim is not None:
             await sim.stop()
+
+
+def _start_live(campaign):
+    """The Foxglove server of `live.foxglove` (``--foxglove``; `gcs.live.server`), started,
+    or None when off."""
+    if not campaign.cfg.live.foxglove:
+        return None
+    from gcs.live.server import start_live
+    from gcs.px4.gaps import estimate_gaps
+
+    view = start_live(campaign, campaign.cfg.live.foxglove, estimate_gaps)
+    url = f"ws://{view.host}:{view.port}"
+    campaign.events.emit("campaign", f"Foxglove live view on {url}", foxglove=url)
+    return view
 
 
 def _sitl_process(options: FlyOptions, cfg):
@@ -218,7 +237,7 @@ def _sitl_process(options: FlyOptions, cfg):
 
 def _open_session(options: FlyOptions, cfg, model_text: str | None):
     from gcs.session import Session
-    from mission.config import config_to_toml
+    from mission.config import config_to_toml, without_secrets
     from mission.model_file import default_model, model_to_toml
 
     if options.resume:
@@ -229,4 +248,4 @@ def _open_session(options: FlyOptions, cfg, model_text: str | None):
         if model_text is not None
         else model_to_toml(default_model(cfg.trajectory.feedforward))
     )
-    return Session.create(root, config_to_toml(cfg), model_toml)
+    return Session.create(root, config_to_toml(without_secrets(cfg)), model_toml)

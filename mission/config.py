@@ -31,7 +31,13 @@ from typing import Any
 
 import tomli_w
 
-from mission.config_checks import check_consistency, config_warnings, parse_vehicle_url
+from mission.config_checks import (
+    check_consistency,
+    config_warnings,
+    is_loopback,
+    parse_bind,
+    parse_vehicle_url,
+)
 from mission.config_schema import (
     TABLES,
     URL_SCHEMES,
@@ -83,8 +89,11 @@ __all__ = [
     "config_warnings",
     "default_toml",
     "fence_key",
+    "is_loopback",
     "load_config",
+    "parse_bind",
     "parse_vehicle_url",
+    "without_secrets",
 ]
 
 # --------------------------------------------------------------------------------------------
@@ -210,6 +219,13 @@ def config_to_toml(cfg: Config) -> str:
             for v in [getattr(table, f.name)]
         }
     return tomli_w.dumps(doc)
+
+
+def without_secrets(cfg: Config) -> Config:
+    """`cfg` as a session keeps it on disk: no `live.serve_token` (a secret), and so no
+    `live.serve` either (a bind beyond loopback needs the token; serving the console is no part
+    of the flight's record)."""
+    return dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, serve="", serve_token=""))
 
 
 def config_to_dict(cfg: Config) -> dict[str, dict[str, Any]]:

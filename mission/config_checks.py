@@ -75,7 +75,33 @@ def check_consistency(cfg: Config) -> None:
         cfg.gate,
         cfg.geofence,
     )
-    parse_vehicle_url(v.url)
+    link = parse_vehicle_url(v.url)
+    if v.forward and link.scheme in ("tcpin", "udp", "tcp"):
+        raise ConfigError(
+            "vehicle.forward",
+            f"the GCS relays other ground stations only on udpin://, udpout://, tcpout:// and "
+            f"serial:// links, not on vehicle.url {shown(v.url)}",
+        )
+    for i, url in enumerate(v.forward):
+        key = f"vehicle.forward[{i}]"
+        fw = parse_vehicle_url(url, key)
+        if fw.scheme not in ("udpout", "udpin"):
+            raise ConfigError(
+                key, f"expected udpout://HOST:PORT (or udpin://HOST:PORT), got {shown(url)}"
+            )
+    if v.forward_commands and not v.forward:
+        raise ConfigError("vehicle.forward_commands", "needs vehicle.forward (no station to obey)")
+    for key in ("foxglove", "serve"):
+        if getattr(cfg.live, key):
+            parse_bind(getattr(cfg.live, key), f"live.{key}")
+    if cfg.live.serve and not cfg.live.serve_token:
+        host, _ = parse_bind(cfg.live.serve, "live.serve")
+        if not _loopback(host):
+            raise ConfigError(
+                "live.serve",
+                f"serving the console on {host} (beyond this computer) needs a token: set "
+                "live.serve_token or give --token",
+            )
     lat, lon, _ = v.origin
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise ConfigError(
@@ -211,12 +237,12 @@ def _host_error(host: str) -> str | None:
     return None
 
 
-def parse_vehicle_url(url: str) -> VehicleUrl:
-    """`vehicle.url` parsed: udpin://HOST:PORT (HOST empty: every interface),
-    udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT, serial:///dev/NAME:BAUD (and
-    serial_flowcontrol://, the deprecated udp:// and tcp://); PORT in [1, 65535], HOST an IPv4
-    address or a host name, BAUD in [1, MAX_BAUD]. ConfigError naming vehicle.url otherwise."""
-    key = "vehicle.url"
+def parse_vehicle_url(url: str, key: str = "vehicle.url") -> VehicleUrl:
+    """`vehicle.url` (or the URL at config key `key`) parsed: udpin://HOST:PORT (HOST empty:
+    every interface), udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT,
+    serial:///dev/NAME:BAUD (and serial_flowcontrol://, the deprecated udp:// and tcp://);
+    PORT in [1, 65535], HOST an IPv4 address or a host name, BAUD in
+    [1, MAX_BAUD]. ConfigError naming `key` otherwise."""
     scheme, sep, rest = url.partition("://")
     if not sep or f"{scheme}://" not in URL_SCHEMES:
         raise ConfigError(
@@ -253,6 +279,26 @@ def parse_vehicle_url(url: str) -> VehicleUrl:
     if why is not None:
         raise ConfigError(key, f"{form}: HOST {shown(host)} is {why}")
     return parsed
+
+
+def parse_bind(text: str, key: str) -> tuple[str, int]:
+    """A server address "[HOST:]PORT" (`live.foxglove`, `live.serve`) as (host, port); HOST
+    defaults to 127.0.0.1 (this computer only) and is an IPv4 address or a host name, PORT is in
+    [1, 65535]. ConfigError naming `key` otherwise."""
+    host, colon, port_text = text.rpartition(":")
+    port = _digits(port_text, 5)
+    if port is None or not 0 < port <= 65535:
+        raise ConfigError(key, f"expected [HOST:]PORT with PORT in [1, 65535], got {shown(text)}")
+    host = host if colon else "127.0.0.1"
+    why = _host_error(host) if host else "empty"
+    if why is not None:
+        raise ConfigError(key, f"expected [HOST:]PORT: HOST {shown(host)} is {why}")
+    return host, port
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` names this computer only (localhost, 127.0.0.0/8)."""
+    return _loopback(host)
 
 
 def _loopback(host: str) -> bool:

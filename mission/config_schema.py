@@ -38,6 +38,7 @@ __all__ = [
     "GateConfig",
     "GeofenceConfig",
     "LearnerConfig",
+    "LiveConfig",
     "MocapConfig",
     "ModelConfig",
     "SafetyConfig",
@@ -69,12 +70,17 @@ class VehicleConfig:
     origin (release/1.14: `ekf2/EKF/ekf_helper.cpp` setEkfGlobalOrigin keeps the altitude
     above sea level, so a 488 m origin puts the vehicle 488 m below its vision height) and,
     with EKF2_HGT_REF vision, at every vision height reset (main 2026:
-    `aid_sources/external_vision/ev_height_control.cpp`); `config_warnings` says so."""
+    `aid_sources/external_vision/ev_height_control.cpp`); `config_warnings` says so.
+    forward: MAVLink URLs of other ground stations (QGroundControl: udpout://HOST:14550) that
+    get what the autopilot sends; forward_commands: let them command the vehicle too (off: only
+    their reads and heartbeats reach it, commands are dropped and counted)."""
 
     url: str = _s(nonempty=True)
     takeoff_altitude: float = _f(0.3, 20.0)
     connect_timeout: float = _f(1.0, 600.0)
     origin: tuple[float, float, float] = _fl(3, -1000.0, 9000.0)
+    forward: tuple[str, ...] = _sl()
+    forward_commands: bool = _b()
 
 
 @dataclass(frozen=True)
@@ -291,6 +297,18 @@ class SitlConfig:
 
 
 @dataclass(frozen=True)
+class LiveConfig:
+    """[live]: the operator's views beyond the terminal. foxglove: "[HOST:]PORT" of a Foxglove
+    WebSocket server streaming the flight ("" off; HOST defaults to 127.0.0.1). serve:
+    "[HOST:]PORT" the console is served on to a browser by ``gcs tui --serve`` ("" off).
+    serve_token: the token a browser must present; required for any HOST but loopback."""
+
+    foxglove: str = _s()
+    serve: str = _s()
+    serve_token: str = _s()
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """[session]: root folder of the session records."""
 
@@ -311,6 +329,7 @@ class Config:
     model: ModelConfig
     sim: SimConfig
     sitl: SitlConfig
+    live: LiveConfig
     session: SessionConfig
 
 
@@ -325,6 +344,7 @@ TABLES: dict[str, type] = {
     "model": ModelConfig,
     "sim": SimConfig,
     "sitl": SitlConfig,
+    "live": LiveConfig,
     "session": SessionConfig,
 }
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import multiprocessing as mp
 import os
 import socket
@@ -35,6 +36,38 @@ from gcs.runner import parse_overrides
 from gcs.simproc import SimProcess, free_udp_port
 from mission.config import config_to_dict, load_config
 from mission.plan import build_plan
+
+
+@contextlib.asynccontextmanager
+async def relayed_campaign(overrides: dict, n_trials: int):
+    """A Campaign of `n_trials` on a mockpx4 whose MAVLink passes the timing relay
+    (`relay_main`, started): yields (campaign, relay Helper, cfg); the caller stops the relay."""
+    cfg0 = load_config(None, overrides)
+    async with SimProcess(config_to_dict(cfg0)["sim"]) as ep:
+        mock_port = int(ep.mavlink_url.rsplit(":", 1)[1])
+        gcs_port = free_udp_port()
+        relay = Helper(relay_main, mock_port, gcs_port)
+        relay.start()
+        cfg = load_config(None, {
+            **overrides, "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
+            "mocap.endpoints": [ep.zenoh_endpoint], "mocap.key": ep.mocap_key,
+        })  # fmt: skip
+        yield Campaign(build_plan(cfg), n_trials=n_trials), relay, cfg
+
+
+def trial_windows(campaign) -> list[list[float]]:
+    """[start, end] [s, the campaign's clock] of each trial's stream, filled as it flies (from
+    the trial_start event to the return phase)."""
+    windows: list[list[float]] = []
+
+    def on_event(ev) -> None:
+        if ev.kind == "trial_start":
+            windows.append([ev.t])
+        elif ev.kind == "phase" and ev.data.get("phase") == "return" and windows:
+            windows[-1].append(ev.t)
+
+    campaign.events.add_listener(on_event)
+    return windows
 
 
 def relay_main(port: int, gcs_port: int, ready, stop, out) -> None:
@@ -131,31 +164,8 @@ def jitter_stats(intervals: list[np.ndarray], period: float) -> dict[str, float]
 
 
 async def run(overrides: dict, trials: int) -> tuple[dict, dict, dict, float]:
-    cfg0 = load_config(None, overrides)
-    async with SimProcess(config_to_dict(cfg0)["sim"]) as ep:
-        mock_port = int(ep.mavlink_url.rsplit(":", 1)[1])
-        gcs_port = free_udp_port()
-        relay = Helper(relay_main, mock_port, gcs_port)
-        relay.start()
-        cfg = load_config(
-            None,
-            {
-                **overrides,
-                "vehicle.url": f"udpin://127.0.0.1:{gcs_port}",
-                "mocap.endpoints": [ep.zenoh_endpoint],
-                "mocap.key": ep.mocap_key,
-            },
-        )
-        c = Campaign(build_plan(cfg), n_trials=trials)
-        windows: list[list[float]] = []
-
-        def on_event(ev) -> None:
-            if ev.kind == "trial_start":
-                windows.append([ev.t])
-            elif ev.kind == "phase" and ev.data.get("phase") == "return" and windows:
-                windows[-1].append(ev.t)
-
-        c.events.add_listener(on_event)
+    async with relayed_campaign(overrides, trials) as (c, relay, cfg):
+        windows = trial_windows(c)
         progs = []
         orig = c._run_program
 

@@ -164,9 +164,7 @@ class Campaign:
             mc = self.cfg.mocap
             # mocap.source: gcs.mocap.sources; every source judged by gcs.mocap.checks
             self.mocap = make_mocap_client(mc, limits=Limits.from_config(self.cfg))
-            self.vehicle = Vehicle(
-                self.cfg.vehicle.url, forward_rate_hz=mc.forward_rate, timestamp=mc.timestamp
-            )
+            self.vehicle = Vehicle.from_config(self.cfg.vehicle, mc)  # gcs.link.relay: forward
             flight.attach(self.vehicle, self.mocap, on_mode=self.modes.on_mode)
             await self.mocap.start()
             await self.vehicle.connect(self.cfg.vehicle.connect_timeout)

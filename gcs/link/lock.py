@@ -23,6 +23,10 @@ of the configured URL itself (`gcs.link.transports`: ``udpin://``, ``udpout://``
   dropped, from any address, so MAVSDK only ever sees the locked one. `Vehicle.connect`
   refuses a link on which a second autopilot was heard while connecting.
 
+Other ground stations (`vehicle.forward`, `gcs.link.relay.StationRelay`) get every frame of the
+locked autopilot that passes these checks; what they send goes to the autopilot only (never to
+MAVSDK), reads only unless they may command. Their sockets are in the same select loop.
+
 The locked autopilot's HEARTBEAT custom modes are kept (``modes``, one per heartbeat) for the
 pilot-takeover check (`gcs.engine.safety.takeover`).
 
@@ -48,8 +52,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from gcs.link.transports import parse_url
+
+if TYPE_CHECKING:
+    from gcs.link.relay import StationRelay
 
 __all__ = ["LockStats", "SenderLock", "lockable", "parse_udpin"]
 
@@ -168,13 +176,15 @@ class SenderLock:
     instead of ``url``; ``close()`` stops it. ``on_impostor(addr, sysid)`` is called (on the
     relay thread) for the first datagram of each impostor address or component (``addr`` then
     names the link and the component); ``on_other(sender, sysid)`` likewise for the first
-    HEARTBEAT of each other autopilot (another system id)."""
+    HEARTBEAT of each other autopilot (another system id). ``relay``: the other ground stations
+    (`gcs.link.relay`), opened by ``start()`` and closed by ``close()``."""
 
     def __init__(
         self,
         url: str,
         on_impostor: Callable[[str, int], None] | None = None,
         on_other: Callable[[str, int], None] | None = None,
+        relay: StationRelay | None = None,
     ) -> None:
         spec = parse_url(url)
         if spec is None:
@@ -187,6 +197,8 @@ class SenderLock:
         self._link = None
         self._inner: socket.socket | None = None
         self._mavsdk_addr: tuple[str, int] | None = None
+        self._mavsdk_sysid: int | None = None  # MAVSDK's own system id, from its first frame
+        self.relay = relay
         self._rest = b""
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -198,6 +210,12 @@ class SenderLock:
         from gcs.link.transports import open_link
 
         self._link = open_link(self.spec)
+        if self.relay is not None:
+            try:
+                self.relay.open()
+            except OSError:
+                self._link.close()
+                raise
         inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         inner.bind(("127.0.0.1", 0))
         self._inner = inner
@@ -215,14 +233,18 @@ class SenderLock:
             self._link.close()
         if self._inner is not None:
             self._inner.close()
+        if self.relay is not None:
+            self.relay.close()
 
     # -- relay thread ------------------------------------------------------------------------
     def _run(self) -> None:
         """Relay between the link and MAVSDK's loopback socket until closed."""
         link, inner = self._link, self._inner
+        relay = self.relay
+        stations = relay.fds() if relay is not None else []
         while not self._stop.is_set():
             fd = link.fileno()
-            waiting = [inner] if fd is None else [inner, fd]
+            waiting = [inner, *stations] if fd is None else [inner, fd, *stations]
             try:
                 ready, _, _ = select.select(waiting, [], [], 0.2)
             except (OSError, ValueError):
@@ -236,8 +258,13 @@ class SenderLock:
                     except OSError:
                         continue
                     self._mavsdk_addr = addr  # MAVSDK speaks first (udpout)
+                    if self._mavsdk_sysid is None:
+                        self._mavsdk_sysid = next((f[0] for f in split(data)[0]), None)
                     if self.stats.locked is not None or link.fixed is not None:
                         link.write(data)
+                    continue
+                if r != fd:
+                    self._from_station(r)
                     continue
                 try:
                     chunks = link.read()
@@ -247,6 +274,18 @@ class SenderLock:
                     out = self._accept(data, addr, link.stream)
                     if out and self._mavsdk_addr is not None:
                         inner.sendto(out, self._mavsdk_addr)
+                    if out and relay is not None:
+                        relay.send(out)
+
+    def _from_station(self, fd: int) -> None:
+        """One datagram of a ground station: what the relay admits goes to the autopilot (once
+        locked), never to MAVSDK."""
+        station, data = self.relay.read(fd)
+        if station is None or self.stats.sysid is None:
+            return
+        out = self.relay.admit(station, split(data)[0], self.stats.sysid, self._mavsdk_sysid)
+        if out:
+            self._link.write(out)
 
     def _accept(self, data: bytes, addr: object, stream: bool = False) -> bytes:
         """What of `data` from `addr` goes on to MAVSDK (the address and component locks)."""

@@ -88,6 +88,10 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
 
     External vision (`gcs.link.forwarding`): `forward_pose` queues mocap poses, sent at
     `forward_rate_hz` [Hz]; `timestamp` "arrival" or "capture" says which time they carry.
+
+    Other ground stations (`gcs.link.relay`): `forward` their udpout:// / udpin:// URLs, which
+    get what the autopilot sends; `forward_commands` lets them command it (else only their reads
+    pass, and each dropped frame is reported as kind "forward_dropped", text for people).
     """
 
     def __init__(
@@ -98,6 +102,8 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
         telemetry_rate_hz: float = 50.0,
         forward_rate_hz: float = 50.0,
         timestamp: str = "arrival",
+        forward: tuple[str, ...] = (),
+        forward_commands: bool = False,
     ):
         if timestamp not in ("arrival", "capture"):
             raise ValueError(f"timestamp: expected 'arrival' or 'capture', got {timestamp!r}")
@@ -108,6 +114,7 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
         self.telemetry_rate_hz = float(telemetry_rate_hz)
         self.forward_rate_hz = float(forward_rate_hz)
         self.timestamp = timestamp
+        self.forward, self.forward_commands = tuple(forward), bool(forward_commands)
         self.sender_lock = None  # gcs.link.lock.SenderLock (every URL but tcpin://)
         self._mavsdk: Mavsdk | None = None
         self._system = None
@@ -124,6 +131,13 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
         self.forwarded = 0
         self.forward_errors = 0
         self.forward_times: list[float] = []  # monotonic send times of the last poses (<= 500)
+
+    @classmethod
+    def from_config(cls, vehicle: Any, mocap: Any) -> Vehicle:
+        """The Vehicle of a campaign: `vehicle` its [vehicle] table (url, forward,
+        forward_commands), `mocap` its [mocap] table (forward_rate, timestamp)."""
+        return cls(vehicle.url, forward_rate_hz=mocap.forward_rate, timestamp=mocap.timestamp,
+                   forward=vehicle.forward, forward_commands=vehicle.forward_commands)  # fmt: skip
 
     # ------------------------------------------------------------------ lifecycle
     async def connect(self, timeout_s: float = 20.0) -> None:
@@ -164,15 +178,28 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
         second autopilots reported as kind "impostor"); any other URL goes to MAVSDK as it
         is."""
         from gcs.link.lock import SenderLock, lockable
+        from gcs.link.relay import StationRelay
 
         if self.sender_lock is not None:
             return self.sender_lock.inner_url
         try:
             if not lockable(self.url):
+                if self.forward:
+                    raise ValueError(f"vehicle.forward: the GCS cannot relay {self.url}")
                 return self.url
         except ValueError as exc:
             raise VehicleError(str(exc)) from exc
         loop = asyncio.get_running_loop()
+
+        def dropped(text: str) -> None:  # on the lock's thread
+            loop.call_soon_threadsafe(self._notify, "forward_dropped", text)
+
+        try:
+            relay = (
+                StationRelay(self.forward, self.forward_commands, dropped) if self.forward else None
+            )
+        except ValueError as exc:
+            raise VehicleError(str(exc)) from exc
 
         def impostor(who: str, sysid: int) -> None:  # on the lock's thread
             why = f"{who} claims system {sysid}: ignored (not the autopilot)"
@@ -184,7 +211,7 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
             why = f"{who} is a second autopilot, system {sysid}: ignored{locked}"
             loop.call_soon_threadsafe(self._notify, "impostor", why)
 
-        self.sender_lock = SenderLock(self.url, on_impostor=impostor, on_other=other)
+        self.sender_lock = SenderLock(self.url, on_impostor=impostor, on_other=other, relay=relay)
         try:
             return self.sender_lock.start()
         except OSError as exc:
@@ -231,6 +258,11 @@ class Vehicle(TelemetryMixin, EventsMixin, OffboardMixin, ForwardingMixin, Messa
                     plugin.destroy()
         self._offboard = self._mocap = self._action = self._telemetry = self._param = None
         self._direct = self._shell = None
+        relay = getattr(self.sender_lock, "relay", None)
+        if relay is not None and relay.summary():  # what the stations sent, dropped
+            self._notify(
+                "forward_dropped", f"dropped from other ground stations: {relay.summary()}"
+            )
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()

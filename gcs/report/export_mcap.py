@@ -1,18 +1,24 @@
-"""``gcs export SESSION --mcap OUT.mcap``: one MCAP file of a session for Foxglove and
-PlotJuggler, ROS 2 messages in CDR (``ros2msg`` schemas, encoded with rosbags' type store):
+"""``gcs export SESSION --mcap OUT.mcap``: one MCAP file of a session for Foxglove, with the
+topics and schemas of the live view (`gcs.live.topics`, ``gcs fly --foxglove``), written by
+the Foxglove SDK:
 
-- ``/mocap/pose_ned`` and ``/mocap/pose_enu``: geometry_msgs/msg/PoseStamped, every recorded
-  pose (``frame_id`` ``ned`` with body FRD, ``enu`` with body FLU);
-- ``/setpoint/position`` (geometry_msgs/msg/PointStamped, NED [m]) and ``/setpoint/velocity``
-  (geometry_msgs/msg/Vector3Stamped, NED [m/s], only where velocity was sent);
-- ``/trial/desired`` and ``/trial/input``: geometry_msgs/msg/PointStamped per ILC sample of
-  each trial, the desired path ``y_desired`` at ``t0 + t_y`` and the input ``U_j`` at
-  ``t0 + t_u`` (NED [m]; axes the campaign does not learn are NaN);
-- ``/trial/boundary``: visualization_msgs/msg/Marker (TEXT at the trial's first pose, ``ns``
-  ``trial``, ``id`` j) at the start and end of each trial, ``text`` ``"trial j start"`` / ``"trial
-  j end: <status>"``;
-- ``/rosout``: rcl_interfaces/msg/Log, the session's events (level info 20, warning 30,
-  error 40; ``name`` the event kind, ``msg`` its message).
+- ``/mocap/pose_ned`` and ``/mocap/pose_enu``: foxglove.PoseInFrame, every recorded pose
+  (``frame_id`` ``ned`` with body FRD, ``enu`` with body FLU); ``/tf``: foxglove.FrameTransform
+  ``enu -> ned`` once and ``ned -> body`` at every pose;
+- ``/setpoint/position`` (foxglove.Point3InFrame, NED [m]) and ``/setpoint/velocity``
+  (kilc.Vector3Stamped JSON, NED [m/s], only where velocity was sent);
+- ``/trial/desired`` and ``/trial/input``: foxglove.SceneUpdate at each trial's start, a line
+  strip (entity ``desired`` / ``input``, metadata ``j``) through the desired path ``y_desired``
+  and the input ``U_j`` per ILC sample (NED [m]; the axes the campaign does not learn are those
+  of the setpoints sent);
+- ``/trial/boundary``: foxglove.SceneUpdate, a text (entity ``trial/j``) at the trial's first
+  pose at the start and end of each trial, ``"trial j start"`` / ``"trial j end: <status>"``;
+- ``/trial/phase`` (kilc.Phase JSON: phase, j, message) at every phase event, ``/trial/e_pos``
+  (kilc.TrialResult JSON: j, e_pos, ratio, status) at each trial's end;
+- ``/rosout``: foxglove.Log, the session's events (``name`` the event kind, ``message`` its
+  message).
+
+PX4's estimate (``/px4/pose_ned``, ``/px4/gaps``) is live only: the session does not record it.
 
 Times: every message is logged and stamped at its GCS time shifted to wall-clock time with the
 offset ``wall - t`` of the session's events (so the plots show the flight's date); without
@@ -28,27 +34,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
-from gcs.mocap.formats import enu_to_ned, typestore
+from gcs.live.topics import Topics, to_ns
 
-if TYPE_CHECKING:
-    from rosbags.typesys.store import Typestore
-
-SCHEMAS = {
-    "pose": "geometry_msgs/msg/PoseStamped",
-    "point": "geometry_msgs/msg/PointStamped",
-    "vector": "geometry_msgs/msg/Vector3Stamped",
-    "marker": "visualization_msgs/msg/Marker",
-    "log": "rcl_interfaces/msg/Log",
-}
-LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40, "fatal": 50}
 AXES = "ned"
-ILC_TOPICS = (("/trial/desired", "t_y", "y_desired"), ("/trial/input", "t_u", "U"))
+ILC_KEYS = (("t_y", "y_desired"), ("t_u", "U"))
 
 
 class ExportError(RuntimeError):
@@ -65,78 +59,16 @@ def clock_offset(events: list[dict]) -> float:
     return float(np.median(d)) if d else 0.0
 
 
-class _Out:
-    """An MCAP writer with one channel per topic, ROS 2 CDR messages from rosbags."""
-
-    def __init__(self, f: BinaryIO) -> None:
-        from mcap.writer import Writer
-
-        self.ts = typestore()
-        self.w = Writer(f)
-        self.w.start(profile="ros2", library="kilc-gcs")
-        self.schemas: dict[str, int] = {}
-        self.channels: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-
-    def channel(self, topic: str, msgtype: str) -> int:
-        """The channel id of ``topic`` (registered, with its schema, on first use)."""
-        if topic not in self.channels:
-            if msgtype not in self.schemas:
-                text, _ = self.ts.generate_msgdef(msgtype, ros_version=2)
-                self.schemas[msgtype] = self.w.register_schema(msgtype, "ros2msg", text.encode())
-            self.channels[topic] = self.w.register_channel(topic, "cdr", self.schemas[msgtype])
-        return self.channels[topic]
-
-    def write(self, topic: str, msgtype: str, msg: Any, t_ns: int) -> None:
-        """Log ``msg`` (a rosbags message of ``msgtype``) on ``topic`` at ``t_ns`` [ns]."""
-        data = bytes(self.ts.serialize_cdr(msg, msgtype))
-        self.w.add_message(self.channel(topic, msgtype), log_time=t_ns, data=data,
-                           publish_time=t_ns)  # fmt: skip
-        self.counts[topic] = self.counts.get(topic, 0) + 1
-
-    def finish(self) -> None:
-        self.w.finish()
-
-
-def _header(ts: Typestore, t_ns: int, frame: str) -> Any:
-    """std_msgs/msg/Header stamped ``t_ns`` [ns] in ``frame``."""
-    T = ts.types
-    return T["std_msgs/msg/Header"](
-        stamp=T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
-        frame_id=frame,
-    )
-
-
-def _point(ts: Typestore, xyz: Sequence[float] | np.ndarray) -> Any:
-    """geometry_msgs/msg/Point of ``xyz`` (3,) [m]."""
-    return ts.types["geometry_msgs/msg/Point"](x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
-
-
-def _pose_stamped(
-    ts: Typestore,
-    t_ns: int,
-    frame: str,
-    pos: Sequence[float] | np.ndarray,
-    q: Sequence[float] | np.ndarray,
-) -> Any:
-    """PoseStamped at ``t_ns`` [ns]: ``pos`` (3,) [m] and ``q`` (4,) w x y z in ``frame``."""
-    T = ts.types
-    quat = T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]),
-                                            w=float(q[0]))  # fmt: skip
-    pose = T["geometry_msgs/msg/Pose"](position=_point(ts, pos), orientation=quat)
-    return T[SCHEMAS["pose"]](header=_header(ts, t_ns, frame), pose=pose)
-
-
-def _ns(t: float, offset: float) -> int:
-    """``t + offset`` [s] in integer ns, each term rounded alone (keeps ns resolution)."""
-    return max(0, round(float(t) * 1e9) + round(offset * 1e9))
-
-
-def _full(values: np.ndarray, axes: str) -> np.ndarray:
-    """(N, len(axes)) values on ``axes`` -> (N, 3) NED with NaN on the other axes."""
+def _full(values: np.ndarray, axes: str, t: np.ndarray, sp: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, len(axes)) values on ``axes`` at times ``t`` (N,) [s] -> (N, 3) NED: the other axes
+    from the setpoints sent (``sp``: t (M,), pos (M, 3)), NaN without any."""
     out = np.full((len(values), 3), np.nan)
-    for i, a in enumerate(axes):
-        out[:, AXES.index(a)] = values[:, i]
+    st, sp_pos = sp.get("t", np.zeros(0)), sp.get("pos", np.zeros((0, 3)))
+    for k in range(3):
+        if AXES[k] in axes:
+            out[:, k] = values[:, axes.index(AXES[k])]
+        elif len(st):
+            out[:, k] = np.interp(t, st, sp_pos[:, k])
     return out
 
 
@@ -158,6 +90,8 @@ def export_session(
 
 def _export(session_dir: Path, out_path: Path) -> dict[str, int]:
     """Write the MCAP file of the session ``session_dir`` to ``out_path`` (checked)."""
+    import foxglove
+
     from gcs.session import Session
     from gcs.session.outputs import replacing
 
@@ -166,92 +100,73 @@ def _export(session_dir: Path, out_path: Path) -> dict[str, int]:
     offset = clock_offset(events)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with replacing(out_path) as f:
-        o = _Out(f)
-        ts = o.ts
-        T = ts.types
-        for info in s.completed_trials():
-            j = int(info["j"])
-            meta = s.trial_info(j)
-            mocap = s.load_arrays(j, "mocap")
-            for t, p, q in zip(mocap.get("t", ()), mocap.get("pos", ()), mocap.get("q", ()),
-                               strict=True):  # fmt: skip
-                n = _ns(t, offset)
-                o.write("/mocap/pose_ned", SCHEMAS["pose"], _pose_stamped(ts, n, "ned", p, q), n)
-                pe, qe = enu_to_ned(p, q)  # the same map takes NED/FRD back to ENU/FLU
-                o.write("/mocap/pose_enu", SCHEMAS["pose"], _pose_stamped(ts, n, "enu", pe, qe), n)
-            sp = s.load_arrays(j, "setpoints")
-            for t, p, v in zip(sp.get("t", ()), sp.get("pos", ()), sp.get("vel", ()), strict=True):
-                n = _ns(t, offset)
-                msg = T[SCHEMAS["point"]](header=_header(ts, n, "ned"), point=_point(ts, p))
-                o.write("/setpoint/position", SCHEMAS["point"], msg, n)
-                if np.all(np.isfinite(v)):
-                    vec = T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]),
-                                                        z=float(v[2]))  # fmt: skip
-                    msg = T[SCHEMAS["vector"]](header=_header(ts, n, "ned"), vector=vec)
-                    o.write("/setpoint/velocity", SCHEMAS["vector"], msg, n)
-            ilc = s.load_arrays(j, "ilc", required=True)
-            t_first = mocap["t"][0] if len(mocap.get("t", ())) else 0.0
-            t0 = (meta.get("meta") or {}).get("t0")
-            t0 = float(t_first if t0 is None else t0)
-            axes = "".join(meta.get("axes") or AXES[: ilc["U"].shape[1]])
-            for topic, tk, yk in ILC_TOPICS:
-                if yk not in ilc:
-                    continue
-                if ilc[yk].shape[1] != len(axes):
-                    raise ExportError(
-                        f"{s.trial_dir(j) / 'trial.json'}: axes: {len(axes)} names for the "
-                        f"{ilc[yk].shape[1]} columns of ilc.npz {yk}"
-                    )
-                for t, p in zip(ilc[tk], _full(ilc[yk], axes), strict=True):
-                    n = _ns(t0 + t, offset)
-                    msg = T[SCHEMAS["point"]](header=_header(ts, n, "ned"), point=_point(ts, p))
-                    o.write(topic, SCHEMAS["point"], msg, n)
-            first = mocap["pos"][0] if len(mocap.get("pos", ())) else np.zeros(3)
-            t_end = mocap["t"][-1] if len(mocap.get("t", ())) else t0
-            for t, text in ((t0, f"trial {j} start"), (t_end, f"trial {j} end: {info['status']}")):
-                n = _ns(t, offset)
-                o.write("/trial/boundary", SCHEMAS["marker"], _marker(ts, n, j, first, text), n)
-        for e in events:
-            if not _number(e.get("t")):
-                continue
-            n = _ns(e["t"], offset)
-            msg = T[SCHEMAS["log"]](
-                stamp=T["builtin_interfaces/msg/Time"](sec=n // 10**9, nanosec=n % 10**9),
-                level=LEVELS.get(str(e.get("level", "info")), 20), name=str(e.get("kind", "")),
-                msg=str(e.get("message", "")), file="", function="", line=0,
-            )  # fmt: skip
-            o.write("/rosout", SCHEMAS["log"], msg, n)
-        o.finish()
+        ctx = foxglove.Context()
+        writer = foxglove.open_mcap(f, context=ctx)
+        o = Topics(ctx)
+        try:
+            _write(s, o, events, offset)
+        finally:
+            writer.close()
     return o.counts
 
 
-def _marker(ts: Typestore, t_ns: int, j: int, pos: Sequence[float] | np.ndarray, text: str) -> Any:
-    """A TEXT marker ``text`` at ``pos`` (3,) NED [m], ``ns`` "trial", ``id`` ``j``."""
-    T = ts.types
-    M = T[SCHEMAS["marker"]]
-    pose = T["geometry_msgs/msg/Pose"](
-        position=_point(ts, pos),
-        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-    )
-    return M(
-        header=_header(ts, t_ns, "ned"), ns="trial", id=j, type=M.TEXT_VIEW_FACING,
-        action=M.ADD, pose=pose, scale=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.1, z=0.1),
-        color=T["std_msgs/msg/ColorRGBA"](r=1.0, g=1.0, b=1.0, a=1.0),
-        lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
-        points=[], colors=[], texture_resource="",
-        texture=T["sensor_msgs/msg/CompressedImage"](
-            header=_header(ts, t_ns, ""), format="", data=np.zeros(0, np.uint8)
-        ),
-        uv_coordinates=[], text=text, mesh_resource="",
-        mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
-        mesh_use_embedded_materials=False,
-    )  # fmt: skip
+def _write(s, o: Topics, events: list[dict], offset: float) -> None:
+    """Log the session ``s`` (a `gcs.session.Session`) on ``o``."""
+    first_t = None
+    for info in s.completed_trials():
+        j = int(info["j"])
+        meta = s.trial_info(j)
+        mocap = s.load_arrays(j, "mocap")
+        ilc = s.load_arrays(j, "ilc", required=True)
+        sp = s.load_arrays(j, "setpoints")
+        t_first = mocap["t"][0] if len(mocap.get("t", ())) else 0.0
+        t0 = (meta.get("meta") or {}).get("t0")
+        t0 = float(t_first if t0 is None else t0)
+        if first_t is None:
+            first_t = min(t0, t_first)
+            o.world(to_ns(first_t, offset))
+        for t, p, q in zip(mocap.get("t", ()), mocap.get("pos", ()), mocap.get("q", ()),
+                           strict=True):  # fmt: skip
+            o.mocap(to_ns(t, offset), p, q)
+        for t, p, v in zip(sp.get("t", ()), sp.get("pos", ()), sp.get("vel", ()), strict=True):
+            o.setpoint(to_ns(t, offset), p, v)
+        axes = "".join(meta.get("axes") or AXES[: ilc["U"].shape[1]])
+        full = {}
+        for tk, yk in ILC_KEYS:
+            if yk not in ilc:
+                continue
+            if ilc[yk].shape[1] != len(axes):
+                raise ExportError(
+                    f"{s.trial_dir(j) / 'trial.json'}: axes: {len(axes)} names for the "
+                    f"{ilc[yk].shape[1]} columns of ilc.npz {yk}"
+                )
+            full[yk] = _full(ilc[yk], axes, t0 + ilc[tk], sp)
+        n0 = to_ns(t0, offset)
+        if "U" in full:
+            desired = full.get("y_desired", np.zeros((0, 3)))
+            o.paths(n0, j, desired, full["U"])
+        first = mocap["pos"][0] if len(mocap.get("pos", ())) else np.zeros(3)
+        t_end = mocap["t"][-1] if len(mocap.get("t", ())) else t0
+        o.boundary(n0, j, first, f"trial {j} start")
+        n_end = to_ns(t_end, offset)
+        o.boundary(n_end, j, first, f"trial {j} end: {info['status']}")
+        o.result(n_end, j, info.get("e_pos"), info.get("ratio"), str(info["status"]))
+    for e in events:
+        if not _number(e.get("t")):
+            continue
+        n = to_ns(e["t"], offset)
+        kind, message = str(e.get("kind", "")), str(e.get("message", ""))
+        if kind == "phase":
+            data = e.get("data") if isinstance(e.get("data"), dict) else {}
+            j = e.get("j")
+            o.phase(n, str(data.get("phase", "")), j if isinstance(j, int) else None, message)
+        o.event(n, str(e.get("level", "info")), kind, message)
 
 
 def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``gcs export`` to ``gcs``'s subparsers."""
     p = subparsers.add_parser(
-        "export", help="export a session (MCAP for Foxglove / PlotJuggler)",
+        "export", help="export a session (MCAP for Foxglove)",
         description=__doc__.split("\n\n")[0],
     )  # fmt: skip
     p.add_argument("session", type=Path, help="session folder written by gcs fly")

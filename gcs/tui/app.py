@@ -70,6 +70,7 @@ class ConsoleApp(App[int]):
         *(Binding(key, name, label) for name, (key, label) in COMMANDS.items()),
         Binding("q", "quit", "quit"),
         Binding("ctrl+c", "quit", "quit", show=False, priority=True),
+        Binding("ctrl+l", "redraw", "redraw", show=False, priority=True),
     ]
 
     view: reactive[ConsoleView | None] = reactive(
@@ -322,6 +323,11 @@ class ConsoleApp(App[int]):
             self._poll_soon()
 
         self.push_screen(EditLearnerScreen(values, apply), done)
+
+    def action_redraw(self) -> None:
+        """Ctrl+L: repaint the whole screen (a terminal that lost it; a browser joining a
+        served console, `gcs.tui.screen_share`)."""
+        self.screen.refresh()
 
     async def action_quit(self) -> None:
         """Quit; while armed ask first, then land and disarm before leaving."""

@@ -23,6 +23,7 @@ from vehicles import REPO, Vehicle
 
 from gcs.simproc import SimProcess
 from gcs.sitl.process import SitlProcess
+from tests.gcs.live.mcapread import read_mcap
 
 SHORT = {"trajectory.scale": 0.8, "trajectory.omega": 1.2, "trajectory.spline_time": 1.5}
 """A short figure-eight (the suite's usual on the mock): about 12 s a trial. PX4 SITL flies the
@@ -207,3 +208,14 @@ async def test_an_offboard_loss_is_px4s_failsafe_and_never_fought(ready, tmp_pat
     rows = trials(session)
     assert rows and rows[0][1].startswith("aborted"), rows  # the GCS did not fly on
     assert code in (1, 3), (code, rows)
+    # PX4's failsafe told as PX4's event (`commander/failsafe/framework.cpp`, notifyUser: one of
+    # commander_failsafe_enter*), shown as it happened and kept in the MCAP's /rosout
+    told = [e["message"] for e in ev if str(e["data"].get("event", "")).startswith(
+        "commander_failsafe_enter")]  # fmt: skip
+    assert told, (ready.name, [e["message"] for e in ev if e["kind"] == "vehicle"])
+    assert any(t in err for t in told), err[-2000:]
+    mcap_path = tmp_path / "flight.mcap"
+    done = await ready.gcs("export", str(session), "--mcap", str(mcap_path), on_vehicle=False)
+    assert done.returncode == 0, done.stderr
+    _, mcap = read_mcap(mcap_path)
+    assert set(told) <= {log["message"] for _, log in mcap["/rosout"]}

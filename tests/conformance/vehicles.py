@@ -51,8 +51,11 @@ class Vehicle:
         over.update(overrides)
         return FlyOptions(overrides=over)
 
-    async def gcs(self, *args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
-        argv = [sys.executable, "-m", "gcs", *args, *self.set_args()]
+    async def gcs(
+        self, *args: str, timeout: float = 180.0, on_vehicle: bool = True
+    ) -> subprocess.CompletedProcess:
+        """`gcs ARGS` run to its end; `on_vehicle`: with this vehicle's mocap settings."""
+        argv = [sys.executable, "-m", "gcs", *args, *(self.set_args() if on_vehicle else ())]
         proc = await asyncio.create_subprocess_exec(
             *argv, cwd=REPO, stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,

@@ -26,20 +26,23 @@ HOME_POSITION = 242
 GLOBAL_POSITION_INT = 33
 GPS_GLOBAL_ORIGIN = 49
 
-#: Stream name -> (message id, default rate [Hz]); names are the ``[telemetry]`` TOML keys.
+#: Stream name -> (message id, default rate [Hz]); names are the ``[telemetry]`` TOML keys. The
+#: rates of PX4's offboard link (``mavlink start ... -m onboard`` in SITL's
+#: ``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``), MAVLINK_MODE_ONBOARD in
+#: ``src/modules/mavlink/mavlink_main.cpp`` configure_streams_to_default (release/1.14 and main
+#: alike); HEARTBEAT is PX4's fixed 1 Hz.
 DEFAULT_RATES: dict[str, tuple[int, float]] = {
     "HEARTBEAT": (HEARTBEAT, 1.0),
-    "SYS_STATUS": (SYS_STATUS, 2.0),
-    "ATTITUDE": (ATTITUDE, 0.0),
+    "SYS_STATUS": (SYS_STATUS, 5.0),
+    "ATTITUDE": (ATTITUDE, 100.0),
     "ATTITUDE_QUATERNION": (ATTITUDE_QUATERNION, 50.0),
-    "LOCAL_POSITION_NED": (LOCAL_POSITION_NED, 50.0),
-    # mavlink_main.cpp configure_streams_to_default, MAVLINK_MODE_NORMAL: 1.5 Hz
-    "POSITION_TARGET_LOCAL_NED": (POSITION_TARGET_LOCAL_NED, 1.5),
-    "BATTERY_STATUS": (BATTERY_STATUS, 1.0),
+    "LOCAL_POSITION_NED": (LOCAL_POSITION_NED, 30.0),
+    "POSITION_TARGET_LOCAL_NED": (POSITION_TARGET_LOCAL_NED, 10.0),
+    "BATTERY_STATUS": (BATTERY_STATUS, 0.5),
     "EXTENDED_SYS_STATE": (EXTENDED_SYS_STATE, 5.0),
     "HOME_POSITION": (HOME_POSITION, 0.5),
-    "GLOBAL_POSITION_INT": (GLOBAL_POSITION_INT, 10.0),
-    "GPS_GLOBAL_ORIGIN": (GPS_GLOBAL_ORIGIN, 0.1),
+    "GLOBAL_POSITION_INT": (GLOBAL_POSITION_INT, 50.0),
+    "GPS_GLOBAL_ORIGIN": (GPS_GLOBAL_ORIGIN, 1.0),
 }
 
 

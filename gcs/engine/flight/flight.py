@@ -132,7 +132,7 @@ class Flight:
         elif kind == "flight_mode":
             emit("vehicle", f"flight mode {value}", mode=value)
             self._on_mode(value)
-        elif kind == "impostor":
+        elif kind in ("impostor", "forward_dropped"):  # forward_dropped: gcs.link.relay
             self.warn("link", f"MAVLink: {value}")
         elif kind == "armed":
             emit("vehicle", "armed" if value else "disarmed", armed=bool(value))

@@ -1,7 +1,7 @@
 """`gcs fly --sim --trials 2` with mocap.source = ros2: the simulator's poses reach the GCS only
 over DDS (relayed by tools.dds_mocap, as a ROS 2 driver publishes them), the campaign learns as
 over Zenoh; then `gcs export --mcap` of that session read back with an independent reader
-(mcap + mcap_ros2's decoder, which parses the schemas in the file) gives the session's arrays."""
+(mcap, and a protobuf decoder that parses the schemas in the file) gives the session's arrays."""
 
 from __future__ import annotations
 
@@ -11,20 +11,13 @@ from fly_helpers import only_session, read_summary, run_gcs, set_args, short_ove
 
 from gcs.mocap.formats import enu_to_ned
 from gcs.session import Session
+from tests.gcs.live.mcapread import read_mcap
 
 pytestmark = pytest.mark.integration
 
 
-def read_mcap(path) -> dict[str, list]:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    out: dict[str, list] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, msg in reader.iter_decoded_messages():
-            out.setdefault(channel.topic, []).append((schema.name, message.log_time, msg))
-    return out
+def _xyz(d: dict) -> list[float]:
+    return [d["x"], d["y"], d["z"]]
 
 
 @pytest.mark.timeout(240)
@@ -44,36 +37,41 @@ def test_fly_sim_over_ros2_learns_and_exports_to_mcap(tmp_path):
     out = tmp_path / "flight.mcap"
     proc = run_gcs("export", str(session), "--mcap", str(out), timeout=120)
     assert proc.returncode == 0, proc.stderr
-    m = read_mcap(out)
+    kinds, m = read_mcap(out)
     mocap = [s.load_arrays(j, "mocap") for j in (0, 1)]
     pos = np.concatenate([a["pos"] for a in mocap])
     q = np.concatenate([a["q"] for a in mocap])
     ned = m["/mocap/pose_ned"]
-    assert {x[0] for x in ned} == {"geometry_msgs/msg/PoseStamped"}
-    got = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for _, _, p in ned])
+    assert kinds["/mocap/pose_ned"] == ("foxglove.PoseInFrame", "protobuf")
+    got = np.array([_xyz(p["pose"]["position"]) for _, p in ned])
     np.testing.assert_allclose(got, pos, atol=1e-12)
-    got_q = np.array([[o.w, o.x, o.y, o.z] for o in (p.pose.orientation for _, _, p in ned)])
+    got_q = np.array([[o["w"], o["x"], o["y"], o["z"]] for o in (p["pose"]["orientation"]
+                                                                  for _, p in ned)])  # fmt: skip
     np.testing.assert_allclose(got_q, q, atol=1e-12)
     # the log times are the GCS times shifted by one offset: their differences are the same
     t = np.concatenate([a["t"] for a in mocap])
-    lt = np.array([x[1] for x in ned], np.int64)
+    lt = np.array([x[0] for x in ned], np.int64)
     np.testing.assert_allclose(np.diff(lt) * 1e-9, np.diff(t), atol=2e-9)
     enu = m["/mocap/pose_enu"][len(mocap[0]["t"])]  # the first pose of trial 1
     pe, _ = enu_to_ned(mocap[1]["pos"][0], mocap[1]["q"][0])
-    assert enu[2].header.frame_id == "enu"
-    np.testing.assert_allclose([enu[2].pose.position.x, enu[2].pose.position.y], pe[:2])
+    assert enu[1]["frame_id"] == "enu"
+    np.testing.assert_allclose(_xyz(enu[1]["pose"]["position"])[:2], pe[:2])
     sp = np.concatenate([s.load_arrays(j, "setpoints")["pos"] for j in (0, 1)])
-    got = np.array([[p.point.x, p.point.y, p.point.z] for _, _, p in m["/setpoint/position"]])
+    got = np.array([_xyz(p["point"]) for _, p in m["/setpoint/position"]])
     np.testing.assert_allclose(got, sp, atol=1e-12)
     for topic, key in (("/trial/input", "U"), ("/trial/desired", "y_desired")):
         want = np.concatenate([s.load_arrays(j, "ilc")[key] for j in (0, 1)])  # axes n, e
-        got = np.array([[p.point.x, p.point.y, p.point.z] for _, _, p in m[topic]])
+        strips = [u["entities"][0] for _, u in m[topic]]  # one line strip per trial
+        assert [int(e["metadata"][0]["value"]) for e in strips] == [0, 1]
+        got = np.array([_xyz(p) for e in strips for p in e["lines"][0]["points"]])
         np.testing.assert_allclose(got[:, :2], want, atol=1e-12)
-        assert np.isnan(got[:, 2]).all(), "the unlearned axis d is NaN"
-    texts = [mk.text for _, _, mk in m["/trial/boundary"]]
+        # the unlearned axis d: that of the setpoints sent
+        assert sp[:, 2].min() - 1e-9 <= got[:, 2].min() <= got[:, 2].max() <= sp[:, 2].max() + 1e-9
+    texts = [u["entities"][0]["texts"][0]["text"] for _, u in m["/trial/boundary"]]
     assert texts == ["trial 0 start", "trial 0 end: ok", "trial 1 start", "trial 1 end: ok"]
     events = s.events()
-    assert [lg.msg for _, _, lg in m["/rosout"]] == [e["message"] for e in events]
+    assert [lg["message"] for _, lg in m["/rosout"]] == [e["message"] for e in events]
+    assert [r["j"] for _, r in m["/trial/e_pos"]] == [0, 1]
 
     # gcs fly downloaded PX4's ULog of the flight once landed; pyulog reads it and it matches
     # the session: the flight's duration, and PX4's estimate along the mocap path
