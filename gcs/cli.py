@@ -31,7 +31,9 @@ log = logging.getLogger(__name__)
 __all__ = ["build_parser", "main"]
 
 
-def build_parser(extras: bool = True) -> argparse.ArgumentParser:
+def build_parser(extras: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The `gcs` parser with fly, config and the further commands `extras` (None: all of them;
+    each one imported to add its parser)."""
     parser = argparse.ArgumentParser(
         prog="gcs", description="Ground control station for K-ILC learning campaigns on PX4."
     )
@@ -46,7 +48,7 @@ def build_parser(extras: bool = True) -> argparse.ArgumentParser:
     show = config_sub.add_parser("show", help="print the effective configuration (TOML)")
     show.add_argument("--config", metavar="FILE", help="TOML configuration file")
     add_set_argument(show, "learner.sigma=0.2")
-    for name in EXTRA_COMMANDS if extras else ():
+    for name in EXTRA_COMMANDS if extras is None else extras:
         _extra(name, "add_{}_parser")(sub)
     return parser
 
@@ -259,8 +261,10 @@ def config_show(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    core = bool(argv) and argv[0] in ("fly", "config")  # no need to import the other commands
-    args = build_parser(extras=not core).parse_args(argv)
+    # import only the command that runs (each further command pulls in its own libraries)
+    first = argv[0] if argv else ""
+    extras = () if first in ("fly", "config") else (first,) if first in COMMAND_MODULES else None
+    args = build_parser(extras).parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -194,9 +194,17 @@ class TelemetryMixin:
         self._set(attitude=(q.w, q.x, q.y, q.z), t_attitude=time.monotonic())
 
     def _on_status_text(self, msg: Any) -> None:
+        """A STATUSTEXT. PX4 ends with a tab the ones it also sends as an event (e.g.
+        ``mavlink_log_info(..., "Takeoff detected\t")`` beside ``events::send`` in
+        `src/modules/commander/Commander.cpp`): once its events are read (`px4_events`), such
+        a text is kept for the reasons but not told again."""
         text = str(msg.text)
+        also_event = text.endswith("\t")
+        text = text.rstrip("\t")
         self.status_texts.append((time.monotonic(), text))
         del self.status_texts[:-50]
+        if also_event and getattr(self, "px4_events", None):
+            return
         self._set(last_status_text=text)
 
     def _on_target(self, msg: Any) -> None:

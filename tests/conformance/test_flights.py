@@ -16,6 +16,7 @@ import concurrent.futures
 import json
 import shutil
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -152,6 +153,12 @@ async def test_take_off_hover_gate_learned_trials_land_and_the_log(ready, tmp_pa
         assert step in ph, (ready.name, step, ph)
     gates = [e for e in events(session) if e["kind"] == "gate" and "passed" in e["message"]]
     assert len(gates) >= 2, gates  # one per flight of a trial
+    # the gate fitted once to the hover measured before the first trial (gcs.engine.hover):
+    # never narrower than configured, within gate.max_radius
+    fits = [e["data"] for e in events(session) if e["kind"] == "gate" and "radius" in e["data"]]
+    gate_cfg = tomllib.loads((session / "config.toml").read_text())["gate"]
+    assert len(fits) == 1, fits
+    assert gate_cfg["radius"] <= fits[0]["radius"] <= gate_cfg["max_radius"], (fits, gate_cfg)
     logs = sorted((session / "px4").glob("*.ulg"))
     assert logs and logs[-1].read_bytes()[:7] == ULOG_MAGIC, (ready.name, logs)
     assert "terminat" not in (session / "events.jsonl").read_text().lower()

@@ -15,13 +15,16 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 
-# A short figure-eight (about 8 s per trial) that still shows the lag ILC removes; everything
-# else is the shipped defaults.
+# A short figure-eight (about 8 s per trial) that still shows the lag ILC removes, and no hover
+# measurement before the first trial (gate.fit_s 0: the mock holds its hover to millimetres;
+# the measurement has its own tests, tests/mission/test_hover_fit.py and the conformance
+# flights); everything else is the shipped defaults.
 SHORT = {
     "trajectory.scale": 0.8,
     "trajectory.omega": 1.2,
     "trajectory.spline_time": 1.5,
     "gate.timeout": 20.0,
+    "gate.fit_s": 0.0,
 }
 
 

@@ -20,7 +20,7 @@ from gcs.exits import Exit, exit_table
 REPO = Path(__file__).resolve().parents[2]
 SHORT = [
     "--set", "trajectory.scale=0.8", "--set", "trajectory.omega=1.2",
-    "--set", "trajectory.spline_time=1.5",
+    "--set", "trajectory.spline_time=1.5", "--set", "gate.fit_s=0",  # no hover measurement
 ]  # fmt: skip
 
 
@@ -90,10 +90,9 @@ def test_bad_input_when_the_session_root_cannot_be_written(tmp_path) -> None:
 def test_not_learned_when_a_trial_ends_aborted(tmp_path) -> None:
     """A gate that can never pass: the trial times out, returns to the start, is not flown
     again; the campaign ends landed with exit 3 and the reason in the table. No hover
-    measurement (gate.fit_s 0): it would widen the gate to the measured hover."""
+    measurement (SHORT's gate.fit_s 0): it would widen the gate to the measured hover."""
     proc = gcs("fly", "--sim", "--trials", "1", "--out", str(tmp_path), *SHORT,
-               "--set", "gate.radius=0.0001", "--set", "gate.timeout=2",
-               "--set", "gate.fit_s=0", timeout=170)  # fmt: skip
+               "--set", "gate.radius=0.0001", "--set", "gate.timeout=2", timeout=170)  # fmt: skip
     out = clean(proc)
     assert proc.returncode == Exit.NOT_LEARNED, out
     assert "aborted: gate timeout" in out

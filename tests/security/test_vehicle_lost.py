@@ -20,7 +20,7 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 SHORT = [
     "--set", "trajectory.scale=0.8", "--set", "trajectory.omega=1.2",
-    "--set", "trajectory.spline_time=1.5",
+    "--set", "trajectory.spline_time=1.5", "--set", "gate.fit_s=0",  # no hover measurement
 ]  # fmt: skip
 
 

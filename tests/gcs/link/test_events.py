@@ -214,3 +214,21 @@ async def test_px4_sitl_refused_arm_reason_from_px4_events(tmp_path):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def test_a_statustext_px4_also_sends_as_an_event_is_told_once():
+    """PX4 ends with a tab a STATUSTEXT it also sends as an event (Commander.cpp: "Takeoff
+    detected\\t"): with PX4's events read, the text is kept for the reasons, not told twice."""
+    from types import SimpleNamespace
+
+    from gcs.link.vehicle import Vehicle
+
+    v = Vehicle("udpin://127.0.0.1:14540")
+    told: list[str] = []
+    v.add_listener(lambda kind, value: told.append(value) if kind == "status_text" else None)
+    v._on_status_text(SimpleNamespace(text="Takeoff detected\t"))  # no events read yet
+    v._on_px4_event(PX4Event(t=0.0, level=6, message="Landing detected", name="x"))
+    v._on_status_text(SimpleNamespace(text="Landing detected\t"))  # the event told it
+    v._on_status_text(SimpleNamespace(text="Preflight Fail: heading estimate not stable"))
+    assert told == ["Takeoff detected", "Preflight Fail: heading estimate not stable"]
+    assert [t for _, t in v.status_texts][1] == "Landing detected"

@@ -33,7 +33,7 @@ def _decode(rx: wsclient.Received, topic: str) -> list[tuple[int, dict]]:
 
 
 async def _fly_watched(tmp_path, port: int) -> tuple[int, str, wsclient.Received]:
-    over = short_overrides(**{"gate.fit_s": 0.0})
+    over = short_overrides()
     args = ["fly", "--sim", "--trials", "2", "--out", str(tmp_path / "sessions"),
             "--foxglove", f"127.0.0.1:{port}", *set_args(over)]  # fmt: skip
     proc = await asyncio.create_subprocess_exec(

@@ -24,6 +24,7 @@ SHORT = [
     "trajectory.scale=0.8",
     "trajectory.omega=1.2",
     "trajectory.spline_time=1.5",
+    "gate.fit_s=0",  # no hover measurement before the first trial
     "mocap.max_age_s=0.5",  # the test machine is shared and busy
     # learner settings of the flight tests, so the recorded trials learn
     "learner.w_du=0.1",
