@@ -233,10 +233,3 @@ def outside_fence(mocap, cfg) -> str | None:
         if where is not None:
             return f"outside the geofence: measured {where} (geofence.min / geofence.max)"
     return None
-
-
-def flight_problem(mocap, cfg, in_air: bool) -> str | None:
-    """What the mocap stream says against flying on: its alarm, or the measured position
-    outside the geofence while in the air (on the ground nothing is commanded). None when all
-    is well. The flight monitor types these (`gcs.engine.safety.monitor.mocap_abort`)."""
-    return stream_alarm(mocap) or (outside_fence(mocap, cfg) if in_air else None)

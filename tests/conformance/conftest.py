@@ -30,23 +30,11 @@ mock with ``[sim] profile = "fresh"``; SITL in a new working folder), and yields
 from __future__ import annotations
 
 import pytest
-from vehicles import Vehicle
-
-from gcs.simproc import SimProcess
-from gcs.sitl.process import SitlProcess
+from vehicles import running
 
 
 @pytest.fixture(params=["mockpx4", pytest.param("px4sitl", marks=pytest.mark.px4sitl)])
 async def vehicle(request, tmp_path):
-    """The running vehicle of a conformance scenario (`Vehicle`), stopped afterwards."""
-    if request.param == "mockpx4":
-        proc: SimProcess | SitlProcess = SimProcess(
-            {"profile": "fresh"}, log_path=tmp_path / "mockpx4.log"
-        )
-    else:
-        proc = SitlProcess({"work_dir": str(tmp_path / "px4")})
-    endpoints = await proc.start()
-    try:
-        yield Vehicle(request.param, endpoints, proc)
-    finally:
-        await proc.stop()
+    """The running vehicle of a conformance scenario (`Vehicle`), from PX4's defaults."""
+    async with running(request.param, tmp_path) as v:
+        yield v

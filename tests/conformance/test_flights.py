@@ -14,15 +14,13 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
-import shutil
 import sys
 import tomllib
 from pathlib import Path
 
 import pytest
-from vehicles import REPO, Vehicle
+from vehicles import REPO, Vehicle, running
 
-from gcs.simproc import SimProcess
 from gcs.sitl.process import SitlProcess
 from tests.gcs.live.mcapread import read_mcap
 
@@ -57,21 +55,9 @@ def sitl_configured(tmp_path_factory) -> Path:
 @pytest.fixture(params=["mockpx4", pytest.param("px4sitl", marks=pytest.mark.px4sitl)])
 async def ready(request, tmp_path):
     """A configured vehicle (`Vehicle`), stopped afterwards."""
-    if request.param == "mockpx4":
-        proc: SimProcess | SitlProcess = SimProcess(
-            {"profile": "lab"}, log_path=tmp_path / "mockpx4.log"
-        )
-    else:
-        work = tmp_path / "px4"
-        work.mkdir()
-        for saved in request.getfixturevalue("sitl_configured").glob("parameters*.bson"):
-            shutil.copy2(saved, work / saved.name)  # PX4's saved parameters, nothing else
-        proc = SitlProcess({"work_dir": str(work)})
-    endpoints = await proc.start()
-    try:
-        yield Vehicle(request.param, endpoints, proc)
-    finally:
-        await proc.stop()
+    saved = request.getfixturevalue("sitl_configured") if request.param == "px4sitl" else None
+    async with running(request.param, tmp_path, lab=True, saved=saved) as v:
+        yield v
 
 
 async def fly(vehicle: Vehicle, root: Path, trials: int, on_line=None, timeout: float = 420.0):

@@ -1,12 +1,16 @@
 """The vehicles of the conformance scenarios: `Vehicle`, one running simulated PX4 or PX4 SITL
-as a GCS command sees it (see conftest.py's docstring for its API)."""
+as a GCS command sees it (see conftest.py's docstring for its API), and `running`, which
+starts one."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import shutil
 import subprocess
 import sys
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,3 +83,27 @@ class Vehicle:
     async def restart(self) -> None:
         if isinstance(self.process, SitlProcess):
             await self.process.restart()
+
+
+@contextlib.asynccontextmanager
+async def running(
+    name: str, tmp_path: Path, lab: bool = False, saved: Path | None = None
+) -> AsyncIterator[Vehicle]:
+    """The vehicle `name` ("mockpx4" or "px4sitl") running for the block: from PX4's default
+    parameters, or with `lab` as `gcs px4 setup` leaves it (the mock's ``lab`` profile; PX4
+    SITL started from the parameters saved in the working folder `saved`, nothing else)."""
+    if name == "mockpx4":
+        proc: SimProcess | SitlProcess = SimProcess(
+            {"profile": "lab" if lab else "fresh"}, log_path=tmp_path / "mockpx4.log"
+        )
+    else:
+        work = tmp_path / "px4"
+        work.mkdir(exist_ok=True)
+        for params in saved.glob("parameters*.bson") if lab and saved is not None else ():
+            shutil.copy2(params, work / params.name)
+        proc = SitlProcess({"work_dir": str(work)})
+    endpoints = await proc.start()
+    try:
+        yield Vehicle(name, endpoints, proc)
+    finally:
+        await proc.stop()

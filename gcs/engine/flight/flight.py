@@ -146,17 +146,18 @@ class Flight:
 
     # ------------------------------------------------------------------ phase and events
     def set_phase(self, phase: str, message: str = "") -> None:
+        """Enter `phase`, said as a "phase" event (`message`, else the phase's name)."""
         if phase != self.phase:
             self.phase = phase
             self.phase_since = self.clock.now()
-            j = self.trial_j if phase in ("gate", "trial", "return", "learn") else None
-            self.events.emit("phase", message or phase, j=j, phase=phase)
+            self.events.emit("phase", message or phase, j=self._event_j(), phase=phase)
 
     def warn(self, kind: str, message: str, **data: Any) -> None:
         self.last_warning = message
         self.events.emit(kind, message, level="warning", j=self._event_j(), **data)
 
     def _event_j(self) -> int | None:
+        """The trial an event belongs to: `trial_j` in the trial's own phases, else None."""
         return self.trial_j if self.phase in ("gate", "trial", "return", "learn") else None
 
     # ------------------------------------------------------------------ the watch

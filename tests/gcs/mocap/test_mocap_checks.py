@@ -9,7 +9,7 @@ import pytest
 
 from gcs.engine.safety.monitor import mocap_abort
 from gcs.engine.safety.policy import Action, Cause, decide
-from gcs.mocap.checks import Limits, Plausibility, flight_problem
+from gcs.mocap.checks import Limits, Plausibility, outside_fence, stream_alarm
 from gcs.mocap.client import MocapClient
 from gcs.mocap.formats import encode_compact
 from mission.config import load_config
@@ -145,17 +145,18 @@ def test_monitor_rules_alarm_and_measured_position_outside_the_geofence_mean_lan
     cfg = load_config()
     mc = client()
     t, epoch = stream(mc, 3)
-    assert flight_problem(mc, cfg, in_air=True) is None
+    assert stream_alarm(mc) is None and outside_fence(mc, cfg) is None
+    assert mocap_abort(mc, cfg, in_air=True) is None
     for k in range(1, 45):  # the vehicle really drifts out at 1.5 m/s, to n = 6.6 m > 6 m
         assert feed(mc, t + k * 0.1, (0.15 * k, 0.0, -1.0), epoch + t + k * 0.1) is not None
-    why = flight_problem(mc, cfg, in_air=True)
+    why = outside_fence(mc, cfg)
     assert why.startswith("outside the geofence") and "n = " in why and "geofence.max" in why
-    assert flight_problem(mc, cfg, in_air=False) is None  # on the ground nothing is commanded
+    assert mocap_abort(mc, cfg, in_air=False) is None  # on the ground nothing is commanded
     abort = mocap_abort(mc, cfg, in_air=True)
     assert abort.cause is Cause.GEOFENCE and abort.detail == why
     assert decide(abort, 1, cfg.safety).action is Action.LAND
     mc.plausibility.alarm = "2 publishers"
-    why = flight_problem(mc, cfg, in_air=True)
+    why = stream_alarm(mc)
     abort = mocap_abort(mc, cfg, in_air=True)
     assert abort.cause is Cause.MOCAP_IMPLAUSIBLE and abort.detail == why
     assert decide(abort, 1, cfg.safety).action is Action.LAND
