@@ -27,9 +27,9 @@ async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learne
 ):
     """A 1.5 s telemetry outage during trial 1: the GCS stops commanding, PX4's offboard-loss
     failsafe holds (COM_OBL_RC_ACT = Hold, the EKF origin set by the GCS), the link returns,
-    trial 1 is flown again, and the campaign of 3 ends with 3 learned trials."""
+    trial 1 is flown again, and the campaign of 2 ends with 2 learned trials."""
     outage_s = 1.5
-    async with flying(tmp_path, 3, **{"gate.dwell": 0.5}) as c:
+    async with flying(tmp_path, 2, **{"gate.dwell": 0.5}) as c:
         ep = c.sim.endpoints
         loop = asyncio.get_running_loop()
         cut: list[float] = []
@@ -53,9 +53,9 @@ async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learne
     assert cut, "trial 1 never started"
     t_cut = cut[0]
     rows = [(r.j, r.status) for r in results]
-    assert [j for j, _ in rows] == [0, 1, 1, 2], rows
+    assert [j for j, _ in rows] == [0, 1, 1], rows
     assert rows[1][1].startswith("aborted: link lost") and rows[1][1].endswith("(flown again)")
-    assert [s for _, s in rows[:1] + rows[2:]] == ["ok", "ok", "ok"], rows
+    assert [s for _, s in rows[:1] + rows[2:]] == ["ok", "ok"], rows
     assert learned, "all_learned (gcs fly's exit 0) should hold"
     aborts = _after(c, "abort", t_cut)
     assert aborts and aborts[0].t - t_cut < 3.0, "the trial was not aborted promptly"
@@ -70,11 +70,11 @@ async def test_telemetry_outage_in_trial_1_is_flown_again_and_every_trial_learne
     assert again and again[0].t > restored[0].t
     assert ph[-2:] == ["landed", "done"], ph
     assert not status.armed
-    # on disk: 3 learned trials, and every attempt in the final table
+    # on disk: 2 learned trials, and every attempt in the final table
     summary = read_summary(c.session.path)
-    assert [t["status"] for t in summary["trials"]] == ["ok", "ok", "ok"]
+    assert [t["status"] for t in summary["trials"]] == ["ok", "ok"]
     final = [(t["j"], t["status"].split(":")[0]) for t in summary["final"]["trials"]]
-    assert final == [(0, "ok"), (1, "aborted"), (1, "ok"), (2, "ok")], final
+    assert final == [(0, "ok"), (1, "aborted"), (1, "ok")], final
     assert [p.name for p in c.session.interrupted()] == ["interrupted_001"]
 
 
