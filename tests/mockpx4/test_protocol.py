@@ -329,7 +329,7 @@ def test_protocol_and_faults(tmp_path):
         end = time.monotonic() + 15
         while time.monotonic() < end and gcs.mode()[1]:
             time.sleep(0.2)
-        assert not gcs.mode()[1]
+        assert not gcs.mode()[1], (gcs.mode(), gcs.wait("LOCAL_POSITION_NED", timeout=1.0))
     finally:
         sub.undeclare()
         veh.session.close()

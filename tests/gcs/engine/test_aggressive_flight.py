@@ -75,10 +75,15 @@ def trial_setpoints(relay, series):
         k = int(np.argmin(np.linalg.norm(pos - p, axis=1)))
         if np.linalg.norm(pos[k] - p) < 1e-6:
             out.append((k, sp))
-    # the trial's stretch: strictly increasing sample indices covering the series
+    # the trial's stretch: strictly increasing sample indices from the series' first (the hold
+    # after the trial repeats its last position: those are not samples of the series)
     ks = [k for k, _ in out]
     start = max(i for i in range(len(ks)) if ks[i] == 0)
-    return [x for x in out[start:] if x[0] > 0 or x is out[start]][: len(pos)]
+    stretch = [out[start]]
+    for x in out[start + 1 :]:
+        if x[0] > stretch[-1][0]:
+            stretch.append(x)
+    return stretch
 
 
 @pytest.mark.timeout(180)
