@@ -102,19 +102,24 @@ def trials(session: Path) -> list[tuple[int, str]]:
     return [(t["j"], t["status"]) for t in doc["trials"]]
 
 
-def after_trial_start(j: int, delay_s: float, action) -> callable:
-    """An `on_line` running `action()` `delay_s` after trial `j` starts streaming (the phase
-    `gcs fly --verbose` prints)."""
-    done: list[bool] = []
+async def fly_with_fault(
+    vehicle: Vehicle, root: Path, trials: int, j: int, delay_s: float, fault: dict
+) -> tuple[int, str, str, Path]:
+    """`fly` with `fault` put on the vehicle's control key `delay_s` after trial `j` starts
+    streaming (the phase `gcs fly --verbose` prints); the flight ended without a traceback and
+    the fault was injected."""
+    fired: list[bool] = []
     loop = asyncio.get_running_loop()
 
     def on_line(line: str) -> None:
-        if not done and f"trial {j}: streaming" in line:
-            done.append(True)
-            loop.call_later(delay_s, action)
+        if not fired and f"trial {j}: streaming" in line:
+            fired.append(True)
+            loop.call_later(delay_s, vehicle.put, fault)
 
-    on_line.fired = done  # type: ignore[attr-defined]
-    return on_line
+    code, out, err, session = await fly(vehicle, root, trials, on_line)
+    no_traceback(err)
+    assert fired, out[-2000:]
+    return code, out, err, session
 
 
 def hold_available(vehicle: Vehicle, session: Path) -> bool:
@@ -151,11 +156,8 @@ async def test_take_off_hover_gate_learned_trials_land_and_the_log(ready, tmp_pa
 
 
 async def test_mocap_lost_in_flight_lands_and_disarms_keeping_the_trials(ready, tmp_path) -> None:
-    cut = after_trial_start(1, 3.0, lambda: ready.put({"fault": "mocap_dropout",
-                                                       "duration": 60.0}))  # fmt: skip
-    code, out, err, session = await fly(ready, tmp_path / "s", 2, cut)
-    no_traceback(err)
-    assert cut.fired, out[-2000:]
+    fault = {"fault": "mocap_dropout", "duration": 60.0}
+    code, out, _, session = await fly_with_fault(ready, tmp_path / "s", 2, 1, 3.0, fault)
     assert code == 3, (ready.name, code, out[-2000:])  # NOT_LEARNED: trial 1 never learned
     rows = trials(session)
     assert rows[0] == (0, "ok") and rows[1][1].startswith("aborted: mocap lost"), rows
@@ -168,11 +170,8 @@ async def test_mocap_lost_in_flight_lands_and_disarms_keeping_the_trials(ready, 
 
 
 async def test_a_telemetry_outage_in_a_trial_is_met_as_px4_chooses(ready, tmp_path) -> None:
-    cut = after_trial_start(0, 2.0, lambda: ready.put({"fault": "mavlink_outage",
-                                                       "duration": 1.5}))  # fmt: skip
-    code, out, err, session = await fly(ready, tmp_path / "s", 1, cut)
-    no_traceback(err)
-    assert cut.fired, out[-2000:]
+    fault = {"fault": "mavlink_outage", "duration": 1.5}
+    code, _, _, session = await fly_with_fault(ready, tmp_path / "s", 1, 0, 2.0, fault)
     rows = trials(session)
     aborts = [e["message"] for e in events(session) if e["kind"] == "abort"]
     assert any("trial 0 aborted: link lost" in a for a in aborts), (ready.name, aborts)
@@ -188,11 +187,8 @@ async def test_a_telemetry_outage_in_a_trial_is_met_as_px4_chooses(ready, tmp_pa
 
 
 async def test_an_offboard_loss_is_px4s_failsafe_and_never_fought(ready, tmp_path) -> None:
-    cut = after_trial_start(0, 2.0, lambda: ready.put({"fault": "setpoint_loss",
-                                                       "duration": 4.0}))  # fmt: skip
-    code, out, err, session = await fly(ready, tmp_path / "s", 1, cut)
-    no_traceback(err)
-    assert cut.fired, out[-2000:]
+    fault = {"fault": "setpoint_loss", "duration": 4.0}
+    code, _, err, session = await fly_with_fault(ready, tmp_path / "s", 1, 0, 2.0, fault)
     ev = events(session)
     modes = [e["data"].get("mode") for e in ev if e["kind"] == "vehicle" and "mode" in e["data"]]
     left = modes[modes.index("OFFBOARD") + 1 :] if "OFFBOARD" in modes else []
